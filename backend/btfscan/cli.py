@@ -1,0 +1,194 @@
+"""The `btfscan` command line: simulate dense scans, plan and evaluate strategies, render cylinders.
+
+Each verb is a thin shell over the library; errors in the input end the command with a one-line message.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections.abc import Callable, Iterable, Sequence
+from pathlib import Path
+from typing import TypeVar
+
+from PIL import Image as PILImage
+from tqdm import tqdm
+
+from btfscan.dataset import DatasetError, load_dataset
+from btfscan.evaluation.cylinder import DEFAULT_WIDTH, render_cylinder
+from btfscan.evaluation.experiment import DenseScan, plan
+from btfscan.evaluation.metrics import flip_available
+from btfscan.evaluation.paper import run_experiment
+from btfscan.evaluation.report import evaluate
+from btfscan.exr import write_exr
+from btfscan.geometry import InPlanePath
+from btfscan.imaging import luminance, to_srgb8, white_point
+from btfscan.materials import material_names
+from btfscan.sampling import DEFAULT, STRATEGIES
+from btfscan.simulation import simulate_scan
+
+T = TypeVar("T")
+
+
+def _bar(desc: str) -> Callable[[Iterable[T]], Iterable[T]]:
+    """A progress bar on stderr (shown on a terminal only) over a finite iterable."""
+
+    def wrap(items: Iterable[T]) -> Iterable[T]:
+        bar: Iterable[T] = tqdm(list(items), desc=desc, leave=False, file=sys.stderr, mininterval=0.5, disable=None)
+        return bar
+
+    return wrap
+
+
+def parse_ns(text: str) -> list[int]:
+    """'30', '10,20,30', '5:60' (inclusive) or '5:60:5'."""
+    try:
+        if ":" in text:
+            parts = [int(p) for p in text.split(":")]
+            if len(parts) not in (2, 3):
+                raise ValueError
+            step = parts[2] if len(parts) == 3 else 1
+            ns = list(range(parts[0], parts[1] + 1, step))
+        else:
+            ns = [int(p) for p in text.split(",")]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--n {text!r}: expected N, N,M,... or A:B[:STEP]") from None
+    if not ns or min(ns) < 1:
+        raise argparse.ArgumentTypeError(f"--n {text!r}: sample counts must be at least 1")
+    return ns
+
+
+def parse_strategies(text: str) -> list[str]:
+    names = [s.strip() for s in text.split(",") if s.strip()]
+    unknown = [s for s in names if s not in STRATEGIES]
+    if unknown or not names:
+        raise argparse.ArgumentTypeError(
+            f"unknown strategy {', '.join(unknown) or text!r}; known: {', '.join(sorted(STRATEGIES))}"
+        )
+    return names
+
+
+def _path_args(p: argparse.ArgumentParser) -> None:
+    d = InPlanePath()
+    p.add_argument("--start", type=float, default=d.start, help="first view angle t (deg)")
+    p.add_argument("--stop", type=float, default=d.stop, help="last view angle t (deg)")
+    p.add_argument("--resolution", type=float, default=d.resolution, help="grid step (deg)")
+    p.add_argument("--light-offset", type=float, default=d.light_offset, help="light angle minus view angle")
+
+
+def cmd_simulate(a: argparse.Namespace) -> None:
+    path = InPlanePath(a.start, a.stop, a.resolution, a.light_offset)
+    simulate_scan(a.material, a.out_dir, a.size, a.seed, path, _bar(f"simulate {a.material}"))
+    print(f"wrote {path.axis.steps + 1} images of {a.material} to {a.out_dir}")
+
+
+def _dense(dataset: Path) -> DenseScan:
+    ds = load_dataset(dataset)
+    return DenseScan.from_dataset(ds, _bar(f"load {dataset.name}"))
+
+
+def cmd_plan(a: argparse.Namespace) -> None:
+    dense = _dense(a.dataset)
+    order = plan(dense, a.strategy, a.n)
+    if a.json:
+        samples = []
+        for t in order:
+            light, view = dense.path.directions(t)
+            samples.append({"theta_l": light.theta, "phi_l": light.phi, "theta_v": view.theta, "phi_v": view.phi})
+        print(json.dumps({"strategy": a.strategy, "samples": samples}, indent=1))
+    else:
+        print(f"{a.strategy}, n = {len(order)}: order, t, theta_l, phi_l, theta_v, phi_v")
+        for i, t in enumerate(order, 1):
+            light, view = dense.path.directions(t)
+            print(f"{i:4d} {t:+8g} {light.theta:8g} {light.phi:6g} {view.theta:8g} {view.phi:6g}")
+
+
+def cmd_evaluate(a: argparse.Namespace) -> None:
+    dense = _dense(a.dataset)
+    out = a.out or Path("out") / "evaluate" / a.dataset.name
+    with_flip = not a.no_flip and flip_available()
+    result = evaluate(dense, a.strategies, a.n, out, with_flip, a.placement_n, _bar("evaluate"))
+    print(result.table())
+    print(f"\nwrote scores.json, table.md, ssim.png/.html, placement.png/.html to {out}")
+    if not with_flip and not a.no_flip:
+        print("(FLIP not installed: pip install flip-evaluator for the second opinion)")
+
+
+def cmd_cylinder(a: argparse.Namespace) -> None:
+    dense = _dense(a.dataset)
+    ts = plan(dense, a.strategy, a.n) if a.strategy else sorted(dense.images)
+    cylinder = render_cylinder(dense.path, {t: dense.images[t] for t in ts}, a.width)
+    if a.out.suffix.lower() == ".exr":
+        write_exr(a.out, cylinder)
+    elif a.out.suffix.lower() == ".png":
+        a.out.parent.mkdir(parents=True, exist_ok=True)
+        reference = dense.reference(a.width)
+        PILImage.fromarray(to_srgb8(cylinder, white_point(luminance(reference)))).save(a.out)
+    else:
+        raise ValueError(f"{a.out}: the output must end in .png or .exr")
+    print(f"wrote the cylinder from {len(ts)} samples to {a.out}")
+
+
+def cmd_experiment(a: argparse.Namespace) -> None:
+    run_experiment(a.out, a.size, a.n, a.materials, not a.no_flip and flip_available(), _bar)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="btfscan", description=__doc__)
+    sub = p.add_subparsers(dest="command", required=True)
+
+    s = sub.add_parser("simulate", help="dense scan of a simulated material along the path, as a dataset")
+    s.add_argument("material", choices=material_names())
+    s.add_argument("out_dir", type=Path)
+    s.add_argument("--size", type=int, default=512, help="image size in pixels (default 512)")
+    s.add_argument("--seed", type=int, default=0)
+    _path_args(s)
+    s.set_defaults(func=cmd_simulate)
+
+    s = sub.add_parser("plan", help="the samples a strategy chooses on a dense dataset, in order")
+    s.add_argument("dataset", type=Path)
+    s.add_argument("--strategy", type=str, choices=sorted(STRATEGIES), default=DEFAULT)
+    s.add_argument("-n", type=int, required=True)
+    s.add_argument("--json", action="store_true")
+    s.set_defaults(func=cmd_plan)
+
+    s = sub.add_parser("evaluate", help="SSIM (and FLIP) against n per strategy, with plots")
+    s.add_argument("dataset", type=Path)
+    s.add_argument("--strategies", type=parse_strategies, default=sorted(STRATEGIES))
+    s.add_argument("--n", type=parse_ns, default=parse_ns("5:60"))
+    s.add_argument("--out", type=Path, help="output folder (default out/evaluate/DATASET)")
+    s.add_argument("--placement-n", type=int, default=30, help="n of the sample-placement plot")
+    s.add_argument("--no-flip", action="store_true", help="skip the FLIP second opinion")
+    s.set_defaults(func=cmd_evaluate)
+
+    s = sub.add_parser("cylinder", help="the cylinder image from all or a strategy's samples")
+    s.add_argument("dataset", type=Path)
+    s.add_argument("out", type=Path, help="OUT.png (tone-mapped) or OUT.exr (linear)")
+    s.add_argument("--strategy", choices=sorted(STRATEGIES))
+    s.add_argument("-n", type=int, default=30)
+    s.add_argument("--width", type=int, default=DEFAULT_WIDTH)
+    s.set_defaults(func=cmd_cylinder)
+
+    s = sub.add_parser("experiment", help="the paper's experiment on the four simulated materials")
+    s.add_argument("--out", type=Path, default=Path("out/experiment"))
+    s.add_argument("--size", type=int, default=512)
+    s.add_argument("--n", type=parse_ns, default=parse_ns("5:60"))
+    s.add_argument("--materials", type=lambda t: t.split(","), default=material_names())
+    s.add_argument("--no-flip", action="store_true")
+    s.set_defaults(func=cmd_experiment)
+    return p
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        args.func(args)
+    except (DatasetError, ValueError) as e:
+        print(f"btfscan: error: {e}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,185 @@
+"""Dataset folders: `manifest.json` plus `images/*.exr`, the format scans are exchanged and archived in.
+
+`load_dataset` validates the manifest and that every image file exists; `Dataset.image` reads one image.
+Every problem is a `DatasetError` that names the file and what is wrong with it.
+"""
+
+from __future__ import annotations
+
+import itertools
+import json
+import math
+import os
+from collections.abc import Iterable, Iterator
+from dataclasses import dataclass, field
+from fractions import Fraction
+from functools import reduce
+from pathlib import Path
+from typing import Any
+
+from btfscan.exr import ExrError, read_exr, write_exr
+from btfscan.geometry import Direction, InPlanePath, exact
+from btfscan.imaging import Image
+
+FORMAT = "btf-scan"
+VERSION = 1
+MANIFEST = "manifest.json"
+
+
+class DatasetError(ValueError):
+    """A dataset folder that cannot be used, with the file and the problem in the message."""
+
+
+@dataclass(frozen=True)
+class Sample:
+    light: Direction
+    view: Direction
+    image: str  # path relative to the dataset folder
+    extra: dict[str, Any] = field(default_factory=dict, compare=False)
+
+    def angles(self) -> dict[str, float]:
+        return {
+            "theta_l": self.light.theta,
+            "phi_l": self.light.phi,
+            "theta_v": self.view.theta,
+            "phi_v": self.view.phi,
+        }
+
+
+@dataclass
+class Dataset:
+    root: Path
+    material: str
+    samples: list[Sample]
+    path: InPlanePath | None = None
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    def image(self, index: int) -> Image:
+        try:
+            return read_exr(self.root / self.samples[index].image)
+        except ExrError as e:
+            raise DatasetError(f"sample {index}: {e}") from e
+
+    def images(self) -> Iterator[Image]:
+        for i in range(len(self.samples)):
+            yield self.image(i)
+
+    def in_plane_path(self) -> InPlanePath:
+        """The manifest's path, or the in-plane path its samples lie on."""
+        return self.path if self.path is not None else infer_path(self.samples, self.root / MANIFEST)
+
+
+def _number(obj: dict[str, Any], key: str, where: str) -> float:
+    v = obj.get(key)
+    if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
+        raise DatasetError(f"{where}: {key} must be a finite number, got {v!r}")
+    return float(v)
+
+
+def _parse_sample(obj: object, i: int, root: Path, manifest: Path) -> Sample:
+    where = f"{manifest}: samples[{i}]"
+    if not isinstance(obj, dict):
+        raise DatasetError(f"{where} must be an object, got {type(obj).__name__}")
+    try:
+        light = Direction(_number(obj, "theta_l", where), _number(obj, "phi_l", where) % 360.0)
+        view = Direction(_number(obj, "theta_v", where), _number(obj, "phi_v", where) % 360.0)
+        for key in ("phi_l", "phi_v"):
+            if not 0.0 <= obj[key] <= 360.0:
+                raise ValueError(f"{key} must be in [0, 360) degrees, got {obj[key]}")
+    except ValueError as e:
+        raise DatasetError(f"{where}: {e}") from e
+    image = obj.get("image")
+    if not isinstance(image, str) or not image:
+        raise DatasetError(f"{where}: image must be a relative file path, got {image!r}")
+    target = (root / image).resolve()
+    if Path(image).is_absolute() or not target.is_relative_to(root.resolve()):
+        raise DatasetError(f"{where}: image {image!r} points outside the dataset folder")
+    if not target.is_file():
+        raise DatasetError(f"{where}: image file {root / image} is missing")
+    extra = {k: v for k, v in obj.items() if k not in ("theta_l", "phi_l", "theta_v", "phi_v", "image")}
+    return Sample(light, view, image, extra)
+
+
+def load_dataset(root: Path) -> Dataset:
+    """Read and validate a dataset folder's manifest (images are read on demand by `Dataset.image`)."""
+    manifest = root / MANIFEST
+    if not root.is_dir():
+        raise DatasetError(f"{root}: not a folder")
+    if not manifest.is_file():
+        raise DatasetError(f"{manifest}: manifest is missing")
+    try:
+        obj = json.loads(manifest.read_text(encoding="utf-8"))
+    except (json.JSONDecodeError, UnicodeDecodeError) as e:
+        raise DatasetError(f"{manifest}: not valid JSON ({e})") from e
+    if not isinstance(obj, dict):
+        raise DatasetError(f"{manifest}: must hold a JSON object")
+    if obj.get("format") != FORMAT:
+        raise DatasetError(f"{manifest}: format must be {FORMAT!r}, got {obj.get('format')!r}")
+    if obj.get("version") != VERSION:
+        raise DatasetError(f"{manifest}: version {obj.get('version')!r} is not supported (only {VERSION})")
+    material = obj.get("material")
+    if not isinstance(material, str):
+        raise DatasetError(f"{manifest}: material must be a string, got {material!r}")
+    samples_obj = obj.get("samples")
+    if not isinstance(samples_obj, list) or not samples_obj:
+        raise DatasetError(f"{manifest}: samples must be a non-empty list")
+    samples = [_parse_sample(s, i, root, manifest) for i, s in enumerate(samples_obj)]
+    path = None
+    if obj.get("path") is not None:
+        try:
+            path = InPlanePath.from_json(obj["path"])
+        except ValueError as e:
+            raise DatasetError(f"{manifest}: path: {e}") from e
+    extra = {k: v for k, v in obj.items() if k not in ("format", "version", "material", "samples", "path")}
+    return Dataset(root, material, samples, path, extra)
+
+
+def write_dataset(
+    root: Path,
+    material: str,
+    samples: Iterable[tuple[Direction, Direction, Image]],
+    path: InPlanePath | None = None,
+    extra: dict[str, Any] | None = None,
+) -> Dataset:
+    """Write images and then the manifest (last, atomically), so a half-written folder never loads."""
+    root.mkdir(parents=True, exist_ok=True)
+    written: list[Sample] = []
+    for i, (light, view, image) in enumerate(samples):
+        name = f"images/{i:05d}.exr"
+        write_exr(root / name, image)
+        written.append(Sample(light, view, name))
+    dataset = Dataset(root, material, written, path, dict(extra or {}))
+    save_manifest(dataset)
+    return dataset
+
+
+def save_manifest(dataset: Dataset) -> None:
+    obj: dict[str, Any] = {"format": FORMAT, "version": VERSION, "material": dataset.material}
+    if dataset.path is not None:
+        obj["path"] = dataset.path.to_json()
+    obj.update(dataset.extra)
+    obj["samples"] = [{**s.angles(), "image": s.image, **s.extra} for s in dataset.samples]
+    tmp = dataset.root / f".{MANIFEST}.tmp"
+    tmp.write_text(json.dumps(obj, indent=1) + "\n", encoding="utf-8")
+    with open(tmp, "rb+") as fh:
+        os.fsync(fh.fileno())
+    os.replace(tmp, dataset.root / MANIFEST)
+
+
+def infer_path(samples: list[Sample], where: Path) -> InPlanePath:
+    """The in-plane path through samples that carry no `path`: a fixed light offset on a regular grid."""
+    try:
+        ts = sorted({s.view.signed() for s in samples})
+        offsets = {round(s.light.signed() - s.view.signed(), 6) for s in samples}
+    except ValueError as e:
+        raise DatasetError(f"{where}: samples are not on an in-plane path and no path is given ({e})") from e
+    if len(offsets) != 1 or len(ts) < 2:
+        raise DatasetError(f"{where}: samples do not share one light offset; cannot infer an in-plane path")
+    steps = [exact(b) - exact(a) for a, b in itertools.pairwise(ts)]
+    resolution = reduce(_fraction_gcd, steps)
+    return InPlanePath(ts[0], ts[-1], float(resolution), offsets.pop())
+
+
+def _fraction_gcd(a: Fraction, b: Fraction) -> Fraction:
+    den = a.denominator * b.denominator
+    return Fraction(math.gcd(a.numerator * b.denominator, b.numerator * a.denominator), den)

@@ -1,0 +1,96 @@
+"""The paper's experiment on the simulated materials: dense scans, every strategy against n, the n = 30 table.
+
+`run_experiment` writes `summary.md` (the table beside the paper's numbers) and each material's evaluation.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Callable, Iterable, Sequence
+from pathlib import Path
+from typing import Any
+
+from btfscan.dataset import DatasetError, load_dataset
+from btfscan.evaluation.experiment import DenseScan
+from btfscan.evaluation.report import Evaluation, evaluate
+from btfscan.geometry import InPlanePath
+from btfscan.plots import write_curves
+from btfscan.simulation import simulate_scan
+
+# The paper's Table 1 (SSIM at n = 30), by the simulated class that stands for its material.
+PAPER_TABLE = {
+    "green-resin": ("green resin", 0.999, 0.969),
+    "stainless-sus2b": ("SUS 2B stainless steel", 0.931, 0.925),
+    "beige-fleece": ("beige fleece", 0.976, 0.976),
+    "black-velvet": ("black velvet", 0.833, 0.961),
+}
+STRATEGIES = ("adaptive", "paper", "uniform")
+TABLE_N = 30
+
+Bar = Callable[[str], Callable[[Iterable[Any]], Iterable[Any]]]
+
+
+def dense_dataset(root: Path, material: str, size: int, bar: Bar) -> DenseScan:
+    """The dense simulated scan of `material` under root, simulated once and reused while it matches."""
+    folder = root / f"{material}-{size}"
+    try:
+        ds = load_dataset(folder)
+        if ds.extra.get("simulated", {}).get("size") != size or len(ds.samples) != 159:
+            raise DatasetError("stale")
+    except DatasetError:
+        simulate_scan(material, folder, size, 0, InPlanePath(), bar(f"simulate {material}"))
+        ds = load_dataset(folder)
+    return DenseScan.from_dataset(ds, bar(f"load {material}"))
+
+
+def summary(evaluations: dict[str, Evaluation]) -> str:
+    lines = [
+        f"SSIM of the cylinder at n = {TABLE_N} (the paper's Table 1; paper = the paper's rule re-implemented).",
+        "",
+        "| material | adaptive | paper | uniform | paper's adaptive | paper's uniform |",
+        "| --- | --- | --- | --- | --- | --- |",
+    ]
+    for material, ev in evaluations.items():
+        label, p_adaptive, p_uniform = PAPER_TABLE.get(material, (material, float("nan"), float("nan")))
+        ours = [f"{ev.at(st, TABLE_N).ssim:.4f}" for st in STRATEGIES]
+        lines.append(f"| {material} ({label}) | {' | '.join(ours)} | {p_adaptive:.3f} | {p_uniform:.3f} |")
+    lines += ["", "Lowest SSIM margin of adaptive over uniform and over paper, across all n:", ""]
+    lines += [
+        "| material | min(adaptive - uniform) | at n | min(adaptive - paper) | at n |",
+        "| --- | --- | --- | --- | --- |",
+    ]
+    for material, ev in evaluations.items():
+        cols = []
+        for other in ("uniform", "paper"):
+            margins = [(a - o, n) for (n, a), (_, o) in zip(ev.curve("adaptive"), ev.curve(other), strict=True)]
+            worst = min(margins)
+            cols += [f"{worst[0]:+.4f}", str(worst[1])]
+        lines.append(f"| {material} | {' | '.join(cols)} |")
+    return "\n".join(lines) + "\n"
+
+
+def run_experiment(
+    out: Path, size: int, ns: Sequence[int], materials: Sequence[str], with_flip: bool, bar: Bar
+) -> dict[str, Evaluation]:
+    ns = sorted(set(ns) | {TABLE_N})
+    evaluations: dict[str, Evaluation] = {}
+    for material in materials:
+        dense = dense_dataset(out / "datasets", material, size, bar)
+        evaluations[material] = evaluate(
+            dense, STRATEGIES, ns, out / material, with_flip, TABLE_N, bar(f"evaluate {material}")
+        )
+        print(
+            f"{material}: n = {TABLE_N}: "
+            + ", ".join(f"{st} {evaluations[material].at(st, TABLE_N).ssim:.4f}" for st in STRATEGIES),
+            flush=True,
+        )
+    text = summary(evaluations)
+    (out / "summary.md").write_text(text, encoding="utf-8")
+    (out / "summary.json").write_text(
+        json.dumps({m: ev.to_json() for m, ev in evaluations.items()}, indent=1) + "\n", encoding="utf-8"
+    )
+    for st in STRATEGIES:
+        write_curves(out / f"ssim-{st}", f"SSIM against n: {st}", {m: ev.curve(st) for m, ev in evaluations.items()})
+    print(text)
+    print(f"figures and tables in {out}/")
+    return evaluations

@@ -1,0 +1,192 @@
+"""Angles, directions and sampling grids: the one place where btfscan's geometric conventions live.
+
+Directions are given in the sample's frame in degrees: theta from the normal in [0, 90], phi azimuth in
+[0, 360) with phi = 0 along the sample's +x axis. Grid positions are integers (start + k * resolution).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from fractions import Fraction
+
+import numpy as np
+from numpy.typing import NDArray
+
+Point = tuple[int, ...]
+"""A grid point: one integer step index per grid axis."""
+
+
+@dataclass(frozen=True)
+class Direction:
+    """A direction in the sample's frame, degrees."""
+
+    theta: float
+    phi: float
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.theta) and math.isfinite(self.phi)):
+            raise ValueError(f"direction angles must be finite, got theta={self.theta}, phi={self.phi}")
+        if not 0.0 <= self.theta <= 90.0:
+            raise ValueError(f"theta must be in [0, 90] degrees, got {self.theta}")
+        if not 0.0 <= self.phi < 360.0:
+            raise ValueError(f"phi must be in [0, 360) degrees, got {self.phi}")
+
+    def vector(self) -> NDArray[np.float64]:
+        """Unit vector (x, y, z), z along the sample normal."""
+        t, p = math.radians(self.theta), math.radians(self.phi)
+        return np.array([math.sin(t) * math.cos(p), math.sin(t) * math.sin(p), math.cos(t)])
+
+    @staticmethod
+    def from_signed(t: float) -> Direction:
+        """In-plane signed angle: t >= 0 is (t, phi=0), t < 0 is (-t, phi=180)."""
+        return Direction(t, 0.0) if t >= 0 else Direction(-t, 180.0)
+
+    def signed(self) -> float:
+        """Inverse of `from_signed`; only for directions in the plane phi in {0, 180} (or at the normal)."""
+        if self.theta == 0.0 or self.phi == 0.0:
+            return self.theta
+        if self.phi == 180.0:
+            return -self.theta
+        raise ValueError(f"direction (theta={self.theta}, phi={self.phi}) is not in the plane phi = 0/180")
+
+
+def exact(value: float) -> Fraction:
+    """The decimal a user typed (0.1 stays 1/10), so grid arithmetic is exact."""
+    return Fraction(repr(float(value)))
+
+
+@dataclass(frozen=True)
+class Axis:
+    """One grid axis: positions start + k * resolution for k = 0..steps."""
+
+    start: float
+    stop: float
+    resolution: float
+
+    def __post_init__(self) -> None:
+        for name in ("start", "stop", "resolution"):
+            if not math.isfinite(getattr(self, name)):
+                raise ValueError(f"axis {name} must be finite, got {getattr(self, name)}")
+        if self.resolution <= 0:
+            raise ValueError(f"resolution must be positive, got {self.resolution}")
+        if self.stop <= self.start:
+            raise ValueError(f"stop ({self.stop}) must be greater than start ({self.start})")
+        span = (exact(self.stop) - exact(self.start)) / exact(self.resolution)
+        if span.denominator != 1:
+            raise ValueError(f"range {self.start}..{self.stop} is not a whole number of {self.resolution}-degree steps")
+
+    @property
+    def steps(self) -> int:
+        """Number of resolution steps between start and stop (points = steps + 1)."""
+        return int((exact(self.stop) - exact(self.start)) / exact(self.resolution))
+
+    def value(self, k: int) -> float:
+        """The angle at step index k, rounded to the decimal it stands for."""
+        if not 0 <= k <= self.steps:
+            raise ValueError(f"step index {k} outside 0..{self.steps}")
+        return float(exact(self.start) + k * exact(self.resolution))
+
+    def index(self, value: float) -> int:
+        """The step index of an angle on the grid; error if it is off the grid or out of range."""
+        k = (exact(value) - exact(self.start)) / exact(self.resolution)
+        if k.denominator != 1:
+            nearest = self.value(min(max(round(k), 0), self.steps))
+            raise ValueError(f"angle {value} is not on the {self.resolution}-degree grid (nearest {nearest})")
+        if not 0 <= k <= self.steps:
+            raise ValueError(f"angle {value} outside the range {self.start}..{self.stop}")
+        return int(k)
+
+
+@dataclass(frozen=True)
+class Grid:
+    """A rectangular lattice of sample positions; samplers see only this."""
+
+    axes: tuple[Axis, ...]
+
+    @property
+    def ndim(self) -> int:
+        return len(self.axes)
+
+    @property
+    def size(self) -> int:
+        return math.prod(a.steps + 1 for a in self.axes)
+
+    def contains(self, point: Point) -> bool:
+        return len(point) == self.ndim and all(
+            isinstance(k, int) and 0 <= k <= a.steps for k, a in zip(point, self.axes, strict=True)
+        )
+
+    def check(self, point: Point) -> None:
+        if not self.contains(point):
+            raise ValueError(f"point {point} is not on the grid {self}")
+
+
+@dataclass(frozen=True)
+class InPlanePath:
+    """The paper's scan: view at signed t, light at t + light_offset, both in the plane phi = 0/180."""
+
+    start: float = -79.0
+    stop: float = 79.0
+    resolution: float = 1.0
+    light_offset: float = -10.0
+
+    def __post_init__(self) -> None:
+        axis = self.axis  # validates range and resolution
+        for k in (0, axis.steps):
+            t = axis.value(k)
+            if abs(t) > 90 or abs(t + self.light_offset) > 90:
+                raise ValueError(
+                    f"in-plane path end t={t} puts the view or light (t{self.light_offset:+g}) below the horizon"
+                )
+
+    @property
+    def axis(self) -> Axis:
+        return Axis(self.start, self.stop, self.resolution)
+
+    @property
+    def grid(self) -> Grid:
+        return Grid((self.axis,))
+
+    def t(self, point: Point) -> float:
+        """Signed view angle of a grid point."""
+        (k,) = point
+        return self.axis.value(k)
+
+    def point(self, t: float) -> Point:
+        return (self.axis.index(t),)
+
+    def directions(self, t: float) -> tuple[Direction, Direction]:
+        """(light, view) at signed view angle t."""
+        return Direction.from_signed(round(t + self.light_offset, 9)), Direction.from_signed(t)
+
+    def t_of(self, light: Direction, view: Direction) -> float:
+        """Signed view angle for a (light, view) pair on this path; error if the pair is not on it."""
+        t = view.signed()
+        tl = light.signed()
+        if abs(tl - (t + self.light_offset)) > 1e-6:
+            raise ValueError(f"light at {tl:+g} is not view {t:+g} {self.light_offset:+g}: not on the in-plane path")
+        return t
+
+    def to_json(self) -> dict[str, object]:
+        return {
+            "kind": "in-plane",
+            "light_offset": self.light_offset,
+            "start": self.start,
+            "stop": self.stop,
+            "resolution": self.resolution,
+        }
+
+    @staticmethod
+    def from_json(obj: object) -> InPlanePath:
+        if not isinstance(obj, dict):
+            raise ValueError(f"path must be an object, got {type(obj).__name__}")
+        if obj.get("kind") != "in-plane":
+            raise ValueError(f"path kind {obj.get('kind')!r} is not supported (only 'in-plane')")
+        values: dict[str, float] = {}
+        for key in ("start", "stop", "resolution", "light_offset"):
+            v = obj.get(key, getattr(InPlanePath, key))
+            if not isinstance(v, int | float) or isinstance(v, bool):
+                raise ValueError(f"path.{key} must be a number, got {v!r}")
+            values[key] = float(v)
+        return InPlanePath(**values)
