@@ -1,0 +1,128 @@
+"""The command line end to end on a small simulated scan: simulate, plan, evaluate, cylinder, and errors."""
+
+from __future__ import annotations
+
+import json
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from PIL import Image
+
+from btfscan.cli import main
+from btfscan.dataset import load_dataset
+from btfscan.exr import read_exr
+
+
+@pytest.fixture(scope="module")
+def dense(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    out = tmp_path_factory.mktemp("cli") / "resin"
+    assert main(["simulate", "green-resin", str(out), "--size", "16"]) == 0
+    return out
+
+
+def test_simulate_writes_the_whole_path(dense: Path) -> None:
+    ds = load_dataset(dense)
+    assert len(ds.samples) == 159
+    assert ds.samples[0].angles() == {"theta_l": 89.0, "phi_l": 180.0, "theta_v": 79.0, "phi_v": 180.0}
+    assert ds.image(0).shape == (16, 16, 3)
+
+
+def test_plan_prints_the_chosen_samples_as_json(dense: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["plan", str(dense), "--strategy", "uniform", "-n", "3", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["strategy"] == "uniform"
+    assert [(s["theta_v"], s["phi_v"], s["theta_l"], s["phi_l"]) for s in out["samples"]] == [
+        (79, 180, 89, 180),
+        (0, 0, 10, 180),
+        (79, 0, 69, 0),
+    ]
+
+
+def test_plan_as_a_table(dense: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["plan", str(dense), "-n", "30"]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert lines[0].startswith("adaptive, n = 30")
+    assert len(lines) == 31
+
+
+def test_evaluate_writes_table_scores_and_plots(
+    dense: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    out = tmp_path / "ev"
+    code = main(["evaluate", str(dense), "--n", "5:7", "--out", str(out), "--placement-n", "6"])
+    assert code == 0
+    printed = capsys.readouterr().out
+    assert printed.startswith("| n | SSIM adaptive | SSIM paper | SSIM uniform |")
+    scores = json.loads((out / "scores.json").read_text())["scores"]
+    assert {(s["strategy"], s["n"]) for s in scores} == {
+        (st, n) for st in ("adaptive", "paper", "uniform") for n in (5, 6, 7)
+    }
+    assert all(0 < s["ssim"] <= 1 for s in scores)
+    for name in ("ssim.png", "ssim.html", "placement.png", "placement.html", "table.md"):
+        assert (out / name).stat().st_size > 0, name
+    with Image.open(out / "placement.png") as im:
+        assert im.size[0] > 100
+
+
+def test_cylinder_png_and_exr(dense: Path, tmp_path: Path) -> None:
+    assert main(["cylinder", str(dense), str(tmp_path / "c.png"), "--width", "64"]) == 0
+    with Image.open(tmp_path / "c.png") as im:
+        assert im.size == (64, 16)
+        assert im.mode == "RGB"
+    assert (
+        main(["cylinder", str(dense), str(tmp_path / "c.exr"), "--strategy", "paper", "-n", "8", "--width", "64"]) == 0
+    )
+    assert read_exr(tmp_path / "c.exr").shape == (16, 64, 3)
+
+
+def test_bad_input_gives_a_one_line_error_and_exit_2(
+    dense: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    broken = tmp_path / "broken"
+    shutil.copytree(dense, broken)
+    (broken / "images/00007.exr").write_bytes(b"\x76\x2f\x31\x01 truncated")
+    assert main(["plan", str(broken), "--strategy", "uniform", "-n", "159"]) == 2
+    err = capsys.readouterr().err
+    assert "btfscan: error:" in err
+    assert "00007.exr" in err
+    assert main(["cylinder", str(dense), str(tmp_path / "c.jpg")]) == 2
+    assert "must end in .png or .exr" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main(["evaluate", str(dense), "--strategies", "best"])
+    assert "unknown strategy 'best'; known: adaptive, paper, uniform" in capsys.readouterr().err
+
+
+def test_the_installed_command_runs() -> None:
+    exe = Path(sys.executable).parent / "btfscan"
+    result = subprocess.run([str(exe), "--help"], capture_output=True, text=True, check=False)
+    assert result.returncode == 0
+    for verb in ("simulate", "plan", "evaluate", "cylinder", "experiment"):
+        assert verb in result.stdout
+
+
+def test_experiment_reproduces_the_papers_table_on_small_images(tmp_path: Path) -> None:
+    code = main(
+        [
+            "experiment",
+            "--out",
+            str(tmp_path),
+            "--size",
+            "16",
+            "--n",
+            "29:30",
+            "--no-flip",
+            "--materials",
+            "green-resin,black-velvet",
+        ]
+    )
+    assert code == 0
+    summary = (tmp_path / "summary.md").read_text()
+    assert "| green-resin (green resin) |" in summary
+    assert "0.999 | 0.969 |" in summary
+    data = json.loads((tmp_path / "summary.json").read_text())
+    assert set(data) == {"green-resin", "black-velvet"}
+    assert np.isfinite([s["ssim"] for s in data["green-resin"]["scores"]]).all()
