@@ -3,7 +3,7 @@
 What was checked against the paper's text (mean luminance along the in-plane path, light at t - 10):
 - resin: a sharp peak at the mirror direction t = 5, falling by more than half within 6 degrees;
 - steel: its peak also at the mirror direction but broad, with scratch glints that travel over the image
-  while holding only a few percent of its mean luminance;
+  as the angles change while their share of the mean luminance hardly changes;
 - fleece: slow change everywhere (no step above 5% of the peak per degree; resin: 14%), brightest near the normal;
 - velvet: dark seen from above, brightening towards grazing at t -> 80, more than towards t -> -80.
 """
@@ -62,16 +62,20 @@ def test_resin_has_a_sharp_highlight_at_the_mirror_direction() -> None:
 def test_steel_peaks_broadly_and_its_glints_move_without_moving_the_mean() -> None:
     L = curve("stainless-sus2b")
     assert max(L, key=L.__getitem__) in range(3, 8)
-    assert L[-1] > 0.5 * L[5]
+    assert L[-1] > 0.5 * L[5]  # broader than the resin's
     assert L[11] > 0.5 * L[5]
     m = Material("stainless-sus2b", 256)
-    spots = []
-    for t in (-10, -7, 20, 23):
+
+    def glints(t: float) -> tuple[np.ndarray, np.ndarray]:
         y = luminance(m.render(*PATH.directions(t)))
-        glints = y > 4 * np.median(y)
-        assert 0 < (y * glints).sum() / y.sum() < 0.05, t  # present, but a few percent of the mean
-        spots.append(glints)
-    assert (spots[2] & spots[3]).sum() < 0.5 * spots[2].sum()  # they travel as the angles change
+        return y, y > 4 * np.median(y)
+
+    for t in (-10, 20, 30):
+        (ya, ga), (yb, gb) = glints(t), glints(t + 3)
+        assert ga.mean() > 0.002, t  # scratches glint far from the mirror direction too
+        assert (ga & gb).sum() < 0.8 * ga.sum(), t  # and the glints travel as the angles change
+        glint_change = abs((ya * ga).mean() - (yb * gb).mean())
+        assert glint_change < 0.25 * abs(ya.mean() - yb.mean()), t  # while the mean follows the rough lobe
 
 
 def test_fleece_changes_slowly_and_is_brightest_near_the_normal() -> None:

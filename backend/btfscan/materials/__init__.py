@@ -12,7 +12,7 @@ import numpy as np
 from btfscan.geometry import Direction
 from btfscan.imaging import Image
 from btfscan.materials.library import MATERIALS
-from btfscan.materials.shading import Surface, render, with_horizon
+from btfscan.materials.shading import Surface, prepared, render
 
 __all__ = ["MATERIALS", "Material", "material_names"]
 
@@ -45,7 +45,7 @@ class Material:
     def surface(self) -> Surface:
         if self._surface is None:
             rng = np.random.default_rng([self.seed, *self.name.encode()])
-            self._surface = with_horizon(MATERIALS[self.name](rng, self.shape))
+            self._surface = prepared(MATERIALS[self.name](rng, self.shape))
         return self._surface
 
     def render(self, light: Direction, view: Direction) -> Image:

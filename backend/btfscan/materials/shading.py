@@ -27,6 +27,7 @@ class Specular:
     alpha_b: F32 | float  # roughness along the bitangent
     weight: F32 | float = 1.0
     normal: F32 | None = None  # per-lobe normals (h, w, 3); the surface normal if None
+    frame: tuple[F32, F32] | None = field(default=None, compare=False)  # its (tangent, bitangent), by `prepared`
 
 
 @dataclass(frozen=True)
@@ -52,6 +53,7 @@ class Surface:
     height: F32 | None = None  # (h, w) in pixels, for self-shadowing and masking
     penumbra_deg: float = 4.0
     horizon: F32 | None = field(default=None, compare=False)  # (azimuths, h, w) horizon elevation, rad
+    bitangent: F32 | None = field(default=None, compare=False)  # normal x tangent, cached by `prepared`
 
     @property
     def shape(self) -> tuple[int, int]:
@@ -77,6 +79,12 @@ def tangent_frame(normal: F32, direction: F32 | Vec) -> F32:
     return normalise(t)
 
 
+def lobe_frame(normal: F32, tangent_hint: F32) -> tuple[F32, F32]:
+    """An orthonormal (tangent, bitangent) around `normal`, the tangent as near `tangent_hint` as it can be."""
+    t = tangent_frame(normal, tangent_hint)
+    return t, np.cross(normal, t).astype(np.float32)
+
+
 def horizon_map(height: F32, azimuths: int = HORIZON_AZIMUTHS) -> F32:
     """Elevation (rad) of the horizon seen from each pixel towards each of `azimuths` directions."""
     h, w = height.shape
@@ -97,11 +105,18 @@ def horizon_map(height: F32, azimuths: int = HORIZON_AZIMUTHS) -> F32:
     return out
 
 
-def with_horizon(surface: Surface) -> Surface:
-    """The surface with its horizon map computed (once per material, not per image)."""
-    if surface.height is None or surface.horizon is not None:
-        return surface
-    return Surface(**{**surface.__dict__, "horizon": horizon_map(surface.height)})
+def prepared(surface: Surface) -> Surface:
+    """The surface with what every render needs computed once: bitangents and the horizon map."""
+    horizon = surface.horizon
+    if surface.height is not None and horizon is None:
+        horizon = horizon_map(surface.height)
+    bitangent = np.cross(surface.normal, surface.tangent).astype(np.float32)
+    lobes = []
+    for lobe in surface.speculars:
+        if lobe.normal is not None and lobe.frame is None:
+            lobe = Specular(**{**lobe.__dict__, "frame": lobe_frame(lobe.normal, surface.tangent)})
+        lobes.append(lobe)
+    return Surface(**{**surface.__dict__, "horizon": horizon, "bitangent": bitangent, "speculars": tuple(lobes)})
 
 
 def _visibility(surface: Surface, d: Vec) -> F32 | None:
@@ -133,8 +148,7 @@ def _smith_lambda(cos_n: F32, cos_t: F32, cos_b: F32, at: F32 | float, ab: F32 |
     return np.asarray((np.sqrt(1.0 + tan2) - 1.0) * 0.5, dtype=np.float32)
 
 
-def _specular(lobe: Specular, n: F32, t: F32, light: Vec, view: Vec, half: Vec) -> F32:
-    b = np.cross(n, t)
+def _specular(lobe: Specular, n: F32, t: F32, b: F32, light: Vec, view: Vec, half: Vec) -> F32:
     nl, nv, nh = _dot(n, light), _dot(n, view), _dot(n, half)
     ht, hb = _dot(t, half), _dot(b, half)
     at, ab = lobe.alpha_t, lobe.alpha_b
@@ -151,16 +165,15 @@ def _specular(lobe: Specular, n: F32, t: F32, light: Vec, view: Vec, half: Vec) 
     return np.asarray(out, dtype=np.float32)
 
 
-def _oren_nayar(n: F32, light: Vec, view: Vec, nl: F32, nv: F32, sigma: float) -> F32:
+def _oren_nayar(light: Vec, view: Vec, nl: F32, nv: F32, sigma: float) -> F32:
     """Qualitative Oren-Nayar factor (A + B max(0, cos dphi) sin(alpha) tan(beta)); 1 is Lambert."""
     s2 = sigma * sigma
     a = 1.0 - 0.5 * s2 / (s2 + 0.33)
     b = 0.45 * s2 / (s2 + 0.09)
-    lp = light.astype(np.float32) - nl[..., None] * n
-    vp = view.astype(np.float32) - nv[..., None] * n
-    cos_dphi = np.sum(lp * vp, axis=-1) / np.maximum(np.linalg.norm(lp, axis=-1) * np.linalg.norm(vp, axis=-1), EPS)
     cl, cv = np.clip(nl, EPS, 1.0), np.clip(nv, EPS, 1.0)
     sl, sv = np.sqrt(1.0 - cl * cl), np.sqrt(1.0 - cv * cv)
+    # the tangent-plane projections of l and v have lengths sl, sv and dot product l.v - nl nv
+    cos_dphi = (np.float32(np.dot(light, view)) - cl * cv) / np.maximum(sl * sv, EPS)
     # alpha = max(theta_l, theta_v), beta = min(...): the larger angle has the smaller cosine
     light_larger = cl < cv
     sin_alpha = np.where(light_larger, sl, sv)
@@ -188,15 +201,19 @@ def render(surface: Surface, light: Vec, view: Vec) -> F32:
     lit = np.maximum(nl, 0.0)
     diffuse_scale = lit / np.float32(np.pi)
     if surface.oren_nayar_sigma > 0:
-        diffuse_scale = diffuse_scale * _oren_nayar(n, light, view, nl, nv, surface.oren_nayar_sigma)
+        diffuse_scale = diffuse_scale * _oren_nayar(light, view, nl, nv, surface.oren_nayar_sigma)
     if surface.coat_f0 is not None:
         # light refracts into the coat and out again: both crossings lose their Fresnel reflection
         transmit = (1.0 - _schlick(surface.coat_f0, lit)) * (1.0 - _schlick(surface.coat_f0, np.maximum(nv, 0)))
         diffuse_scale = diffuse_scale * transmit
     out = surface.albedo * diffuse_scale[..., None]
+    bitangent = np.cross(n, surface.tangent) if surface.bitangent is None else surface.bitangent
     for lobe in surface.speculars:
-        ln = n if lobe.normal is None else lobe.normal
-        out += _specular(lobe, ln, surface.tangent, light, view, half)
+        if lobe.normal is None:
+            out += _specular(lobe, n, surface.tangent, bitangent, light, view, half)
+        else:  # its own normals need their own frame, the tangent kept as close to the surface's as it can be
+            t, b = lobe.frame if lobe.frame is not None else lobe_frame(lobe.normal, surface.tangent)
+            out += _specular(lobe, lobe.normal, t, b, light, view, half)
     if surface.sheen is not None:
         out += _sheen(surface.sheen, n, light, view, half, nl, nv)
     shadow = _visibility(surface, light)

@@ -1,0 +1,95 @@
+"""Benchmarks of the sampling core; prints numbers (see README, "Benchmarks"). Not a test: nothing is asserted.
+
+    .venv/bin/python bench/run.py [--size 512] [--repeat 20]
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import tempfile
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+
+from btfscan.exr import read_exr, write_exr
+from btfscan.geometry import InPlanePath
+from btfscan.materials import Material, material_names
+from btfscan.sampling import STRATEGIES, make_sampler
+
+
+def timed(fn: Callable[[], object], repeat: int) -> list[float]:
+    out = []
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        fn()
+        out.append(time.perf_counter() - t0)
+    return out
+
+
+def ms(xs: list[float]) -> str:
+    return f"median {1000 * statistics.median(xs):7.2f} ms   max {1000 * max(xs):7.2f} ms"
+
+
+def bench_simulator(size: int, repeat: int) -> None:
+    path = InPlanePath()
+    print(f"simulator, one {size}x{size} image (after the material's maps are built once):")
+    for name in material_names():
+        m = Material(name, size)
+        t0 = time.perf_counter()
+        _ = m.surface
+        build = time.perf_counter() - t0
+        ts = np.linspace(-79, 79, repeat)
+        i = iter(ts)
+        xs = timed(lambda: m.render(*path.directions(float(next(i)))), repeat)
+        print(f"  {name:16s} {ms(xs)}   (maps: {1000 * build:.0f} ms once)")
+
+
+def bench_samplers(size: int) -> None:
+    path = InPlanePath()
+    m = Material("stainless-sus2b", size)
+    images = {k: m.render(*path.directions(path.t((k,)))) for k in range(path.axis.steps + 1)}
+    print(f"sampler decision per sample on {size}x{size} images (tell = keep features, ask = choose):")
+    for n in (30, 159):
+        for name in sorted(STRATEGIES):
+            sampler = make_sampler(name, path.grid, n)
+            tells, asks = [], []
+            while True:
+                t0 = time.perf_counter()
+                point = sampler.ask()
+                asks.append(time.perf_counter() - t0)
+                if point is None:
+                    break
+                t0 = time.perf_counter()
+                sampler.tell(point, images[point[0]])
+                tells.append(time.perf_counter() - t0)
+            total = [a + t for a, t in zip(asks, tells, strict=False)]
+            print(f"  n={n:3d} {name:8s} tell+ask {ms(total)}   ask alone max {1000 * max(asks):6.2f} ms")
+
+
+def bench_exr(size: int, repeat: int) -> None:
+    image = Material("beige-fleece", size).render(*InPlanePath().directions(5.0))
+    with tempfile.TemporaryDirectory() as tmp:
+        target = Path(tmp) / "a.exr"
+        w = timed(lambda: write_exr(target, image), repeat)
+        r = timed(lambda: read_exr(target), repeat)
+        kib = target.stat().st_size / 1024
+    print(f"OpenEXR {size}x{size} RGB float32 ZIP ({kib:.0f} KiB; write is fsynced):")
+    print(f"  write {ms(w)}")
+    print(f"  read  {ms(r)}")
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__)
+    p.add_argument("--size", type=int, default=512)
+    p.add_argument("--repeat", type=int, default=20)
+    a = p.parse_args()
+    bench_simulator(a.size, a.repeat)
+    bench_samplers(a.size)
+    bench_exr(a.size, a.repeat)
+
+
+if __name__ == "__main__":
+    main()
