@@ -54,3 +54,29 @@ def to_srgb8(image: Image, white: float | None = None) -> NDArray[np.uint8]:
         white = white_point(luminance(image))
     display = np.clip(image / white, 0.0, 1.0) ** (1.0 / DISPLAY_GAMMA)
     return np.asarray(np.round(display * 255.0), dtype=np.uint8)
+
+
+def _box(a: NDArray[np.float64], win: int) -> NDArray[np.float64]:
+    """Means over every win x win window that fits (a "valid" box filter), from an integral image."""
+    c = np.zeros((a.shape[0] + 1, a.shape[1] + 1))
+    c[1:, 1:] = a.cumsum(0).cumsum(1)
+    total = c[win:, win:] - c[:-win, win:] - c[win:, :-win] + c[:-win, :-win]
+    return np.asarray(total / (win * win))
+
+
+def dissimilarity(x: NDArray[np.floating], y: NDArray[np.floating]) -> float:
+    """1 - SSIM of two display-referred grey images in [0, 1] (7 x 7 box windows, K1 = 0.01, K2 = 0.03).
+
+    The structural term compares local contrast patterns relative to their own strength, so a change of
+    texture in a dark region counts as much as the same change in a bright one.
+    """
+    win = min(7, *x.shape)
+    win -= 1 - win % 2
+    a, b = x.astype(np.float64), y.astype(np.float64)
+    mx, my = _box(a, win), _box(b, win)
+    vx = _box(a * a, win) - mx * mx
+    vy = _box(b * b, win) - my * my
+    cxy = _box(a * b, win) - mx * my
+    c1, c2 = 0.01**2, 0.03**2
+    ssim_map = ((2 * mx * my + c1) * (2 * cxy + c2)) / ((mx * mx + my * my + c1) * (vx + vy + c2))
+    return float(1.0 - ssim_map.mean())

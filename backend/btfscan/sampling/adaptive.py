@@ -1,23 +1,25 @@
 """The default strategy: start on the uniform lattice, then spend samples where linear interpolation of the
-images is expected to be most wrong in what a person would see.
+images is expected to look most wrong.
 
 Why each part is there (nothing here is fitted to a particular material):
 
-- Appearance, not mean luminance. Each image is kept as a small luminance thumbnail, shown as a display
-  would show it (white at the brightest P99.5 seen so far, gamma 2.2). Differences are mean per-pixel
-  differences of those display values, so glints that move across the picture, or a dark region whose
-  structure changes, count even when the average stays put (the paper's metal and velvet).
+- Appearance, not mean luminance. Each image is kept as a luminance thumbnail, shown as a display would
+  show it (white at the brightest P99.5 seen so far, gamma 2.2), and two images are compared by their
+  structural dissimilarity (1 - SSIM): it compares local contrast patterns relative to their own
+  strength, so glints that move across the picture, or a dark region whose texture changes, count even
+  when the average stays put (the paper's metal and velvet).
 - Interpolation error, not difference. A renderer interpolates linearly between neighbouring samples.
-  How far a measured sample departs from the line through its two neighbours is that error, measured; a
-  quarter of the endpoints' difference is the midpoint error of a monotone change that bends steadily
-  (f = x^2 on [0, 1]). An interval's estimated error is the larger of these.
-- Foreshortening. A direction's share of any curved surface rendered with the BTF shrinks with cos(theta_v),
-  so an interval counts by its projected extent sin(b) - sin(a), times its estimated error.
+  How far a measured sample departs from the interpolation of its two neighbours is that error, measured;
+  a quarter of the endpoints' difference is the midpoint error of a change that bends steadily (x^2 on
+  [0, 1]). An interval's estimated error is the largest of these.
+- Width. The error summed over the directions an interval stands for is its width times its error, so no
+  region is starved because its ends happen to look alike (the paper's velvet: two samples for t < 0).
 - The uniform lattice first. Half of the budget goes to the uniform points for this n, coarse to fine, so
   the whole range is covered early (a scan stopped early is still useful) and no change wider than the
   lattice spacing can hide. Later splits also land on unused lattice points while an interval has one.
-  Splitting past the lattice must promise KAPPA times the gain of the best lattice point, because a lattice
-  point also insures against what no sample has seen yet; so where nothing stands out the plan is uniform.
+  Splitting past the lattice must promise KAPPA times the gain of the best lattice point, because a
+  lattice point also insures against what no sample has seen yet; where nothing stands out, the plan is
+  the uniform one.
 """
 
 from __future__ import annotations
@@ -30,13 +32,13 @@ import numpy as np
 from numpy.typing import NDArray
 
 from btfscan.geometry import Grid
-from btfscan.imaging import Image, block_mean, luminance, tone_map
+from btfscan.imaging import Image, block_mean, dissimilarity, luminance, tone_map
 from btfscan.sampling.base import LineSampler
 from btfscan.sampling.uniform import uniform_indices
 
-THUMBNAIL = 64  # pixels on the short side of the thumbnail that decisions are made on
+THUMBNAIL = 128  # pixels on the short side of the thumbnail that decisions are made on
 SEED_FRACTION = 0.5  # share of n placed on the uniform lattice before any adaptive choice
-KAPPA = 2.0  # how much more a split past the lattice must promise than the best lattice point
+KAPPA = 3.0  # how much more a split past the lattice must promise than the best lattice point
 
 
 @dataclass(frozen=True)
@@ -60,16 +62,16 @@ def coarse_to_fine(points: list[int]) -> list[int]:
 
 class AdaptiveSampler(LineSampler[Thumb]):
     """Uniform lattice seed of ceil(n / 2) points, coarse to fine; then split the interval with the largest
-    projected extent x estimated interpolation error of the displayed luminance."""
+    width x estimated interpolation error of the displayed luminance."""
 
     def __init__(self, grid: Grid, n: int) -> None:
         super().__init__(grid, n)
         self.lattice = uniform_indices(self.steps, self.n)
         self.on_lattice = set(self.lattice)
         self.seed = coarse_to_fine(self.lattice)[: max(min(2, self.n), math.ceil(self.n * SEED_FRACTION))]
-        axis = grid.axes[0]
-        sines = np.sin(np.radians([axis.value(k) for k in range(self.steps + 1)]))
-        self.extent = (sines - sines[0]) / (sines[-1] - sines[0])
+        self._white = 0.0
+        self._shown: dict[int, NDArray[np.float32]] = {}
+        self._cache: dict[tuple[int, int, int], float] = {}  # (a, a, b): difference; (a, m, b): departure
 
     def feature(self, image: Image) -> Thumb:
         y = luminance(image)
@@ -83,16 +85,17 @@ class AdaptiveSampler(LineSampler[Thumb]):
         told = self.told
         white = max(self.features[k].white for k in told)
         white = white if white > 0 else 1.0
-        shown = [tone_map(self.features[k].y, white) for k in told]
-        departure = [self._departure(told, shown, white, j) for j in range(len(told))]
+        if white != self._white:  # the display changed: every cached comparison is stale
+            self._white, self._shown, self._cache = white, {}, {}
+        departure = [0.0] + [self._departure(*told[j - 1 : j + 2]) for j in range(1, len(told) - 1)] + [0.0]
         best: tuple[float, int] | None = None
         for i, (a, b) in enumerate(itertools.pairwise(told)):
             if b - a < 2:
                 continue
-            difference = float(np.mean(np.abs(shown[i] - shown[i + 1])))
+            difference = self._difference(a, b)
             error = max(departure[i], departure[i + 1], 0.25 * difference)
             split = self._split(a, b)
-            loss = float(self.extent[b] - self.extent[a]) * error
+            loss = (b - a) * error
             if split not in self.on_lattice:
                 loss /= KAPPA
             if best is None or loss > best[0]:  # strict: ties go to the smallest a
@@ -106,12 +109,24 @@ class AdaptiveSampler(LineSampler[Thumb]):
             return min(inside, key=lambda u: (abs(2 * u - (a + b)), u))
         return a + (b - a) // 2
 
-    def _departure(self, told: list[int], shown: list[NDArray[np.float32]], white: float, j: int) -> float:
-        """How far sample j departs, as displayed, from the interpolation of its neighbours (0 at the ends)."""
-        if j == 0 or j == len(told) - 1:
-            return 0.0
-        a, m, b = told[j - 1], told[j], told[j + 1]
-        w = (m - a) / (b - a)
-        # interpolation happens on linear radiance, as in rendering; only the result is tone-mapped
-        predicted = (1.0 - w) * self.features[a].y + w * self.features[b].y
-        return float(np.mean(np.abs(shown[j] - tone_map(predicted, white))))
+    def _display(self, k: int) -> NDArray[np.float32]:
+        if k not in self._shown:
+            self._shown[k] = tone_map(self.features[k].y, self._white)
+        return self._shown[k]
+
+    def _difference(self, a: int, b: int) -> float:
+        """Perceptual difference between two samples as displayed (memoised for the current white)."""
+        key = (a, a, b)
+        if key not in self._cache:
+            self._cache[key] = dissimilarity(self._display(a), self._display(b))
+        return self._cache[key]
+
+    def _departure(self, a: int, m: int, b: int) -> float:
+        """How far sample m, as displayed, departs from the interpolation of its neighbours a and b."""
+        key = (a, m, b)
+        if key not in self._cache:
+            w = (m - a) / (b - a)
+            # interpolation happens on linear radiance, as in rendering; only the result is tone-mapped
+            predicted = (1.0 - w) * self.features[a].y + w * self.features[b].y
+            self._cache[key] = dissimilarity(self._display(m), tone_map(predicted, self._white))
+        return self._cache[key]
