@@ -1,11 +1,12 @@
 """Benchmarks of the sampling core; prints numbers (see README, "Benchmarks"). Not a test: nothing is asserted.
 
-    .venv/bin/python bench/run.py [--size 512] [--repeat 20]
+.venv/bin/python bench/run.py [--size 512] [--repeat 20]
 """
 
 from __future__ import annotations
 
 import argparse
+import functools
 import statistics
 import tempfile
 import time
@@ -41,9 +42,10 @@ def bench_simulator(size: int, repeat: int) -> None:
         t0 = time.perf_counter()
         _ = m.surface
         build = time.perf_counter() - t0
-        ts = np.linspace(-79, 79, repeat)
-        i = iter(ts)
-        xs = timed(lambda: m.render(*path.directions(float(next(i)))), repeat)
+        xs = []
+        for t in np.linspace(-79, 79, repeat):
+            light, view = path.directions(float(t))
+            xs += timed(functools.partial(m.render, light, view), 1)
         print(f"  {name:16s} {ms(xs)}   (maps: {1000 * build:.0f} ms once)")
 
 
