@@ -31,7 +31,10 @@ def timed(fn: Callable[[], object], repeat: int) -> list[float]:
 
 
 def ms(xs: list[float]) -> str:
-    return f"median {1000 * statistics.median(xs):7.2f} ms   max {1000 * max(xs):7.2f} ms"
+    return (
+        f"mean {1000 * statistics.mean(xs):7.2f} ms   median {1000 * statistics.median(xs):7.2f} ms"
+        f"   max {1000 * max(xs):7.2f} ms"
+    )
 
 
 def bench_simulator(size: int, repeat: int) -> None:
@@ -68,7 +71,8 @@ def bench_samplers(size: int) -> None:
                 sampler.tell(point, images[point[0]])
                 tells.append(time.perf_counter() - t0)
             total = [a + t for a, t in zip(asks, tells, strict=False)]
-            print(f"  n={n:3d} {name:8s} tell+ask {ms(total)}   ask alone max {1000 * max(asks):6.2f} ms")
+            first = asks.index(max(asks)) + 1
+            print(f"  n={n:3d} {name:8s} tell+ask {ms(total)}   (slowest: ask no. {first})")
 
 
 def bench_exr(size: int, repeat: int) -> None:

@@ -35,7 +35,7 @@ def dense_dataset(root: Path, material: str, size: int, bar: Bar) -> DenseScan:
     folder = root / f"{material}-{size}"
     try:
         ds = load_dataset(folder)
-        if ds.extra.get("simulated", {}).get("size") != size or len(ds.samples) != 159:
+        if ds.extra.get("simulated", {}).get("size") != size or len(ds.samples) != InPlanePath().grid.size:
             raise DatasetError("stale")
     except DatasetError:
         simulate_scan(material, folder, size, 0, InPlanePath(), bar(f"simulate {material}"))

@@ -88,10 +88,14 @@ def evaluate(
                 {st: result.curve(st, "flip") for st in strategies},
                 metric="FLIP",
             )
+        chosen = {
+            st: list(result.at(st, placement_n).samples) if placement_n in ns else plan(dense, st, placement_n)
+            for st in strategies
+        }
         write_placement(
             out / "placement",
             f"{dense.material}: sample placement at n = {placement_n}",
             dense.mean_luminance(),
-            {st: plan(dense, st, placement_n) for st in strategies},
+            chosen,
         )
     return result

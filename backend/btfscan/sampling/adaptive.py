@@ -4,7 +4,7 @@ images is expected to look most wrong.
 Why each part is there (nothing here is fitted to a particular material):
 
 - Appearance, not mean luminance. Each image is kept as a luminance thumbnail, shown as a display would
-  show it (white at the brightest P99.5 seen so far, gamma 2.2), and two images are compared by their
+  show it (gamma 2.2, exposed for the seed: white at its brightest P99.5), and two images are compared by their
   structural dissimilarity (1 - SSIM): it compares local contrast patterns relative to their own
   strength, so glints that move across the picture, or a dark region whose texture changes, count even
   when the average stays put (the paper's metal and velvet).
@@ -83,10 +83,12 @@ class AdaptiveSampler(LineSampler[Thumb]):
             if k not in self.features:
                 return k
         told = self.told
-        white = max(self.features[k].white for k in told)
-        white = white if white > 0 else 1.0
-        if white != self._white:  # the display changed: every cached comparison is stale
-            self._white, self._shown, self._cache = white, {}, {}
+        if self._white == 0.0:
+            # the display is exposed for the seed, as an operator sets exposure from a preview scan: it
+            # stays fixed from here on, so no cached comparison ever goes stale (a later, brighter sample
+            # saturates, as it would on that display)
+            white = max(self.features[k].white for k in self.seed)
+            self._white = white if white > 0 else 1.0
         departure = [0.0] + [self._departure(*told[j - 1 : j + 2]) for j in range(1, len(told) - 1)] + [0.0]
         best: tuple[float, int] | None = None
         for i, (a, b) in enumerate(itertools.pairwise(told)):
