@@ -126,3 +126,15 @@ def test_experiment_reproduces_the_papers_table_on_small_images(tmp_path: Path) 
     data = json.loads((tmp_path / "summary.json").read_text())
     assert set(data) == {"green-resin", "black-velvet"}
     assert np.isfinite([s["ssim"] for s in data["green-resin"]["scores"]]).all()
+
+
+def test_a_point_the_dense_scan_lacks_is_named_with_the_nearest(
+    dense: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    sparse = tmp_path / "sparse"
+    shutil.copytree(dense, sparse)
+    obj = json.loads((sparse / "manifest.json").read_text())
+    obj["samples"] = [s for s in obj["samples"] if s["image"] != "images/00080.exr"]  # t = 1
+    (sparse / "manifest.json").write_text(json.dumps(obj))
+    assert main(["plan", str(sparse), "--strategy", "uniform", "-n", "159"]) == 2
+    assert "no image at t=1; the nearest is t=0" in capsys.readouterr().err

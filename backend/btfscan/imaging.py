@@ -5,6 +5,8 @@ Images are linear HDR float32 arrays of shape (h, w, 3) in Rec. 709 primaries.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 from numpy.typing import NDArray
 
@@ -64,19 +66,35 @@ def _box(a: NDArray[np.float64], win: int) -> NDArray[np.float64]:
     return np.asarray(total / (win * win))
 
 
-def dissimilarity(x: NDArray[np.floating], y: NDArray[np.floating]) -> float:
-    """1 - SSIM of two display-referred grey images in [0, 1] (7 x 7 box windows, K1 = 0.01, K2 = 0.03).
+@dataclass(frozen=True)
+class Windowed:
+    """A grey image with its local means and variances over win x win windows, ready to compare by SSIM."""
+
+    pixels: NDArray[np.float64]
+    mean: NDArray[np.float64]
+    var: NDArray[np.float64]
+    win: int
+
+
+def windowed(x: NDArray[np.floating]) -> Windowed:
+    """Local statistics of a display-referred grey image in [0, 1] (7 x 7 windows, smaller for tiny images)."""
+    win = min(7, *x.shape)
+    win -= 1 - win % 2
+    a = x.astype(np.float64)
+    mean = _box(a, win)
+    return Windowed(a, mean, _box(a * a, win) - mean * mean, win)
+
+
+def dissimilarity(x: Windowed, y: Windowed) -> float:
+    """1 - SSIM (K1 = 0.01, K2 = 0.03, box windows) of two display-referred grey images in [0, 1].
 
     The structural term compares local contrast patterns relative to their own strength, so a change of
     texture in a dark region counts as much as the same change in a bright one.
     """
-    win = min(7, *x.shape)
-    win -= 1 - win % 2
-    a, b = x.astype(np.float64), y.astype(np.float64)
-    mx, my = _box(a, win), _box(b, win)
-    vx = _box(a * a, win) - mx * mx
-    vy = _box(b * b, win) - my * my
-    cxy = _box(a * b, win) - mx * my
+    if x.pixels.shape != y.pixels.shape:
+        raise ValueError(f"cannot compare images of shapes {x.pixels.shape} and {y.pixels.shape}")
+    mx, my = x.mean, y.mean
+    cxy = _box(x.pixels * y.pixels, x.win) - mx * my
     c1, c2 = 0.01**2, 0.03**2
-    ssim_map = ((2 * mx * my + c1) * (2 * cxy + c2)) / ((mx * mx + my * my + c1) * (vx + vy + c2))
+    ssim_map = ((2 * mx * my + c1) * (2 * cxy + c2)) / ((mx * mx + my * my + c1) * (x.var + y.var + c2))
     return float(1.0 - ssim_map.mean())

@@ -32,7 +32,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from btfscan.geometry import Grid
-from btfscan.imaging import Image, block_mean, dissimilarity, luminance, tone_map
+from btfscan.imaging import Image, Windowed, block_mean, dissimilarity, luminance, tone_map, windowed
 from btfscan.sampling.base import LineSampler
 from btfscan.sampling.uniform import uniform_indices
 
@@ -70,7 +70,7 @@ class AdaptiveSampler(LineSampler[Thumb]):
         self.on_lattice = set(self.lattice)
         self.seed = coarse_to_fine(self.lattice)[: max(min(2, self.n), math.ceil(self.n * SEED_FRACTION))]
         self._white = 0.0
-        self._shown: dict[int, NDArray[np.float32]] = {}
+        self._shown: dict[int, Windowed] = {}
         self._cache: dict[tuple[int, int, int], float] = {}  # (a, a, b): difference; (a, m, b): departure
 
     def feature(self, image: Image) -> Thumb:
@@ -111,9 +111,9 @@ class AdaptiveSampler(LineSampler[Thumb]):
             return min(inside, key=lambda u: (abs(2 * u - (a + b)), u))
         return a + (b - a) // 2
 
-    def _display(self, k: int) -> NDArray[np.float32]:
+    def _display(self, k: int) -> Windowed:
         if k not in self._shown:
-            self._shown[k] = tone_map(self.features[k].y, self._white)
+            self._shown[k] = windowed(tone_map(self.features[k].y, self._white))
         return self._shown[k]
 
     def _difference(self, a: int, b: int) -> float:
@@ -130,5 +130,5 @@ class AdaptiveSampler(LineSampler[Thumb]):
             w = (m - a) / (b - a)
             # interpolation happens on linear radiance, as in rendering; only the result is tone-mapped
             predicted = (1.0 - w) * self.features[a].y + w * self.features[b].y
-            self._cache[key] = dissimilarity(self._display(m), tone_map(predicted, self._white))
+            self._cache[key] = dissimilarity(self._display(m), windowed(tone_map(predicted, self._white)))
         return self._cache[key]
