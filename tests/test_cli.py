@@ -105,27 +105,29 @@ def test_the_installed_command_runs() -> None:
 
 
 def test_experiment_reproduces_the_papers_table_on_small_images(tmp_path: Path) -> None:
-    code = main(
-        [
-            "experiment",
-            "--out",
-            str(tmp_path),
-            "--size",
-            "16",
-            "--n",
-            "29:30",
-            "--no-flip",
-            "--materials",
-            "green-resin,black-velvet",
-        ]
-    )
-    assert code == 0
-    summary = (tmp_path / "summary.md").read_text()
+    args = ["experiment", "--out", str(tmp_path / "a"), "--size", "16", "--n", "29:30", "--no-flip"]
+    assert main([*args, "--materials", "green-resin,black-velvet"]) == 0
+    summary = (tmp_path / "a/summary.md").read_text()
     assert "| green-resin (green resin) |" in summary
     assert "0.999 | 0.969 |" in summary
-    data = json.loads((tmp_path / "summary.json").read_text())
+    data = json.loads((tmp_path / "a/summary.json").read_text())
     assert set(data) == {"green-resin", "black-velvet"}
     assert np.isfinite([s["ssim"] for s in data["green-resin"]["scores"]]).all()
+    assert not (tmp_path / "a/datasets").exists()  # rendered in memory unless asked to keep them
+
+
+def test_experiment_keeps_and_reuses_its_dense_scans_when_asked(tmp_path: Path) -> None:
+    args = ["experiment", "--out", str(tmp_path / "a"), "--size", "16", "--n", "30", "--no-flip"]
+    keep = [*args, "--materials", "beige-fleece", "--datasets", str(tmp_path / "ds")]
+    assert main(keep) == 0
+    manifest = tmp_path / "ds/beige-fleece-16/manifest.json"
+    assert len(load_dataset(manifest.parent).samples) == 159
+    before = manifest.stat().st_mtime_ns
+    assert main(keep) == 0
+    assert manifest.stat().st_mtime_ns == before
+    in_memory = json.loads((tmp_path / "a/summary.json").read_text())
+    assert main([*args, "--materials", "beige-fleece"]) == 0
+    assert json.loads((tmp_path / "a/summary.json").read_text()) == in_memory  # same scores either way
 
 
 def test_a_point_the_dense_scan_lacks_is_named_with_the_nearest(

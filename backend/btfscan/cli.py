@@ -131,7 +131,7 @@ def cmd_cylinder(a: argparse.Namespace) -> None:
 
 
 def cmd_experiment(a: argparse.Namespace) -> None:
-    run_experiment(a.out, a.size, a.n, a.materials, not a.no_flip and flip_available(), _bar)
+    run_experiment(a.out, a.size, a.n, a.materials, not a.no_flip and flip_available(), _bar, a.datasets)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -172,6 +172,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     s = sub.add_parser("experiment", help="the paper's experiment on the four simulated materials")
     s.add_argument("--out", type=Path, default=Path("out/experiment"))
+    s.add_argument("--datasets", type=Path, help="keep the dense scans as dataset folders here (and reuse them)")
     s.add_argument("--size", type=int, default=512)
     s.add_argument("--n", type=parse_ns, default=parse_ns("5:60"))
     s.add_argument("--materials", type=lambda t: t.split(","), default=material_names())

@@ -14,6 +14,7 @@ from btfscan.dataset import DatasetError, load_dataset
 from btfscan.evaluation.experiment import DenseScan
 from btfscan.evaluation.report import Evaluation, evaluate
 from btfscan.geometry import InPlanePath
+from btfscan.materials import Material
 from btfscan.plots import write_curves
 from btfscan.simulation import simulate_scan
 
@@ -30,8 +31,16 @@ TABLE_N = 30
 Bar = Callable[[str], Callable[[Iterable[Any]], Iterable[Any]]]
 
 
+def dense_in_memory(material: str, size: int, bar: Bar) -> DenseScan:
+    """The dense simulated scan of `material` along the paper's path, rendered without touching the disk."""
+    path = InPlanePath()
+    m = Material(material, size)
+    ts = [path.axis.value(k) for k in range(path.axis.steps + 1)]
+    return DenseScan(material, path, {t: m.render(*path.directions(t)) for t in bar(f"simulate {material}")(ts)})
+
+
 def dense_dataset(root: Path, material: str, size: int, bar: Bar) -> DenseScan:
-    """The dense simulated scan of `material` under root, simulated once and reused while it matches."""
+    """The dense simulated scan of `material` as a dataset folder under root, simulated once and reused."""
     folder = root / f"{material}-{size}"
     try:
         ds = load_dataset(folder)
@@ -70,12 +79,20 @@ def summary(evaluations: dict[str, Evaluation]) -> str:
 
 
 def run_experiment(
-    out: Path, size: int, ns: Sequence[int], materials: Sequence[str], with_flip: bool, bar: Bar
+    out: Path,
+    size: int,
+    ns: Sequence[int],
+    materials: Sequence[str],
+    with_flip: bool,
+    bar: Bar,
+    datasets: Path | None = None,
 ) -> dict[str, Evaluation]:
+    """Score every strategy on each material; the dense scans are kept as dataset folders under `datasets`
+    (and reused from there) if it is given, else rendered in memory (at 512 px a scan is 0.5 GB on disk)."""
     ns = sorted(set(ns) | {TABLE_N})
     evaluations: dict[str, Evaluation] = {}
     for material in materials:
-        dense = dense_dataset(out / "datasets", material, size, bar)
+        dense = dense_dataset(datasets, material, size, bar) if datasets else dense_in_memory(material, size, bar)
         evaluations[material] = evaluate(
             dense, STRATEGIES, ns, out / material, with_flip, TABLE_N, bar(f"evaluate {material}")
         )
