@@ -1,13 +1,27 @@
-"""Dense scans of simulated materials along a path, written as dataset folders."""
+"""Dense scans of simulated materials along a path: rendered in memory, or written as dataset folders."""
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Iterator
 from pathlib import Path
 
 from btfscan.dataset import Dataset, write_dataset
-from btfscan.geometry import InPlanePath
+from btfscan.geometry import Direction, InPlanePath
+from btfscan.imaging import Image
 from btfscan.materials import Material
+
+Progress = Callable[[Iterable[float]], Iterable[float]]
+
+
+def render_scan(
+    material: str, size: int = 512, seed: int = 0, path: InPlanePath | None = None, progress: Progress = iter
+) -> Iterator[tuple[float, Direction, Direction, Image]]:
+    """(t, light, view, image) at every grid point of `path` (the paper's by default), in order of t."""
+    path = path or InPlanePath()
+    m = Material(material, size, seed)
+    for t in progress([path.axis.value(k) for k in range(path.axis.steps + 1)]):
+        light, view = path.directions(t)
+        yield t, light, view, m.render(light, view)
 
 
 def simulate_scan(
@@ -16,12 +30,9 @@ def simulate_scan(
     size: int = 512,
     seed: int = 0,
     path: InPlanePath | None = None,
-    progress: Callable[[Iterable[float]], Iterable[float]] = iter,
+    progress: Progress = iter,
 ) -> Dataset:
     """Render `material` at every grid point of `path` and write the dataset folder `out`."""
     path = path or InPlanePath()
-    m = Material(material, size, seed)
-    axis = path.axis
-    ts = [axis.value(k) for k in range(axis.steps + 1)]
-    frames = ((*path.directions(t), m.render(*path.directions(t))) for t in progress(ts))
+    frames = ((light, view, image) for _, light, view, image in render_scan(material, size, seed, path, progress))
     return write_dataset(out, material, frames, path, {"simulated": {"size": size, "seed": seed}})

@@ -14,9 +14,8 @@ from btfscan.dataset import DatasetError, load_dataset
 from btfscan.evaluation.experiment import DenseScan
 from btfscan.evaluation.report import Evaluation, evaluate
 from btfscan.geometry import InPlanePath
-from btfscan.materials import Material
 from btfscan.plots import write_curves
-from btfscan.simulation import simulate_scan
+from btfscan.simulation import render_scan, simulate_scan
 
 # The paper's Table 1 (SSIM at n = 30), by the simulated class that stands for its material.
 PAPER_TABLE = {
@@ -33,10 +32,8 @@ Bar = Callable[[str], Callable[[Iterable[Any]], Iterable[Any]]]
 
 def dense_in_memory(material: str, size: int, bar: Bar) -> DenseScan:
     """The dense simulated scan of `material` along the paper's path, rendered without touching the disk."""
-    path = InPlanePath()
-    m = Material(material, size)
-    ts = [path.axis.value(k) for k in range(path.axis.steps + 1)]
-    return DenseScan(material, path, {t: m.render(*path.directions(t)) for t in bar(f"simulate {material}")(ts)})
+    scan = render_scan(material, size, progress=bar(f"simulate {material}"))
+    return DenseScan(material, InPlanePath(), {t: image for t, _, _, image in scan})
 
 
 def dense_dataset(root: Path, material: str, size: int, bar: Bar) -> DenseScan:
