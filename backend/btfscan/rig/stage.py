@@ -1,0 +1,180 @@
+"""The instrument protocol every stage keeps, its axis configuration, and the simulated stage (no wire).
+
+Contract: positions are degrees (`Axes`); soft limits are checked before any command reaches a controller;
+`move_to` starts a move and returns, `wait_idle` waits for it and raises the fault that ended it, if any.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Protocol
+
+from btfscan.rig.errors import LimitHit, OutOfRange, StageTimeout
+from btfscan.rig.kinematics import AXIS_NAMES, Axes
+from btfscan.rig.motion import Profile
+
+
+@dataclass(frozen=True)
+class AxisConfig:
+    """One stage axis: soft limits (None for an endless axis), pulses per degree and motion profile."""
+
+    low: float | None
+    high: float | None
+    pulses_per_degree: float
+    profile: Profile = field(default_factory=Profile)
+
+    def __post_init__(self) -> None:
+        if (self.low is None) != (self.high is None):
+            raise ValueError("an axis has both soft limits or neither (endless)")
+        if self.low is not None and self.high is not None and self.low >= self.high:
+            raise ValueError(f"soft limits {self.low}..{self.high} are empty")
+        if self.pulses_per_degree <= 0:
+            raise ValueError(f"pulses per degree must be positive, got {self.pulses_per_degree}")
+
+
+def default_axes() -> dict[str, AxisConfig]:
+    """The paper's stage: pan -90..90, tilt 0..90 (1000 pulses/deg), roll and light endless (500 pulses/deg)."""
+    return {
+        "pan": AxisConfig(-90.0, 90.0, 500.0, Profile(20.0, 40.0)),
+        "tilt": AxisConfig(0.0, 90.0, 1000.0, Profile(10.0, 20.0)),
+        "roll": AxisConfig(None, None, 500.0, Profile(30.0, 60.0)),
+        "light": AxisConfig(None, None, 500.0, Profile(20.0, 40.0)),
+    }
+
+
+def check_soft_limits(config: dict[str, AxisConfig], axes: Axes) -> None:
+    for name in AXIS_NAMES:
+        c, value = config[name], getattr(axes, name)
+        if c.low is not None and c.high is not None and not c.low <= value <= c.high:
+            raise OutOfRange(name, value, c.low, c.high)
+
+
+def to_pulses(config: dict[str, AxisConfig], axes: Axes) -> dict[str, int]:
+    return {n: round(getattr(axes, n) * config[n].pulses_per_degree) for n in AXIS_NAMES}
+
+
+def from_pulses(config: dict[str, AxisConfig], pulses: dict[str, int]) -> Axes:
+    return Axes(**{n: pulses[n] / config[n].pulses_per_degree for n in AXIS_NAMES})
+
+
+@dataclass(frozen=True)
+class StageStatus:
+    busy: bool
+    limits: tuple[str, ...] = ()  # axes whose limit sensor is active
+    alarm: str | None = None
+
+
+class Stage(Protocol):
+    """What the worker and the rig commands may depend on."""
+
+    config: dict[str, AxisConfig]
+
+    async def home(self) -> None: ...
+    async def move_to(self, axes: Axes) -> None: ...
+    async def position(self) -> Axes: ...
+    async def wait_idle(self, timeout: float) -> Axes: ...
+    async def stop(self) -> None: ...
+    async def status(self) -> StageStatus: ...
+    async def close(self) -> None: ...
+
+
+class AxisMotion:
+    """Where each axis is over time while it runs from `start` to `target` (a model shared by simulators)."""
+
+    def __init__(self, config: dict[str, AxisConfig], time_scale: float, clock: Callable[[], float]) -> None:
+        if time_scale < 0:
+            raise ValueError(f"time_scale must be >= 0, got {time_scale}")
+        self.config, self.time_scale, self.clock = config, time_scale, clock
+        self.start = self.target = Axes()
+        self.began = clock()
+
+    def elapsed(self) -> float:
+        if self.time_scale == 0:
+            return float("inf")
+        return (self.clock() - self.began) / self.time_scale
+
+    def duration(self) -> float:
+        return max(
+            self.config[n].profile.duration(getattr(self.target, n) - getattr(self.start, n)) for n in AXIS_NAMES
+        )
+
+    def now(self) -> Axes:
+        t = self.elapsed()
+        return Axes(
+            **{
+                n: getattr(self.start, n)
+                + self.config[n].profile.travelled(getattr(self.target, n) - getattr(self.start, n), t)
+                for n in AXIS_NAMES
+            }
+        )
+
+    def busy(self) -> bool:
+        return self.elapsed() < self.duration()
+
+    def go(self, target: Axes) -> None:
+        self.start, self.target, self.began = self.now(), target, self.clock()
+
+    def halt(self) -> None:
+        here = self.now()
+        self.start = self.target = here
+
+
+class SimulatedStage:
+    """A stage with no wire: real trapezoidal timing scaled by `time_scale` (1 real time, 0 instant)."""
+
+    def __init__(
+        self,
+        config: dict[str, AxisConfig] | None = None,
+        time_scale: float = 1.0,
+        clock: Callable[[], float] = time.monotonic,
+        hardware_limits: dict[str, tuple[float, float]] | None = None,
+    ) -> None:
+        self.config = config or default_axes()
+        self.motion = AxisMotion(self.config, time_scale, clock)
+        # where the limit sensors sit (beyond the soft limits); a move past one stops there
+        self.hardware_limits = hardware_limits or {}
+        self._tripped: tuple[str, ...] = ()
+
+    async def home(self) -> None:
+        self._tripped = ()
+        self.motion.go(Axes())
+
+    async def move_to(self, axes: Axes) -> None:
+        check_soft_limits(self.config, axes)
+        self._tripped = ()
+        self.motion.go(self._clip(axes))
+
+    def _clip(self, axes: Axes) -> Axes:
+        values, tripped = axes.as_dict(), []
+        for name, (low, high) in self.hardware_limits.items():
+            if not low <= values[name] <= high:
+                values[name] = min(max(values[name], low), high)
+                tripped.append(name)
+        self._tripped = tuple(tripped)
+        return Axes(**values)
+
+    async def position(self) -> Axes:
+        return self.motion.now()
+
+    async def wait_idle(self, timeout: float) -> Axes:
+        deadline = time.monotonic() + timeout
+        while self.motion.busy():
+            if time.monotonic() > deadline:
+                await self.stop()
+                raise StageTimeout(f"the move did not finish within {timeout:g} s; the stage is stopped")
+            await asyncio.sleep(min(0.01, max(self.motion.time_scale, 0.001)))
+        if self._tripped:
+            raise LimitHit(f"limit sensor on {', '.join(self._tripped)}: the stage stopped at {self.motion.now()}")
+        return self.motion.now()
+
+    async def stop(self) -> None:
+        self.motion.halt()
+
+    async def status(self) -> StageStatus:
+        return StageStatus(busy=self.motion.busy(), limits=self._tripped if not self.motion.busy() else ())
+
+    async def close(self) -> None:
+        await self.stop()

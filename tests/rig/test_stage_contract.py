@@ -1,0 +1,117 @@
+"""The contract every stage keeps, run against the simulated stage and against the SHOT-304GS driver talking to
+its simulator over a real pty and over TCP."""
+
+from __future__ import annotations
+
+import asyncio
+from collections.abc import Iterator
+from dataclasses import dataclass
+from typing import Any
+
+import pytest
+
+from btfscan.rig.errors import LimitHit, OutOfRange, StageTimeout
+from btfscan.rig.kinematics import Axes
+from btfscan.rig.shot import ShotStage
+from btfscan.rig.sim_shot import ShotSimulator
+from btfscan.rig.stage import SimulatedStage
+
+SCALE = 0.1  # a 10-degree pan move takes about 0.1 s
+
+
+def run(coro: Any) -> Any:
+    return asyncio.run(coro)
+
+
+@dataclass
+class Rig:
+    stage: Any
+    device: ShotSimulator | None
+
+    def trip(self, axis: str, low: float, high: float) -> None:
+        if self.device is None:
+            self.stage.hardware_limits[axis] = (low, high)
+        else:
+            self.device.faults.limits[axis] = (low, high)
+
+
+@pytest.fixture(params=["simulated", "shot-pty", "shot-tcp"])
+def rig(request: pytest.FixtureRequest) -> Iterator[Rig]:
+    if request.param == "simulated":
+        yield Rig(SimulatedStage(time_scale=SCALE), None)
+        return
+    device = ShotSimulator(time_scale=SCALE)
+    url = device.serve_pty() if request.param == "shot-pty" else f"socket://127.0.0.1:{device.serve_tcp()}"
+    stage = ShotStage(url, timeout=0.5)
+    yield Rig(stage, device)
+    run(stage.close())
+    device.close()
+
+
+def test_home_and_position(rig: Rig) -> None:
+    async def go() -> Axes:
+        await rig.stage.move_to(Axes(pan=3, light=20))
+        await rig.stage.wait_idle(5)
+        await rig.stage.home()
+        return await rig.stage.wait_idle(5)
+
+    assert run(go()) == Axes()
+
+
+def test_a_move_reaches_its_target_and_is_busy_on_the_way(rig: Rig) -> None:
+    target = Axes(pan=-30.5, tilt=12.25, roll=400.0, light=-170.0)
+
+    async def go() -> tuple[bool, Axes, bool]:
+        await rig.stage.move_to(target)
+        busy = (await rig.stage.status()).busy
+        reached = await rig.stage.wait_idle(10)
+        return busy, reached, (await rig.stage.status()).busy
+
+    busy, reached, busy_after = run(go())
+    assert busy
+    assert reached == target
+    assert not busy_after
+
+
+def test_stop_halts_a_move_on_the_way(rig: Rig) -> None:
+    async def go() -> Axes:
+        await rig.stage.move_to(Axes(pan=80))
+        await asyncio.sleep(0.15)
+        await rig.stage.stop()
+        assert not (await rig.stage.status()).busy
+        return await rig.stage.position()
+
+    here = run(go())
+    assert 0 < here.pan < 80
+
+
+def test_soft_limits_refuse_before_anything_is_sent(rig: Rig) -> None:
+    sent = len(rig.device.received) if rig.device else 0
+    with pytest.raises(OutOfRange, match=r"pan: 95 deg is outside the soft limits -90\.\.90 deg \(by 5 deg\)"):
+        run(rig.stage.move_to(Axes(pan=95)))
+    with pytest.raises(OutOfRange, match="tilt"):
+        run(rig.stage.move_to(Axes(tilt=-1)))
+    if rig.device:
+        assert len(rig.device.received) == sent
+
+
+def test_a_move_that_overruns_its_timeout_is_stopped(rig: Rig) -> None:
+    async def go() -> bool:
+        await rig.stage.move_to(Axes(pan=-90))
+        with pytest.raises(StageTimeout, match=r"did not finish within 0\.05 s"):
+            await rig.stage.wait_idle(0.05)
+        return bool((await rig.stage.status()).busy)
+
+    assert run(go()) is False
+
+
+def test_a_limit_sensor_stops_the_axis_and_says_which(rig: Rig) -> None:
+    rig.trip("tilt", 0, 45)
+
+    async def go() -> None:
+        await rig.stage.move_to(Axes(tilt=60))
+        await rig.stage.wait_idle(10)
+
+    with pytest.raises(LimitHit, match="limit sensor on tilt"):
+        run(go())
+    assert run(rig.stage.position()).tilt == pytest.approx(45)
