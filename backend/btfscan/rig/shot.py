@@ -141,7 +141,13 @@ class ShotStage:
         return StageStatus(busy=s.busy, limits=limits)
 
     async def close(self) -> None:
-        await asyncio.to_thread(self._port.close)
+        await asyncio.to_thread(self._close)
+
+    def _close(self) -> None:
+        sock = getattr(self._port, "_socket", None)
+        self._port.close()
+        if sock is not None:  # pyserial 3.5's socket:// skips close() when shutdown() fails on a dead peer
+            sock.close()
 
     # -- the wire -----------------------------------------------------------------------------------------
     def _axes(self, pulses: tuple[int, int, int, int]) -> Axes:

@@ -187,6 +187,9 @@ class ShotSimulator:
                     continue
                 except OSError:
                     return
+                if self._stop.is_set():  # accepted while closing: nobody will serve it
+                    conn.close()
+                    return
                 conn.settimeout(0.1)
                 self._conns.append(conn)
 
@@ -208,6 +211,7 @@ class ShotSimulator:
         self._stop.set()
         if hasattr(self, "_server"):
             self._server.close()
+            time.sleep(0.15)  # let the accept loop see the stop flag (it polls every 0.1 s)
             for conn in self._conns:
                 conn.close()
         for fd in getattr(self, "_fds", ()):
