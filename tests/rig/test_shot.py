@@ -105,9 +105,8 @@ def test_a_closed_connection_is_reported(device: ShotSimulator) -> None:
         ShotStage("/dev/does-not-exist")
     s = ShotStage(f"socket://127.0.0.1:{device.serve_tcp()}", timeout=0.2, retries=0)
     device.close()
-    with pytest.raises((ConnectionLost, StageTimeout)):
-        for _ in range(3):
-            run(s.position())
+    with pytest.raises(ConnectionLost, match="connection lost during 'Q:'"):
+        run(s.position())
     run(s.close())
 
 
