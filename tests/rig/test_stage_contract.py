@@ -10,23 +10,36 @@ from typing import Any
 
 import pytest
 
+from btfscan.rig.az import AzStage
 from btfscan.rig.errors import LimitHit, OutOfRange, StageTimeout
 from btfscan.rig.kinematics import Axes
 from btfscan.rig.shot import ShotStage
+from btfscan.rig.sim_az import AzSimulator
 from btfscan.rig.sim_shot import ShotSimulator
 from btfscan.rig.stage import SimulatedStage
 
 SCALE = 0.1  # a 10-degree pan move takes about 0.1 s
 
 
+LOOP: list[asyncio.AbstractEventLoop] = []
+
+
 def run(coro: Any) -> Any:
-    return asyncio.run(coro)
+    """Run on the test's one event loop (a driver's client belongs to the loop it was opened in)."""
+    return LOOP[-1].run_until_complete(coro)
+
+
+@pytest.fixture(autouse=True)
+def loop() -> Iterator[None]:
+    LOOP.append(asyncio.new_event_loop())
+    yield
+    LOOP.pop().close()
 
 
 @dataclass
 class Rig:
     stage: Any
-    device: ShotSimulator | None
+    device: Any
 
     def trip(self, axis: str, low: float, high: float) -> None:
         if self.device is None:
@@ -34,11 +47,24 @@ class Rig:
         else:
             self.device.faults.limits[axis] = (low, high)
 
+    def sent(self) -> int:
+        if isinstance(self.device, AzSimulator):
+            return len(self.device.writes)
+        return len(self.device.received) if self.device else 0
 
-@pytest.fixture(params=["simulated", "shot-pty", "shot-tcp"])
+
+@pytest.fixture(params=["simulated", "shot-pty", "shot-tcp", "az-tcp"])
 def rig(request: pytest.FixtureRequest) -> Iterator[Rig]:
     if request.param == "simulated":
         yield Rig(SimulatedStage(time_scale=SCALE), None)
+        return
+    if request.param == "az-tcp":
+        az = AzSimulator(time_scale=SCALE)
+        stage = AzStage(f"socket://127.0.0.1:{az.start()}", timeout=0.5)
+        run(stage.connect())
+        yield Rig(stage, az)
+        run(stage.close())
+        az.close()
         return
     device = ShotSimulator(time_scale=SCALE)
     url = device.serve_pty() if request.param == "shot-pty" else f"socket://127.0.0.1:{device.serve_tcp()}"
@@ -86,13 +112,12 @@ def test_stop_halts_a_move_on_the_way(rig: Rig) -> None:
 
 
 def test_soft_limits_refuse_before_anything_is_sent(rig: Rig) -> None:
-    sent = len(rig.device.received) if rig.device else 0
+    sent = rig.sent()
     with pytest.raises(OutOfRange, match=r"pan: 95 deg is outside the soft limits -90\.\.90 deg \(by 5 deg\)"):
         run(rig.stage.move_to(Axes(pan=95)))
     with pytest.raises(OutOfRange, match="tilt"):
         run(rig.stage.move_to(Axes(tilt=-1)))
-    if rig.device:
-        assert len(rig.device.received) == sent
+    assert rig.sent() == sent
 
 
 def test_a_move_that_overruns_its_timeout_is_stopped(rig: Rig) -> None:

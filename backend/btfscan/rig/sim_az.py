@@ -1,0 +1,211 @@
+"""Simulated AZ drivers: a pymodbus server (RTU framing over TCP) with one device per axis and real motion timing.
+
+Contract: the same registers as `btfscan.rig.az` documents; `start()` serves on a port the OS picks and returns
+it. Faults: an alarm raised part-way through a move, late replies, limit sensors (overtravel alarm 0x66).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from functools import partial
+from typing import Any
+
+from pymodbus import FramerType
+from pymodbus.constants import ExcCodes
+from pymodbus.server import ModbusTcpServer
+from pymodbus.simulator import DataType, SimData, SimDevice
+
+from btfscan.rig.az import (
+    ALM_A,
+    ALM_RST,
+    BUSY,
+    DIRECT_DATA,
+    FEEDBACK_POSITION,
+    IN_POS,
+    INPUT_COMMAND,
+    MOVE,
+    OUTPUT_STATUS,
+    READY,
+    STOP,
+    ZHOME,
+    int32,
+    words,
+)
+from btfscan.rig.kinematics import AXIS_NAMES
+from btfscan.rig.motion import Profile
+from btfscan.rig.stage import AxisConfig, default_axes
+
+REGISTERS = 0x0200
+
+
+@dataclass
+class AxisState:
+    """One driver: where it started, where it is going, since when, and its alarm."""
+
+    profile: Profile
+    start: float = 0.0  # steps
+    target: float = 0.0
+    began: float = 0.0
+    alarm: int = 0
+    inputs: int = 0
+
+
+@dataclass
+class AzFaults:
+    alarm: dict[str, tuple[int, float]] = field(default_factory=dict)  # axis -> (code, seconds into the move)
+    delay: float = 0.0  # seconds before every reply
+    limits: dict[str, tuple[float, float]] = field(default_factory=dict)  # axis -> sensor positions (deg)
+
+
+class AzSimulator:
+    """Four AZ drivers (device ids 1..4: pan, tilt, roll, light) behind a Modbus RTU-over-TCP gateway."""
+
+    def __init__(
+        self,
+        config: dict[str, AxisConfig] | None = None,
+        time_scale: float = 1.0,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
+        self.config = config or default_axes()
+        self.time_scale, self.clock = time_scale, clock
+        self.axes = {n: AxisState(self.config[n].profile) for n in AXIS_NAMES}
+        self.faults = AzFaults()
+        self.writes: list[tuple[str, int, list[int]]] = []
+        self._loop: asyncio.AbstractEventLoop | None = None
+        self._server: ModbusTcpServer | None = None
+
+    # -- the devices --------------------------------------------------------------------------------------
+    def _elapsed(self, a: AxisState) -> float:
+        return float("inf") if self.time_scale == 0 else (self.clock() - a.began) / self.time_scale
+
+    def _steps_profile(self, name: str, a: AxisState) -> Profile:
+        ppd = self.config[name].pulses_per_degree
+        return Profile(a.profile.speed * ppd, a.profile.accel * ppd)
+
+    def _here(self, name: str) -> tuple[float, bool]:
+        """(position in steps, moving) of an axis now, with any scheduled alarm applied."""
+        a = self.axes[name]
+        profile = self._steps_profile(name, a)
+        t, distance = self._elapsed(a), a.target - a.start
+        if name in self.faults.alarm and a.alarm == 0 and a.target != a.start:
+            code, after = self.faults.alarm[name]
+            if t >= after:
+                del self.faults.alarm[name]
+                a.start = a.target = a.start + profile.travelled(distance, after)
+                a.alarm = code
+                return a.start, False
+        moving = t < profile.duration(distance)
+        return a.start + profile.travelled(distance, t), moving
+
+    def _go(self, name: str, steps: float) -> None:
+        a = self.axes[name]
+        here, _ = self._here(name)
+        if name in self.faults.limits:
+            low, high = (v * self.config[name].pulses_per_degree for v in self.faults.limits[name])
+            if not low <= steps <= high:
+                steps = min(max(steps, low), high)
+                self.faults.alarm[name] = (0x66, self._steps_profile(name, a).duration(steps - here))
+        a.start, a.target, a.began = here, steps, self.clock()
+
+    def _halt(self, name: str) -> None:
+        a = self.axes[name]
+        here, _ = self._here(name)
+        a.start = a.target = here
+
+    async def _action(
+        self,
+        name: str,
+        func_code: int,
+        start_address: int,
+        address: int,
+        count: int,
+        registers: list[int],
+        values: list[int] | list[bool] | None,
+    ) -> ExcCodes | None:
+        if self.faults.delay:
+            await asyncio.sleep(self.faults.delay)
+        if values is None:
+            self._refresh(name, registers, start_address)
+            return None
+        regs = [int(v) for v in values]
+        self.writes.append((name, address, regs))
+        if address == DIRECT_DATA and count == 16:
+            fields = [int32(regs[i], regs[i + 1]) for i in range(0, 16, 2)]
+            _, op_type, position, speed, accel, decel, current, trigger = fields
+            a = self.axes[name]
+            if op_type != 1 or speed <= 0 or accel <= 0 or decel <= 0 or not 0 <= current <= 1000:
+                return ExcCodes.ILLEGAL_VALUE
+            if a.alarm:
+                return ExcCodes.DEVICE_FAILURE  # an alarmed driver takes no operation until reset
+            if trigger == 1:
+                ppd = self.config[name].pulses_per_degree
+                a.profile = Profile(speed / ppd, accel / ppd)
+                self._go(name, float(position))
+            return None
+        if address == INPUT_COMMAND and count == 2:
+            command = int32(regs[0], regs[1])
+            a = self.axes[name]
+            rising = command & ~a.inputs
+            a.inputs = command
+            if rising & (1 << STOP):
+                self._halt(name)
+            if rising & (1 << ALM_RST):
+                a.alarm = 0
+            if rising & (1 << ZHOME) and not a.alarm:
+                self._go(name, 0.0)
+            return None
+        return None
+
+    def _refresh(self, name: str, registers: list[int], base: int) -> None:
+        here, moving = self._here(name)
+        a = self.axes[name]
+        out = 1 << READY if not a.alarm and not moving else 0
+        if moving:
+            out |= (1 << BUSY) | (1 << MOVE)
+        elif abs(here - a.target) < 1:
+            out |= 1 << IN_POS
+        if a.alarm:
+            out |= 1 << ALM_A
+        for address, value in ((OUTPUT_STATUS, out), (OUTPUT_STATUS + 2, a.alarm), (FEEDBACK_POSITION, round(here))):
+            registers[address - base : address - base + 2] = words([value])
+
+    def devices(self) -> list[SimDevice]:
+        return [
+            SimDevice(
+                i,
+                simdata=[SimData(0, count=REGISTERS, values=0, datatype=DataType.REGISTERS)],
+                action=partial(self._action, name),
+            )
+            for i, name in enumerate(AXIS_NAMES, 1)
+        ]
+
+    # -- the transport ------------------------------------------------------------------------------------
+    def start(self, host: str = "127.0.0.1", port: int = 0) -> int:
+        """Serve in a background thread; returns the TCP port (RTU frames over TCP, as a gateway does)."""
+        ready = threading.Event()
+        found: list[int] = []
+
+        async def serve() -> None:
+            self._loop = asyncio.get_running_loop()
+            self._server = ModbusTcpServer(self.devices(), framer=FramerType.RTU, address=(host, port))
+            task = asyncio.create_task(self._server.serve_forever())
+            while self._server.transport is None:
+                await asyncio.sleep(0.01)
+            listener: Any = self._server.transport
+            found.append(int(listener.sockets[0].getsockname()[1]))
+            ready.set()
+            await task
+
+        threading.Thread(target=lambda: asyncio.run(serve()), daemon=True).start()
+        if not ready.wait(5):
+            raise RuntimeError("the AZ simulator did not start")
+        return found[0]
+
+    def close(self) -> None:
+        if self._loop and self._server:
+            shutdown = self._server.shutdown()  # type: ignore[no-untyped-call]
+            asyncio.run_coroutine_threadsafe(shutdown, self._loop).result(5)
