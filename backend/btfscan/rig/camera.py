@@ -1,0 +1,175 @@
+"""Cameras: raw frames at an exposure, their HDR merge into linear radiance, and the virtual and replay cameras.
+
+Contract: `Camera.capture(exposure_s)` gives a `RawFrame` (sensor counts and what is needed to linearise them);
+`merge_hdr(frames)` gives float32 radiance in the camera's radiance unit. A camera that serves radiance
+directly (the replay camera) has `capture_radiance()` instead of bracketing.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Protocol
+
+import numpy as np
+from numpy.typing import NDArray
+
+from btfscan.evaluation.experiment import DenseScan
+from btfscan.geometry import Direction
+from btfscan.imaging import Image
+from btfscan.materials import Material
+from btfscan.rig.errors import DeviceError
+from btfscan.rig.kinematics import Kinematics, Unreachable
+from btfscan.rig.stage import Stage
+
+DEFAULT_EXPOSURES = (0.00025, 0.001, 0.004, 0.016, 0.064)  # seconds, two stops apart
+
+
+@dataclass(frozen=True)
+class RawFrame:
+    """Sensor counts (h, w, 3) of one exposure, with the numbers that turn them back into radiance."""
+
+    counts: NDArray[np.uint16]
+    exposure: float  # seconds
+    black: int  # count of no light
+    white: int  # count at saturation
+    counts_per_unit: float  # counts per radiance unit per second above black (1 if uncalibrated)
+
+
+class Camera(Protocol):
+    async def capture(self, exposure: float) -> RawFrame: ...
+
+
+@dataclass(frozen=True)
+class Sensor:
+    """A linear sensor: full well, read noise, a 12-bit ADC with a black level, and its sensitivity."""
+
+    full_well: float = 10500.0  # electrons
+    read_noise: float = 3.0  # electrons rms
+    bits: int = 12
+    black: int = 64
+    electrons_per_unit: float = 1.0e6  # electrons per radiance unit per second
+
+    @property
+    def white(self) -> int:
+        return (1 << self.bits) - 1
+
+    @property
+    def electrons_per_count(self) -> float:
+        return self.full_well / (self.white - self.black)
+
+    def expose(self, radiance: Image, exposure: float, rng: np.random.Generator) -> RawFrame:
+        electrons = np.clip(radiance, 0.0, None) * (self.electrons_per_unit * exposure)
+        electrons = rng.poisson(np.minimum(electrons, 4 * self.full_well)).astype(np.float32)  # shot noise
+        electrons += rng.normal(0.0, self.read_noise, electrons.shape).astype(np.float32)
+        counts = np.clip(np.round(electrons / self.electrons_per_count) + self.black, 0, self.white)
+        return RawFrame(
+            counts.astype(np.uint16),
+            exposure,
+            self.black,
+            self.white,
+            self.electrons_per_unit / self.electrons_per_count,
+        )
+
+
+def merge_hdr(frames: Sequence[RawFrame], low: float = 0.01, high: float = 0.92) -> Image:
+    """Weighted merge of linear raw frames into radiance (numpy; OpenCV's merge wants 8-bit input).
+
+    Each frame's estimate (counts - black) / (exposure * counts_per_unit) is weighted by its exposure (more
+    light, less relative noise) times a hat that falls to zero towards black (`low`) and saturation (`high`,
+    fractions of the range). A pixel no frame exposed well takes the shortest frame where all are saturated
+    and the longest where all are dark.
+    """
+    if not frames:
+        raise ValueError("an HDR merge needs at least one frame")
+    shape = frames[0].counts.shape
+    if any(f.counts.shape != shape for f in frames):
+        raise ValueError("all frames of an HDR merge must have the same size")
+    total = np.zeros(shape, np.float64)
+    weights = np.zeros(shape, np.float64)
+    for f in frames:
+        x = (f.counts.astype(np.float64) - f.black) / (f.white - f.black)
+        hat = np.clip(np.minimum((x - low) / (0.2 - low), (high - x) / 0.2), 0.0, 1.0)
+        estimate = (f.counts.astype(np.float64) - f.black) / (f.exposure * f.counts_per_unit)
+        total += hat * f.exposure * estimate
+        weights += hat * f.exposure
+    by_exposure = sorted(frames, key=lambda f: f.exposure)
+    shortest, longest = by_exposure[0], by_exposure[-1]
+
+    def linear(f: RawFrame) -> NDArray[np.float64]:
+        return (f.counts.astype(np.float64) - f.black) / (f.exposure * f.counts_per_unit)
+
+    saturated = (shortest.counts.astype(np.float64) - shortest.black) / (shortest.white - shortest.black) >= high
+    fallback = np.where(saturated, linear(shortest), linear(longest))
+    merged = np.where(weights > 0, total / np.maximum(weights, 1e-300), fallback)
+    return np.asarray(np.clip(merged, 0.0, None), dtype=np.float32)
+
+
+class VirtualCamera:
+    """Renders the simulated material at the pose the stage actually reached, through a sensor model.
+
+    The pose is the forward kinematics of the stage's reported position, so an error in the kinematics or
+    a driver shows up in the pictures.
+    """
+
+    def __init__(
+        self, material: Material, stage: Stage, kinematics: Kinematics, sensor: Sensor | None = None, seed: int = 0
+    ) -> None:
+        self.material, self.stage, self.kinematics = material, stage, kinematics
+        self.sensor = sensor or Sensor()
+        self.rng = np.random.default_rng(seed)
+        self._pose: tuple[float, ...] | None = None
+        self._radiance: Image | None = None
+
+    async def radiance(self) -> Image:
+        axes = await self.stage.position()
+        pose = tuple(axes.as_dict().values())
+        if pose != self._pose or self._radiance is None:
+            try:
+                light, view = self.kinematics.forward(axes)
+                self._radiance = self.material.render(light, view)
+            except Unreachable:  # the light is behind the sample or the camera sees its edge: darkness
+                self._radiance = np.zeros((*self.material.shape, 3), np.float32)
+            self._pose = pose
+        return self._radiance
+
+    async def capture(self, exposure: float) -> RawFrame:
+        if not exposure > 0:
+            raise ValueError(f"exposure must be positive, got {exposure}")
+        return self.sensor.expose(await self.radiance(), exposure, self.rng)
+
+
+class ReplayCamera:
+    """Serves the images of a dense in-plane dataset for the pose the stage reached."""
+
+    def __init__(self, scan: DenseScan, stage: Stage, kinematics: Kinematics, tolerance: float = 0.01) -> None:
+        self.scan, self.stage, self.kinematics, self.tolerance = scan, stage, kinematics, tolerance
+
+    async def capture_radiance(self) -> Image:
+        axes = await self.stage.position()
+        light, view = self.kinematics.forward(axes)
+        try:
+            t = self.scan.path.t_of(light, view)
+        except ValueError:
+            t = None
+        if t is not None:
+            nearest = min(self.scan.images, key=lambda s: abs(s - t))
+            if abs(nearest - t) <= self.tolerance:
+                return self.scan.images[nearest]
+        best = min(self.scan.images, key=lambda s: _pose_distance(self.scan, s, light, view))
+        bl, bv = self.scan.path.directions(best)
+        raise DeviceError(
+            f"replay of {self.scan.material}: no image for light ({light.theta:.3f}, {light.phi:.3f}), view "
+            f"({view.theta:.3f}, {view.phi:.3f}); the nearest is t = {best:g}: light ({bl.theta:g}, {bl.phi:g}), "
+            f"view ({bv.theta:g}, {bv.phi:g})"
+        )
+
+    async def capture(self, exposure: float) -> RawFrame:
+        raise DeviceError("the replay camera serves merged radiance only (capture_radiance)")
+
+
+def _pose_distance(scan: DenseScan, t: float, light: Direction, view: Direction) -> float:
+    bl, bv = scan.path.directions(t)
+    return float(
+        np.arccos(np.clip(bl.vector() @ light.vector(), -1, 1)) + np.arccos(np.clip(bv.vector() @ view.vector(), -1, 1))
+    )

@@ -1,0 +1,75 @@
+"""A rig: a stage, a camera and the kinematics joining them; moves to sample-frame directions and captures HDR.
+
+Contract: `measure(light, view)` moves (least travel, within limits), waits, captures, and returns the
+reached axes, the directions they really give, and the merged radiance; any fault leaves the stage stopped.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+from btfscan.geometry import Direction
+from btfscan.imaging import Image
+from btfscan.rig.camera import DEFAULT_EXPOSURES, Camera, merge_hdr
+from btfscan.rig.errors import RigError
+from btfscan.rig.kinematics import AXIS_NAMES, Axes, Kinematics
+from btfscan.rig.stage import Stage
+
+
+@dataclass(frozen=True)
+class Measurement:
+    axes: Axes  # positions the stage reported after the move
+    light: Direction  # the directions those positions give (forward kinematics)
+    view: Direction
+    image: Image
+    exposures: tuple[float, ...]
+    move_s: float
+    capture_s: float
+
+
+@dataclass
+class Rig:
+    name: str
+    stage: Stage
+    camera: Camera
+    kinematics: Kinematics
+    exposures: tuple[float, ...] = DEFAULT_EXPOSURES
+    settle_margin: float = 2.0  # a move may take this many times the motion model's time (+1 s) before it fails
+
+    def move_time(self, start: Axes, target: Axes) -> float:
+        """Seconds the motion model expects for a move, at real time."""
+        return max(self.stage.config[n].profile.duration(getattr(target, n) - getattr(start, n)) for n in AXIS_NAMES)
+
+    async def move_to(self, target: Axes) -> Axes:
+        self.kinematics.check(target)
+        start = await self.stage.position()
+        await self.stage.move_to(target)
+        try:
+            return await self.stage.wait_idle(self.settle_margin * self.move_time(start, target) + 1.0)
+        except RigError:
+            await self.stage.stop()
+            raise
+
+    async def point(self, light: Direction, view: Direction) -> Axes:
+        """Move so the sample sees `light` and `view`; returns the axes reached."""
+        target = self.kinematics.inverse(light, view, await self.stage.position())
+        return await self.move_to(target)
+
+    async def capture_hdr(self, exposures: Sequence[float] | None = None) -> tuple[Image, tuple[float, ...]]:
+        direct = getattr(self.camera, "capture_radiance", None)
+        if direct is not None:
+            return await direct(), ()
+        chosen = tuple(exposures or self.exposures)
+        frames = [await self.camera.capture(e) for e in chosen]
+        return merge_hdr(frames), chosen
+
+    async def measure(self, light: Direction, view: Direction) -> Measurement:
+        t0 = time.perf_counter()
+        axes = await self.point(light, view)
+        t1 = time.perf_counter()
+        image, exposures = await self.capture_hdr()
+        t2 = time.perf_counter()
+        got_light, got_view = self.kinematics.forward(axes)
+        return Measurement(axes, got_light, got_view, image, exposures, t1 - t0, t2 - t1)
