@@ -15,6 +15,7 @@ from typing import TypeVar
 from PIL import Image as PILImage
 from tqdm import tqdm
 
+from btfscan.cli_rig import add_commands as add_rig_commands
 from btfscan.dataset import DatasetError, load_dataset
 from btfscan.evaluation.cylinder import DEFAULT_WIDTH, render_cylinder
 from btfscan.evaluation.experiment import DenseScan, plan
@@ -25,6 +26,7 @@ from btfscan.exr import write_exr
 from btfscan.geometry import InPlanePath
 from btfscan.imaging import luminance, to_srgb8, white_point
 from btfscan.materials import material_names
+from btfscan.rig.errors import RigError
 from btfscan.sampling import DEFAULT, STRATEGIES
 from btfscan.simulation import simulate_scan
 
@@ -178,6 +180,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--materials", type=lambda t: t.split(","), default=material_names())
     s.add_argument("--no-flip", action="store_true")
     s.set_defaults(func=cmd_experiment)
+    add_rig_commands(sub)
     return p
 
 
@@ -188,6 +191,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except (DatasetError, ValueError) as e:
         print(f"btfscan: error: {e}", file=sys.stderr)
         return 2
+    except RigError as e:
+        print(f"btfscan: rig error: {e}", file=sys.stderr)
+        return 3
     return 0
 
 

@@ -1,0 +1,160 @@
+"""`btfscan rig ...` for commissioning a rig by hand, and `btfscan simulate-controller ...` to stand in for one.
+
+Thin shells over `btfscan.rig`; every rig fault ends the command with a one-line message naming the axis.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import signal
+import threading
+from pathlib import Path
+from typing import Any
+
+from btfscan.exr import write_exr
+from btfscan.geometry import Direction
+from btfscan.rig.config import build_rig, load_config
+from btfscan.rig.kinematics import AXIS_NAMES, Axes
+from btfscan.rig.rig import Rig
+from btfscan.rig.sim_az import AzSimulator
+from btfscan.rig.sim_shot import ShotSimulator
+
+
+def _rig(a: argparse.Namespace) -> Rig:
+    specs = load_config(a.config)
+    if a.rig is None:
+        spec = specs[0]
+    else:
+        matches = [s for s in specs if s.name == a.rig]
+        if not matches:
+            raise ValueError(f"no rig {a.rig!r} in the configuration; it has {', '.join(s.name for s in specs)}")
+        spec = matches[0]
+    return build_rig(spec)
+
+
+def _axes_text(axes: Axes) -> str:
+    return "  ".join(f"{n} {getattr(axes, n):9.3f}" for n in AXIS_NAMES)
+
+
+def _direction(text: str, what: str) -> Direction:
+    try:
+        theta, phi = (float(v) for v in text.split(","))
+        return Direction(theta, phi % 360.0)
+    except ValueError as e:
+        raise ValueError(f"--{what} {text!r}: expected THETA,PHI in degrees ({e})") from None
+
+
+def _parse_axes(text: str) -> Axes:
+    values: dict[str, float] = {}
+    for part in text.split(","):
+        name, _, value = part.partition("=")
+        if name.strip() not in AXIS_NAMES:
+            raise ValueError(f"--axes: unknown axis {name.strip()!r}; the axes are {', '.join(AXIS_NAMES)}")
+        try:
+            values[name.strip()] = float(value)
+        except ValueError:
+            raise ValueError(f"--axes: {name.strip()} needs a number of degrees, got {value!r}") from None
+    return Axes(**values)
+
+
+async def _status(rig: Rig, a: argparse.Namespace) -> None:
+    s = await rig.stage.status()
+    axes = await rig.stage.position()
+    print(f"rig {rig.name}: {'busy' if s.busy else 'idle'}")
+    print(f"  axes   {_axes_text(axes)}")
+    try:
+        light, view = rig.kinematics.forward(axes)
+        print(f"  light  theta {light.theta:.3f} phi {light.phi:.3f}   view  theta {view.theta:.3f} phi {view.phi:.3f}")
+    except ValueError as e:
+        print(f"  pose   {e}")
+    if s.limits:
+        print(f"  limit sensors: {', '.join(s.limits)}")
+    if s.alarm:
+        print(f"  alarm: {s.alarm}")
+
+
+async def _home(rig: Rig, a: argparse.Namespace) -> None:
+    await rig.stage.home()
+    print(f"homed: {_axes_text(await rig.stage.wait_idle(120))}")
+
+
+async def _move(rig: Rig, a: argparse.Namespace) -> None:
+    if a.axes:
+        if a.light or a.view:
+            raise ValueError("give either --axes or --light and --view, not both")
+        reached = await rig.move_to(_parse_axes(a.axes))
+    elif a.light and a.view:
+        reached = await rig.point(_direction(a.light, "light"), _direction(a.view, "view"))
+    else:
+        raise ValueError("give --axes pan=..,tilt=..,roll=..,light=.. or both --light THETA,PHI and --view THETA,PHI")
+    light, view = rig.kinematics.forward(reached)
+    print(f"at     {_axes_text(reached)}")
+    print(f"light  theta {light.theta:.3f} phi {light.phi:.3f}   view  theta {view.theta:.3f} phi {view.phi:.3f}")
+
+
+async def _capture(rig: Rig, a: argparse.Namespace) -> None:
+    exposures = tuple(float(e) / 1000.0 for e in a.exposures_ms.split(",")) if a.exposures_ms else None
+    image, used = await rig.capture_hdr(exposures)
+    write_exr(a.out, image)
+    bracket = ", ".join(f"{e * 1000:g}" for e in used) or "n/a"
+    print(f"wrote {a.out} ({image.shape[1]}x{image.shape[0]}, exposures {bracket} ms)")
+
+
+def cmd_rig(a: argparse.Namespace) -> None:
+    rig = _rig(a)
+    action = {"status": _status, "home": _home, "move": _move, "capture": _capture}[a.rig_command]
+
+    async def go() -> None:
+        try:
+            await action(rig, a)
+        finally:
+            await rig.stage.close()
+
+    asyncio.run(go())
+
+
+def cmd_simulate_controller(a: argparse.Namespace) -> None:
+    device: Any
+    if a.controller == "shot":
+        device = ShotSimulator(time_scale=a.time_scale)
+        url = device.serve_pty() if a.pty else f"socket://{a.host}:{device.serve_tcp(a.host, a.port)}"
+    else:
+        if a.pty:
+            raise ValueError("the AZ simulator serves Modbus RTU over TCP only (--port)")
+        device = AzSimulator(time_scale=a.time_scale)
+        url = f"socket://{a.host}:{device.start(a.host, a.port)}"
+    print(f"simulated {a.controller} controller at {url}  (Ctrl-C ends it)", flush=True)
+    done = threading.Event()
+    signal.signal(signal.SIGTERM, lambda *_: done.set())
+    try:
+        done.wait()
+    except KeyboardInterrupt:
+        pass
+    finally:
+        device.close()
+
+
+def add_commands(sub: Any) -> None:
+    r = sub.add_parser("rig", help="commission a rig by hand: status, home, move, capture")
+    r.add_argument("--config", type=Path, help="rig configuration (TOML); default: the embedded simulated rig")
+    r.add_argument("--rig", help="which rig of the configuration (default: the first)")
+    verbs = r.add_subparsers(dest="rig_command", required=True)
+    verbs.add_parser("status", help="position, pose, busy, limit sensors and alarms")
+    verbs.add_parser("home", help="send every axis home and wait")
+    m = verbs.add_parser("move", help="move to axis positions or to light and view directions")
+    m.add_argument("--axes", help="pan=..,tilt=..,roll=..,light=.. in degrees (omitted axes go to 0)")
+    m.add_argument("--light", help="THETA,PHI of the light in the sample frame")
+    m.add_argument("--view", help="THETA,PHI of the view in the sample frame")
+    c = verbs.add_parser("capture", help="an HDR capture at the current pose, as an EXR")
+    c.add_argument("out", type=Path)
+    c.add_argument("--exposures-ms", help="comma-separated exposures (default: the rig's bracket)")
+    r.set_defaults(func=cmd_rig)
+
+    s = sub.add_parser("simulate-controller", help="a simulated SHOT-304GS or AZ controller on a pty or TCP port")
+    s.add_argument("controller", choices=["shot", "az"])
+    s.add_argument("--pty", action="store_true", help="serve on a new pseudo-terminal (SHOT only)")
+    s.add_argument("--host", default="127.0.0.1")
+    s.add_argument("--port", type=int, default=0, help="TCP port (0: any free one)")
+    s.add_argument("--time-scale", type=float, default=1.0, help="1: real motion timing, 0: instant")
+    s.set_defaults(func=cmd_simulate_controller)
