@@ -39,7 +39,7 @@ size = 512
 """
 
 STAGE_KINDS = ("simulated", "shot", "az")
-CAMERA_KINDS = ("virtual", "replay")
+CAMERA_KINDS = ("virtual", "replay", "genicam")
 
 
 class ConfigError(ValueError):
@@ -140,7 +140,9 @@ def _rig(r: _Reader, obj: dict[str, Any], where: str) -> RigSpec:
         raise r.fail(f"{where}.stage.parity", f"must be N, E or O, got {stage['parity']!r}")
     axes = _axes(r, stage.get("axes", {}), f"{where}.stage.axes")
     ckind = r.choice(camera, "kind", f"{where}.camera", CAMERA_KINDS)
-    r.unknown(camera, f"{where}.camera", {"kind", "material", "size", "seed", "dataset"})
+    r.unknown(
+        camera, f"{where}.camera", {"kind", "material", "size", "seed", "dataset", "cti", "device", "fetch_timeout"}
+    )
     if ckind == "virtual" and camera.get("material") not in material_names():
         raise r.fail(
             f"{where}.camera.material", f"{camera.get('material')!r} is not one of {', '.join(material_names())}"
@@ -227,7 +229,11 @@ def build_rig(spec: RigSpec) -> Rig:
     if c["kind"] == "virtual":
         material = Material(c["material"], int(c.get("size", 512)), int(c.get("seed", 0)))
         camera: Any = VirtualCamera(material, stage, spec.kinematics, seed=int(c.get("seed", 0)))
-    else:
+    elif c["kind"] == "replay":
         scan = DenseScan.from_dataset(load_dataset(Path(c["dataset"])))
         camera = ReplayCamera(scan, stage, spec.kinematics)
+    else:
+        from btfscan.rig.genicam import GenICamCamera  # needs the genicam extra (harvesters)
+
+        camera = GenICamCamera(c.get("cti"), int(c.get("device", 0)), float(c.get("fetch_timeout", 2.0)))
     return Rig(spec.name, stage, camera, spec.kinematics, spec.exposures)
