@@ -87,6 +87,38 @@ def bench_exr(size: int, repeat: int) -> None:
     print(f"  read  {ms(r)}")
 
 
+def bench_rig(size: int, samples: int = 30) -> None:
+    """Software overhead per sample of move + HDR capture (5 exposures) + merge, simulated rig at time_scale 0."""
+    import asyncio
+
+    from btfscan.rig.camera import VirtualCamera
+    from btfscan.rig.kinematics import Kinematics
+    from btfscan.rig.rig import Rig
+    from btfscan.rig.stage import SimulatedStage
+
+    path = InPlanePath()
+    kin, stage = Kinematics(), SimulatedStage(time_scale=0)
+    rig = Rig("bench", stage, VirtualCamera(Material("green-resin", size), stage, kin), kin)
+    ts = [path.axis.value(k) for k in np.linspace(0, path.axis.steps, samples).astype(int)]
+
+    async def run() -> tuple[list[float], list[float], list[float]]:
+        await rig.measure(*path.directions(ts[0]))  # build the material's maps outside the timing
+        moves, captures, totals = [], [], []
+        for t in ts:
+            t0 = time.perf_counter()
+            m = await rig.measure(*path.directions(t))
+            totals.append(time.perf_counter() - t0)
+            moves.append(m.move_s)
+            captures.append(m.capture_s)
+        return moves, captures, totals
+
+    moves, captures, totals = asyncio.run(run())
+    print(f"simulated rig at time_scale 0, {size}x{size}, {samples} samples (render + 5 exposures + merge):")
+    print(f"  move          {ms(moves)}")
+    print(f"  capture+merge {ms(captures)}")
+    print(f"  per sample    {ms(totals)}")
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__)
     p.add_argument("--size", type=int, default=512)
@@ -95,6 +127,7 @@ def main() -> None:
     bench_simulator(a.size, a.repeat)
     bench_samplers(a.size)
     bench_exr(a.size, a.repeat)
+    bench_rig(a.size)
 
 
 if __name__ == "__main__":

@@ -59,10 +59,14 @@ class Sensor:
         return self.full_well / (self.white - self.black)
 
     def expose(self, radiance: Image, exposure: float, rng: np.random.Generator) -> RawFrame:
-        electrons = np.clip(radiance, 0.0, None) * (self.electrons_per_unit * exposure)
-        electrons = rng.poisson(np.minimum(electrons, 4 * self.full_well)).astype(np.float32)  # shot noise
-        electrons += rng.normal(0.0, self.read_noise, electrons.shape).astype(np.float32)
-        counts = np.clip(np.round(electrons / self.electrons_per_count) + self.black, 0, self.white)
+        mean = np.minimum(
+            np.clip(radiance, 0.0, None) * np.float32(self.electrons_per_unit * exposure),
+            np.float32(4 * self.full_well),
+        )
+        # shot noise (Poisson, in its normal approximation) and read noise, in one draw
+        sigma = np.sqrt(mean + np.float32(self.read_noise**2))
+        electrons = mean + sigma * rng.standard_normal(mean.shape, dtype=np.float32)
+        counts = np.clip(np.round(electrons * np.float32(1.0 / self.electrons_per_count)) + self.black, 0, self.white)
         return RawFrame(
             counts.astype(np.uint16),
             exposure,
@@ -85,23 +89,23 @@ def merge_hdr(frames: Sequence[RawFrame], low: float = 0.01, high: float = 0.92)
     shape = frames[0].counts.shape
     if any(f.counts.shape != shape for f in frames):
         raise ValueError("all frames of an HDR merge must have the same size")
-    total = np.zeros(shape, np.float64)
-    weights = np.zeros(shape, np.float64)
+    total = np.zeros(shape, np.float32)
+    weights = np.zeros(shape, np.float32)
+    ramp, top = np.float32(0.2 - low), np.float32(0.2)
+
+    def linear(f: RawFrame) -> NDArray[np.float32]:
+        return (f.counts.astype(np.float32) - f.black) * np.float32(1.0 / (f.exposure * f.counts_per_unit))
+
     for f in frames:
-        x = (f.counts.astype(np.float64) - f.black) / (f.white - f.black)
-        hat = np.clip(np.minimum((x - low) / (0.2 - low), (high - x) / 0.2), 0.0, 1.0)
-        estimate = (f.counts.astype(np.float64) - f.black) / (f.exposure * f.counts_per_unit)
-        total += hat * f.exposure * estimate
-        weights += hat * f.exposure
+        x = (f.counts.astype(np.float32) - f.black) * np.float32(1.0 / (f.white - f.black))
+        hat = np.clip(np.minimum((x - low) / ramp, (high - x) / top), 0.0, 1.0) * np.float32(f.exposure)
+        total += hat * linear(f)
+        weights += hat
     by_exposure = sorted(frames, key=lambda f: f.exposure)
     shortest, longest = by_exposure[0], by_exposure[-1]
-
-    def linear(f: RawFrame) -> NDArray[np.float64]:
-        return (f.counts.astype(np.float64) - f.black) / (f.exposure * f.counts_per_unit)
-
-    saturated = (shortest.counts.astype(np.float64) - shortest.black) / (shortest.white - shortest.black) >= high
+    saturated = (shortest.counts.astype(np.float32) - shortest.black) >= high * (shortest.white - shortest.black)
     fallback = np.where(saturated, linear(shortest), linear(longest))
-    merged = np.where(weights > 0, total / np.maximum(weights, 1e-300), fallback)
+    merged = np.where(weights > 0, total / np.maximum(weights, np.float32(1e-30)), fallback)
     return np.asarray(np.clip(merged, 0.0, None), dtype=np.float32)
 
 
