@@ -140,3 +140,16 @@ def test_a_limit_sensor_stops_the_axis_and_says_which(rig: Rig) -> None:
     with pytest.raises(LimitHit, match="limit sensor on tilt"):
         run(go())
     assert run(rig.stage.position()).tilt == pytest.approx(45)
+
+
+def test_stop_gets_through_while_someone_waits_on_the_move(rig: Rig) -> None:
+    async def go() -> Axes:
+        await rig.stage.move_to(Axes(pan=-85, light=-170))
+        waiter = asyncio.ensure_future(rig.stage.wait_idle(30))  # polls the controller meanwhile
+        await asyncio.sleep(0.1)
+        await rig.stage.stop()
+        return await asyncio.wait_for(waiter, 5)
+
+    reached = run(go())
+    # the stop got between the waiter's polls and reached the controller long before the move could end
+    assert -85 < reached.pan < -5
