@@ -53,14 +53,15 @@ class Rig:
         return len(self.device.received) if self.device else 0
 
 
-@pytest.fixture(params=["simulated", "shot-pty", "shot-tcp", "az-tcp"])
+@pytest.fixture(params=["simulated", "shot-pty", "shot-tcp", "az-pty", "az-tcp"])
 def rig(request: pytest.FixtureRequest) -> Iterator[Rig]:
     if request.param == "simulated":
         yield Rig(SimulatedStage(time_scale=SCALE), None)
         return
-    if request.param == "az-tcp":
+    if request.param.startswith("az"):
         az = AzSimulator(time_scale=SCALE)
-        stage = AzStage(f"socket://127.0.0.1:{az.start()}", timeout=0.5)
+        url = az.serve_pty() if request.param == "az-pty" else f"socket://127.0.0.1:{az.start()}"
+        stage = AzStage(url, timeout=0.5, parity="N")
         run(stage.connect())
         yield Rig(stage, az)
         run(stage.close())

@@ -1,14 +1,19 @@
-"""Simulated AZ drivers: a pymodbus server (RTU framing over TCP) with one device per axis and real motion timing.
+"""Simulated AZ drivers: a pymodbus server (RTU over a pty or TCP) with one device per axis and real motion timing.
 
-Contract: the same registers as `btfscan.rig.az` documents; `start()` serves on a port the OS picks and returns
-it. Faults: an alarm raised part-way through a move, late replies, limit sensors (overtravel alarm 0x66).
+Contract: the same registers as `btfscan.rig.az` documents; `start()` serves RTU over TCP on a port the OS picks
+and returns it, `serve_pty()` serves RTU on a serial line (a pty) and returns the driver's device path.
+Faults: an alarm raised part-way through a move, late replies, limit sensors (overtravel alarm 0x66).
 """
 
 from __future__ import annotations
 
 import asyncio
+import contextlib
+import os
+import select
 import threading
 import time
+import tty
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from functools import partial
@@ -16,7 +21,7 @@ from typing import Any
 
 from pymodbus import FramerType
 from pymodbus.constants import ExcCodes
-from pymodbus.server import ModbusTcpServer
+from pymodbus.server import ModbusSerialServer, ModbusTcpServer
 from pymodbus.simulator import DataType, SimData, SimDevice
 
 from btfscan.rig.az import (
@@ -76,7 +81,8 @@ class AzSimulator:
         self.faults = AzFaults()
         self.writes: list[tuple[str, int, list[int]]] = []
         self._loop: asyncio.AbstractEventLoop | None = None
-        self._server: ModbusTcpServer | None = None
+        self._server: ModbusTcpServer | ModbusSerialServer | None = None
+        self._bridging = False
 
     # -- the devices --------------------------------------------------------------------------------------
     def _elapsed(self, a: AxisState) -> float:
@@ -205,7 +211,54 @@ class AzSimulator:
             raise RuntimeError("the AZ simulator did not start")
         return found[0]
 
+    def serve_pty(self, baudrate: int = 115200, parity: str = "N") -> str:
+        """Serve Modbus RTU on a serial line: two pseudo-terminals joined back to back, the devices on one end;
+        returns the other end's path for the driver (a pty rejects even parity here: test with N)."""
+        device_end, driver_end = self._bridged_ptys()
+        ready = threading.Event()
+
+        async def serve() -> None:
+            self._loop = asyncio.get_running_loop()
+            self._server = ModbusSerialServer(
+                self.devices(), framer=FramerType.RTU, port=device_end, baudrate=baudrate, parity=parity
+            )
+            ready.set()
+            await self._server.serve_forever()
+
+        threading.Thread(target=lambda: asyncio.run(serve()), daemon=True).start()
+        if not ready.wait(5):
+            raise RuntimeError("the AZ simulator did not start")
+        time.sleep(0.3)  # the serial server opens its port after serve_forever starts
+        return driver_end
+
+    def _bridged_ptys(self) -> tuple[str, str]:
+        ends = [os.openpty(), os.openpty()]
+        for _, slave in ends:
+            tty.setraw(slave)
+        (m1, s1), (m2, s2) = ends
+        self._fds = [m1, s1, m2, s2]
+        self._bridging = True
+
+        def bridge() -> None:
+            while self._bridging:
+                try:
+                    readable, _, _ = select.select([m1, m2], [], [], 0.1)
+                    for fd in readable:
+                        os.write(m2 if fd == m1 else m1, os.read(fd, 4096))
+                except OSError:
+                    return
+
+        threading.Thread(target=bridge, daemon=True).start()
+        return os.ttyname(s1), os.ttyname(s2)
+
     def close(self) -> None:
+        self._bridging = False
+        self._close_server()
+        for fd in getattr(self, "_fds", []):
+            with contextlib.suppress(OSError):
+                os.close(fd)
+
+    def _close_server(self) -> None:
         if self._loop and self._server:
             shutdown = self._server.shutdown()  # type: ignore[no-untyped-call]
             asyncio.run_coroutine_threadsafe(shutdown, self._loop).result(5)
