@@ -205,6 +205,7 @@ class AzStage:
         if self._client is not None:
             self._client.close()
             self._client = None
+            await asyncio.sleep(0.01)  # the transport closes its socket in a callback of this loop
 
     # -- the wire -----------------------------------------------------------------------------------------
     async def _pulse(self, name: str, bit: int) -> None:

@@ -205,6 +205,7 @@ class AzSimulator:
             found.append(int(listener.sockets[0].getsockname()[1]))
             ready.set()
             await task
+            await asyncio.sleep(0.05)  # let the closed connections' callbacks run before the loop ends
 
         threading.Thread(target=lambda: asyncio.run(serve()), daemon=True).start()
         if not ready.wait(5):
@@ -224,6 +225,7 @@ class AzSimulator:
             )
             ready.set()
             await self._server.serve_forever()
+            await asyncio.sleep(0.05)  # let the closed connections' callbacks run before the loop ends
 
         threading.Thread(target=lambda: asyncio.run(serve()), daemon=True).start()
         if not ready.wait(5):
