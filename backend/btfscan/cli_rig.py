@@ -107,6 +107,7 @@ def cmd_rig(a: argparse.Namespace) -> None:
 
     async def go() -> None:
         try:
+            await rig.prepare()
             await action(rig, a)
         finally:
             await rig.stage.close()
@@ -120,10 +121,8 @@ def cmd_simulate_controller(a: argparse.Namespace) -> None:
         device = ShotSimulator(time_scale=a.time_scale)
         url = device.serve_pty() if a.pty else f"socket://{a.host}:{device.serve_tcp(a.host, a.port)}"
     else:
-        if a.pty:
-            raise ValueError("the AZ simulator serves Modbus RTU over TCP only (--port)")
         device = AzSimulator(time_scale=a.time_scale)
-        url = f"socket://{a.host}:{device.start(a.host, a.port)}"
+        url = device.serve_pty() if a.pty else f"socket://{a.host}:{device.start(a.host, a.port)}"
     print(f"simulated {a.controller} controller at {url}  (Ctrl-C ends it)", flush=True)
     done = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: done.set())
@@ -153,7 +152,7 @@ def add_commands(sub: Any) -> None:
 
     s = sub.add_parser("simulate-controller", help="a simulated SHOT-304GS or AZ controller on a pty or TCP port")
     s.add_argument("controller", choices=["shot", "az"])
-    s.add_argument("--pty", action="store_true", help="serve on a new pseudo-terminal (SHOT only)")
+    s.add_argument("--pty", action="store_true", help="serve on a new pseudo-terminal (no parity: use N)")
     s.add_argument("--host", default="127.0.0.1")
     s.add_argument("--port", type=int, default=0, help="TCP port (0: any free one)")
     s.add_argument("--time-scale", type=float, default=1.0, help="1: real motion timing, 0: instant")

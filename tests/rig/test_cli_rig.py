@@ -16,10 +16,10 @@ from btfscan.exr import read_exr
 EXE = str(Path(sys.executable).parent / "btfscan")
 
 
-@pytest.fixture(params=["shot", "az"])
+@pytest.fixture(params=["shot", "az", "shot --pty", "az --pty"])
 def controller(request: pytest.FixtureRequest) -> Iterator[tuple[str, str]]:
     proc = subprocess.Popen(
-        [EXE, "simulate-controller", request.param, "--time-scale", "0.02"],
+        [EXE, "simulate-controller", *request.param.split(), "--time-scale", "0.02"],
         stdout=subprocess.PIPE,
         text=True,
         env={**os.environ, "PYTHONUNBUFFERED": "1"},
@@ -27,7 +27,7 @@ def controller(request: pytest.FixtureRequest) -> Iterator[tuple[str, str]]:
     assert proc.stdout is not None
     line = proc.stdout.readline()
     url = line.split(" at ")[1].split()[0]
-    yield request.param, url
+    yield request.param.split()[0], url
     proc.terminate()
     proc.wait(10)
     proc.stdout.close()

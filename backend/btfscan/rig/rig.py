@@ -38,6 +38,12 @@ class Rig:
     exposures: tuple[float, ...] = DEFAULT_EXPOSURES
     settle_margin: float = 2.0  # a move may take this many times the motion model's time (+1 s) before it fails
 
+    async def prepare(self) -> None:
+        """Bring the controller in line with the configuration (the SHOT-304GS takes its speeds by D:)."""
+        configure = getattr(self.stage, "configure_speeds", None)
+        if configure is not None:
+            await configure()
+
     def move_time(self, start: Axes, target: Axes) -> float:
         """Seconds the motion model expects for a move, at real time."""
         return max(self.stage.config[n].profile.duration(getattr(target, n) - getattr(start, n)) for n in AXIS_NAMES)
