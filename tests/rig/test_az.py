@@ -7,11 +7,14 @@ from collections.abc import Iterator
 from typing import Any
 
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
 from btfscan.rig.az import DIRECT_DATA, AzStage, alarm_text, int32, words
-from btfscan.rig.errors import Alarm, ConnectionLost, DeviceError, StageTimeout
+from btfscan.rig.errors import Alarm, ConnectionLost, DeviceError, OutOfRange, StageTimeout
 from btfscan.rig.kinematics import Axes
 from btfscan.rig.sim_az import AzSimulator
+from btfscan.rig.stage import default_axes
 
 
 @pytest.fixture
@@ -87,3 +90,35 @@ def test_nobody_listening_is_a_lost_connection(loop: Any) -> None:
     with pytest.raises(ConnectionLost, match="cannot connect"):
         loop.run_until_complete(s.position())
     loop.run_until_complete(s.close())
+
+
+@pytest.fixture(scope="module")
+def shared_az() -> Iterator[tuple[AzSimulator, AzStage, asyncio.AbstractEventLoop]]:
+    lp = asyncio.new_event_loop()
+    sim = AzSimulator(time_scale=0.0)
+    stage = AzStage(f"socket://127.0.0.1:{sim.start()}", timeout=0.5, retries=0)
+    yield sim, stage, lp
+    lp.run_until_complete(stage.close())
+    lp.close()
+    sim.close()
+
+
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(axes=st.builds(Axes, st.floats(-200, 200), st.floats(-50, 150), st.floats(-1e4, 1e4), st.floats(-1e4, 1e4)))
+def test_no_frame_ever_leaves_a_soft_limit(
+    shared_az: tuple[AzSimulator, AzStage, asyncio.AbstractEventLoop], axes: Axes
+) -> None:
+    sim, stage, lp = shared_az
+    sim.writes.clear()
+    try:
+        lp.run_until_complete(stage.move_to(axes))
+    except OutOfRange:
+        assert sim.writes == []
+        return
+    config = default_axes()
+    for name, address, regs in sim.writes:
+        if address == DIRECT_DATA:
+            c = config[name]
+            degrees = int32(regs[4], regs[5]) / c.pulses_per_degree
+            if c.low is not None and c.high is not None:
+                assert c.low <= degrees <= c.high
