@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.setup-done
 
-.PHONY: setup run test check lint typecheck unit bench clean
+.PHONY: setup run test check lint typecheck unit bench clean postgres
 
 setup: $(STAMP)
 
@@ -19,13 +19,17 @@ run: setup
 	$(BIN)/btfscan experiment --out out/experiment
 
 lint: setup
-	$(BIN)/ruff check backend tests bench
-	$(BIN)/ruff format --check backend tests bench
+	$(BIN)/ruff check backend tests bench migrations
+	$(BIN)/ruff format --check backend tests bench migrations
 
 typecheck: setup
 	$(BIN)/mypy
 
-unit: setup
+# the storage tests need PostgreSQL at 127.0.0.1:5432 (BTFSCAN_TEST_POSTGRES overrides); start the local one if down
+postgres:
+	@pg_isready -q -h 127.0.0.1 -p 5432 2>/dev/null || pg_ctlcluster --skip-systemctl-redirect $$(ls /etc/postgresql) main start
+
+unit: setup postgres
 	$(BIN)/pytest
 
 check: lint typecheck unit

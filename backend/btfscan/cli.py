@@ -15,6 +15,7 @@ from typing import TypeVar
 from PIL import Image as PILImage
 from tqdm import tqdm
 
+from btfscan.cli_db import add_commands as add_db_commands
 from btfscan.cli_rig import add_commands as add_rig_commands
 from btfscan.dataset import DatasetError, load_dataset
 from btfscan.evaluation.cylinder import DEFAULT_WIDTH, render_cylinder
@@ -181,6 +182,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--no-flip", action="store_true")
     s.set_defaults(func=cmd_experiment)
     add_rig_commands(sub)
+    add_db_commands(sub)
     return p
 
 

@@ -1,0 +1,1 @@
+"""The scan archive's storage: SQLAlchemy models, engines for SQLite and PostgreSQL, Alembic migrations."""

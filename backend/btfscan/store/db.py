@@ -1,0 +1,75 @@
+"""Engines and schema migrations: SQLite (embedded default, WAL) or PostgreSQL by URL.
+
+Contract: `make_engine(url)` configures the connection; `upgrade(url)` brings the schema to the newest Alembic
+revision (the only way it is made or changed); `check_schema(engine)` raises `SchemaOutdated` with the fix.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Any
+
+from alembic import command
+from alembic.config import Config
+from alembic.runtime.migration import MigrationContext
+from alembic.script import ScriptDirectory
+from sqlalchemy import Engine, create_engine, event
+
+MIGRATIONS = Path(os.environ.get("BTFSCAN_MIGRATIONS", Path(__file__).resolve().parents[3] / "migrations"))
+
+
+class SchemaOutdated(RuntimeError):
+    """The database's schema is not the one this code needs."""
+
+
+def make_engine(url: str) -> Engine:
+    """An engine for `url`; SQLite gets WAL, foreign keys and a busy timeout, so a worker and the API can share it."""
+    if url.startswith("sqlite"):
+        engine = create_engine(url, connect_args={"timeout": 30})
+
+        @event.listens_for(engine, "connect")
+        def _pragmas(dbapi: Any, _record: Any) -> None:
+            cur = dbapi.cursor()
+            cur.execute("PRAGMA journal_mode=WAL")
+            cur.execute("PRAGMA foreign_keys=ON")
+            cur.close()
+
+        return engine
+    return create_engine(url, pool_pre_ping=True)
+
+
+def alembic_config(url: str) -> Config:
+    if not (MIGRATIONS / "env.py").is_file():
+        raise SchemaOutdated(f"the migrations folder {MIGRATIONS} is missing (set BTFSCAN_MIGRATIONS)")
+    cfg = Config()
+    cfg.set_main_option("script_location", str(MIGRATIONS))
+    cfg.set_main_option("sqlalchemy.url", url.replace("%", "%%"))
+    return cfg
+
+
+def head_revision() -> str:
+    head = ScriptDirectory.from_config(alembic_config("sqlite://")).get_current_head()
+    assert head is not None
+    return head
+
+
+def current_revision(engine: Engine) -> str | None:
+    with engine.connect() as conn:
+        return MigrationContext.configure(conn).get_current_revision()
+
+
+def upgrade(url: str) -> str:
+    """Run every migration not yet applied; returns the revision the database is at."""
+    command.upgrade(alembic_config(url), "head")
+    return head_revision()
+
+
+def check_schema(engine: Engine) -> None:
+    current, head = current_revision(engine), head_revision()
+    if current != head:
+        where = engine.url.render_as_string(hide_password=True)
+        raise SchemaOutdated(
+            f"the database {where} is at schema revision {current or 'none (empty)'}, this btfscan needs {head}: "
+            "run `btfscan db upgrade`"
+        )

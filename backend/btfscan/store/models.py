@@ -1,0 +1,130 @@
+"""The archive's schema (SQLAlchemy 2): rigs, jobs, scans, samples and API keys.
+
+Contract: this is the model the code uses; the database gets it only through the Alembic migrations in
+`migrations/` (reviewed by hand), and `btfscan.store.db.check_schema` refuses a database that lags behind.
+"""
+
+from __future__ import annotations
+
+import enum
+from datetime import UTC, datetime
+from typing import Any, ClassVar
+
+from sqlalchemy import JSON, DateTime, Enum, Float, ForeignKey, Integer, MetaData, String, Text, UniqueConstraint
+from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column, relationship
+
+NAMING = {
+    "ix": "ix_%(column_0_label)s",
+    "uq": "uq_%(table_name)s_%(column_0_name)s",
+    "ck": "ck_%(table_name)s_%(constraint_name)s",
+    "fk": "fk_%(table_name)s_%(column_0_name)s_%(referred_table_name)s",
+    "pk": "pk_%(table_name)s",
+}
+
+
+def utcnow() -> datetime:
+    return datetime.now(UTC)
+
+
+class Base(DeclarativeBase):
+    metadata = MetaData(naming_convention=NAMING)
+    type_annotation_map: ClassVar[dict[Any, Any]] = {dict[str, Any]: JSON, list[Any]: JSON}
+
+
+class JobState(enum.StrEnum):
+    queued = "queued"
+    running = "running"
+    paused = "paused"
+    completed = "completed"
+    failed = "failed"
+    cancelled = "cancelled"
+
+
+class Role(enum.StrEnum):
+    viewer = "viewer"
+    operator = "operator"
+    admin = "admin"
+
+
+class RigRow(Base):
+    __tablename__ = "rigs"
+
+    name: Mapped[str] = mapped_column(String(100), primary_key=True)
+    config: Mapped[dict[str, Any]] = mapped_column(default=dict)  # stage and camera kinds, limits, exposures
+    created_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=utcnow)
+
+
+class Job(Base):
+    __tablename__ = "jobs"
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    rig: Mapped[str] = mapped_column(ForeignKey("rigs.name"), index=True)
+    state: Mapped[JobState] = mapped_column(
+        Enum(JobState, native_enum=False, length=16, validate_strings=True), default=JobState.queued, index=True
+    )
+    priority: Mapped[int] = mapped_column(default=0)
+    plan: Mapped[dict[str, Any]]
+    strategy: Mapped[str] = mapped_column(String(40))
+    n: Mapped[int]
+    material: Mapped[str] = mapped_column(String(200))
+    notes: Mapped[str] = mapped_column(Text, default="")
+    error: Mapped[str | None] = mapped_column(Text)
+    created_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=utcnow)
+    started_at: Mapped[datetime | None] = mapped_column(DateTime(timezone=True))
+    finished_at: Mapped[datetime | None] = mapped_column(DateTime(timezone=True))
+    scan: Mapped[Scan | None] = relationship(back_populates="job")
+
+
+class Scan(Base):
+    """An archive entry: one folder in the dataset format, plus what it was for and how it went."""
+
+    __tablename__ = "scans"
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    job_id: Mapped[int | None] = mapped_column(ForeignKey("jobs.id"), unique=True)
+    rig: Mapped[str | None] = mapped_column(String(100), index=True)
+    material: Mapped[str] = mapped_column(String(200), index=True)
+    notes: Mapped[str] = mapped_column(Text, default="")
+    tags: Mapped[list[Any]] = mapped_column(default=list)
+    operator: Mapped[str] = mapped_column(String(100), default="")
+    plan: Mapped[dict[str, Any]] = mapped_column(default=dict)
+    strategy: Mapped[str] = mapped_column(String(40), default="")
+    n: Mapped[int] = mapped_column(default=0)
+    status: Mapped[str] = mapped_column(String(16), index=True)
+    folder: Mapped[str] = mapped_column(String(300), unique=True)  # relative to the archive root
+    created_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=utcnow, index=True)
+    started_at: Mapped[datetime | None] = mapped_column(DateTime(timezone=True))
+    finished_at: Mapped[datetime | None] = mapped_column(DateTime(timezone=True))
+    job: Mapped[Job | None] = relationship(back_populates="scan")
+    samples: Mapped[list[Sample]] = relationship(back_populates="scan", order_by="Sample.order")
+
+
+class Sample(Base):
+    __tablename__ = "samples"
+    __table_args__ = (UniqueConstraint("scan_id", "order", name="uq_samples_scan_id_order"),)
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    scan_id: Mapped[int] = mapped_column(ForeignKey("scans.id", ondelete="CASCADE"), index=True)
+    order: Mapped[int]
+    theta_l: Mapped[float] = mapped_column(Float)
+    phi_l: Mapped[float] = mapped_column(Float)
+    theta_v: Mapped[float] = mapped_column(Float)
+    phi_v: Mapped[float] = mapped_column(Float)
+    axes: Mapped[dict[str, Any]] = mapped_column(default=dict)  # pan, tilt, roll, light actually reached
+    exposures: Mapped[list[Any]] = mapped_column(default=list)  # seconds
+    mean_luminance: Mapped[float] = mapped_column(Float)
+    image: Mapped[str] = mapped_column(String(300))  # relative to the scan folder
+    sha256: Mapped[str] = mapped_column(String(64))
+    captured_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=utcnow)
+    scan: Mapped[Scan] = relationship(back_populates="samples")
+
+
+class ApiKey(Base):
+    __tablename__ = "api_keys"
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    name: Mapped[str] = mapped_column(String(100))
+    role: Mapped[Role] = mapped_column(Enum(Role, native_enum=False, length=16, validate_strings=True))
+    digest: Mapped[str] = mapped_column(String(64), unique=True)  # SHA-256 of the key; the key itself is never kept
+    created_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=utcnow)
+    revoked_at: Mapped[datetime | None] = mapped_column(DateTime(timezone=True))
