@@ -1,0 +1,116 @@
+"""The archive folder: one dataset folder per scan, images written before their rows, checked at start-up.
+
+Contract: `write_image` puts an EXR in place atomically (temporary name, fsync, rename) and returns its path
+and SHA-256, so the caller commits the row only for an image that is on disk; `resolve` never leaves the
+archive; `reconcile` finds images with no row and rows with no image, moves the first aside into the scan's
+`orphans/` folder and marks the second as missing on the scan, and says what it did: nothing is dropped.
+"""
+
+from __future__ import annotations
+
+import hashlib
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from sqlalchemy import select
+from sqlalchemy.orm import Session
+
+from btfscan.dataset import Dataset, save_manifest
+from btfscan.dataset import Sample as DatasetSample
+from btfscan.exr import write_exr
+from btfscan.geometry import Direction
+from btfscan.imaging import Image
+from btfscan.store.models import Scan
+
+
+class ArchiveError(ValueError):
+    """A path or a folder the archive refuses."""
+
+
+def sha256_file(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+@dataclass
+class Reconciliation:
+    orphans: list[str] = field(default_factory=list)  # images that had no row, now under <scan>/orphans/
+    missing: list[str] = field(default_factory=list)  # rows whose image is gone (scan marked)
+
+    def __str__(self) -> str:
+        if not self.orphans and not self.missing:
+            return "archive consistent: every image has its row and every row its image"
+        parts = []
+        if self.orphans:
+            parts.append(f"{len(self.orphans)} image(s) with no row moved to orphans/: {', '.join(self.orphans)}")
+        if self.missing:
+            parts.append(f"{len(self.missing)} sample row(s) whose image is missing: {', '.join(self.missing)}")
+        return "; ".join(parts)
+
+
+class Archive:
+    def __init__(self, root: Path) -> None:
+        self.root = root.resolve()
+        self.root.mkdir(parents=True, exist_ok=True)
+
+    def resolve(self, relative: str) -> Path:
+        """The absolute path of a file inside the archive; anything that points outside is refused."""
+        if not relative or Path(relative).is_absolute():
+            raise ArchiveError(f"{relative!r} is not a path inside the archive")
+        target = (self.root / relative).resolve()
+        if not target.is_relative_to(self.root):
+            raise ArchiveError(f"{relative!r} points outside the archive")
+        return target
+
+    def scan_folder(self, scan_id: int) -> str:
+        return f"scans/{scan_id:06d}"
+
+    def write_image(self, folder: str, order: int, image: Image) -> tuple[str, str]:
+        """Write sample `order`'s image; returns (path relative to the scan folder, SHA-256 of the file)."""
+        name = f"images/{order:05d}.exr"
+        target = self.resolve(f"{folder}/{name}")
+        write_exr(target, image)
+        return name, sha256_file(target)
+
+    def write_manifest(self, scan: Scan) -> None:
+        """The scan folder's manifest.json from its rows, so an archived scan is a dataset folder."""
+        folder = self.resolve(scan.folder)
+        samples = [
+            DatasetSample(
+                Direction(s.theta_l, s.phi_l),
+                Direction(s.theta_v, s.phi_v),
+                s.image,
+                {"order": s.order, "sha256": s.sha256, "axes": s.axes, "exposures": s.exposures},
+            )
+            for s in sorted(scan.samples, key=lambda s: s.order)
+        ]
+        extra = {"scan_id": scan.id, "rig": scan.rig, "strategy": scan.strategy, "notes": scan.notes, "tags": scan.tags}
+        save_manifest(Dataset(folder, scan.material, samples, None, extra))
+
+    def reconcile(self, session: Session) -> Reconciliation:
+        report = Reconciliation()
+        for scan in session.scalars(select(Scan)):
+            folder = self.resolve(scan.folder)
+            known = {s.image for s in scan.samples}
+            images = folder / "images"
+            for path in sorted(images.glob("*.exr")) if images.is_dir() else []:
+                rel = f"images/{path.name}"
+                if rel not in known:
+                    quarantine = folder / "orphans" / path.name
+                    quarantine.parent.mkdir(exist_ok=True)
+                    path.replace(quarantine)
+                    report.orphans.append(f"{scan.folder}/{rel}")
+            for path in sorted(images.glob(".*.tmp")) if images.is_dir() else []:
+                path.unlink()  # a write that never finished: its row was never committed either
+            lost = [s for s in scan.samples if not (folder / s.image).is_file()]
+            if lost:
+                report.missing += [f"{scan.folder}/{s.image}" for s in lost]
+                note = f"missing images: {', '.join(s.image for s in lost)}"
+                if note not in scan.notes:
+                    scan.notes = f"{scan.notes}\n{note}".strip()
+                scan.status = "damaged"
+        session.commit()
+        return report
