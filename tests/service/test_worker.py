@@ -1,0 +1,191 @@
+"""Jobs through the worker on SQLite and PostgreSQL: validation, queue order, a full scan in the archive,
+pause and cancel at a sample boundary, rig failure, and resuming after a crash with nothing lost or repeated."""
+
+from __future__ import annotations
+
+import asyncio
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import pytest
+from sqlalchemy import select
+from sqlalchemy.orm import Session, sessionmaker
+
+from btfscan.dataset import load_dataset
+from btfscan.geometry import InPlanePath
+from btfscan.materials import Material
+from btfscan.rig.camera import VirtualCamera
+from btfscan.rig.errors import StageTimeout
+from btfscan.rig.kinematics import Kinematics
+from btfscan.rig.rig import Rig
+from btfscan.rig.stage import SimulatedStage
+from btfscan.service.jobs import JobInvalid, JobRequest, claim, submit, transition
+from btfscan.service.worker import run_job
+from btfscan.store.archive import Archive, sha256_file
+from btfscan.store.db import make_engine, upgrade
+from btfscan.store.models import Job, JobState, RigRow, Sample
+
+PLAN = InPlanePath(-30, 30, 2, -10).to_json()
+KIN = Kinematics()
+
+
+class Crash(BaseException):
+    """Stands for the worker process dying (not a rig fault: nothing catches it)."""
+
+
+def make_rig(fail_after: int | None = None, crash_after: int | None = None) -> Rig:
+    stage = SimulatedStage(time_scale=0)
+    rig = Rig("sim", stage, VirtualCamera(Material("green-resin", 16), stage, KIN), KIN, (0.001, 0.004, 0.016))
+    real, count = rig.measure, [0]
+
+    async def measure(light: Any, view: Any) -> Any:
+        if crash_after is not None and count[0] >= crash_after:
+            raise Crash
+        if fail_after is not None and count[0] >= fail_after:
+            raise StageTimeout("pan: the move did not finish within 3 s; the stage is stopped")
+        count[0] += 1
+        return await real(light, view)
+
+    rig.measure = measure  # type: ignore[method-assign]
+    return rig
+
+
+@pytest.fixture
+def env(db_url: str, tmp_path: Path) -> Iterator[tuple[sessionmaker[Session], Archive]]:
+    upgrade(db_url)
+    engine = make_engine(db_url)
+    sessions = sessionmaker(engine, expire_on_commit=False)
+    with sessions() as s:
+        s.add(RigRow(name="sim", config={}))
+        s.commit()
+    yield sessions, Archive(tmp_path / "archive")
+    engine.dispose()
+
+
+def new_job(sessions: sessionmaker[Session], n: int = 8, priority: int = 0, strategy: str = "adaptive") -> int:
+    with sessions() as s:
+        return submit(s, JobRequest("sim", PLAN, strategy, n, "green-resin", priority=priority), KIN).id
+
+
+@pytest.mark.parametrize(
+    ("change", "field", "message"),
+    [
+        ({"strategy": "best"}, "strategy", "one of adaptive, paper, uniform"),
+        ({"n": 0}, "n", "between 1 and 31"),
+        ({"n": 32}, "n", "between 1 and 31"),
+        ({"plan": {"kind": "in-plane", "start": -30, "stop": 30, "resolution": 7}}, "plan", "whole number"),
+        ({"plan": InPlanePath(-30, 30, 2, -3).to_json()}, "plan", "must stay 5 deg from the camera"),
+        ({"rig": "other"}, "rig", "the name of a configured rig"),
+    ],
+)
+def test_impossible_jobs_are_refused_naming_the_field(
+    env: Any, change: dict[str, Any], field: str, message: str
+) -> None:
+    sessions, _ = env
+    base = {"rig": "sim", "plan": PLAN, "strategy": "adaptive", "n": 8, "material": "green-resin"}
+    with sessions() as s, pytest.raises(JobInvalid, match=message) as e:
+        submit(s, JobRequest(**{**base, **change}), KIN)
+    assert e.value.field == field
+    with sessions() as s:
+        assert s.scalars(select(Job)).all() == []  # nothing queued to fail later
+
+
+def test_queue_is_fifo_within_priority_and_a_job_is_claimed_once(env: Any) -> None:
+    sessions, _ = env
+    first, second, urgent = new_job(sessions), new_job(sessions), new_job(sessions, priority=5)
+    with sessions() as s:
+        got = claim(s, "sim")
+        assert got is not None
+        assert got.id == urgent
+        transition(got, JobState.completed)
+        s.commit()
+        assert [claim(s, "sim").id for _ in range(2)] == [first, first]  # a running job is resumed, not doubled
+        assert claim(s, "other") is None
+    assert second > first
+
+
+def test_a_scan_runs_to_the_archive_with_matching_checksums(env: Any) -> None:
+    sessions, archive = env
+    job_id = new_job(sessions)
+    events: list[dict[str, Any]] = []
+    with sessions() as s:
+        claim(s, "sim")
+    assert asyncio.run(run_job(sessions, make_rig(), archive, job_id, events.append)) is JobState.completed
+    with sessions() as s:
+        job = s.get(Job, job_id)
+        assert job is not None
+        assert job.scan is not None
+        samples = job.scan.samples
+        assert [x.order for x in samples] == list(range(8))
+        for x in samples:
+            assert sha256_file(archive.resolve(f"{job.scan.folder}/{x.image}")) == x.sha256
+        ds = load_dataset(archive.resolve(job.scan.folder))
+        assert len(ds.samples) == 8
+    assert [e["done"] for e in events if e["type"] == "sample"] == list(range(1, 9))
+    assert events[-1] == {"type": "job", "job": job_id, "state": "completed"}
+
+
+def test_a_crashed_worker_resumes_with_nothing_lost_or_repeated(env: Any) -> None:
+    sessions, archive = env
+    job_id = new_job(sessions, n=10)
+    with sessions() as s:
+        claim(s, "sim")
+    with pytest.raises(Crash):
+        asyncio.run(run_job(sessions, make_rig(crash_after=4), archive, job_id))
+    with sessions() as s:
+        assert s.get(Job, job_id).state is JobState.running  # type: ignore[union-attr]
+        assert len(s.scalars(select(Sample)).all()) == 4
+        resumed = claim(s, "sim")  # the restarted worker finds its job
+        assert resumed is not None
+        assert resumed.id == job_id
+    assert asyncio.run(run_job(sessions, make_rig(), archive, job_id)) is JobState.completed
+    with sessions() as s:
+        samples = s.scalars(select(Sample).order_by(Sample.order)).all()
+        assert [x.order for x in samples] == list(range(10))
+        points = {(x.theta_l, x.phi_l, x.theta_v, x.phi_v) for x in samples}
+        assert len(points) == 10  # no direction measured twice
+
+
+def test_pause_and_cancel_act_at_the_next_sample_boundary(env: Any) -> None:
+    sessions, archive = env
+    job_id = new_job(sessions)
+    with sessions() as s:
+        claim(s, "sim")
+
+    def pause_after_three(event: dict[str, Any]) -> None:
+        if event.get("done") == 3:
+            with sessions() as s:
+                job = s.get(Job, job_id)
+                assert job is not None
+                transition(job, JobState.paused)
+                s.commit()
+
+    assert asyncio.run(run_job(sessions, make_rig(), archive, job_id, pause_after_three)) is JobState.paused
+    with sessions() as s:
+        assert len(s.scalars(select(Sample)).all()) == 3
+        job = s.get(Job, job_id)
+        assert job is not None
+        transition(job, JobState.running)
+        s.commit()
+    assert asyncio.run(run_job(sessions, make_rig(), archive, job_id)) is JobState.completed
+    other = new_job(sessions)
+    with sessions() as s:
+        job = s.get(Job, other)
+        assert job is not None
+        transition(job, JobState.cancelled)
+        s.commit()
+        assert claim(s, "sim") is None
+
+
+def test_a_rig_fault_fails_the_job_with_the_rigs_error(env: Any) -> None:
+    sessions, archive = env
+    job_id = new_job(sessions)
+    with sessions() as s:
+        claim(s, "sim")
+    assert asyncio.run(run_job(sessions, make_rig(fail_after=2), archive, job_id)) is JobState.failed
+    with sessions() as s:
+        job = s.get(Job, job_id)
+        assert job is not None
+        assert job.error == "rig sim: pan: the move did not finish within 3 s; the stage is stopped"
+        assert len(job.scan.samples) == 2  # type: ignore[union-attr]  # what was measured is kept
