@@ -17,6 +17,7 @@ from tqdm import tqdm
 
 from btfscan.cli_db import add_commands as add_db_commands
 from btfscan.cli_rig import add_commands as add_rig_commands
+from btfscan.cli_worker import add_commands as add_worker_commands
 from btfscan.dataset import DatasetError, load_dataset
 from btfscan.evaluation.cylinder import DEFAULT_WIDTH, render_cylinder
 from btfscan.evaluation.experiment import DenseScan, plan
@@ -30,6 +31,7 @@ from btfscan.materials import material_names
 from btfscan.rig.errors import RigError
 from btfscan.sampling import DEFAULT, STRATEGIES
 from btfscan.simulation import simulate_scan
+from btfscan.store.db import SchemaOutdated
 
 T = TypeVar("T")
 
@@ -183,6 +185,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.set_defaults(func=cmd_experiment)
     add_rig_commands(sub)
     add_db_commands(sub)
+    add_worker_commands(sub)
     return p
 
 
@@ -191,6 +194,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         args.func(args)
     except (DatasetError, ValueError) as e:
+        print(f"btfscan: error: {e}", file=sys.stderr)
+        return 2
+    except SchemaOutdated as e:
         print(f"btfscan: error: {e}", file=sys.stderr)
         return 2
     except RigError as e:

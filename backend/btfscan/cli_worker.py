@@ -1,0 +1,70 @@
+"""`btfscan worker --rig NAME`: the process next to a rig that claims its jobs and runs them, one at a time.
+
+On start it reconciles the archive (reported, never dropped) and resumes a job it had left running.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import json
+import time
+from pathlib import Path
+from typing import Any
+
+from sqlalchemy.orm import sessionmaker
+
+from btfscan.cli_db import database_url
+from btfscan.rig.config import build_rig, load_config
+from btfscan.service.jobs import claim
+from btfscan.service.worker import run_job
+from btfscan.store.archive import Archive
+from btfscan.store.db import check_schema, make_engine
+from btfscan.store.models import RigRow
+
+
+def cmd_worker(a: argparse.Namespace) -> None:
+    specs = {s.name: s for s in load_config(a.config)}
+    if a.rig not in specs:
+        raise ValueError(f"no rig {a.rig!r} in the configuration; it has {', '.join(specs)}")
+    engine = make_engine(database_url(a))
+    check_schema(engine)
+    sessions = sessionmaker(engine, expire_on_commit=False)
+    archive = Archive(a.archive)
+    with sessions() as s:
+        if s.get(RigRow, a.rig) is None:
+            s.add(RigRow(name=a.rig, config={"stage": specs[a.rig].stage, "camera": specs[a.rig].camera}))
+            s.commit()
+        print(f"worker for rig {a.rig}: {archive.reconcile(s)}", flush=True)
+    rig = build_rig(specs[a.rig])
+
+    def publish(event: dict[str, Any]) -> None:
+        print(json.dumps(event), flush=True)
+
+    async def loop() -> None:
+        await rig.prepare()
+        while True:
+            with sessions() as s:
+                job = claim(s, a.rig)
+            if job is None:
+                if a.once:
+                    return
+                time.sleep(a.poll)
+                continue
+            await run_job(sessions, rig, archive, job.id, publish)
+
+    try:
+        asyncio.run(loop())
+    finally:
+        engine.dispose()
+
+
+def add_commands(sub: Any) -> None:
+    w = sub.add_parser("worker", help="claim and run the scan jobs of one rig")
+    w.add_argument("--rig", required=True)
+    w.add_argument("--config", type=Path, help="rig configuration (TOML); default: the embedded simulated rig")
+    w.add_argument("--url", help="database URL (default: $BTFSCAN_DATABASE_URL, else sqlite:///btfscan.db)")
+    w.add_argument("--archive", type=Path, default=Path("archive"), help="archive folder (default ./archive)")
+    w.add_argument("--once", action="store_true", help="exit when no job is waiting")
+    w.add_argument("--poll", type=float, default=1.0, help="seconds between looks at an empty queue")
+    w.set_defaults(func=cmd_worker)

@@ -1,0 +1,87 @@
+"""Kill the worker process with SIGKILL in the middle of a scan, start it again: the scan completes with every
+sample once (SQLite and PostgreSQL)."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from sqlalchemy import func, select
+from sqlalchemy.orm import Session
+
+from btfscan.geometry import InPlanePath
+from btfscan.rig.kinematics import Kinematics
+from btfscan.service.jobs import JobRequest, submit
+from btfscan.store.db import make_engine, upgrade
+from btfscan.store.models import Job, JobState, RigRow, Sample
+
+EXE = str(Path(sys.executable).parent / "btfscan")
+CONFIG = """
+[[rig]]
+name = "slow"
+exposures_ms = [1, 4]
+[rig.stage]
+kind = "simulated"
+time_scale = 0.3
+[rig.camera]
+kind = "virtual"
+material = "black-velvet"
+size = 32
+"""
+
+
+def test_sigkill_mid_scan_then_restart(db_url: str, tmp_path: Path) -> None:
+    upgrade(db_url)
+    engine = make_engine(db_url)
+    (tmp_path / "rig.toml").write_text(CONFIG)
+    with Session(engine) as s:
+        s.add(RigRow(name="slow", config={}))
+        s.commit()
+        job_id = submit(
+            s, JobRequest("slow", InPlanePath(-40, 40, 2, -10).to_json(), "adaptive", 14, "velvet"), Kinematics()
+        ).id
+    cmd = [
+        EXE,
+        "worker",
+        "--rig",
+        "slow",
+        "--config",
+        str(tmp_path / "rig.toml"),
+        "--url",
+        db_url,
+        "--archive",
+        str(tmp_path / "archive"),
+        "--once",
+    ]
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+
+    def stored() -> int:
+        with Session(engine) as s:
+            return int(s.scalar(select(func.count()).select_from(Sample)) or 0)
+
+    worker = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, env=env)
+    deadline = time.monotonic() + 60
+    while stored() < 4 and time.monotonic() < deadline:
+        time.sleep(0.05)
+    worker.send_signal(signal.SIGKILL)
+    worker.wait(10)
+    killed_at = stored()
+    assert 4 <= killed_at < 14
+
+    result = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=120, check=False)
+    assert result.returncode == 0, result.stderr
+    assert "worker for rig slow:" in result.stdout
+    with Session(engine) as s:
+        job = s.get(Job, job_id)
+        assert job is not None
+        assert job.state is JobState.completed
+        samples = s.scalars(select(Sample).order_by(Sample.order)).all()
+        assert [x.order for x in samples] == list(range(14))
+        assert len({(x.theta_l, x.phi_l, x.theta_v, x.phi_v) for x in samples}) == 14
+        folder = tmp_path / "archive" / job.scan.folder  # type: ignore[union-attr]
+        assert all((folder / x.image).is_file() for x in samples)
+    engine.dispose()
