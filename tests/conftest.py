@@ -1,4 +1,4 @@
-"""Each storage test gets its own database: a temporary SQLite file, or a fresh PostgreSQL database."""
+"""Shared fixtures: `db_url` gives each test its own database, a temporary SQLite file or a fresh PostgreSQL one."""
 
 from __future__ import annotations
 
