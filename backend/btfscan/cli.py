@@ -121,17 +121,21 @@ def cmd_evaluate(a: argparse.Namespace) -> None:
 
 
 def cmd_cylinder(a: argparse.Namespace) -> None:
-    dense = _dense(a.dataset)
-    ts = plan(dense, a.strategy, a.n) if a.strategy else sorted(dense.images)
-    cylinder = render_cylinder(dense.path, {t: dense.images[t] for t in ts}, a.width)
-    if a.out.suffix.lower() == ".exr":
-        write_exr(a.out, cylinder)
-    elif a.out.suffix.lower() == ".png":
-        a.out.parent.mkdir(parents=True, exist_ok=True)
-        reference = dense.reference(a.width)
-        PILImage.fromarray(to_srgb8(cylinder, white_point(luminance(reference)))).save(a.out)
-    else:
+    kind = a.out.suffix.lower()
+    if kind not in (".png", ".exr"):
         raise ValueError(f"{a.out}: the output must end in .png or .exr")
+    dense = _dense(a.dataset)
+    if a.strategy:
+        ts = plan(dense, a.strategy, a.n)
+        cylinder = render_cylinder(dense.path, {t: dense.images[t] for t in ts}, a.width)
+    else:
+        ts, cylinder = sorted(dense.images), dense.reference(a.width)
+    if kind == ".exr":
+        write_exr(a.out, cylinder)
+    else:
+        a.out.parent.mkdir(parents=True, exist_ok=True)
+        white = white_point(luminance(dense.reference(a.width)))
+        PILImage.fromarray(to_srgb8(cylinder, white)).save(a.out)
     print(f"wrote the cylinder from {len(ts)} samples to {a.out}")
 
 

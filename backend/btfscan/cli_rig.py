@@ -14,23 +14,11 @@ from typing import Any
 
 from btfscan.exr import write_exr
 from btfscan.geometry import Direction
-from btfscan.rig.config import build_rig, load_config
+from btfscan.rig.config import build_rig, load_config, select_rig
 from btfscan.rig.kinematics import AXIS_NAMES, Axes
 from btfscan.rig.rig import Rig
 from btfscan.rig.sim_az import AzSimulator
 from btfscan.rig.sim_shot import ShotSimulator
-
-
-def _rig(a: argparse.Namespace) -> Rig:
-    specs = load_config(a.config)
-    if a.rig is None:
-        spec = specs[0]
-    else:
-        matches = [s for s in specs if s.name == a.rig]
-        if not matches:
-            raise ValueError(f"no rig {a.rig!r} in the configuration; it has {', '.join(s.name for s in specs)}")
-        spec = matches[0]
-    return build_rig(spec)
 
 
 def _axes_text(axes: Axes) -> str:
@@ -102,7 +90,7 @@ async def _capture(rig: Rig, a: argparse.Namespace) -> None:
 
 
 def cmd_rig(a: argparse.Namespace) -> None:
-    rig = _rig(a)
+    rig = build_rig(select_rig(load_config(a.config), a.rig))
     action = {"status": _status, "home": _home, "move": _move, "capture": _capture}[a.rig_command]
 
     async def go() -> None:

@@ -15,7 +15,7 @@ from typing import Any
 from sqlalchemy.orm import sessionmaker
 
 from btfscan.cli_db import database_url
-from btfscan.rig.config import build_rig, load_config
+from btfscan.rig.config import build_rig, load_config, select_rig
 from btfscan.service.jobs import claim
 from btfscan.service.worker import run_job
 from btfscan.store.archive import Archive
@@ -24,19 +24,17 @@ from btfscan.store.models import RigRow
 
 
 def cmd_worker(a: argparse.Namespace) -> None:
-    specs = {s.name: s for s in load_config(a.config)}
-    if a.rig not in specs:
-        raise ValueError(f"no rig {a.rig!r} in the configuration; it has {', '.join(specs)}")
+    spec = select_rig(load_config(a.config), a.rig)
     engine = make_engine(database_url(a))
     check_schema(engine)
     sessions = sessionmaker(engine, expire_on_commit=False)
     archive = Archive(a.archive)
     with sessions() as s:
         if s.get(RigRow, a.rig) is None:
-            s.add(RigRow(name=a.rig, config={"stage": specs[a.rig].stage, "camera": specs[a.rig].camera}))
+            s.add(RigRow(name=a.rig, config={"stage": spec.stage, "camera": spec.camera}))
             s.commit()
         print(f"worker for rig {a.rig}: {archive.reconcile(s)}", flush=True)
-    rig = build_rig(specs[a.rig])
+    rig = build_rig(spec)
 
     def publish(event: dict[str, Any]) -> None:
         print(json.dumps(event), flush=True)

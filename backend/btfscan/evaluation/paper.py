@@ -25,6 +25,7 @@ PAPER_TABLE = {
     "black-velvet": ("black velvet", 0.833, 0.961),
 }
 STRATEGIES = ("adaptive", "paper", "uniform")
+PATH = InPlanePath()
 TABLE_N = 30
 
 Bar = Callable[[str], Callable[[Iterable[Any]], Iterable[Any]]]
@@ -32,8 +33,8 @@ Bar = Callable[[str], Callable[[Iterable[Any]], Iterable[Any]]]
 
 def dense_in_memory(material: str, size: int, bar: Bar) -> DenseScan:
     """The dense simulated scan of `material` along the paper's path, rendered without touching the disk."""
-    scan = render_scan(material, size, progress=bar(f"simulate {material}"))
-    return DenseScan(material, InPlanePath(), {t: image for t, _, _, image in scan})
+    scan = render_scan(material, size, path=PATH, progress=bar(f"simulate {material}"))
+    return DenseScan(material, PATH, {t: image for t, _, _, image in scan})
 
 
 def dense_dataset(root: Path, material: str, size: int, bar: Bar) -> DenseScan:
@@ -41,10 +42,10 @@ def dense_dataset(root: Path, material: str, size: int, bar: Bar) -> DenseScan:
     folder = root / f"{material}-{size}"
     try:
         ds = load_dataset(folder)
-        if ds.extra.get("simulated", {}).get("size") != size or len(ds.samples) != InPlanePath().grid.size:
+        if ds.extra.get("simulated", {}).get("size") != size or len(ds.samples) != PATH.grid.size:
             raise DatasetError("stale")
     except DatasetError:
-        simulate_scan(material, folder, size, 0, InPlanePath(), bar(f"simulate {material}"))
+        simulate_scan(material, folder, size, 0, PATH, bar(f"simulate {material}"))
         ds = load_dataset(folder)
     return DenseScan.from_dataset(ds, bar(f"load {material}"))
 

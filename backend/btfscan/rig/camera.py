@@ -92,19 +92,20 @@ def merge_hdr(frames: Sequence[RawFrame], low: float = 0.01, high: float = 0.92)
     total = np.zeros(shape, np.float32)
     weights = np.zeros(shape, np.float32)
     ramp, top = np.float32(0.2 - low), np.float32(0.2)
-
-    def linear(f: RawFrame) -> NDArray[np.float32]:
-        return (f.counts.astype(np.float32) - f.black) * np.float32(1.0 / (f.exposure * f.counts_per_unit))
-
+    shortest = min(frames, key=lambda f: f.exposure)
+    longest = max(frames, key=lambda f: f.exposure)
     for f in frames:
-        x = (f.counts.astype(np.float32) - f.black) * np.float32(1.0 / (f.white - f.black))
+        above = f.counts.astype(np.float32) - f.black
+        x = above * np.float32(1.0 / (f.white - f.black))
+        estimate = above * np.float32(1.0 / (f.exposure * f.counts_per_unit))
         hat = np.clip(np.minimum((x - low) / ramp, (high - x) / top), 0.0, 1.0) * np.float32(f.exposure)
-        total += hat * linear(f)
+        total += hat * estimate
         weights += hat
-    by_exposure = sorted(frames, key=lambda f: f.exposure)
-    shortest, longest = by_exposure[0], by_exposure[-1]
-    saturated = (shortest.counts.astype(np.float32) - shortest.black) >= high * (shortest.white - shortest.black)
-    fallback = np.where(saturated, linear(shortest), linear(longest))
+        if f is shortest:
+            short_estimate, saturated = estimate, x >= high
+        if f is longest:
+            long_estimate = estimate
+    fallback = np.where(saturated, short_estimate, long_estimate)
     merged = np.where(weights > 0, total / np.maximum(weights, np.float32(1e-30)), fallback)
     return np.asarray(np.clip(merged, 0.0, None), dtype=np.float32)
 

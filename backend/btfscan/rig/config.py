@@ -199,6 +199,14 @@ def _axes(r: _Reader, obj: Any, where: str) -> dict[str, AxisConfig]:
     return out
 
 
+def select_rig(specs: list[RigSpec], name: str | None) -> RigSpec:
+    """The spec called `name` (the first when None), or an error listing the rigs there are."""
+    for spec in specs:
+        if name is None or spec.name == name:
+            return spec
+    raise ConfigError(f"no rig {name!r} in the configuration; it has {', '.join(s.name for s in specs)}")
+
+
 def build_rig(spec: RigSpec) -> Rig:
     """Open the stage and camera a spec describes (the controllers must be reachable)."""
     s = spec.stage

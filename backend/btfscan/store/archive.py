@@ -96,15 +96,16 @@ class Archive:
             folder = self.resolve(scan.folder)
             known = {s.image for s in scan.samples}
             images = folder / "images"
-            for path in sorted(images.glob("*.exr")) if images.is_dir() else []:
-                rel = f"images/{path.name}"
-                if rel not in known:
-                    quarantine = folder / "orphans" / path.name
-                    quarantine.parent.mkdir(exist_ok=True)
-                    path.replace(quarantine)
-                    report.orphans.append(f"{scan.folder}/{rel}")
-            for path in sorted(images.glob(".*.tmp")) if images.is_dir() else []:
-                path.unlink()  # a write that never finished: its row was never committed either
+            if images.is_dir():
+                for path in sorted(images.glob("*.exr")):
+                    rel = f"images/{path.name}"
+                    if rel not in known:
+                        quarantine = folder / "orphans" / path.name
+                        quarantine.parent.mkdir(exist_ok=True)
+                        path.replace(quarantine)
+                        report.orphans.append(f"{scan.folder}/{rel}")
+                for path in images.glob(".*.tmp"):
+                    path.unlink()  # a write that never finished: its row was never committed either
             lost = [s for s in scan.samples if not (folder / s.image).is_file()]
             if lost:
                 report.missing += [f"{scan.folder}/{s.image}" for s in lost]
