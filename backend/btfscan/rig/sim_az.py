@@ -15,7 +15,7 @@ import threading
 import time
 import tty
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from functools import partial
 from typing import Any
 
@@ -40,21 +40,17 @@ from btfscan.rig.az import (
     int32,
     words,
 )
-from btfscan.rig.kinematics import AXIS_NAMES
+from btfscan.rig.kinematics import AXIS_NAMES, Axes
 from btfscan.rig.motion import Profile
-from btfscan.rig.stage import AxisConfig, default_axes
+from btfscan.rig.stage import AxisConfig, AxisMotion, default_axes
 
 REGISTERS = 0x0200
 
 
 @dataclass
-class AxisState:
-    """One driver: where it started, where it is going, since when, and its alarm."""
+class DriverState:
+    """What one driver holds besides its motion: its alarm code and its last input command."""
 
-    profile: Profile
-    start: float = 0.0  # steps
-    target: float = 0.0
-    began: float = 0.0
     alarm: int = 0
     inputs: int = 0
 
@@ -75,9 +71,9 @@ class AzSimulator:
         time_scale: float = 1.0,
         clock: Callable[[], float] = time.monotonic,
     ) -> None:
-        self.config = config or default_axes()
-        self.time_scale, self.clock = time_scale, clock
-        self.axes = {n: AxisState(self.config[n].profile) for n in AXIS_NAMES}
+        self.config = dict(config or default_axes())
+        self.motion = AxisMotion(self.config, time_scale, clock)
+        self.axes = {n: DriverState() for n in AXIS_NAMES}
         self.faults = AzFaults()
         self.writes: list[tuple[str, int, list[int]]] = []
         self._loop: asyncio.AbstractEventLoop | None = None
@@ -85,42 +81,34 @@ class AzSimulator:
         self._bridging = False
 
     # -- the devices --------------------------------------------------------------------------------------
-    def _elapsed(self, a: AxisState) -> float:
-        return float("inf") if self.time_scale == 0 else (self.clock() - a.began) / self.time_scale
+    @property
+    def time_scale(self) -> float:
+        return self.motion.time_scale
 
-    def _steps_profile(self, name: str, a: AxisState) -> Profile:
-        ppd = self.config[name].pulses_per_degree
-        return Profile(a.profile.speed * ppd, a.profile.accel * ppd)
+    @time_scale.setter
+    def time_scale(self, value: float) -> None:
+        self.motion.time_scale = value
 
     def _here(self, name: str) -> tuple[float, bool]:
-        """(position in steps, moving) of an axis now, with any scheduled alarm applied."""
-        a = self.axes[name]
-        profile = self._steps_profile(name, a)
-        t, distance = self._elapsed(a), a.target - a.start
-        if name in self.faults.alarm and a.alarm == 0 and a.target != a.start:
+        """(position in degrees, moving) of an axis now, with any scheduled alarm applied."""
+        m = self.motion
+        if name in self.faults.alarm and self.axes[name].alarm == 0 and m.distance(name) != 0:
             code, after = self.faults.alarm[name]
-            if t >= after:
+            if m.elapsed(name) >= after:
                 del self.faults.alarm[name]
-                a.start = a.target = a.start + profile.travelled(distance, after)
-                a.alarm = code
-                return a.start, False
-        moving = t < profile.duration(distance)
-        return a.start + profile.travelled(distance, t), moving
+                m.place(name, m.start[name] + self.config[name].profile.travelled(m.distance(name), after))
+                self.axes[name].alarm = code
+                return m.position(name), False
+        return m.position(name), m.moving(name)
 
-    def _go(self, name: str, steps: float) -> None:
-        a = self.axes[name]
+    def _go(self, name: str, degrees: float) -> None:
         here, _ = self._here(name)
         if name in self.faults.limits:
-            low, high = (v * self.config[name].pulses_per_degree for v in self.faults.limits[name])
-            if not low <= steps <= high:
-                steps = min(max(steps, low), high)
-                self.faults.alarm[name] = (0x66, self._steps_profile(name, a).duration(steps - here))
-        a.start, a.target, a.began = here, steps, self.clock()
-
-    def _halt(self, name: str) -> None:
-        a = self.axes[name]
-        here, _ = self._here(name)
-        a.start = a.target = here
+            low, high = self.faults.limits[name]
+            if not low <= degrees <= high:
+                degrees = min(max(degrees, low), high)
+                self.faults.alarm[name] = (0x66, self.config[name].profile.duration(degrees - here))
+        self.motion.go(Axes(**{name: degrees}), (name,))
 
     async def _action(
         self,
@@ -149,8 +137,8 @@ class AzSimulator:
                 return ExcCodes.DEVICE_FAILURE  # an alarmed driver takes no operation until reset
             if trigger == 1:
                 ppd = self.config[name].pulses_per_degree
-                a.profile = Profile(speed / ppd, accel / ppd)
-                self._go(name, float(position))
+                self.config[name] = replace(self.config[name], profile=Profile(speed / ppd, accel / ppd))
+                self._go(name, position / ppd)
             return None
         if address == INPUT_COMMAND and count == 2:
             command = int32(regs[0], regs[1])
@@ -158,7 +146,8 @@ class AzSimulator:
             rising = command & ~a.inputs
             a.inputs = command
             if rising & (1 << STOP):
-                self._halt(name)
+                self._here(name)  # an alarm due before the stop still happens
+                self.motion.halt((name,))
             if rising & (1 << ALM_RST):
                 a.alarm = 0
             if rising & (1 << ZHOME) and not a.alarm:
@@ -169,14 +158,16 @@ class AzSimulator:
     def _refresh(self, name: str, registers: list[int], base: int) -> None:
         here, moving = self._here(name)
         a = self.axes[name]
+        ppd = self.config[name].pulses_per_degree
         out = 1 << READY if not a.alarm and not moving else 0
         if moving:
             out |= (1 << BUSY) | (1 << MOVE)
-        elif abs(here - a.target) < 1:
+        elif abs(here - self.motion.target[name]) * ppd < 1:
             out |= 1 << IN_POS
         if a.alarm:
             out |= 1 << ALM_A
-        for address, value in ((OUTPUT_STATUS, out), (OUTPUT_STATUS + 2, a.alarm), (FEEDBACK_POSITION, round(here))):
+        steps = round(here * ppd)
+        for address, value in ((OUTPUT_STATUS, out), (OUTPUT_STATUS + 2, a.alarm), (FEEDBACK_POSITION, steps)):
             registers[address - base : address - base + 2] = words([value])
 
     def devices(self) -> list[SimDevice]:

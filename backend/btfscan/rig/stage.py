@@ -82,44 +82,53 @@ class Stage(Protocol):
 
 
 class AxisMotion:
-    """Where each axis is over time while it runs from `start` to `target` (a model shared by simulators)."""
+    """Where each axis is over time as it runs from its start to its target (a model shared by simulators).
+
+    Axes start moving together (a SHOT `G:`) or one by one (an AZ driver each); positions are degrees.
+    """
 
     def __init__(self, config: dict[str, AxisConfig], time_scale: float, clock: Callable[[], float]) -> None:
         if time_scale < 0:
             raise ValueError(f"time_scale must be >= 0, got {time_scale}")
         self.config, self.time_scale, self.clock = config, time_scale, clock
-        self.start = self.target = Axes()
-        self.began = clock()
+        self.start = dict.fromkeys(AXIS_NAMES, 0.0)
+        self.target = dict.fromkeys(AXIS_NAMES, 0.0)
+        self.began = dict.fromkeys(AXIS_NAMES, clock())
 
-    def elapsed(self) -> float:
+    def elapsed(self, name: str) -> float:
+        """Seconds of (scaled) motion since the axis started its move."""
         if self.time_scale == 0:
             return float("inf")
-        return (self.clock() - self.began) / self.time_scale
+        return (self.clock() - self.began[name]) / self.time_scale
 
-    def duration(self) -> float:
-        return max(
-            self.config[n].profile.duration(getattr(self.target, n) - getattr(self.start, n)) for n in AXIS_NAMES
-        )
+    def distance(self, name: str) -> float:
+        return self.target[name] - self.start[name]
+
+    def position(self, name: str) -> float:
+        return self.start[name] + self.config[name].profile.travelled(self.distance(name), self.elapsed(name))
+
+    def moving(self, name: str) -> bool:
+        return self.elapsed(name) < self.config[name].profile.duration(self.distance(name))
 
     def now(self) -> Axes:
-        t = self.elapsed()
-        return Axes(
-            **{
-                n: getattr(self.start, n)
-                + self.config[n].profile.travelled(getattr(self.target, n) - getattr(self.start, n), t)
-                for n in AXIS_NAMES
-            }
-        )
+        return Axes(**{n: self.position(n) for n in AXIS_NAMES})
 
     def busy(self) -> bool:
-        return self.elapsed() < self.duration()
+        return any(self.moving(n) for n in AXIS_NAMES)
 
-    def go(self, target: Axes) -> None:
-        self.start, self.target, self.began = self.now(), target, self.clock()
+    def go(self, target: Axes, names: tuple[str, ...] = AXIS_NAMES) -> None:
+        """Start the named axes towards `target` from where they are now."""
+        now = self.clock()
+        for n in names:
+            self.start[n], self.target[n], self.began[n] = self.position(n), getattr(target, n), now
 
-    def halt(self) -> None:
-        here = self.now()
-        self.start = self.target = here
+    def place(self, name: str, value: float) -> None:
+        """The axis stands at `value` (a stop, or an alarm that froze it)."""
+        self.start[name] = self.target[name] = value
+
+    def halt(self, names: tuple[str, ...] = AXIS_NAMES) -> None:
+        for n in names:
+            self.place(n, self.position(n))
 
 
 class SimulatedStage:
