@@ -7,8 +7,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
-import json
-import time
+import signal
 from pathlib import Path
 from typing import Any
 
@@ -16,11 +15,10 @@ from sqlalchemy.orm import sessionmaker
 
 from btfscan.cli_db import database_url
 from btfscan.rig.config import build_rig, load_config, select_rig
-from btfscan.service.jobs import claim
-from btfscan.service.worker import run_job
+from btfscan.service.rigs import register_rig
+from btfscan.service.worker import RigWorker
 from btfscan.store.archive import Archive
 from btfscan.store.db import check_schema, make_engine
-from btfscan.store.models import RigRow
 
 
 def cmd_worker(a: argparse.Namespace) -> None:
@@ -29,30 +27,20 @@ def cmd_worker(a: argparse.Namespace) -> None:
     check_schema(engine)
     sessions = sessionmaker(engine, expire_on_commit=False)
     archive = Archive(a.archive)
+    register_rig(sessions, spec)
     with sessions() as s:
-        if s.get(RigRow, a.rig) is None:
-            s.add(RigRow(name=a.rig, config={"stage": spec.stage, "camera": spec.camera}))
-            s.commit()
         print(f"worker for rig {a.rig}: {archive.reconcile(s)}", flush=True)
-    rig = build_rig(spec)
+    worker = RigWorker(sessions, build_rig(spec), archive, poll_s=a.poll)
 
-    def publish(event: dict[str, Any]) -> None:
-        print(json.dumps(event), flush=True)
-
-    async def loop() -> None:
-        await rig.prepare()
-        while True:
-            with sessions() as s:
-                job = claim(s, a.rig)
-            if job is None:
-                if a.once:
-                    return
-                time.sleep(a.poll)
-                continue
-            await run_job(sessions, rig, archive, job.id, publish)
+    async def main() -> None:
+        loop = asyncio.get_running_loop()
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            loop.add_signal_handler(sig, worker.stop)
+        await worker.run(once=a.once)
+        await worker.rig.stage.close()
 
     try:
-        asyncio.run(loop())
+        asyncio.run(main())
     finally:
         engine.dispose()
 

@@ -4,7 +4,7 @@ pause and cancel at a sample boundary, rig failure, and resuming after a crash w
 from __future__ import annotations
 
 import asyncio
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -24,7 +24,7 @@ from btfscan.service.jobs import JobInvalid, JobRequest, claim, submit, transiti
 from btfscan.service.worker import run_job
 from btfscan.store.archive import Archive, sha256_file
 from btfscan.store.db import make_engine, upgrade
-from btfscan.store.models import Job, JobState, RigRow, Sample
+from btfscan.store.models import Event, Job, JobState, RigRow, Sample
 
 PLAN = InPlanePath(-30, 30, 2, -10).to_json()
 KIN = Kinematics()
@@ -34,12 +34,18 @@ class Crash(BaseException):
     """Stands for the worker process dying (not a rig fault: nothing catches it)."""
 
 
-def make_rig(fail_after: int | None = None, crash_after: int | None = None) -> Rig:
+def make_rig(
+    fail_after: int | None = None, crash_after: int | None = None, during: dict[int, Callable[[], None]] | None = None
+) -> Rig:
+    """The simulated rig, with faults: a rig error or a crash after some samples, or `during[k]` called while
+    sample k is being measured (an operator acting in the middle of a sample)."""
     stage = SimulatedStage(time_scale=0)
     rig = Rig("sim", stage, VirtualCamera(Material("green-resin", 16), stage, KIN), KIN, (0.001, 0.004, 0.016))
     real, count = rig.measure, [0]
 
     async def measure(light: Any, view: Any) -> Any:
+        if during and count[0] in during:
+            during[count[0]]()
         if crash_after is not None and count[0] >= crash_after:
             raise Crash
         if fail_after is not None and count[0] >= fail_after:
@@ -108,10 +114,9 @@ def test_queue_is_fifo_within_priority_and_a_job_is_claimed_once(env: Any) -> No
 def test_a_scan_runs_to_the_archive_with_matching_checksums(env: Any) -> None:
     sessions, archive = env
     job_id = new_job(sessions)
-    events: list[dict[str, Any]] = []
     with sessions() as s:
         claim(s, "sim")
-    assert asyncio.run(run_job(sessions, make_rig(), archive, job_id, events.append)) is JobState.completed
+    assert asyncio.run(run_job(sessions, make_rig(), archive, job_id)) is JobState.completed
     with sessions() as s:
         job = s.get(Job, job_id)
         assert job is not None
@@ -122,8 +127,10 @@ def test_a_scan_runs_to_the_archive_with_matching_checksums(env: Any) -> None:
             assert sha256_file(archive.resolve(f"{job.scan.folder}/{x.image}")) == x.sha256
         ds = load_dataset(archive.resolve(job.scan.folder))
         assert len(ds.samples) == 8
-    assert [e["done"] for e in events if e["type"] == "sample"] == list(range(1, 9))
-    assert events[-1] == {"type": "job", "job": job_id, "state": "completed"}
+        events = s.scalars(select(Event).where(Event.job_id == job_id).order_by(Event.id)).all()
+    assert [e.payload["done"] for e in events if e.kind == "sample"] == list(range(1, 9))
+    assert [e.payload["state"] for e in events if e.kind == "job"] == ["queued", "running", "completed"]
+    assert events[-2].payload["eta_s"] == 0.0
 
 
 def test_a_crashed_worker_resumes_with_nothing_lost_or_repeated(env: Any) -> None:
@@ -153,17 +160,17 @@ def test_pause_and_cancel_act_at_the_next_sample_boundary(env: Any) -> None:
     with sessions() as s:
         claim(s, "sim")
 
-    def pause_after_three(event: dict[str, Any]) -> None:
-        if event.get("done") == 3:
-            with sessions() as s:
-                job = s.get(Job, job_id)
-                assert job is not None
-                transition(job, JobState.paused)
-                s.commit()
+    def pause() -> None:
+        with sessions() as s:
+            job = s.get(Job, job_id)
+            assert job is not None
+            transition(job, JobState.paused)
+            s.commit()
 
-    assert asyncio.run(run_job(sessions, make_rig(), archive, job_id, pause_after_three)) is JobState.paused
+    rig = make_rig(during={3: pause})  # paused while the fourth sample is measured: that sample is kept
+    assert asyncio.run(run_job(sessions, rig, archive, job_id)) is JobState.paused
     with sessions() as s:
-        assert len(s.scalars(select(Sample)).all()) == 3
+        assert len(s.scalars(select(Sample)).all()) == 4
         job = s.get(Job, job_id)
         assert job is not None
         transition(job, JobState.running)

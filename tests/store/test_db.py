@@ -3,19 +3,21 @@
 from __future__ import annotations
 
 import pytest
-from sqlalchemy import inspect, select
+from alembic import command
+from sqlalchemy import inspect, select, text
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
 from btfscan.cli import main
-from btfscan.store.db import SchemaOutdated, check_schema, head_revision, make_engine, upgrade
+from btfscan.store.db import SchemaOutdated, alembic_config, check_schema, head_revision, make_engine, upgrade
 from btfscan.store.models import ApiKey, Job, JobState, RigRow, Role, Sample, Scan
 
 
 def test_upgrade_makes_every_table_and_the_check_passes(db_url: str) -> None:
     engine = make_engine(db_url)
     with pytest.raises(
-        SchemaOutdated, match=r"revision none \(empty\), this btfscan needs 0001: run `btfscan db upgrade`"
+        SchemaOutdated,
+        match=rf"revision none \(empty\), this btfscan needs {head_revision()}: run `btfscan db upgrade`",
     ):
         check_schema(engine)
     assert upgrade(db_url) == head_revision()
@@ -78,6 +80,30 @@ def test_db_commands(db_url: str, capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["db", "--url", db_url, "status"]) == 0
     assert "revision none, outdated: run `btfscan db upgrade`" in capsys.readouterr().out
     assert main(["db", "--url", db_url, "upgrade"]) == 0
-    assert "is at revision 0001" in capsys.readouterr().out
+    assert f"is at revision {head_revision()}" in capsys.readouterr().out
     assert main(["db", "--url", db_url, "status"]) == 0
-    assert "revision 0001, up to date" in capsys.readouterr().out
+    assert f"revision {head_revision()}, up to date" in capsys.readouterr().out
+
+
+def test_a_database_with_jobs_migrates_keeping_their_queue_order(db_url: str) -> None:
+    command.upgrade(alembic_config(db_url), "0001")
+    engine = make_engine(db_url)
+    with engine.begin() as conn:
+        conn.execute(text("INSERT INTO rigs (name, config, created_at) VALUES ('sim', '{}', '2026-01-01')"))
+        for _ in range(3):
+            conn.execute(
+                text(
+                    "INSERT INTO jobs (rig, state, priority, plan, strategy, n, material, notes, created_at) "
+                    "VALUES ('sim', 'queued', 0, '{}', 'uniform', 5, 'resin', '', '2026-01-01')"
+                )
+            )
+    with pytest.raises(SchemaOutdated):
+        check_schema(engine)
+    upgrade(db_url)
+    check_schema(engine)
+    with Session(engine) as s:
+        jobs = s.scalars(select(Job).order_by(Job.id)).all()
+        assert [j.rank for j in jobs] == [j.id for j in jobs]
+        assert all(j.tags == [] and j.operator == "" for j in jobs)
+        assert s.get(RigRow, "sim").state == "offline"  # type: ignore[union-attr]
+    engine.dispose()

@@ -7,6 +7,7 @@ never queueing it to fail later; `claim` hands the next queued job of a rig to e
 
 from __future__ import annotations
 
+import itertools
 from dataclasses import dataclass
 from typing import Any
 
@@ -16,8 +17,11 @@ from sqlalchemy.orm import Session
 from btfscan.geometry import InPlanePath
 from btfscan.rig.kinematics import Kinematics, Unreachable
 from btfscan.sampling import STRATEGIES
+from btfscan.service.events import publish
 from btfscan.store.models import Job, JobState, RigRow, utcnow
 from btfscan.store.states import check_transition
+
+QUEUE_ORDER = (Job.priority.desc(), Job.rank, Job.id)
 
 
 class JobInvalid(ValueError):
@@ -35,6 +39,8 @@ class JobRequest:
     material: str
     notes: str = ""
     priority: int = 0
+    operator: str = ""
+    tags: tuple[str, ...] = ()
 
 
 def validate(request: JobRequest, kinematics: Kinematics) -> InPlanePath:
@@ -72,31 +78,73 @@ def submit(session: Session, request: JobRequest, kinematics: Kinematics) -> Job
         material=request.material,
         notes=request.notes,
         priority=request.priority,
+        operator=request.operator,
+        tags=list(request.tags),
     )
     session.add(job)
+    session.flush()
+    job.rank = job.id
+    publish(session, "job", {"state": job.state.value}, job.id, job.rig)
     session.commit()
     return job
 
 
 def claim(session: Session, rig: str) -> Job | None:
-    """Take the next job of `rig` to run: a job left running (a crashed worker's) first, then the highest
-    priority queued job, oldest first. Only one worker ever gets a given job."""
+    """Take the next job of `rig` to run: a job left running (a crashed worker's, or a resumed one) first, then
+    the highest priority queued job in queue order (FIFO unless reordered). A paused job keeps its rig (the
+    sample stays mounted): nothing else starts until it is resumed or cancelled. Only one worker gets a job."""
     query = (
         select(Job)
-        .where(Job.rig == rig, Job.state.in_([JobState.running, JobState.queued]))
-        .order_by((Job.state == JobState.running).desc(), Job.priority.desc(), Job.id)
+        .where(Job.rig == rig, Job.state.in_([JobState.running, JobState.queued, JobState.paused]))
+        .order_by((Job.state == JobState.running).desc(), (Job.state == JobState.paused).desc(), *QUEUE_ORDER)
         .limit(1)
     )
     if session.get_bind().dialect.name == "postgresql":
         query = query.with_for_update(skip_locked=True)
     job = session.scalars(query).first()
-    if job is None:
+    if job is None or job.state is JobState.paused:
         session.rollback()
         return None
     if job.state is JobState.queued:
-        transition(job, JobState.running)
+        set_state(session, job, JobState.running)
     session.commit()
     return job
+
+
+def set_state(session: Session, job: Job, wanted: JobState, error: str | None = None) -> None:
+    """`transition` plus the event that tells the watchers, in the caller's transaction."""
+    transition(job, wanted, error)
+    payload: dict[str, Any] = {"state": wanted.value}
+    if error is not None:
+        payload["error"] = error
+    publish(session, "job", payload, job.id, job.rig)
+
+
+def queue(session: Session, rig: str) -> list[Job]:
+    """The queued jobs of `rig` in the order they will run."""
+    return list(session.scalars(select(Job).where(Job.rig == rig, Job.state == JobState.queued).order_by(*QUEUE_ORDER)))
+
+
+def reorder(session: Session, rig: str, ids: list[int]) -> list[Job]:
+    """Put the queued jobs of `rig` in the order `ids` gives; it must list each of them once. Priority still
+    comes first, so an order that puts a job before one of higher priority is refused with the pair named."""
+    waiting = {j.id: j for j in queue(session, rig)}
+    if sorted(ids) != sorted(waiting):
+        raise JobInvalid("order", ids, f"each queued job of rig {rig} exactly once: {sorted(waiting)}")
+    for before, after in itertools.pairwise(ids):
+        if waiting[before].priority < waiting[after].priority:
+            raise JobInvalid(
+                "order",
+                ids,
+                f"job {after} has priority {waiting[after].priority} > job {before}'s {waiting[before].priority}: "
+                "a job cannot wait behind one of lower priority; change the priority instead",
+            )
+    ranks = sorted(j.rank for j in waiting.values())
+    for job_id, rank in zip(ids, ranks, strict=True):
+        waiting[job_id].rank = rank
+    publish(session, "queue", {"order": ids}, None, rig)
+    session.commit()
+    return queue(session, rig)
 
 
 def transition(job: Job, wanted: JobState, error: str | None = None) -> None:

@@ -1,28 +1,44 @@
-"""The worker loop: ask the sampler, move, capture, store, tell, publish; resumable after any crash.
+"""The worker: ask the sampler, move, capture, store, tell, publish; resumable after any crash.
 
 Contract: `run_job` runs one claimed job to its end (or to a pause or cancel at a sample boundary). Each
-image is on disk before its row is committed, and a fresh sampler is told the stored samples first, so a
-worker killed at any moment resumes with no sample lost and none repeated.
+image is on disk before its row is committed, its event is committed with the row, and a fresh sampler is
+told the stored samples first, so a worker killed at any moment resumes with no sample lost and none
+repeated. A retryable rig fault (a timeout, a lost connection) is retried before the job fails.
+
+`RigWorker` owns one rig: it claims that rig's jobs one at a time, reports the rig's state and position
+(its heartbeat, in the rigs table) and carries out the API's rig commands (stop at once, home, move, reset).
+After a rig fault or an emergency stop the rig is held: no job starts until an operator resets or homes it.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
+import asyncio
+import contextlib
+import logging
+import os
+import socket
+import time
 from typing import Any
 
+from sqlalchemy import select, update
 from sqlalchemy.orm import Session, sessionmaker
 
 from btfscan.exr import read_exr
 from btfscan.geometry import Direction, InPlanePath
 from btfscan.imaging import mean_luminance
-from btfscan.rig.errors import RigError
-from btfscan.rig.rig import Rig
+from btfscan.rig.errors import ConnectionLost, RigError, StageTimeout
+from btfscan.rig.kinematics import Axes, Unreachable
+from btfscan.rig.rig import Measurement, Rig
 from btfscan.sampling import make_sampler
-from btfscan.service.jobs import transition
+from btfscan.service.eta import RigModel, estimate
+from btfscan.service.events import publish
+from btfscan.service.jobs import claim, set_state
 from btfscan.store.archive import Archive
-from btfscan.store.models import Job, JobState, Sample, Scan, utcnow
+from btfscan.store.models import Job, JobState, RigCommand, RigRow, Sample, Scan, utcnow
 
-Publish = Callable[[dict[str, Any]], None]
+RETRYABLE = (StageTimeout, ConnectionLost)
+HELD = ("error", "stopped")  # rig states in which the worker starts no job
+log = logging.getLogger(__name__)
 
 
 def _scan_for(session: Session, job: Job, archive: Archive) -> Scan:
@@ -33,6 +49,8 @@ def _scan_for(session: Session, job: Job, archive: Archive) -> Scan:
         rig=job.rig,
         material=job.material,
         notes=job.notes,
+        tags=list(job.tags),
+        operator=job.operator,
         plan=job.plan,
         strategy=job.strategy,
         n=job.n,
@@ -47,12 +65,30 @@ def _scan_for(session: Session, job: Job, archive: Archive) -> Scan:
     return scan
 
 
+async def _measure(
+    session: Session, rig: Rig, job: Job, light: Direction, view: Direction, retries: int
+) -> Measurement:
+    for attempt in range(retries + 1):
+        try:
+            return await rig.measure(light, view)
+        except RETRYABLE as e:
+            if attempt == retries:
+                raise
+            publish(session, "retry", {"attempt": attempt + 1, "of": retries, "error": str(e)}, job.id, rig.name)
+            session.commit()
+            await asyncio.sleep(0.2 * 2**attempt)
+    raise AssertionError("unreachable")
+
+
+def _finish_scan(session: Session, scan: Scan, status: str, archive: Archive) -> None:
+    scan.status, scan.finished_at = status, utcnow()
+    session.commit()
+    session.refresh(scan)
+    archive.write_manifest(scan)
+
+
 async def run_job(
-    sessions: sessionmaker[Session],
-    rig: Rig,
-    archive: Archive,
-    job_id: int,
-    publish: Publish = lambda event: None,
+    sessions: sessionmaker[Session], rig: Rig, archive: Archive, job_id: int, retries: int = 2
 ) -> JobState:
     with sessions() as session:
         job = session.get(Job, job_id)
@@ -65,22 +101,33 @@ async def run_job(
             t = path.t_of(Direction(s.theta_l, s.phi_l), Direction(s.theta_v, s.phi_v))
             sampler.tell(path.point(t), read_exr(archive.resolve(f"{scan.folder}/{s.image}")))
         order = len(scan.samples)
+        model, stamps = RigModel.of_rig(rig), [s.captured_at for s in scan.samples]
+        rig_row = session.get(RigRow, rig.name)
+        capture_s = rig_row.sample_s if rig_row is not None else None
         while True:
             session.refresh(job)
             if job.state is not JobState.running:  # paused or cancelled: stop at this sample boundary
+                if job.state is JobState.cancelled:
+                    _finish_scan(session, scan, "cancelled", archive)
+                elif scan.status != "paused":
+                    scan.status = "paused"
+                    session.commit()
                 return job.state
+            if scan.status != "running":
+                scan.status = "running"
             point = sampler.ask()
             if point is None:
                 break
             t = path.t(point)
             light, view = path.directions(t)
+            started = time.perf_counter()
             try:
-                m = await rig.measure(light, view)
+                m = await _measure(session, rig, job, light, view, retries)
             except RigError as e:
-                transition(job, JobState.failed, f"rig {rig.name}: {e}")
-                scan.status, scan.finished_at = "failed", utcnow()
-                session.commit()
-                publish({"type": "job", "job": job.id, "state": job.state.value, "error": job.error})
+                session.refresh(job)
+                set_state(session, job, JobState.failed, f"rig {rig.name}: {e}")
+                _hold(session, rig.name, "error", f"{type(e).__name__}: {e}")
+                _finish_scan(session, scan, "failed", archive)
                 return job.state
             name, digest = archive.write_image(scan.folder, order, m.image)  # on disk before the row
             sample = Sample(
@@ -96,26 +143,247 @@ async def run_job(
                 image=name,
                 sha256=digest,
             )
+            sample.captured_at = utcnow()
+            stamps.append(sample.captured_at)
             session.add(sample)
+            order += 1
+            payload = {
+                "scan": scan.id,
+                "order": sample.order,
+                "t": t,
+                "theta_l": light.theta,
+                "phi_l": light.phi,
+                "theta_v": view.theta,
+                "phi_v": view.phi,
+                "axes": sample.axes,
+                "mean_luminance": sample.mean_luminance,
+                "done": order,
+                "of": job.n,
+                "eta_s": estimate(model, path, job.n, job.n - order, stamps, capture_s),
+            }
+            publish(session, "sample", payload, job.id, rig.name)
+            row = session.get(RigRow, rig.name)
+            if row is not None:  # what a sample costs besides the move, for the next job's estimate
+                spent = time.perf_counter() - started - m.move_s
+                row.sample_s = spent if row.sample_s is None else 0.8 * row.sample_s + 0.2 * spent
+                row.position, row.seen_at = sample.axes, utcnow()
             session.commit()
             sampler.tell(point, m.image)
-            order += 1
-            publish(
-                {
-                    "type": "sample",
-                    "job": job.id,
-                    "scan": scan.id,
-                    "order": sample.order,
-                    "t": t,
-                    "mean_luminance": sample.mean_luminance,
-                    "done": order,
-                    "of": job.n,
-                }
-            )
-        transition(job, JobState.completed)
-        scan.status, scan.finished_at = "completed", utcnow()
-        session.commit()
-        session.refresh(scan)
-        archive.write_manifest(scan)
-        publish({"type": "job", "job": job.id, "state": job.state.value})
+        set_state(session, job, JobState.completed)
+        _finish_scan(session, scan, "completed", archive)
         return job.state
+
+
+def _hold(session: Session, rig: str, state: str, message: str) -> None:
+    row = session.get(RigRow, rig)
+    if row is not None:
+        row.state, row.message, row.seen_at = state, message, utcnow()
+        publish(session, "rig", {"state": state, "message": message}, None, rig)
+    session.commit()
+
+
+class RigWorker:
+    """One rig's worker: its jobs one at a time, its heartbeat and the commands the API sends it."""
+
+    def __init__(
+        self,
+        sessions: sessionmaker[Session],
+        rig: Rig,
+        archive: Archive,
+        poll_s: float = 1.0,
+        heartbeat_s: float = 1.0,
+        command_poll_s: float = 0.1,
+        retries: int = 2,
+    ) -> None:
+        self.sessions, self.rig, self.archive = sessions, rig, archive
+        self.poll_s, self.heartbeat_s, self.command_poll_s, self.retries = poll_s, heartbeat_s, command_poll_s, retries
+        self.identity = f"{socket.gethostname()}:{os.getpid()}"
+        self.current: asyncio.Task[JobState] | None = None
+        self.current_job: int | None = None
+        self.manual: asyncio.Task[None] | None = None  # a home or move command being carried out
+        self._stopping = asyncio.Event()
+
+    def stop(self) -> None:
+        self._stopping.set()
+
+    async def run(self, once: bool = False) -> None:
+        """Until `stop()` (or, with `once`, until no job is waiting): claim and run jobs, beat, obey commands."""
+        with self.sessions() as s:
+            row = s.get(RigRow, self.rig.name)
+            if row is not None:
+                if row.state not in HELD:
+                    row.state, row.message = "idle", None
+                row.worker, row.seen_at = self.identity, utcnow()
+                s.commit()
+        await self.rig.prepare()
+        helpers = [asyncio.create_task(self._beat()), asyncio.create_task(self._obey())]
+        try:
+            await self._jobs(once)
+        finally:
+            if self.manual is not None:
+                helpers.append(self.manual)
+            for h in helpers:
+                h.cancel()
+            for h in helpers:
+                with contextlib.suppress(asyncio.CancelledError):
+                    await h
+            with self.sessions() as s:
+                row = s.get(RigRow, self.rig.name)
+                if row is not None and row.worker == self.identity:
+                    row.worker = None
+                    if row.state not in HELD:
+                        row.state = "offline"
+                    s.commit()
+
+    def _held(self) -> bool:
+        with self.sessions() as s:
+            row = s.get(RigRow, self.rig.name)
+            return row is not None and row.state in HELD
+
+    async def _jobs(self, once: bool) -> None:
+        while not self._stopping.is_set():
+            job = None
+            if not self._held() and not self._manual_busy():
+                with self.sessions() as s:
+                    job = claim(s, self.rig.name)
+            if job is None:
+                if once:
+                    return
+                with contextlib.suppress(TimeoutError):
+                    await asyncio.wait_for(self._stopping.wait(), self.poll_s)
+                continue
+            self.current_job = job.id
+            self.current = asyncio.create_task(run_job(self.sessions, self.rig, self.archive, job.id, self.retries))
+            with contextlib.suppress(asyncio.CancelledError):
+                await self.current
+            self.current, self.current_job = None, None
+
+    async def _beat(self) -> None:
+        while True:
+            try:
+                status = await self.rig.stage.status()
+                position = (await self.rig.stage.position()).as_dict()
+                message = status.alarm or (f"limit sensor on {', '.join(status.limits)}" if status.limits else None)
+            except RigError as e:
+                position, message = None, f"{type(e).__name__}: {e}"
+            with self.sessions() as s:
+                row = s.get(RigRow, self.rig.name)
+                if row is not None:
+                    if position is not None:
+                        row.position = position
+                    if message is not None and row.state not in HELD:
+                        row.state, row.message = "error", message
+                        publish(s, "rig", {"state": "error", "message": message}, None, self.rig.name)
+                    row.worker, row.seen_at = self.identity, utcnow()
+                    s.commit()
+            await asyncio.sleep(self.heartbeat_s)
+
+    async def _obey(self) -> None:
+        """Carry out the API's commands: a stop at once, whatever is going on; others one at a time, in order."""
+        while True:
+            with self.sessions() as s:
+                pending = s.scalars(
+                    select(RigCommand)
+                    .where(RigCommand.rig == self.rig.name, RigCommand.state == "pending")
+                    .order_by(RigCommand.kind != "stop", RigCommand.id)
+                ).all()
+            for command in pending:
+                if command.kind != "stop" and self._manual_busy():
+                    break
+                if not self._take_command(command.id):
+                    continue  # expired: the API stopped waiting for it
+                if command.kind == "stop":
+                    await self._run_command(command)
+                else:
+                    self.manual = asyncio.create_task(self._run_command(command))
+            await asyncio.sleep(self.command_poll_s)
+
+    def _manual_busy(self) -> bool:
+        return self.manual is not None and not self.manual.done()
+
+    async def _run_command(self, command: RigCommand) -> None:
+        try:
+            result = await self._carry_out(command)
+        except (RigError, Unreachable, ValueError, TypeError, KeyError) as e:
+            self._close_command(command.id, None, f"{type(e).__name__}: {e}")
+        except asyncio.CancelledError:
+            self._close_command(command.id, None, "cancelled by an emergency stop")
+            raise
+        else:
+            self._close_command(command.id, result, None)
+
+    def _take_command(self, command_id: int) -> bool:
+        with self.sessions() as s:
+            result = s.execute(
+                update(RigCommand)
+                .where(RigCommand.id == command_id, RigCommand.state == "pending")
+                .values(state="running")
+            )
+            taken = getattr(result, "rowcount", 0)
+            s.commit()
+            return bool(taken)
+
+    def _close_command(self, command_id: int, result: dict[str, Any] | None, error: str | None) -> None:
+        with self.sessions() as s:
+            c = s.get(RigCommand, command_id)
+            if c is not None:
+                c.state, c.result, c.error, c.done_at = ("failed" if error else "done"), result, error, utcnow()
+                s.commit()
+
+    async def _carry_out(self, command: RigCommand) -> dict[str, Any]:
+        if command.kind == "stop":
+            return await self._emergency_stop(command.by)
+        if self.current is not None:
+            raise ValueError(f"rig {self.rig.name} is running job {self.current_job}; pause or cancel it first")
+        if command.kind == "reset":
+            reset = getattr(self.rig.stage, "reset_alarms", None)
+            if reset is not None:
+                await reset()
+        elif command.kind == "home":
+            await self.rig.stage.home()
+            await self.rig.stage.wait_idle(120.0)
+        elif command.kind == "move":
+            a = command.args
+            if "axes" in a:
+                await self.rig.move_to(Axes(**a["axes"]))
+            else:
+                light = Direction(a["light"]["theta"], a["light"]["phi"])
+                view = Direction(a["view"]["theta"], a["view"]["phi"])
+                await self.rig.point(light, view)
+        else:
+            raise ValueError(f"unknown rig command {command.kind!r}")
+        position = (await self.rig.stage.position()).as_dict()
+        with self.sessions() as s:
+            row = s.get(RigRow, self.rig.name)
+            if row is not None:
+                row.position, row.seen_at = position, utcnow()
+                if command.kind in ("reset", "home") and row.state in HELD:
+                    row.state, row.message = "idle", None
+                    publish(s, "rig", {"state": "idle", "message": f"{command.kind} by {command.by}"}, None, row.name)
+                s.commit()
+        return {"position": position}
+
+    async def _emergency_stop(self, by: str) -> dict[str, Any]:
+        """Stop the stage now; a running job is paused (the sample in flight is not stored) and the rig held."""
+        task, job_id = self.current, self.current_job
+        tasks = [t for t in (task, self.manual) if t is not None and not t.done()]
+        for t in tasks:
+            t.cancel()
+        await self.rig.stage.stop()
+        if tasks:
+            await asyncio.wait(tasks)
+        position = (await self.rig.stage.position()).as_dict()
+        note = f"emergency stop by {by or 'an operator'}"
+        with self.sessions() as s:
+            if job_id is not None:
+                job = s.get(Job, job_id)
+                if job is not None and job.state is JobState.running:
+                    set_state(s, job, JobState.paused, f"{note}; reset the rig, then resume the job")
+                    if job.scan is not None:
+                        job.scan.status = "paused"
+            row = s.get(RigRow, self.rig.name)
+            if row is not None:
+                row.position = position
+            s.commit()
+            _hold(s, self.rig.name, "stopped", f"{note}: reset or home the rig before the next job")
+        return {"position": position, "job": job_id}

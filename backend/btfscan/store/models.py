@@ -26,6 +26,11 @@ def utcnow() -> datetime:
     return datetime.now(UTC)
 
 
+def aware(t: datetime) -> datetime:
+    """A stored time as an aware UTC datetime (SQLite hands them back naive)."""
+    return t if t.tzinfo is not None else t.replace(tzinfo=UTC)
+
+
 class Base(DeclarativeBase):
     metadata = MetaData(naming_convention=NAMING)
     type_annotation_map: ClassVar[dict[Any, Any]] = {dict[str, Any]: JSON, list[Any]: JSON}
@@ -52,6 +57,13 @@ class RigRow(Base):
     name: Mapped[str] = mapped_column(String(100), primary_key=True)
     config: Mapped[dict[str, Any]] = mapped_column(default=dict)  # stage and camera kinds, limits, exposures
     created_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=utcnow)
+    # what the rig's worker last reported (its heartbeat): idle, running, paused, stopped or error
+    state: Mapped[str] = mapped_column(String(16), default="offline")
+    position: Mapped[dict[str, Any] | None] = mapped_column(JSON)
+    message: Mapped[str | None] = mapped_column(Text)
+    worker: Mapped[str | None] = mapped_column(String(200))  # host:pid of the worker that owns the rig
+    seen_at: Mapped[datetime | None] = mapped_column(DateTime(timezone=True))
+    sample_s: Mapped[float | None] = mapped_column(Float)  # measured seconds per sample (move + capture + store)
 
 
 class Job(Base):
@@ -63,6 +75,9 @@ class Job(Base):
         Enum(JobState, native_enum=False, length=16, validate_strings=True), default=JobState.queued, index=True
     )
     priority: Mapped[int] = mapped_column(default=0)
+    rank: Mapped[int] = mapped_column(default=0)  # order among queued jobs of equal priority (set to the id)
+    operator: Mapped[str] = mapped_column(String(100), default="")
+    tags: Mapped[list[Any]] = mapped_column(default=list)
     plan: Mapped[dict[str, Any]]
     strategy: Mapped[str] = mapped_column(String(40))
     n: Mapped[int]
@@ -128,3 +143,37 @@ class ApiKey(Base):
     digest: Mapped[str] = mapped_column(String(64), unique=True)  # SHA-256 of the key; the key itself is never kept
     created_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=utcnow)
     revoked_at: Mapped[datetime | None] = mapped_column(DateTime(timezone=True))
+
+
+class Event(Base):
+    """Something a client watching the rigs should hear about: a job's state, a stored sample, a rig's state.
+
+    Written in the same transaction as the change it reports, so an event exists exactly when its change does;
+    the API streams them to WebSocket clients by id, which is also how a late client catches up.
+    """
+
+    __tablename__ = "events"
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    kind: Mapped[str] = mapped_column(String(16))  # job, sample, rig
+    job_id: Mapped[int | None] = mapped_column(Integer, index=True)
+    rig: Mapped[str | None] = mapped_column(String(100))
+    payload: Mapped[dict[str, Any]]
+    created_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=utcnow)
+
+
+class RigCommand(Base):
+    """An order for a rig's worker from the API (stop, home, move), wherever the worker runs."""
+
+    __tablename__ = "rig_commands"
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    rig: Mapped[str] = mapped_column(ForeignKey("rigs.name"), index=True)
+    kind: Mapped[str] = mapped_column(String(16))  # stop, home, move
+    args: Mapped[dict[str, Any]] = mapped_column(default=dict)
+    state: Mapped[str] = mapped_column(String(16), default="pending", index=True)  # pending, done, failed
+    result: Mapped[dict[str, Any] | None] = mapped_column(JSON)
+    error: Mapped[str | None] = mapped_column(Text)
+    by: Mapped[str] = mapped_column(String(100), default="")
+    created_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=utcnow)
+    done_at: Mapped[datetime | None] = mapped_column(DateTime(timezone=True))

@@ -1,0 +1,228 @@
+"""The server: `create_app(settings)` builds the FastAPI app; its lifespan checks the schema, registers the
+configured rigs, reconciles the archive, starts the event hub and (embedded default) one worker per rig.
+
+Contract: the app refuses to start on an outdated schema (`SchemaOutdated` says which command fixes it);
+every route is typed in the OpenAPI schema; errors reach clients as `{"detail", "field"}` JSON only.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+import threading
+from collections.abc import AsyncIterator
+from pathlib import Path
+from typing import Annotated
+
+from fastapi import APIRouter, Depends, FastAPI, Query, WebSocket, WebSocketDisconnect
+from fastapi.responses import FileResponse, HTMLResponse
+from fastapi.staticfiles import StaticFiles
+from sqlalchemy import select
+from sqlalchemy.orm import sessionmaker
+
+import btfscan
+from btfscan.api import routes_jobs, routes_scans
+from btfscan.api.deps import (
+    ERROR_RESPONSES,
+    Admin,
+    ApiError,
+    Db,
+    Principal,
+    ServerState,
+    State,
+    install_error_handlers,
+    principal,
+    websocket_principal,
+)
+from btfscan.api.schemas import HealthOut, KeyIn, KeyOut, MeOut, NewKeyOut
+from btfscan.api.settings import Settings
+from btfscan.rig.config import build_rig, load_config
+from btfscan.service.events import EventHub
+from btfscan.service.rigs import register_rig
+from btfscan.service.worker import RigWorker
+from btfscan.store.archive import Archive
+from btfscan.store.db import check_schema, head_revision, make_engine
+from btfscan.store.keys import allows, create_key, revoke
+from btfscan.store.models import ApiKey, Role
+
+log = logging.getLogger("btfscan.api")
+FRONTEND = Path(__file__).resolve().parents[3] / "frontend" / "dist"
+
+
+class EmbeddedWorker(threading.Thread):
+    """A rig's worker on its own thread and event loop (drivers' clients are bound to the loop they run on)."""
+
+    def __init__(self, worker: RigWorker) -> None:
+        super().__init__(name=f"worker-{worker.rig.name}", daemon=True)
+        self.worker = worker
+        self.loop: asyncio.AbstractEventLoop | None = None
+        self.ready = threading.Event()
+
+    def run(self) -> None:
+        async def main() -> None:
+            self.loop = asyncio.get_running_loop()
+            self.ready.set()
+            try:
+                await self.worker.run()
+            finally:
+                await self.worker.rig.stage.close()
+
+        try:
+            asyncio.run(main())
+        except Exception:
+            log.exception("the worker of rig %s stopped", self.worker.rig.name)
+        finally:
+            self.ready.set()
+
+    def shutdown(self, timeout: float = 30.0) -> None:
+        self.ready.wait(5.0)
+        if self.loop is not None and self.is_alive():
+            self.loop.call_soon_threadsafe(self.worker.stop)
+        self.join(timeout)
+
+
+def create_app(settings: Settings | None = None) -> FastAPI:
+    settings = settings or Settings()
+
+    @contextlib.asynccontextmanager
+    async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        engine = make_engine(settings.database_url)
+        check_schema(engine)
+        sessions = sessionmaker(engine, expire_on_commit=False)
+        archive = Archive(settings.archive)
+        specs = {spec.name: spec for spec in load_config(settings.config)}
+        for spec in specs.values():
+            register_rig(sessions, spec)
+        with sessions() as s:
+            log.warning("archive %s: %s", archive.root, archive.reconcile(s))
+        hub = EventHub(engine, settings.event_poll_s)
+        await hub.start()
+        threads = []
+        if settings.workers:
+            for spec in specs.values():
+                thread = EmbeddedWorker(RigWorker(sessions, build_rig(spec), archive))
+                thread.start()
+                threads.append(thread)
+        app.state.btfscan = ServerState(settings, engine, sessions, archive, specs, hub, [t.name for t in threads])
+        try:
+            yield
+        finally:
+            await hub.stop()
+            for thread in threads:
+                await asyncio.to_thread(thread.shutdown)
+            engine.dispose()
+
+    app = FastAPI(
+        title="btfscan",
+        version=btfscan.__version__,
+        description="Adaptive BTF scanning: rigs, scan jobs, the archive and live events.",
+        lifespan=lifespan,
+        responses=ERROR_RESPONSES,
+    )
+    install_error_handlers(app)
+    app.include_router(routes_jobs.router)
+    app.include_router(routes_scans.router)
+    app.include_router(_core_router())
+    _mount_frontend(app, settings.static or FRONTEND)
+    return app
+
+
+def _core_router() -> APIRouter:
+    router = APIRouter(prefix="/api")
+
+    @router.get("/health", response_model=HealthOut, tags=["server"])
+    def health(state: State, session: Db) -> HealthOut:
+        session.execute(select(1))
+        return HealthOut(
+            status="ok",
+            version=btfscan.__version__,
+            schema_revision=head_revision(),
+            database=state.engine.url.get_backend_name(),
+            workers=state.workers,
+        )
+
+    @router.get("/me", response_model=MeOut, tags=["server"])
+    def me(state: State, who: Annotated[Principal, Depends(principal)]) -> MeOut:
+        role = who.role
+        can = {
+            "read": role is not None or state.settings.reading_is_open(),
+            "submit": role is not None and allows(role, Role.operator),
+            "control": role is not None and allows(role, Role.operator),
+            "admin": role is not None and allows(role, Role.admin),
+        }
+        return MeOut(role=role, key_name=who.name, anonymous_read=state.settings.reading_is_open(), can=can)
+
+    @router.get("/keys", response_model=list[KeyOut], tags=["keys"])
+    def list_keys(_: Admin, session: Db) -> list[KeyOut]:
+        return [_key_out(k) for k in session.scalars(select(ApiKey).order_by(ApiKey.id))]
+
+    @router.post("/keys", response_model=NewKeyOut, status_code=201, tags=["keys"])
+    def new_key(body: KeyIn, _: Admin, session: Db) -> NewKeyOut:
+        row, key = create_key(session, body.name, body.role)
+        return NewKeyOut(**_key_out(row).model_dump(), key=key)
+
+    @router.delete("/keys/{key_id}", response_model=KeyOut, tags=["keys"])
+    def revoke_key(key_id: int, _: Admin, session: Db) -> KeyOut:
+        row = revoke(session, key_id)
+        if row is None:
+            raise ApiError(404, f"no key {key_id}")
+        return _key_out(row)
+
+    @router.websocket("/events")
+    async def events(
+        ws: WebSocket,
+        job: Annotated[list[int] | None, Query(description="watch these jobs (all events when absent)")] = None,
+        after: Annotated[int | None, Query(description="send stored events after this id first")] = None,
+    ) -> None:
+        """Live events as JSON: `job` (state changes), `sample` (each stored sample with progress and ETA),
+        `rig`, `retry`, `queue`. A client watching jobs first gets their stored events (or those after
+        `after`), then live ones; the first message is `hello` with the newest event id."""
+        try:
+            websocket_principal(ws)
+        except ApiError as e:
+            await ws.close(code=4401 if e.status == 401 else 4403, reason=e.detail[:120])
+            return
+        await ws.accept()
+        hub: EventHub = ws.app.state.btfscan.hub
+        await ws.send_json({"kind": "hello", "id": hub.last_id, "jobs": job})
+        stream = hub.subscribe(frozenset(job) if job else None, after)
+        try:
+            async for message in stream:
+                await ws.send_json(message)
+        except (WebSocketDisconnect, RuntimeError):
+            pass
+        except OverflowError as e:
+            await ws.close(code=1013, reason=str(e))
+        finally:
+            await stream.aclose()
+
+    return router
+
+
+def _key_out(row: ApiKey) -> KeyOut:
+    return KeyOut(id=row.id, name=row.name, role=row.role, created_at=row.created_at, revoked_at=row.revoked_at)
+
+
+def _mount_frontend(app: FastAPI, dist: Path) -> None:
+    if (dist / "index.html").is_file():
+        app.mount("/assets", StaticFiles(directory=dist / "assets", check_dir=False), name="assets")
+
+        @app.get("/{page:path}", include_in_schema=False)
+        def spa(page: str) -> FileResponse:
+            if page.startswith("api/"):
+                raise ApiError(404, f"no API route /{page}")
+            target = (dist / page).resolve()
+            if page and target.is_file() and target.is_relative_to(dist.resolve()):
+                return FileResponse(target)
+            return FileResponse(dist / "index.html")
+
+        return
+
+    @app.get("/", include_in_schema=False)
+    def no_frontend() -> HTMLResponse:
+        return HTMLResponse(
+            "<!doctype html><title>btfscan</title><h1>btfscan server</h1>"
+            "<p>The dashboard is not built (run <code>make setup</code>). "
+            'The API is at <a href="/api/health">/api</a>; its documentation at <a href="/docs">/docs</a>.</p>'
+        )

@@ -1,0 +1,190 @@
+"""What every route shares: the server's state, database sessions, who is asking and what they may do,
+and the one mapping from errors to HTTP responses.
+
+Contract: a route raises `ApiError` (or one of the domain errors mapped in `ERRORS`) and the client gets
+`{"detail": ..., "field": ...}` with the status; anything unexpected is logged and answered with a 500 that
+says only that, never a stack trace.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from typing import Annotated, Any
+
+from fastapi import Depends, FastAPI, Request, WebSocket
+from fastapi.exceptions import RequestValidationError
+from fastapi.responses import JSONResponse
+from fastapi.security import APIKeyHeader, HTTPAuthorizationCredentials, HTTPBearer
+from sqlalchemy import Engine
+from sqlalchemy.orm import Session, sessionmaker
+from starlette.exceptions import HTTPException as StarletteHTTPException
+
+from btfscan.api.schemas import ErrorOut
+from btfscan.api.settings import Settings
+from btfscan.dataset import DatasetError
+from btfscan.exr import ExrError
+from btfscan.rig.config import RigSpec
+from btfscan.rig.errors import RigError
+from btfscan.rig.kinematics import Unreachable
+from btfscan.service.events import EventHub
+from btfscan.service.jobs import JobInvalid
+from btfscan.service.rigs import RigBusy
+from btfscan.store.archive import Archive, ArchiveError
+from btfscan.store.keys import allows, authenticate
+from btfscan.store.models import Role
+from btfscan.store.states import IllegalTransition
+
+log = logging.getLogger("btfscan.api")
+
+
+class ApiError(Exception):
+    def __init__(self, status: int, detail: str, field: str | None = None) -> None:
+        super().__init__(detail)
+        self.status, self.detail, self.field = status, detail, field
+
+
+@dataclass
+class ServerState:
+    settings: Settings
+    engine: Engine
+    sessions: sessionmaker[Session]
+    archive: Archive
+    specs: dict[str, RigSpec]
+    hub: EventHub
+    workers: list[str] = field(default_factory=list)
+
+
+def server(request: Request) -> ServerState:
+    state: ServerState = request.app.state.btfscan
+    return state
+
+
+def db(request: Request) -> Iterator[Session]:
+    with server(request).sessions() as session:
+        yield session
+
+
+@dataclass(frozen=True)
+class Principal:
+    role: Role | None
+    name: str | None
+
+    @property
+    def who(self) -> str:
+        return self.name or "anonymous"
+
+
+bearer = HTTPBearer(auto_error=False, description="an API key: `btfscan keys create --role R`")
+header_key = APIKeyHeader(name="X-API-Key", auto_error=False, description="the same key, as a header")
+
+
+def identify(state: ServerState, key: str | None) -> Principal:
+    if not key:
+        return Principal(None, None)
+    with state.sessions() as s:
+        row = authenticate(s, key)
+        if row is None:
+            raise ApiError(401, "the API key is not valid (unknown or revoked)")
+        return Principal(row.role, row.name)
+
+
+def principal(
+    request: Request,
+    credentials: Annotated[HTTPAuthorizationCredentials | None, Depends(bearer)],
+    key: Annotated[str | None, Depends(header_key)],
+) -> Principal:
+    return identify(server(request), credentials.credentials if credentials else key)
+
+
+def check(state: ServerState, who: Principal, needed: Role) -> Principal:
+    if who.role is None:
+        if needed is Role.viewer and state.settings.reading_is_open():
+            return who
+        raise ApiError(401, f"this needs an API key with the {needed} role (send it as `Authorization: Bearer KEY`)")
+    if not allows(who.role, needed):
+        raise ApiError(403, f"this needs the {needed} role; the key {who.name!r} is a {who.role}")
+    return who
+
+
+def need(role: Role) -> Any:
+    def dependency(request: Request, who: Annotated[Principal, Depends(principal)]) -> Principal:
+        return check(server(request), who, role)
+
+    return Depends(dependency)
+
+
+def websocket_principal(ws: WebSocket) -> Principal:
+    state: ServerState = ws.app.state.btfscan
+    return check(state, identify(state, ws.query_params.get("key")), Role.viewer)
+
+
+Viewer = Annotated[Principal, need(Role.viewer)]
+Operator = Annotated[Principal, need(Role.operator)]
+Admin = Annotated[Principal, need(Role.admin)]
+Db = Annotated[Session, Depends(db)]
+State = Annotated[ServerState, Depends(server)]
+
+# domain errors -> (status, field attribute or None)
+ERRORS: dict[type[Exception], int] = {
+    JobInvalid: 422,
+    DatasetError: 422,
+    ExrError: 422,
+    Unreachable: 422,
+    IllegalTransition: 409,
+    RigBusy: 409,
+    RigError: 503,
+    ArchiveError: 400,
+}
+
+
+def _body(status: int, detail: str, field: str | None = None) -> JSONResponse:
+    return JSONResponse({"detail": detail, "field": field}, status_code=status)
+
+
+def install_error_handlers(app: FastAPI) -> None:
+    @app.exception_handler(ApiError)
+    async def api_error(_: Request, e: ApiError) -> JSONResponse:
+        return _body(e.status, e.detail, e.field)
+
+    @app.exception_handler(RequestValidationError)
+    async def invalid(_: Request, e: RequestValidationError) -> JSONResponse:
+        errors = e.errors()
+        first = errors[0] if errors else {"loc": (), "msg": "invalid request"}
+        loc = [str(p) for p in first.get("loc", ()) if p not in ("body", "query", "path")]
+        where = ".".join(loc) or "request"
+        value = first.get("input")
+        shown = "" if isinstance(value, dict) or value is None else f" (got {value!r})"
+        more = f"; and {len(errors) - 1} more problem(s)" if len(errors) > 1 else ""
+        return _body(422, f"{where}: {first.get('msg', 'invalid')}{shown}{more}", where)
+
+    @app.exception_handler(StarletteHTTPException)
+    async def http_error(_: Request, e: StarletteHTTPException) -> JSONResponse:
+        return _body(e.status_code, str(e.detail))
+
+    for kind, status in ERRORS.items():
+
+        async def domain(_: Request, e: Exception, status: int = status) -> JSONResponse:
+            return _body(status, str(e), getattr(e, "field", None))
+
+        app.add_exception_handler(kind, domain)
+
+    @app.exception_handler(Exception)
+    async def unexpected(request: Request, e: Exception) -> JSONResponse:
+        log.exception("unexpected error in %s %s", request.method, request.url.path)
+        return _body(500, f"internal error ({type(e).__name__}); the server's log has the details")
+
+
+ERROR_RESPONSES: dict[int | str, dict[str, Any]] = {
+    code: {"model": ErrorOut, "description": text}
+    for code, text in {
+        400: "bad request",
+        401: "no key, or a key that is not valid",
+        403: "the key's role does not allow this",
+        404: "no such object",
+        409: "not possible in the object's current state",
+        422: "the request is invalid; `field` names what",
+        503: "the rig reported a fault",
+    }.items()
+}

@@ -1,0 +1,324 @@
+"""/api/rigs and /api/jobs: the rigs' state and commands, job submission, the queue and job control."""
+
+from __future__ import annotations
+
+from typing import Annotated, Any
+
+from fastapi import APIRouter, Query
+from sqlalchemy import func, select
+from sqlalchemy.orm import Session
+
+from btfscan.api.deps import ApiError, Db, Operator, State, Viewer
+from btfscan.api.schemas import (
+    AxisOut,
+    CommandOut,
+    EstimateOut,
+    JobIn,
+    JobOut,
+    JobPatch,
+    MoveIn,
+    QueueIn,
+    RigOut,
+)
+from btfscan.geometry import Direction, InPlanePath
+from btfscan.rig.config import RigSpec
+from btfscan.rig.kinematics import Axes
+from btfscan.service.eta import RigModel, estimate
+from btfscan.service.jobs import JobInvalid, JobRequest, queue, reorder, set_state, submit, validate
+from btfscan.service.rigs import command, rig_state
+from btfscan.store.models import Job, JobState, RigCommand, RigRow, Sample, utcnow
+
+router = APIRouter(prefix="/api")
+
+
+def _spec(state: State, rig: str) -> RigSpec:
+    spec = state.specs.get(rig)
+    if spec is None:
+        raise JobInvalid("rig", rig, f"the name of a configured rig: {', '.join(sorted(state.specs)) or 'none'}")
+    return spec
+
+
+def _rig_out(session: Session, row: RigRow) -> RigOut:
+    current, job_id = rig_state(session, row)
+    cfg = row.config
+    waiting = session.scalar(select(func.count(Job.id)).where(Job.rig == row.name, Job.state == JobState.queued))
+    return RigOut(
+        name=row.name,
+        state=current,
+        message=row.message,
+        stage=str(cfg.get("stage", {}).get("kind", "?")),
+        camera=str(cfg.get("camera", {}).get("kind", "?")),
+        axes={k: AxisOut(**v) for k, v in cfg.get("axes", {}).items()},
+        exposures_s=list(cfg.get("exposures_s", [])),
+        position=row.position,
+        seen_at=row.seen_at,
+        worker=row.worker,
+        job_id=job_id,
+        queued=int(waiting or 0),
+        sample_s=row.sample_s,
+    )
+
+
+def _row(session: Session, name: str) -> RigRow:
+    row = session.get(RigRow, name)
+    if row is None:
+        raise ApiError(404, f"no rig {name!r}")
+    return row
+
+
+@router.get("/rigs", response_model=list[RigOut], tags=["rigs"])
+def list_rigs(_: Viewer, session: Db) -> list[RigOut]:
+    return [_rig_out(session, r) for r in session.scalars(select(RigRow).order_by(RigRow.name))]
+
+
+@router.get("/rigs/{name}", response_model=RigOut, tags=["rigs"])
+def get_rig(name: str, _: Viewer, session: Db) -> RigOut:
+    return _rig_out(session, _row(session, name))
+
+
+def _command(state: State, name: str, kind: str, args: dict[str, Any], who: str, wait_s: float) -> CommandOut:
+    try:
+        c = command(state.sessions, name, kind, args, who, wait_s)
+    except KeyError:
+        raise ApiError(404, f"no rig {name!r}") from None
+    return CommandOut(id=c.id, rig=c.rig, kind=c.kind, state=c.state, result=c.result, error=c.error)
+
+
+def _answer(out: CommandOut) -> CommandOut:
+    if out.state == "failed":
+        raise ApiError(409, f"rig {out.rig}: {out.kind} failed: {out.error}")
+    return out
+
+
+@router.post("/rigs/{name}/stop", response_model=CommandOut, tags=["rigs"])
+def stop_rig(name: str, who: Operator, state: State) -> CommandOut:
+    """Emergency stop: the stage stops at once; a running job is paused and the rig held until reset."""
+    return _answer(_command(state, name, "stop", {}, who.who, 10.0))
+
+
+@router.post("/rigs/{name}/reset", response_model=CommandOut, tags=["rigs"])
+def reset_rig(name: str, who: Operator, state: State) -> CommandOut:
+    """Clear an error or an emergency stop (and the controller's alarms) so the rig takes jobs again."""
+    return _answer(_command(state, name, "reset", {}, who.who, state.settings.command_wait_s))
+
+
+@router.post("/rigs/{name}/home", response_model=CommandOut, tags=["rigs"])
+def home_rig(name: str, who: Operator, state: State) -> CommandOut:
+    return _answer(_command(state, name, "home", {}, who.who, max(state.settings.command_wait_s, 150.0)))
+
+
+@router.post("/rigs/{name}/move", response_model=CommandOut, tags=["rigs"])
+def move_rig(name: str, body: MoveIn, who: Operator, state: State, session: Db) -> CommandOut:
+    """Move to light/view directions (or to axis positions); refused while a job runs or out of range."""
+    _row(session, name)
+    spec = _spec(state, name)
+    if body.axes is not None:
+        unknown = set(body.axes) - {"pan", "tilt", "roll", "light"}
+        if unknown:
+            first = sorted(unknown)[0]
+            raise ApiError(422, f"axes: unknown axis {first!r}; the axes are pan, tilt, roll, light", "axes")
+        spec.kinematics.check(Axes(**body.axes))  # Unreachable -> 422 naming the limit
+        args: dict[str, Any] = {"axes": body.axes}
+    elif body.light is not None and body.view is not None:
+        spec.kinematics.inverse(Direction(body.light.theta, body.light.phi), Direction(body.view.theta, body.view.phi))
+        args = {"light": body.light.model_dump(), "view": body.view.model_dump()}
+    else:
+        raise ApiError(422, "give either axes, or both light and view", "axes")
+    return _answer(_command(state, name, "move", args, who.who, state.settings.command_wait_s))
+
+
+@router.get("/rigs/{name}/commands", response_model=list[CommandOut], tags=["rigs"])
+def rig_commands(
+    name: str, _: Viewer, session: Db, limit: Annotated[int, Query(ge=1, le=500)] = 20
+) -> list[CommandOut]:
+    _row(session, name)
+    rows = session.scalars(select(RigCommand).where(RigCommand.rig == name).order_by(RigCommand.id.desc()).limit(limit))
+    return [CommandOut(id=c.id, rig=c.rig, kind=c.kind, state=c.state, result=c.result, error=c.error) for c in rows]
+
+
+@router.get("/rigs/{name}/queue", response_model=list[JobOut], tags=["jobs"])
+def get_queue(name: str, _: Viewer, state: State, session: Db) -> list[JobOut]:
+    _row(session, name)
+    return job_outs(state, session, queue(session, name))
+
+
+@router.put("/rigs/{name}/queue", response_model=list[JobOut], tags=["jobs"])
+def put_queue(name: str, body: QueueIn, _: Operator, state: State, session: Db) -> list[JobOut]:
+    """Reorder the rig's queued jobs: `order` lists each of them once (priority still comes first)."""
+    _row(session, name)
+    return job_outs(state, session, reorder(session, name, body.order))
+
+
+# jobs
+
+
+def _request(body: JobIn, operator: str) -> JobRequest:
+    return JobRequest(
+        rig=body.rig,
+        plan=body.plan.model_dump(),
+        strategy=body.strategy,
+        n=body.n,
+        material=body.material,
+        notes=body.notes,
+        priority=body.priority,
+        operator=operator,
+        tags=tuple(t.strip() for t in body.tags if t.strip()),
+    )
+
+
+def job_outs(state: State, session: Session, jobs: list[Job]) -> list[JobOut]:
+    scan_of = {j.id: j.scan for j in jobs}
+    scan_ids = [s.id for s in scan_of.values() if s is not None]
+    done: dict[int, int] = {}
+    stamps: dict[int, list[Any]] = {}
+    if scan_ids:
+        for scan_id, count in session.execute(
+            select(Sample.scan_id, func.count(Sample.id)).where(Sample.scan_id.in_(scan_ids)).group_by(Sample.scan_id)
+        ):
+            done[scan_id] = count
+    positions: dict[str, dict[int, int]] = {}
+    out = []
+    for j in jobs:
+        scan = scan_of[j.id]
+        stored = done.get(scan.id, 0) if scan is not None else 0
+        eta = None
+        if j.state in (JobState.queued, JobState.running, JobState.paused) and j.rig in state.specs:
+            if scan is not None and scan.id not in stamps:
+                recent = session.scalars(
+                    select(Sample.captured_at).where(Sample.scan_id == scan.id).order_by(Sample.order.desc()).limit(11)
+                )
+                stamps[scan.id] = list(recent)
+            rig_row = session.get(RigRow, j.rig)
+            eta = estimate(
+                RigModel.of_spec(state.specs[j.rig]),
+                InPlanePath.from_json(j.plan),
+                j.n,
+                j.n - stored,
+                stamps.get(scan.id, []) if scan is not None else [],
+                rig_row.sample_s if rig_row is not None else None,
+            )
+        position = None
+        if j.state is JobState.queued:
+            if j.rig not in positions:
+                positions[j.rig] = {q.id: i for i, q in enumerate(queue(session, j.rig))}
+            position = positions[j.rig].get(j.id)
+        out.append(
+            JobOut(
+                id=j.id,
+                rig=j.rig,
+                state=j.state,
+                priority=j.priority,
+                plan=j.plan,
+                strategy=j.strategy,
+                n=j.n,
+                material=j.material,
+                notes=j.notes,
+                tags=list(j.tags),
+                operator=j.operator,
+                error=j.error,
+                created_at=j.created_at,
+                started_at=j.started_at,
+                finished_at=j.finished_at,
+                scan_id=scan.id if scan is not None else None,
+                done=stored,
+                eta_s=eta,
+                queue_position=position,
+            )
+        )
+    return out
+
+
+def _job(session: Session, job_id: int) -> Job:
+    job = session.get(Job, job_id)
+    if job is None:
+        raise ApiError(404, f"no job {job_id}")
+    return job
+
+
+@router.post("/jobs", response_model=JobOut, status_code=201, tags=["jobs"])
+def submit_job(body: JobIn, who: Operator, state: State, session: Db) -> JobOut:
+    """Queue a scan. Refused with 422 naming the field when the rig cannot do it."""
+    job = submit(session, _request(body, who.who), _spec(state, body.rig).kinematics)
+    return job_outs(state, session, [job])[0]
+
+
+@router.post("/jobs/estimate", response_model=EstimateOut, tags=["jobs"])
+def estimate_job(body: JobIn, _: Viewer, state: State, session: Db) -> EstimateOut:
+    """How long the job would take on its rig (checked as a submission would be; nothing is queued)."""
+    spec = _spec(state, body.rig)
+    path = validate(_request(body, ""), spec.kinematics)
+    row = session.get(RigRow, body.rig)
+    measured = row.sample_s if row is not None else None
+    seconds = estimate(RigModel.of_spec(spec), path, body.n, body.n, (), measured)
+    return EstimateOut(seconds=seconds, samples=body.n, basis="measured" if measured is not None else "motion model")
+
+
+@router.get("/jobs", response_model=list[JobOut], tags=["jobs"])
+def list_jobs(
+    _: Viewer,
+    state: State,
+    session: Db,
+    rig: str | None = None,
+    job_state: Annotated[list[JobState] | None, Query(alias="state")] = None,
+    limit: Annotated[int, Query(ge=1, le=1000)] = 100,
+) -> list[JobOut]:
+    query = select(Job).order_by(Job.id.desc()).limit(limit)
+    if rig is not None:
+        query = query.where(Job.rig == rig)
+    if job_state:
+        query = query.where(Job.state.in_(job_state))
+    return job_outs(state, session, list(session.scalars(query)))
+
+
+@router.get("/jobs/{job_id}", response_model=JobOut, tags=["jobs"])
+def get_job(job_id: int, _: Viewer, state: State, session: Db) -> JobOut:
+    return job_outs(state, session, [_job(session, job_id)])[0]
+
+
+@router.patch("/jobs/{job_id}", response_model=JobOut, tags=["jobs"])
+def patch_job(job_id: int, body: JobPatch, _: Operator, state: State, session: Db) -> JobOut:
+    job = _job(session, job_id)
+    if body.priority is not None:
+        if job.state is not JobState.queued:
+            raise ApiError(409, f"job {job_id} is {job.state}; only a queued job's priority can change", "priority")
+        job.priority = body.priority
+    if body.notes is not None:
+        job.notes = body.notes
+        if job.scan is not None:
+            job.scan.notes = body.notes
+    session.commit()
+    return job_outs(state, session, [job])[0]
+
+
+def _act(state: State, session: Session, job_id: int, wanted: JobState) -> JobOut:
+    job = _job(session, job_id)
+    if wanted is JobState.running:
+        row = session.get(RigRow, job.rig)
+        if row is not None and row.state in ("error", "stopped"):
+            raise ApiError(409, f"rig {job.rig} is {row.state} ({row.message}); reset it before resuming job {job_id}")
+    was = job.state
+    set_state(session, job, wanted)
+    if wanted is JobState.cancelled and was is JobState.paused and job.scan is not None:
+        job.scan.status, job.scan.finished_at = "cancelled", utcnow()  # no worker holds it: close the scan here
+        session.commit()
+        session.refresh(job.scan)
+        state.archive.write_manifest(job.scan)
+    session.commit()
+    return job_outs(state, session, [job])[0]
+
+
+@router.post("/jobs/{job_id}/cancel", response_model=JobOut, tags=["jobs"])
+def cancel_job(job_id: int, _: Operator, state: State, session: Db) -> JobOut:
+    """Cancel: a queued or paused job at once, a running one at the next sample boundary (samples kept)."""
+    return _act(state, session, job_id, JobState.cancelled)
+
+
+@router.post("/jobs/{job_id}/pause", response_model=JobOut, tags=["jobs"])
+def pause_job(job_id: int, _: Operator, state: State, session: Db) -> JobOut:
+    """Pause at the next sample boundary; the job keeps its rig until resumed or cancelled."""
+    return _act(state, session, job_id, JobState.paused)
+
+
+@router.post("/jobs/{job_id}/resume", response_model=JobOut, tags=["jobs"])
+def resume_job(job_id: int, _: Operator, state: State, session: Db) -> JobOut:
+    return _act(state, session, job_id, JobState.running)

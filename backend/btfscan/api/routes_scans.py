@@ -1,0 +1,487 @@
+"""/api/scans: the archive — list, filter, search; a scan's samples and images; the cylinder preview; the
+scan as a dataset zip; importing a dataset zip as a new scan; evaluating a dense scan.
+
+Every file served is resolved through `Archive.resolve`, so no request reaches outside the archive.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import shutil
+import tempfile
+import zipfile
+from collections import OrderedDict
+from datetime import datetime
+from pathlib import Path, PurePosixPath
+from threading import Lock
+from typing import Annotated, Any
+
+from fastapi import APIRouter, BackgroundTasks, Form, Query, UploadFile
+from fastapi.responses import FileResponse, Response
+from PIL import Image as PILImage
+from sqlalchemy import String, cast, func, or_, select
+from sqlalchemy.orm import Session
+
+from btfscan.api.deps import ApiError, Db, Operator, State, Viewer
+from btfscan.api.schemas import EvaluationIn, EvaluationOut, SampleOut, ScanOut, ScanPage, ScanPatch, ScoreOut
+from btfscan.dataset import FORMAT, MANIFEST, VERSION, DatasetError, load_dataset
+from btfscan.evaluation.cylinder import render_cylinder
+from btfscan.evaluation.experiment import DenseScan
+from btfscan.evaluation.report import evaluate
+from btfscan.exr import read_exr, write_exr
+from btfscan.geometry import Direction, InPlanePath
+from btfscan.imaging import Image, mean_luminance, to_srgb8
+from btfscan.sampling import STRATEGIES
+from btfscan.store.archive import sha256_file
+from btfscan.store.models import Sample, Scan, utcnow
+
+router = APIRouter(prefix="/api", tags=["scans"])
+
+SORTS = {
+    "created_at": Scan.created_at,
+    "material": Scan.material,
+    "n": Scan.n,
+    "status": Scan.status,
+    "id": Scan.id,
+}
+
+
+def _binary(media: str, description: str) -> dict[int | str, dict[str, Any]]:
+    return {200: {"content": {media: {"schema": {"type": "string", "format": "binary"}}}, "description": description}}
+
+
+PNG = _binary("image/png", "PNG, tone-mapped sRGB")
+EXR = _binary("image/x-exr", "OpenEXR, linear float32 RGB")
+ZIP = _binary("application/zip", "the scan folder in the dataset format")
+
+
+def scan_outs(session: Session, scans: list[Scan]) -> list[ScanOut]:
+    ids = [s.id for s in scans]
+    counts = dict(
+        session.execute(
+            select(Sample.scan_id, func.count(Sample.id)).where(Sample.scan_id.in_(ids)).group_by(Sample.scan_id)
+        ).all()
+    )
+    return [
+        ScanOut(
+            id=s.id,
+            job_id=s.job_id,
+            rig=s.rig,
+            material=s.material,
+            notes=s.notes,
+            tags=list(s.tags),
+            operator=s.operator,
+            plan=s.plan,
+            strategy=s.strategy,
+            n=s.n,
+            status=s.status,
+            created_at=s.created_at,
+            started_at=s.started_at,
+            finished_at=s.finished_at,
+            samples=int(counts.get(s.id, 0)),
+        )
+        for s in scans
+    ]
+
+
+def _like(text: str) -> str:
+    return "%" + text.replace("\\", "\\\\").replace("%", "\\%").replace("_", "\\_") + "%"
+
+
+@router.get("/scans", response_model=ScanPage)
+def list_scans(
+    _: Viewer,
+    session: Db,
+    material: str | None = None,
+    tag: str | None = None,
+    rig: str | None = None,
+    status: str | None = None,
+    since: datetime | None = None,
+    until: datetime | None = None,
+    q: Annotated[str | None, Query(description="text in the material, notes or tags")] = None,
+    sort: Annotated[str, Query(pattern=r"^-?(created_at|material|n|status|id)$")] = "-created_at",
+    limit: Annotated[int, Query(ge=1, le=500)] = 50,
+    offset: Annotated[int, Query(ge=0)] = 0,
+) -> ScanPage:
+    where: list[Any] = []
+    if material:
+        where.append(Scan.material == material)
+    if tag:
+        where.append(cast(Scan.tags, String).like(_like(json.dumps(tag)), escape="\\"))
+    if rig:
+        where.append(Scan.rig == rig)
+    if status:
+        where.append(Scan.status == status)
+    if since:
+        where.append(Scan.created_at >= since)
+    if until:
+        where.append(Scan.created_at < until)
+    if q:
+        pattern = _like(q)
+        where.append(
+            or_(
+                Scan.material.ilike(pattern, escape="\\"),
+                Scan.notes.ilike(pattern, escape="\\"),
+                cast(Scan.tags, String).ilike(pattern, escape="\\"),
+            )
+        )
+    column = SORTS[sort.lstrip("-")]
+    order: list[Any] = [column.desc(), Scan.id.desc()] if sort.startswith("-") else [column.asc(), Scan.id.asc()]
+    total = session.scalar(select(func.count(Scan.id)).where(*where)) or 0
+    scans = list(session.scalars(select(Scan).where(*where).order_by(*order).limit(limit).offset(offset)))
+    return ScanPage(items=scan_outs(session, scans), total=total, limit=limit, offset=offset)
+
+
+def _scan(session: Session, scan_id: int) -> Scan:
+    scan = session.get(Scan, scan_id)
+    if scan is None:
+        raise ApiError(404, f"no scan {scan_id}")
+    return scan
+
+
+@router.get("/scans/{scan_id}", response_model=ScanOut)
+def get_scan(scan_id: int, _: Viewer, session: Db) -> ScanOut:
+    return scan_outs(session, [_scan(session, scan_id)])[0]
+
+
+@router.patch("/scans/{scan_id}", response_model=ScanOut)
+def patch_scan(scan_id: int, body: ScanPatch, _: Operator, state: State, session: Db) -> ScanOut:
+    scan = _scan(session, scan_id)
+    if body.material is not None:
+        scan.material = body.material
+    if body.notes is not None:
+        scan.notes = body.notes
+    if body.tags is not None:
+        scan.tags = [t.strip() for t in body.tags if t.strip()]
+    session.commit()
+    if scan.status not in ("running", "paused"):
+        session.refresh(scan)
+        state.archive.write_manifest(scan)
+    return scan_outs(session, [scan])[0]
+
+
+def _path(scan: Scan) -> InPlanePath | None:
+    try:
+        return InPlanePath.from_json(scan.plan)
+    except ValueError:
+        return None
+
+
+def _t(path: InPlanePath | None, s: Sample) -> float | None:
+    if path is None:
+        return None
+    try:
+        return path.t_of(Direction(s.theta_l, s.phi_l), Direction(s.theta_v, s.phi_v))
+    except ValueError:
+        return None
+
+
+@router.get("/scans/{scan_id}/samples", response_model=list[SampleOut])
+def list_samples(scan_id: int, _: Viewer, session: Db) -> list[SampleOut]:
+    scan = _scan(session, scan_id)
+    path = _path(scan)
+    return [
+        SampleOut(
+            order=s.order,
+            theta_l=s.theta_l,
+            phi_l=s.phi_l,
+            theta_v=s.theta_v,
+            phi_v=s.phi_v,
+            t=_t(path, s),
+            axes=s.axes,
+            exposures=s.exposures,
+            mean_luminance=s.mean_luminance,
+            image=s.image,
+            sha256=s.sha256,
+            captured_at=s.captured_at,
+        )
+        for s in scan.samples
+    ]
+
+
+def _sample(session: Session, scan_id: int, order: int) -> tuple[Scan, Sample]:
+    scan = _scan(session, scan_id)
+    sample = session.scalars(select(Sample).where(Sample.scan_id == scan_id, Sample.order == order)).first()
+    if sample is None:
+        raise ApiError(404, f"scan {scan_id} has no sample {order} (it has {len(scan.samples)})")
+    return scan, sample
+
+
+@router.get("/scans/{scan_id}/samples/{order}/image.exr", response_class=Response, responses=EXR)
+def sample_exr(scan_id: int, order: int, _: Viewer, state: State, session: Db) -> FileResponse:
+    scan, sample = _sample(session, scan_id, order)
+    file = state.archive.resolve(f"{scan.folder}/{sample.image}")
+    if not file.is_file():
+        raise ApiError(404, f"the image of sample {order} of scan {scan_id} is missing from the archive")
+    return FileResponse(file, media_type="image/x-exr", filename=f"scan{scan_id:06d}-{order:05d}.exr")
+
+
+def png(image: Image, size: int | None = None) -> bytes:
+    rgb = to_srgb8(image)
+    picture = PILImage.fromarray(rgb)
+    if size is not None and max(picture.size) > size:
+        picture.thumbnail((size, size))
+    out = io.BytesIO()
+    picture.save(out, format="PNG")
+    return out.getvalue()
+
+
+@router.get("/scans/{scan_id}/samples/{order}/thumbnail.png", response_class=Response, responses=PNG)
+def sample_png(
+    scan_id: int, order: int, _: Viewer, state: State, session: Db, size: Annotated[int, Query(ge=16, le=2048)] = 256
+) -> Response:
+    """The sample tone-mapped for display (its own white point, sRGB)."""
+    scan, sample = _sample(session, scan_id, order)
+    image = read_exr(state.archive.resolve(f"{scan.folder}/{sample.image}"))
+    return Response(png(image, size), media_type="image/png", headers={"Cache-Control": "max-age=86400"})
+
+
+class CylinderCache:
+    """The last few cylinders, keyed by scan, samples stored and width: a live scan's preview is rebuilt only
+    when a sample arrives."""
+
+    def __init__(self, size: int = 8) -> None:
+        self.items: OrderedDict[tuple[int, int, int], Image] = OrderedDict()
+        self.size, self.lock = size, Lock()
+
+    def get(self, state: State, scan: Scan, width: int) -> Image:
+        key = (scan.id, len(scan.samples), width)
+        with self.lock:
+            if key in self.items:
+                self.items.move_to_end(key)
+                return self.items[key]
+        path = _path(scan)
+        if path is None:
+            raise ApiError(409, f"scan {scan.id} is not on an in-plane path; it has no cylinder preview")
+        if not scan.samples:
+            raise ApiError(409, f"scan {scan.id} has no samples yet")
+        images: dict[float, Image] = {}
+        for s in scan.samples:
+            t = _t(path, s)
+            if t is not None:
+                images[t] = read_exr(state.archive.resolve(f"{scan.folder}/{s.image}"))
+        cylinder = render_cylinder(path, images, width)
+        with self.lock:
+            self.items[key] = cylinder
+            while len(self.items) > self.size:
+                self.items.popitem(last=False)
+        return cylinder
+
+
+cylinders = CylinderCache()
+
+
+@router.get("/scans/{scan_id}/cylinder.png", response_class=Response, responses=PNG)
+def cylinder_png(
+    scan_id: int, _: Viewer, state: State, session: Db, width: Annotated[int, Query(ge=16, le=4096)] = 512
+) -> Response:
+    """The paper's cylinder rendered from the samples stored so far, tone-mapped."""
+    return Response(png(cylinders.get(state, _scan(session, scan_id), width)), media_type="image/png")
+
+
+@router.get("/scans/{scan_id}/cylinder.exr", response_class=Response, responses=EXR)
+def cylinder_exr(
+    scan_id: int, _: Viewer, state: State, session: Db, width: Annotated[int, Query(ge=16, le=4096)] = 512
+) -> Response:
+    """The cylinder as linear radiance."""
+    image = cylinders.get(state, _scan(session, scan_id), width)
+    with tempfile.TemporaryDirectory() as tmp:
+        write_exr(Path(tmp) / "c.exr", image)
+        data = (Path(tmp) / "c.exr").read_bytes()
+    headers = {"Content-Disposition": f'attachment; filename="scan{scan_id:06d}-cylinder.exr"'}
+    return Response(data, media_type="image/x-exr", headers=headers)
+
+
+def _manifest(scan: Scan) -> dict[str, Any]:
+    obj: dict[str, Any] = {"format": FORMAT, "version": VERSION, "material": scan.material}
+    path = _path(scan)
+    if path is not None:
+        obj["path"] = path.to_json()
+    obj.update({"scan_id": scan.id, "rig": scan.rig, "strategy": scan.strategy, "notes": scan.notes, "tags": scan.tags})
+    obj["samples"] = [
+        {
+            "theta_l": s.theta_l,
+            "phi_l": s.phi_l,
+            "theta_v": s.theta_v,
+            "phi_v": s.phi_v,
+            "image": s.image,
+            "order": s.order,
+            "sha256": s.sha256,
+            "axes": s.axes,
+            "exposures": s.exposures,
+        }
+        for s in scan.samples
+    ]
+    return obj
+
+
+@router.get("/scans/{scan_id}/export.zip", response_class=Response, responses=ZIP)
+def export_zip(scan_id: int, _: Viewer, state: State, session: Db, background: BackgroundTasks) -> FileResponse:
+    """The scan folder as a zip in the dataset format (the manifest made from the rows, so a scan still
+    running exports what it has)."""
+    scan = _scan(session, scan_id)
+    root = f"scan{scan.id:06d}"
+    handle = tempfile.NamedTemporaryFile(suffix=".zip", delete=False)  # noqa: SIM115 - removed after sending
+    with zipfile.ZipFile(handle, "w", zipfile.ZIP_STORED) as z:  # EXRs are compressed already
+        z.writestr(f"{root}/{MANIFEST}", json.dumps(_manifest(scan), indent=1) + "\n")
+        for s in scan.samples:
+            z.write(state.archive.resolve(f"{scan.folder}/{s.image}"), f"{root}/{s.image}")
+    handle.close()
+    background.add_task(Path(handle.name).unlink, missing_ok=True)
+    return FileResponse(handle.name, media_type="application/zip", filename=f"{root}.zip")
+
+
+def _unpack(upload: UploadFile, into: Path, limit: int) -> Path:
+    """Extract a dataset zip safely (no absolute paths, no '..', a size limit); returns the dataset root."""
+    raw = into / "upload.zip"
+    with open(raw, "wb") as out:
+        copied = 0
+        while block := upload.file.read(1 << 20):
+            copied += len(block)
+            if copied > limit:
+                raise ApiError(413, f"the upload is larger than the limit of {limit >> 20} MB", "file")
+            out.write(block)
+    try:
+        archive = zipfile.ZipFile(raw)
+    except zipfile.BadZipFile:
+        raise ApiError(422, f"file: {upload.filename!r} is not a zip archive", "file") from None
+    root = into / "dataset"
+    with archive:
+        total = 0
+        for info in archive.infolist():
+            name = PurePosixPath(info.filename)
+            if name.is_absolute() or ".." in name.parts or "\\" in info.filename:
+                raise ApiError(422, f"file: the zip member {info.filename!r} points outside the dataset", "file")
+            total += info.file_size
+            if total > limit * 4:
+                raise ApiError(413, "the zip unpacks to more than four times the upload limit", "file")
+        archive.extractall(root)
+    manifests = sorted(root.rglob(MANIFEST), key=lambda p: len(p.parts))
+    if not manifests:
+        raise ApiError(422, f"file: the zip holds no {MANIFEST} (a dataset folder has one at its top)", "file")
+    return manifests[0].parent
+
+
+@router.post("/scans/import", response_model=ScanOut, status_code=201)
+def import_scan(
+    file: UploadFile,
+    who: Operator,
+    state: State,
+    session: Db,
+    material: Annotated[str | None, Form(max_length=200)] = None,
+    notes: Annotated[str, Form(max_length=10_000)] = "",
+    tags: Annotated[str, Form(description="comma-separated")] = "",
+) -> ScanOut:
+    """A dataset folder zip (as `export.zip` makes, or `btfscan simulate` writes) as a new archived scan."""
+    incoming = state.archive.resolve("incoming")
+    incoming.mkdir(exist_ok=True)
+    with tempfile.TemporaryDirectory(dir=incoming) as tmp:
+        root = _unpack(file, Path(tmp), state.settings.max_upload_mb << 20)
+        try:
+            dataset = load_dataset(root)
+            if not dataset.samples:
+                raise DatasetError(f"{root / MANIFEST}: the dataset has no samples")
+            lums = [mean_luminance(image) for image in dataset.images()]  # every image must read
+        except DatasetError as e:  # named inside the zip, not by where the server unpacked it
+            raise ApiError(422, f"file: {str(e).replace(str(root), file.filename or 'the zip')}", "file") from None
+        path = dataset.path
+        if path is None:
+            try:
+                path = dataset.in_plane_path()
+            except DatasetError:
+                path = None
+        scan = Scan(
+            rig=None,
+            material=material or dataset.material,
+            notes=notes or str(dataset.extra.get("notes", "")),
+            tags=[t.strip() for t in tags.split(",") if t.strip()] or list(dataset.extra.get("tags", [])),
+            operator=who.who,
+            plan=path.to_json() if path is not None else {},
+            strategy=str(dataset.extra.get("strategy", "imported")),
+            n=len(dataset.samples),
+            status="imported",
+            folder=f"pending-import-{Path(tmp).name}",
+            started_at=utcnow(),
+            finished_at=utcnow(),
+        )
+        session.add(scan)
+        session.flush()
+        scan.folder = state.archive.scan_folder(scan.id)
+        target = state.archive.resolve(scan.folder)
+        if target.exists():
+            raise ApiError(409, f"the archive already has a folder {scan.folder}; run the start-up reconciliation")
+        target.parent.mkdir(parents=True, exist_ok=True)
+        for i, (s, lum) in enumerate(zip(dataset.samples, lums, strict=True)):
+            session.add(
+                Sample(
+                    scan_id=scan.id,
+                    order=i,
+                    theta_l=s.light.theta,
+                    phi_l=s.light.phi,
+                    theta_v=s.view.theta,
+                    phi_v=s.view.phi,
+                    axes=s.extra.get("axes", {}) if isinstance(s.extra.get("axes"), dict) else {},
+                    exposures=s.extra.get("exposures", []) if isinstance(s.extra.get("exposures"), list) else [],
+                    mean_luminance=lum,
+                    image=s.image,
+                    sha256=sha256_file(root / s.image),
+                )
+            )
+        shutil.move(root, target)  # the folder is in place before its rows commit
+        try:
+            session.commit()
+        except Exception:
+            shutil.rmtree(target, ignore_errors=True)
+            raise
+    session.refresh(scan)
+    state.archive.write_manifest(scan)
+    return scan_outs(session, [scan])[0]
+
+
+def _evaluation_file(state: State, scan: Scan) -> Path:
+    return state.archive.resolve(f"{scan.folder}/evaluation.json")
+
+
+@router.post("/scans/{scan_id}/evaluation", response_model=EvaluationOut)
+def run_evaluation(scan_id: int, body: EvaluationIn, _: Operator, state: State, session: Db) -> EvaluationOut:
+    """`btfscan evaluate` on an archived dense scan: each strategy at each n, scored on the cylinder."""
+    scan = _scan(session, scan_id)
+    if scan.status in ("running", "paused"):
+        raise ApiError(409, f"scan {scan_id} is {scan.status}; evaluate it once it is complete")
+    for st in body.strategies:
+        if st not in STRATEGIES:
+            raise ApiError(422, f"strategies: {st!r} is not one of {', '.join(sorted(STRATEGIES))}", "strategies")
+    dense = DenseScan.from_dataset(load_dataset(state.archive.resolve(scan.folder)))
+    size = dense.path.grid.size
+    if len(dense.images) != size:
+        raise ApiError(
+            409,
+            f"scan {scan_id} is not dense: it has {len(dense.images)} of the {size} points of its path",
+        )
+    for n in body.ns:
+        if not 2 <= n <= size:
+            raise ApiError(422, f"ns: {n} is not between 2 and {size} (the points of the scan)", "ns")
+    result = evaluate(dense, body.strategies, sorted(set(body.ns)), None, with_flip=body.flip)
+    out = EvaluationOut(
+        scan_id=scan.id,
+        material=result.material,
+        scores=[
+            ScoreOut(strategy=s.strategy, n=s.n, ssim=s.ssim, flip=s.flip, samples=list(s.samples))
+            for s in result.scores
+        ],
+        created_at=utcnow(),
+    )
+    file = _evaluation_file(state, scan)
+    tmp = file.with_name(".evaluation.json.tmp")
+    tmp.write_text(out.model_dump_json(indent=1), encoding="utf-8")
+    tmp.replace(file)
+    return out
+
+
+@router.get("/scans/{scan_id}/evaluation", response_model=EvaluationOut)
+def get_evaluation(scan_id: int, _: Viewer, state: State, session: Db) -> EvaluationOut:
+    file = _evaluation_file(state, _scan(session, scan_id))
+    if not file.is_file():
+        raise ApiError(404, f"scan {scan_id} has not been evaluated (POST to this address to run it)")
+    return EvaluationOut.model_validate_json(file.read_text(encoding="utf-8"))

@@ -1,0 +1,79 @@
+"""How long a job will take: the motion model over the plan before a job starts, measured time once it runs.
+
+Contract: `estimate` gives the seconds left for `remaining` samples. With at least two samples of the job
+stored it uses their measured intervals (median of the last ten: move + capture + store on this rig); before
+that, the motion model's travel between the plan's points at the rig's speed plus the rig's measured
+capture time per sample (or the exposures plus a fixed readout allowance when the rig has not measured yet).
+"""
+
+from __future__ import annotations
+
+import itertools
+import statistics
+from collections.abc import Sequence
+from dataclasses import dataclass
+from datetime import datetime
+
+from btfscan.geometry import InPlanePath
+from btfscan.rig.config import RigSpec
+from btfscan.rig.kinematics import AXIS_NAMES, Axes, Kinematics, Unreachable
+from btfscan.rig.rig import Rig
+from btfscan.rig.stage import AxisConfig
+from btfscan.store.models import aware
+
+READOUT_S = 0.3  # per sample when nothing is measured yet: readout of the exposures, merge, EXR write
+
+
+@dataclass(frozen=True)
+class RigModel:
+    """What an estimate needs to know of a rig: its geometry, its axes' motion, exposures and time scale."""
+
+    kinematics: Kinematics
+    axes: dict[str, AxisConfig]
+    exposures: tuple[float, ...]
+    time_scale: float = 1.0
+
+    @staticmethod
+    def of_spec(spec: RigSpec) -> RigModel:
+        scale = float(spec.stage.get("time_scale", 1.0)) if spec.stage["kind"] == "simulated" else 1.0
+        return RigModel(spec.kinematics, spec.axes, spec.exposures, scale)
+
+    @staticmethod
+    def of_rig(rig: Rig) -> RigModel:
+        return RigModel(rig.kinematics, rig.stage.config, rig.exposures, float(getattr(rig.stage, "time_scale", 1.0)))
+
+
+def travel_s(model: RigModel, path: InPlanePath, n: int) -> float:
+    """Seconds of motion (at the rig's time scale) for n samples spread evenly over the path, in order."""
+    if n < 2:
+        return 0.0
+    ts = [path.start + (path.stop - path.start) * i / (n - 1) for i in range(n)]
+    total, current = 0.0, Axes()
+    try:
+        poses = []
+        for t in ts:
+            current = model.kinematics.inverse(*path.directions(t), current)
+            poses.append(current)
+    except Unreachable:
+        return 0.0  # validation refuses such plans; an estimate is not the place to fail
+    for a, b in itertools.pairwise(poses):
+        total += max(model.axes[x].profile.duration(getattr(b, x) - getattr(a, x)) for x in AXIS_NAMES)
+    return total * model.time_scale
+
+
+def estimate(
+    model: RigModel,
+    path: InPlanePath,
+    n: int,
+    remaining: int,
+    captured: Sequence[datetime] = (),
+    capture_s: float | None = None,
+) -> float:
+    if remaining <= 0:
+        return 0.0
+    recent = sorted(aware(t) for t in captured)[-11:]
+    if len(recent) >= 2:
+        intervals = [(b - a).total_seconds() for a, b in itertools.pairwise(recent)]
+        return remaining * statistics.median(intervals)
+    per_capture = capture_s if capture_s is not None else sum(model.exposures) + READOUT_S
+    return remaining * (travel_s(model, path, n) / max(n - 1, 1) + per_capture)

@@ -1,0 +1,136 @@
+"""A scan submitted by REST runs to completion on the simulated rig and is in the archive with n EXRs whose
+checksums match; its images, thumbnails, cylinder and zip come back; the zip imports as a new scan."""
+
+from __future__ import annotations
+
+import hashlib
+import io
+import json
+import zipfile
+
+import numpy as np
+from PIL import Image
+
+from btfscan.exr import read_exr
+from btfscan.store.archive import sha256_file
+from tests.api.conftest import Api
+
+
+def test_a_submitted_scan_runs_to_the_archive(api: Api) -> None:
+    r = api.submit(tags=["demo", "resin"], notes="first light")
+    assert r.status_code == 201, r.text
+    job = r.json()
+    assert job["state"] in ("queued", "running")
+    assert job["operator"] == "operator-key"
+    assert job["eta_s"] > 0
+    done = api.wait(job["id"], "completed")
+    assert done["done"] == 6
+    assert done["eta_s"] is None
+
+    viewer = api.auth("viewer")
+    scan = api.client.get(f"/api/scans/{done['scan_id']}", headers=viewer).json()
+    assert scan["samples"] == 6
+    assert scan["status"] == "completed"
+    assert scan["tags"] == ["demo", "resin"]
+    samples = api.client.get(f"/api/scans/{scan['id']}/samples", headers=viewer).json()
+    assert [s["order"] for s in samples] == list(range(6))
+    assert len({s["t"] for s in samples}) == 6
+    folder = api.settings.archive / f"scans/{scan['id']:06d}"
+    for s in samples:
+        assert sha256_file(folder / s["image"]) == s["sha256"]
+        exr = api.client.get(f"/api/scans/{scan['id']}/samples/{s['order']}/image.exr", headers=viewer)
+        assert exr.status_code == 200
+        assert hashlib.sha256(exr.content).hexdigest() == s["sha256"]
+
+    thumb = api.client.get(f"/api/scans/{scan['id']}/samples/0/thumbnail.png?size=16", headers=viewer)
+    assert thumb.headers["content-type"] == "image/png"
+    assert Image.open(io.BytesIO(thumb.content)).size == (16, 16)
+
+    png = api.client.get(f"/api/scans/{scan['id']}/cylinder.png?width=64", headers=viewer)
+    assert png.status_code == 200
+    picture = Image.open(io.BytesIO(png.content))
+    assert picture.size == (64, 32)
+    assert np.asarray(picture).std() > 0  # an image, not a blank
+
+    exr = api.client.get(f"/api/scans/{scan['id']}/cylinder.exr?width=64", headers=viewer)
+    assert exr.status_code == 200
+    path = api.settings.archive / "c.exr"
+    path.write_bytes(exr.content)
+    assert read_exr(path).shape == (32, 64, 3)
+
+    export = api.client.get(f"/api/scans/{scan['id']}/export.zip", headers=viewer)
+    assert export.status_code == 200
+    with zipfile.ZipFile(io.BytesIO(export.content)) as z:
+        names = z.namelist()
+        manifest = json.loads(z.read(f"scan{scan['id']:06d}/manifest.json"))
+    assert len([n for n in names if n.endswith(".exr")]) == 6
+    assert manifest["material"] == "green-resin"
+    assert len(manifest["samples"]) == 6
+
+    imported = api.client.post(
+        "/api/scans/import",
+        files={"file": ("scan.zip", export.content, "application/zip")},
+        data={"notes": "round trip"},
+        headers=api.auth("operator"),
+    )
+    assert imported.status_code == 201, imported.text
+    copy = imported.json()
+    assert copy["status"] == "imported"
+    assert copy["samples"] == 6
+    assert copy["notes"] == "round trip"
+    again = api.client.get(f"/api/scans/{copy['id']}/samples", headers=viewer).json()
+    assert [s["sha256"] for s in again] == [s["sha256"] for s in samples]
+
+
+def test_the_archive_lists_filters_searches_and_pages(api: Api) -> None:
+    ids = []
+    for material, tags in (("green-resin", ["a"]), ("steel", ["b"]), ("green-resin", ["b", "glossy"])):
+        job = api.submit(material=material, tags=tags, n=2).json()
+        ids.append(api.wait(job["id"], "completed")["scan_id"])
+    viewer = api.auth("viewer")
+
+    def listed(query: str) -> list[int]:
+        r = api.client.get(f"/api/scans?{query}", headers=viewer)
+        assert r.status_code == 200, r.text
+        return [s["id"] for s in r.json()["items"]]
+
+    assert listed("") == ids[::-1]
+    assert listed("sort=created_at") == ids
+    assert listed("material=green-resin") == [ids[2], ids[0]]
+    assert listed("tag=b") == [ids[2], ids[1]]
+    assert listed("q=GLOSS") == [ids[2]]
+    assert listed("rig=sim&status=completed&limit=1&offset=1") == [ids[1]]
+    page = api.client.get("/api/scans?limit=2", headers=viewer).json()
+    assert (page["total"], page["limit"], len(page["items"])) == (3, 2, 2)
+    assert listed("since=2999-01-01T00:00:00Z") == []
+    bad = api.client.get("/api/scans?sort=size", headers=viewer)
+    assert bad.status_code == 422
+    assert bad.json()["field"] == "sort"
+
+
+def test_bad_dataset_zips_are_refused_and_nothing_is_stored(api: Api) -> None:
+    operator = api.auth("operator")
+
+    def upload(data: bytes) -> tuple[int, str]:
+        r = api.client.post("/api/scans/import", files={"file": ("x.zip", data, "application/zip")}, headers=operator)
+        return r.status_code, r.json()["detail"]
+
+    assert upload(b"not a zip") == (422, "file: 'x.zip' is not a zip archive")
+    buffer = io.BytesIO()
+    with zipfile.ZipFile(buffer, "w") as z:
+        z.writestr("../evil.txt", "x")
+    code, detail = upload(buffer.getvalue())
+    assert code == 422
+    assert "points outside the dataset" in detail
+    buffer = io.BytesIO()
+    with zipfile.ZipFile(buffer, "w") as z:
+        z.writestr("data/readme.txt", "no manifest")
+    assert upload(buffer.getvalue())[1].startswith("file: the zip holds no manifest.json")
+    buffer = io.BytesIO()
+    with zipfile.ZipFile(buffer, "w") as z:
+        z.writestr("d/manifest.json", json.dumps({"format": "btf-scan", "version": 1, "material": "x"}))
+    code, detail = upload(buffer.getvalue())
+    assert code == 422
+    assert "samples" in detail
+    assert api.client.get("/api/scans", headers=api.auth("viewer")).json()["total"] == 0
+    assert not any((api.settings.archive / "scans").glob("*")) if (api.settings.archive / "scans").exists() else True
