@@ -110,15 +110,16 @@ def home_rig(name: str, who: Operator, state: State) -> CommandOut:
 @router.post("/rigs/{name}/move", response_model=CommandOut, tags=["rigs"])
 def move_rig(name: str, body: MoveIn, who: Operator, state: State, session: Db) -> CommandOut:
     """Move to light/view directions (or to axis positions); refused while a job runs or out of range."""
-    _row(session, name)
+    row = _row(session, name)
     spec = _spec(state, name)
     if body.axes is not None:
         unknown = set(body.axes) - {"pan", "tilt", "roll", "light"}
         if unknown:
             first = sorted(unknown)[0]
             raise ApiError(422, f"axes: unknown axis {first!r}; the axes are pan, tilt, roll, light", "axes")
-        spec.kinematics.check(Axes(**body.axes))  # Unreachable -> 422 naming the limit
-        args: dict[str, Any] = {"axes": body.axes}
+        target = {**(row.position or {}), **body.axes}  # axes not given stay where they are
+        spec.kinematics.check(Axes(**target))  # Unreachable -> 422 naming the limit
+        args: dict[str, Any] = {"axes": target}
     elif body.light is not None and body.view is not None:
         spec.kinematics.inverse(Direction(body.light.theta, body.light.phi), Direction(body.view.theta, body.view.phi))
         args = {"light": body.light.model_dump(), "view": body.view.model_dump()}
