@@ -71,7 +71,11 @@ def test_pause_holds_the_rig_resume_continues_cancel_keeps_the_samples(slow_api:
     wait_for("a sample", lambda: api.client.get(f"/api/jobs/{first}", headers=viewer).json()["done"] >= 1)
     assert api.client.post(f"/api/jobs/{first}/pause", headers=operator).json()["state"] == "paused"
     scan_id = api.client.get(f"/api/jobs/{first}", headers=viewer).json()["scan_id"]
-    wait_for("the pause", lambda: api.client.get(f"/api/scans/{scan_id}", headers=viewer).json()["status"] == "paused")
+
+    def scan_status() -> str:
+        return str(api.client.get(f"/api/scans/{scan_id}", headers=viewer).json()["status"])
+
+    wait_for("the pause", lambda: scan_status() == "paused")
     held = api.client.get(f"/api/jobs/{first}", headers=viewer).json()["done"]
     time.sleep(0.5)
     assert api.client.get(f"/api/jobs/{first}", headers=viewer).json()["done"] == held  # nothing measured
