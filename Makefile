@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.setup-done
 
-.PHONY: setup run test check lint typecheck unit bench clean postgres
+.PHONY: setup run experiment test check lint typecheck unit bench clean postgres
 
 setup: $(STAMP)
 
@@ -14,8 +14,15 @@ $(STAMP): pyproject.toml requirements.lock
 	$(BIN)/python -m pip install --quiet --disable-pip-version-check --no-deps --no-build-isolation -e .
 	touch $(STAMP)
 
-# Until the server exists (issue 4), `run` reproduces the paper's experiment on the simulator.
+# `run`: migrate the embedded SQLite archive, make a local admin key on first start, serve on the simulated rig.
+ADMIN_KEY := .btfscan/admin-key
 run: setup
+	$(BIN)/btfscan db upgrade
+	$(BIN)/btfscan keys ensure --role admin --file $(ADMIN_KEY)
+	$(BIN)/btfscan serve --host 127.0.0.1 --port 8000
+
+# the paper's experiment on the four simulated materials (about 5 minutes)
+experiment: setup
 	$(BIN)/btfscan experiment --out out/experiment
 
 lint: setup

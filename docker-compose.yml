@@ -1,14 +1,71 @@
-# Until the lab server exists (issue 4: PostgreSQL, the API server and one worker per rig), compose runs
-# the sampling core's reproduction of the paper in a container: `docker compose up` == `make run`.
+# A lab deployment: PostgreSQL, the API server (no embedded workers) and one worker per rig, sharing the
+# database and the archive volume. Secrets come from the environment (.env); placeholders are refused.
+#   cp .env.example .env && $EDITOR .env      # set POSTGRES_PASSWORD
+#   docker compose up -d
+#   docker compose run --rm api btfscan keys create --role admin
+x-btfscan: &btfscan
+  build: .
+  image: btfscan:latest
+  environment:
+    BTFSCAN_DATABASE_URL: postgresql+psycopg://btfscan:${POSTGRES_PASSWORD:?set POSTGRES_PASSWORD in .env}@db:5432/btfscan
+    BTFSCAN_ARCHIVE: /archive
+    BTFSCAN_CONFIG: /config/rigs.toml
+    BTFSCAN_REQUIRE_SECRETS: "1"
+  volumes:
+    - archive:/archive
+    - ./deploy/rigs.toml:/config/rigs.toml:ro
+  restart: unless-stopped
+
 services:
-  experiment:
-    image: python:3.11-bookworm
-    working_dir: /src
-    command: ["make", "run"]
+  db:
+    image: postgres:16-bookworm
+    environment:
+      POSTGRES_USER: btfscan
+      POSTGRES_DB: btfscan
+      POSTGRES_PASSWORD: ${POSTGRES_PASSWORD:?set POSTGRES_PASSWORD in .env}
     volumes:
-      - .:/src
-      - venv:/src/.venv
-      - results:/src/out
+      - pgdata:/var/lib/postgresql/data
+    healthcheck:
+      test: ["CMD", "pg_isready", "-U", "btfscan", "-d", "btfscan"]
+      interval: 5s
+      timeout: 3s
+      retries: 20
+    restart: unless-stopped
+
+  migrate:
+    <<: *btfscan
+    command: ["btfscan", "db", "upgrade"]
+    restart: "no"
+    depends_on:
+      db:
+        condition: service_healthy
+
+  api:
+    <<: *btfscan
+    command: ["btfscan", "serve", "--host", "0.0.0.0", "--port", "8000", "--no-workers"]
+    ports:
+      - "${BTFSCAN_PORT:-8000}:8000"
+    depends_on:
+      migrate:
+        condition: service_completed_successfully
+    healthcheck:
+      test: ["CMD", "python", "-c", "import urllib.request; urllib.request.urlopen('http://127.0.0.1:8000/api/health', timeout=3)"]
+      interval: 10s
+      timeout: 5s
+      retries: 5
+
+  worker-sim:
+    <<: *btfscan
+    command: ["btfscan", "worker", "--rig", "sim", "--config", "/config/rigs.toml", "--archive", "/archive"]
+    depends_on:
+      migrate:
+        condition: service_completed_successfully
+    healthcheck:
+      test: ["CMD", "btfscan", "worker", "--rig", "sim", "--config", "/config/rigs.toml", "--health", "15"]
+      interval: 15s
+      timeout: 10s
+      retries: 3
+
 volumes:
-  venv:
-  results:
+  pgdata:
+  archive:

@@ -17,7 +17,9 @@ from tqdm import tqdm
 
 from btfscan.cli_db import add_commands as add_db_commands
 from btfscan.cli_rig import add_commands as add_rig_commands
+from btfscan.cli_server import add_commands as add_server_commands
 from btfscan.cli_worker import add_commands as add_worker_commands
+from btfscan.client import ClientError
 from btfscan.dataset import DatasetError, load_dataset
 from btfscan.evaluation.cylinder import DEFAULT_WIDTH, render_cylinder
 from btfscan.evaluation.experiment import DenseScan, plan
@@ -31,7 +33,7 @@ from btfscan.materials import material_names
 from btfscan.rig.errors import RigError
 from btfscan.sampling import DEFAULT, STRATEGIES
 from btfscan.simulation import simulate_scan
-from btfscan.store.db import SchemaOutdated
+from btfscan.store.db import PlaceholderSecret, SchemaOutdated
 
 T = TypeVar("T")
 
@@ -190,6 +192,7 @@ def build_parser() -> argparse.ArgumentParser:
     add_rig_commands(sub)
     add_db_commands(sub)
     add_worker_commands(sub)
+    add_server_commands(sub)
     return p
 
 
@@ -200,7 +203,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     except (DatasetError, ValueError) as e:
         print(f"btfscan: error: {e}", file=sys.stderr)
         return 2
-    except SchemaOutdated as e:
+    except (SchemaOutdated, PlaceholderSecret, ClientError) as e:
         print(f"btfscan: error: {e}", file=sys.stderr)
         return 2
     except RigError as e:

@@ -7,24 +7,31 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import os
 import signal
 from pathlib import Path
 from typing import Any
 
-from sqlalchemy.orm import sessionmaker
+from sqlalchemy import Engine
+from sqlalchemy.orm import Session, sessionmaker
 
 from btfscan.cli_db import database_url
 from btfscan.rig.config import build_rig, load_config, select_rig
 from btfscan.service.rigs import register_rig
 from btfscan.service.worker import RigWorker
 from btfscan.store.archive import Archive
-from btfscan.store.db import check_schema, make_engine
+from btfscan.store.db import check_schema, check_secrets, make_engine
+from btfscan.store.models import RigRow, aware, utcnow
 
 
 def cmd_worker(a: argparse.Namespace) -> None:
     spec = select_rig(load_config(a.config), a.rig)
+    check_secrets(database_url(a))
     engine = make_engine(database_url(a))
     check_schema(engine)
+    if a.health:
+        _health(engine, a.rig, a.health)
+        return
     sessions = sessionmaker(engine, expire_on_commit=False)
     archive = Archive(a.archive)
     register_rig(sessions, spec)
@@ -45,12 +52,36 @@ def cmd_worker(a: argparse.Namespace) -> None:
         engine.dispose()
 
 
+def _health(engine: Engine, rig: str, within: float) -> None:
+    """Exit 0 when the rig's worker has beaten within `within` seconds (a container health check)."""
+    with Session(engine) as s:
+        row = s.get(RigRow, rig)
+        seen = row.seen_at if row is not None else None
+    engine.dispose()
+    age = (utcnow() - aware(seen)).total_seconds() if seen is not None else None
+    if age is None or age > within:
+        print(f"rig {rig}: no heartbeat " + (f"for {age:.0f} s" if age is not None else "yet"))
+        raise SystemExit(1)
+    print(f"rig {rig}: heartbeat {age:.1f} s ago")
+
+
 def add_commands(sub: Any) -> None:
     w = sub.add_parser("worker", help="claim and run the scan jobs of one rig")
     w.add_argument("--rig", required=True)
-    w.add_argument("--config", type=Path, help="rig configuration (TOML); default: the embedded simulated rig")
+    w.add_argument(
+        "--config",
+        type=Path,
+        default=os.environ.get("BTFSCAN_CONFIG") or None,
+        help="rig configuration (TOML); default: $BTFSCAN_CONFIG, else the embedded simulated rig",
+    )
     w.add_argument("--url", help="database URL (default: $BTFSCAN_DATABASE_URL, else sqlite:///btfscan.db)")
-    w.add_argument("--archive", type=Path, default=Path("archive"), help="archive folder (default ./archive)")
+    w.add_argument(
+        "--archive",
+        type=Path,
+        default=Path(os.environ.get("BTFSCAN_ARCHIVE", "archive")),
+        help="archive folder (default: $BTFSCAN_ARCHIVE, else ./archive)",
+    )
     w.add_argument("--once", action="store_true", help="exit when no job is waiting")
     w.add_argument("--poll", type=float, default=1.0, help="seconds between looks at an empty queue")
+    w.add_argument("--health", type=float, metavar="S", help="only check that the rig's worker beat within S seconds")
     w.set_defaults(func=cmd_worker)

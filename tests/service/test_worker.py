@@ -35,10 +35,14 @@ class Crash(BaseException):
 
 
 def make_rig(
-    fail_after: int | None = None, crash_after: int | None = None, during: dict[int, Callable[[], None]] | None = None
+    fail_after: int | None = None,
+    crash_after: int | None = None,
+    during: dict[int, Callable[[], None]] | None = None,
+    flaky: set[int] | None = None,
 ) -> Rig:
     """The simulated rig, with faults: a rig error or a crash after some samples, or `during[k]` called while
-    sample k is being measured (an operator acting in the middle of a sample)."""
+    sample k is being measured (an operator acting in the middle of a sample), or a timeout once at each
+    sample in `flaky`."""
     stage = SimulatedStage(time_scale=0)
     rig = Rig("sim", stage, VirtualCamera(Material("green-resin", 16), stage, KIN), KIN, (0.001, 0.004, 0.016))
     real, count = rig.measure, [0]
@@ -46,6 +50,9 @@ def make_rig(
     async def measure(light: Any, view: Any) -> Any:
         if during and count[0] in during:
             during[count[0]]()
+        if flaky and count[0] in flaky:
+            flaky.discard(count[0])
+            raise StageTimeout("tilt: no reply within 0.5 s")
         if crash_after is not None and count[0] >= crash_after:
             raise Crash
         if fail_after is not None and count[0] >= fail_after:
@@ -196,3 +203,15 @@ def test_a_rig_fault_fails_the_job_with_the_rigs_error(env: Any) -> None:
         assert job is not None
         assert job.error == "rig sim: pan: the move did not finish within 3 s; the stage is stopped"
         assert len(job.scan.samples) == 2  # type: ignore[union-attr]  # what was measured is kept
+
+
+def test_a_timeout_is_retried_before_the_job_fails(env: Any) -> None:
+    sessions, archive = env
+    job_id = new_job(sessions, n=5)
+    with sessions() as s:
+        claim(s, "sim")
+    assert asyncio.run(run_job(sessions, make_rig(flaky={1, 3}), archive, job_id)) is JobState.completed
+    with sessions() as s:
+        retries = s.scalars(select(Event).where(Event.kind == "retry").order_by(Event.id)).all()
+        assert [e.payload["error"] for e in retries] == ["tilt: no reply within 0.5 s"] * 2
+        assert len(s.scalars(select(Sample)).all()) == 5

@@ -187,14 +187,28 @@ def _core_router() -> APIRouter:
         hub: EventHub = ws.app.state.btfscan.hub
         await ws.send_json({"kind": "hello", "id": hub.last_id, "jobs": job})
         stream = hub.subscribe(frozenset(job) if job else None, after)
-        try:
+
+        async def pump() -> None:
             async for message in stream:
                 await ws.send_json(message)
-        except (WebSocketDisconnect, RuntimeError):
-            pass
-        except OverflowError as e:
-            await ws.close(code=1013, reason=str(e))
+
+        async def listen() -> None:  # notices a client that leaves while no event is due
+            while (await ws.receive())["type"] != "websocket.disconnect":
+                pass
+
+        tasks = {asyncio.create_task(pump()), asyncio.create_task(listen())}
+        try:
+            done, _ = await asyncio.wait(tasks, return_when=asyncio.FIRST_COMPLETED)
+            for t in done:
+                error = t.exception()
+                if isinstance(error, OverflowError):
+                    await ws.close(code=1013, reason=str(error))
+                elif error is not None and not isinstance(error, WebSocketDisconnect | RuntimeError):
+                    raise error
         finally:
+            for t in tasks:
+                t.cancel()
+            await asyncio.gather(*tasks, return_exceptions=True)
             await stream.aclose()
 
     return router

@@ -14,9 +14,27 @@ from alembic import command
 from alembic.config import Config
 from alembic.runtime.migration import MigrationContext
 from alembic.script import ScriptDirectory
-from sqlalchemy import Engine, create_engine, event
+from sqlalchemy import Engine, create_engine, event, make_url
 
 MIGRATIONS = Path(os.environ.get("BTFSCAN_MIGRATIONS", Path(__file__).resolve().parents[3] / "migrations"))
+
+
+PLACEHOLDER_SECRETS = frozenset({"", "changeme", "change-me", "password", "secret", "example", "postgres", "btfscan"})
+
+
+class PlaceholderSecret(RuntimeError):
+    """A deployment that asked for real secrets was given a missing or placeholder one."""
+
+
+def check_secrets(url: str) -> None:
+    """With BTFSCAN_REQUIRE_SECRETS=1 (docker-compose sets it), refuse a database URL with a placeholder password."""
+    if os.environ.get("BTFSCAN_REQUIRE_SECRETS", "") not in ("1", "true", "yes") or url.startswith("sqlite"):
+        return
+    password = make_url(url).password
+    if password is None or str(password).lower() in PLACEHOLDER_SECRETS:
+        raise PlaceholderSecret(
+            "the database password is missing or a placeholder; set POSTGRES_PASSWORD (in .env) to a real secret"
+        )
 
 
 class SchemaOutdated(RuntimeError):

@@ -1,0 +1,215 @@
+"""`btfscan serve`, `btfscan keys`, and the client verbs `submit`, `jobs`, `wait`, `download`.
+
+The server's settings come from BTFSCAN_* variables, overridden by the flags given here; the client verbs
+find the server in --server / $BTFSCAN_SERVER and the key in --key / $BTFSCAN_KEY.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import stat
+import sys
+from pathlib import Path
+from typing import Any
+
+from sqlalchemy.orm import Session
+
+from btfscan.cli_db import database_url
+from btfscan.client import Client
+from btfscan.store.db import check_schema, check_secrets, make_engine
+from btfscan.store.keys import authenticate, create_key, revoke
+from btfscan.store.models import ApiKey, Role
+
+
+def cmd_serve(a: argparse.Namespace) -> None:
+    import uvicorn
+
+    from btfscan.api.app import create_app
+    from btfscan.api.settings import Settings
+
+    overrides: dict[str, Any] = {"host": a.host, "port": a.port}
+    for name in ("url", "archive", "config"):
+        if getattr(a, name) is not None:
+            overrides["database_url" if name == "url" else name] = getattr(a, name)
+    if a.no_workers:
+        overrides["workers"] = False
+    if a.anonymous_read is not None:
+        overrides["anonymous_read"] = a.anonymous_read
+    settings = Settings(**overrides)
+    check_secrets(settings.database_url)
+    engine = make_engine(settings.database_url)
+    try:
+        check_schema(engine)  # refuse an outdated schema before binding the port
+    finally:
+        engine.dispose()
+    reading = "open to anyone" if settings.reading_is_open() else "for keys only"
+    print(f"btfscan server on http://{settings.host}:{settings.port} (reading {reading}; docs at /docs)", flush=True)
+    uvicorn.run(
+        create_app(settings),
+        host=settings.host,
+        port=settings.port,
+        log_level=a.log_level,
+        timeout_graceful_shutdown=5,  # watchers' WebSockets would otherwise hold the shutdown
+    )
+
+
+def cmd_keys(a: argparse.Namespace) -> None:
+    engine = make_engine(database_url(a))
+    check_schema(engine)
+    try:
+        with Session(engine) as s:
+            if a.keys_command == "create":
+                row, key = create_key(s, a.name or f"{a.role}-key", Role(a.role))
+                print(f"key {row.id} ({row.name}, {row.role}); it is shown only now:\n{key}")
+            elif a.keys_command == "list":
+                for k in s.query(ApiKey).order_by(ApiKey.id):
+                    revoked = f", revoked {k.revoked_at:%Y-%m-%d}" if k.revoked_at else ""
+                    print(f"{k.id:4d}  {k.role:<8}  {k.name}  (made {k.created_at:%Y-%m-%d}{revoked})")
+            elif a.keys_command == "revoke":
+                gone = revoke(s, a.id)
+                if gone is None:
+                    raise ValueError(f"no key {a.id}")
+                print(f"key {gone.id} ({gone.name}) is revoked")
+            else:
+                ensure_local_key(s, a.file, Role(a.role))
+    finally:
+        engine.dispose()
+
+
+def ensure_local_key(session: Session, file: Path, role: Role) -> None:
+    """The key in `file` if it is still valid; else a new one, written there readable by this user only."""
+    if file.is_file():
+        key = file.read_text(encoding="utf-8").strip()
+        if authenticate(session, key) is not None:
+            print(f"the local {role} key is in {file} (export BTFSCAN_KEY=$(cat {file}))")
+            return
+    row, key = create_key(session, f"local-{role}", role)
+    file.parent.mkdir(parents=True, exist_ok=True)
+    fd = os.open(file, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, stat.S_IRUSR | stat.S_IWUSR)
+    with os.fdopen(fd, "w", encoding="utf-8") as f:
+        f.write(key + "\n")
+    print(
+        f"made a local {role} key (id {row.id}), saved in {file}:\n  {key}\n"
+        f"use it in the dashboard (Keys), or from a shell: export BTFSCAN_KEY=$(cat {file})"
+    )
+
+
+def _client(a: argparse.Namespace) -> Client:
+    return Client(a.server, a.key)
+
+
+def cmd_submit(a: argparse.Namespace) -> None:
+    plan = {"kind": "in-plane", "start": a.start, "stop": a.stop, "resolution": a.resolution}
+    plan["light_offset"] = a.light_offset
+    body = {"rig": a.rig, "material": a.material, "n": a.n, "strategy": a.strategy, "plan": plan}
+    body |= {"notes": a.notes, "tags": a.tag, "priority": a.priority}
+    with _client(a) as c:
+        job = c.submit(**body)
+        print(f"job {job['id']} is {job['state']} on rig {job['rig']} (about {job['eta_s']:.0f} s)")
+        if a.wait:
+            _wait(c, job["id"])
+
+
+def cmd_jobs(a: argparse.Namespace) -> None:
+    with _client(a) as c:
+        for j in reversed(c.jobs(a.rig, a.state, a.limit)):
+            eta = f", ~{j['eta_s']:.0f} s left" if j["eta_s"] else ""
+            print(f"{j['id']:5d}  {j['state']:<9}  {j['rig']:<8}  {j['done']:>3}/{j['n']:<3}  {j['material']}{eta}")
+
+
+def _wait(c: Client, job_id: int) -> None:
+    from tqdm import tqdm
+
+    job = c.job(job_id)
+    bar = tqdm(total=job["n"], initial=job["done"], desc=f"job {job_id}", unit="sample", file=sys.stderr)
+    final = job
+    for event in c.events(job_id):
+        if event["kind"] == "sample":
+            bar.n = event["done"]
+            bar.set_postfix_str(f"eta {event['eta_s']:.0f} s")
+            bar.refresh()
+        elif event["kind"] == "job":
+            final = event
+    bar.close()
+    state = final.get("state")
+    print(f"job {job_id} {state}" + (f": {final['error']}" if final.get("error") else ""))
+    if state != "completed":
+        raise SystemExit(1)
+
+
+def cmd_wait(a: argparse.Namespace) -> None:
+    with _client(a) as c:
+        _wait(c, a.job)
+
+
+def cmd_download(a: argparse.Namespace) -> None:
+    with _client(a) as c:
+        folder = c.download(a.scan, a.out)
+    print(f"scan {a.scan} is in {folder} (checksums verified)")
+
+
+def add_commands(sub: Any) -> None:
+    s = sub.add_parser("serve", help="the lab server: REST API, live events, and one worker per configured rig")
+    s.add_argument("--host", default=os.environ.get("BTFSCAN_HOST", "127.0.0.1"))
+    s.add_argument("--port", type=int, default=int(os.environ.get("BTFSCAN_PORT", "8000")))
+    s.add_argument("--url", help="database URL (default: $BTFSCAN_DATABASE_URL, else sqlite:///btfscan.db)")
+    s.add_argument("--archive", type=Path, help="archive folder (default: $BTFSCAN_ARCHIVE, else ./archive)")
+    s.add_argument("--config", type=Path, help="rig configuration (TOML); default: the embedded simulated rig")
+    s.add_argument("--no-workers", action="store_true", help="API only; run `btfscan worker` next to each rig")
+    s.add_argument("--anonymous-read", dest="anonymous_read", action="store_true", default=None)
+    s.add_argument("--no-anonymous-read", dest="anonymous_read", action="store_false")
+    s.add_argument("--log-level", default="info", choices=["critical", "error", "warning", "info", "debug"])
+    s.set_defaults(func=cmd_serve)
+
+    k = sub.add_parser("keys", help="API keys: create (shown once), list, revoke")
+    k.add_argument("--url", help="database URL (default: $BTFSCAN_DATABASE_URL, else sqlite:///btfscan.db)")
+    verbs = k.add_subparsers(dest="keys_command", required=True)
+    c = verbs.add_parser("create")
+    c.add_argument("--role", required=True, choices=[r.value for r in Role])
+    c.add_argument("--name", help="who or what holds it (default ROLE-key)")
+    verbs.add_parser("list")
+    r = verbs.add_parser("revoke")
+    r.add_argument("id", type=int)
+    e = verbs.add_parser("ensure", help="make a local key in FILE unless the one there still works")
+    e.add_argument("--file", type=Path, required=True)
+    e.add_argument("--role", default="admin", choices=[r.value for r in Role])
+    k.set_defaults(func=cmd_keys)
+
+    def client_args(p: argparse.ArgumentParser) -> None:
+        p.add_argument("--server", help="server address (default: $BTFSCAN_SERVER, else http://127.0.0.1:8000)")
+        p.add_argument("--key", help="API key (default: $BTFSCAN_KEY)")
+
+    s = sub.add_parser("submit", help="queue a scan job on the server")
+    client_args(s)
+    s.add_argument("--rig", default="sim")
+    s.add_argument("--material", required=True)
+    s.add_argument("-n", type=int, default=30)
+    s.add_argument("--strategy", default="adaptive")
+    s.add_argument("--start", type=float, default=-79.0)
+    s.add_argument("--stop", type=float, default=79.0)
+    s.add_argument("--resolution", type=float, default=1.0)
+    s.add_argument("--light-offset", type=float, default=-20.0)
+    s.add_argument("--notes", default="")
+    s.add_argument("--tag", action="append", default=[])
+    s.add_argument("--priority", type=int, default=0)
+    s.add_argument("--wait", action="store_true", help="show progress until the job ends")
+    s.set_defaults(func=cmd_submit)
+
+    j = sub.add_parser("jobs", help="list the server's jobs")
+    client_args(j)
+    j.add_argument("--rig")
+    j.add_argument("--state", action="append")
+    j.add_argument("--limit", type=int, default=50)
+    j.set_defaults(func=cmd_jobs)
+
+    w = sub.add_parser("wait", help="follow a job to its end with a progress bar")
+    client_args(w)
+    w.add_argument("job", type=int)
+    w.set_defaults(func=cmd_wait)
+
+    d = sub.add_parser("download", help="download an archived scan as a dataset folder")
+    client_args(d)
+    d.add_argument("scan", type=int)
+    d.add_argument("--out", type=Path, default=Path("."))
+    d.set_defaults(func=cmd_download)

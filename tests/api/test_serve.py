@@ -1,0 +1,89 @@
+"""`btfscan serve` as a real process on a real port, driven by the command-line client: keys, submit --wait,
+jobs, download; an outdated schema is refused before the port is bound."""
+
+from __future__ import annotations
+
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import httpx
+
+from btfscan.dataset import load_dataset
+from btfscan.store.db import upgrade
+from tests.api.conftest import RIGS
+
+EXE = str(Path(sys.executable).parent / "btfscan")
+
+
+def run(*args: str, env: dict[str, str] | None = None) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([EXE, *args], capture_output=True, text=True, timeout=180, env=env)
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def test_serve_refuses_an_outdated_schema(tmp_path: Path) -> None:
+    r = run("serve", "--url", f"sqlite:///{tmp_path / 'new.db'}", "--port", str(free_port()))
+    assert r.returncode == 2
+    assert "run `btfscan db upgrade`" in r.stderr
+
+
+def test_the_server_and_the_command_line_client(db_url: str, tmp_path: Path) -> None:
+    upgrade(db_url)
+    keyfile = tmp_path / "admin.key"
+    made = run("keys", "--url", db_url, "ensure", "--file", str(keyfile))
+    assert made.returncode == 0, made.stderr
+    assert "made a local admin key" in made.stdout
+    assert oct(keyfile.stat().st_mode & 0o777) == "0o600"
+    assert "the local admin key is in" in run("keys", "--url", db_url, "ensure", "--file", str(keyfile)).stdout
+    viewer = run("keys", "--url", db_url, "create", "--role", "viewer").stdout.strip().splitlines()[-1]
+    operator = keyfile.read_text().strip()
+
+    config = tmp_path / "rigs.toml"
+    config.write_text(RIGS.format(time_scale=0), encoding="utf-8")
+    port = free_port()
+    server_url = f"http://127.0.0.1:{port}"
+    cmd = [EXE, "serve", "--port", str(port), "--url", db_url, "--archive", str(tmp_path / "archive")]
+    server = subprocess.Popen([*cmd, "--config", str(config), "--log-level", "warning"], stderr=subprocess.PIPE)
+    try:
+        deadline = time.monotonic() + 60
+        while True:
+            try:
+                if httpx.get(f"{server_url}/api/health").json()["workers"] == ["worker-sim"]:
+                    break
+            except httpx.HTTPError:
+                pass
+            assert time.monotonic() < deadline, "the server did not come up"
+            time.sleep(0.1)
+        env = {**os.environ, "BTFSCAN_SERVER": server_url, "BTFSCAN_KEY": operator}
+        path = ["--start", "-30", "--stop", "30", "--resolution", "2", "--light-offset", "-10"]
+        done = run("submit", "--material", "green-resin", "-n", "4", *path, "--tag", "cli", "--wait", env=env)
+        assert done.returncode == 0, done.stderr
+        assert "job 1 completed" in done.stdout
+        bad = run("submit", "--material", "x", "-n", "99", *path, env=env)
+        assert bad.returncode == 2
+        assert "n: 99 is not allowed; between 1 and 31" in bad.stderr
+        refused = run("submit", "--material", "x", *path, "--key", viewer, env=env)
+        assert refused.returncode == 2
+        assert "needs the operator role" in refused.stderr
+        listed = run("jobs", env=env)
+        assert "completed" in listed.stdout
+        assert "4/4" in listed.stdout
+        got = run("download", "1", "--out", str(tmp_path / "down"), env=env)
+        assert got.returncode == 0, got.stderr
+        dataset = load_dataset(tmp_path / "down" / "scan000001")
+        assert len(dataset.samples) == 4
+        assert dataset.material == "green-resin"
+    finally:
+        server.send_signal(signal.SIGTERM)
+        _, err = server.communicate(timeout=60)
+    assert server.returncode in (0, -signal.SIGTERM), err.decode()  # uvicorn re-raises the signal once shut down
+    assert b"Traceback" not in err
