@@ -200,16 +200,14 @@ def _core_router() -> APIRouter:
         try:
             done, _ = await asyncio.wait(tasks, return_when=asyncio.FIRST_COMPLETED)
             for t in done:
-                error = t.exception()
+                error = None if t.cancelled() else t.exception()
                 if isinstance(error, OverflowError):
                     await ws.close(code=1013, reason=str(error))
                 elif error is not None and not isinstance(error, WebSocketDisconnect | RuntimeError):
                     raise error
         finally:
-            for t in tasks:
+            for t in tasks:  # the stream closes with its task; nothing here waits on a client that left
                 t.cancel()
-            await asyncio.gather(*tasks, return_exceptions=True)
-            await stream.aclose()
 
     return router
 

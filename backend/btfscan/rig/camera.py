@@ -89,24 +89,27 @@ def merge_hdr(frames: Sequence[RawFrame], low: float = 0.01, high: float = 0.92)
     shape = frames[0].counts.shape
     if any(f.counts.shape != shape for f in frames):
         raise ValueError("all frames of an HDR merge must have the same size")
+    ramp, top = np.float32(0.2 - low), np.float32(0.2)
+    levels = np.arange(max(int(f.counts.max(initial=0)) for f in frames) + 1, dtype=np.float32)
     total = np.zeros(shape, np.float32)
     weights = np.zeros(shape, np.float32)
-    ramp, top = np.float32(0.2 - low), np.float32(0.2)
-    shortest = min(frames, key=lambda f: f.exposure)
-    longest = max(frames, key=lambda f: f.exposure)
-    for f in frames:
-        above = f.counts.astype(np.float32) - f.black
+    tables = {}
+    for f in frames:  # every per-pixel quantity is a function of the integer count: look it up per frame
+        above = levels - f.black
         x = above * np.float32(1.0 / (f.white - f.black))
         estimate = above * np.float32(1.0 / (f.exposure * f.counts_per_unit))
         hat = np.clip(np.minimum((x - low) / ramp, (high - x) / top), 0.0, 1.0) * np.float32(f.exposure)
-        total += hat * estimate
-        weights += hat
-        if f is shortest:
-            short_estimate, saturated = estimate, x >= high
-        if f is longest:
-            long_estimate = estimate
-    fallback = np.where(saturated, short_estimate, long_estimate)
-    merged = np.where(weights > 0, total / np.maximum(weights, np.float32(1e-30)), fallback)
+        total += np.take(hat * estimate, f.counts)
+        weights += np.take(hat, f.counts)
+        tables[id(f)] = (x, estimate)
+    merged = total / np.maximum(weights, np.float32(1e-30))
+    unweighted = np.nonzero(weights <= 0)  # no frame exposed these well: few pixels, if any
+    if unweighted[0].size:
+        shortest = min(frames, key=lambda f: f.exposure)
+        longest = max(frames, key=lambda f: f.exposure)
+        (x_short, e_short), (_, e_long) = tables[id(shortest)], tables[id(longest)]
+        short_counts, long_counts = shortest.counts[unweighted], longest.counts[unweighted]
+        merged[unweighted] = np.where(x_short[short_counts] >= high, e_short[short_counts], e_long[long_counts])
     return np.asarray(np.clip(merged, 0.0, None), dtype=np.float32)
 
 

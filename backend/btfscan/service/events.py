@@ -63,6 +63,7 @@ class EventHub:
         self.subscribers: set[Subscriber] = set()
         self._task: asyncio.Task[None] | None = None
         self._wake = asyncio.Event()
+        self._reads: set[asyncio.Future[Any]] = set()  # reads in worker threads, waited for on stop
 
     async def start(self) -> None:
         self.last_id = await asyncio.to_thread(self._max_id)
@@ -73,6 +74,14 @@ class EventHub:
             self._task.cancel()
             with contextlib.suppress(asyncio.CancelledError):
                 await self._task
+        if self._reads:  # a thread still reading holds a connection: let it give it back before the pool goes
+            await asyncio.wait(self._reads)
+
+    async def _in_thread(self, after: int, jobs: Iterable[int] | None = None, upto: int | None = None) -> Any:
+        future = asyncio.ensure_future(asyncio.to_thread(self._read, after, jobs, upto))
+        self._reads.add(future)
+        future.add_done_callback(self._reads.discard)
+        return await asyncio.shield(future)
 
     def _max_id(self) -> int:
         with self.sessions() as s:
@@ -95,7 +104,7 @@ class EventHub:
                     await asyncio.wait_for(self._wake.wait(), self.poll_s if listener is None else 1.0)
                 self._wake.clear()
                 try:
-                    messages = await asyncio.to_thread(self._read, self.last_id)
+                    messages = await self._in_thread(self.last_id)
                 except Exception:  # the database is away for a moment: keep the subscribers, try again
                     log.exception("reading events failed; retrying")
                     await asyncio.sleep(1.0)
@@ -143,8 +152,11 @@ class EventHub:
             upto = self.last_id
             start = after if after is not None else (0 if jobs is not None else upto)
             sent = start
-            if start < upto:
-                for m in await asyncio.to_thread(self._read, start, jobs, upto):
+            while sent < upto:  # what was stored before this watcher came, in chunks
+                batch = await self._in_thread(sent, jobs, upto)
+                if not batch:
+                    break
+                for m in batch:
                     sent = m["id"]
                     yield m
             sent = max(sent, upto)

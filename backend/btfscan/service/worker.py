@@ -18,6 +18,8 @@ import logging
 import os
 import socket
 import time
+from dataclasses import dataclass
+from datetime import datetime
 from typing import Any
 
 from sqlalchemy import select, update
@@ -33,7 +35,7 @@ from btfscan.sampling import make_sampler
 from btfscan.service.eta import RigModel, estimate
 from btfscan.service.events import publish
 from btfscan.service.jobs import claim, set_state
-from btfscan.store.archive import Archive
+from btfscan.store.archive import Archive, ArchiveError
 from btfscan.store.models import Job, JobState, RigCommand, RigRow, Sample, Scan, utcnow
 
 RETRYABLE = (StageTimeout, ConnectionLost)
@@ -87,6 +89,71 @@ def _finish_scan(session: Session, scan: Scan, status: str, archive: Archive) ->
     archive.write_manifest(scan)
 
 
+@dataclass(frozen=True)
+class _Taken:
+    """A measured sample on its way to the archive."""
+
+    order: int
+    t: float
+    light: Direction
+    view: Direction
+    m: Measurement
+    captured_at: datetime
+    eta_s: float
+    sample_s: float | None  # time per sample besides the move, measured between the last two samples
+
+
+async def _store(
+    sessions: sessionmaker[Session], scan: Scan, job: Job, x: _Taken, written: asyncio.Future[tuple[str, str]]
+) -> None:
+    """Once the image is on disk (written in a thread while the next sample is measured), its row and its event,
+    in one commit."""
+    name, digest = await written
+    sample = Sample(
+        scan_id=scan.id,
+        order=x.order,
+        theta_l=x.light.theta,
+        phi_l=x.light.phi,
+        theta_v=x.view.theta,
+        phi_v=x.view.phi,
+        axes=x.m.axes.as_dict(),
+        exposures=list(x.m.exposures),
+        mean_luminance=mean_luminance(x.m.image),
+        image=name,
+        sha256=digest,
+        captured_at=x.captured_at,
+    )
+    payload = {
+        "scan": scan.id,
+        "order": x.order,
+        "t": x.t,
+        "theta_l": x.light.theta,
+        "phi_l": x.light.phi,
+        "theta_v": x.view.theta,
+        "phi_v": x.view.phi,
+        "axes": sample.axes,
+        "mean_luminance": sample.mean_luminance,
+        "done": x.order + 1,
+        "of": job.n,
+        "eta_s": x.eta_s,
+    }
+    with sessions() as s:
+        s.add(sample)
+        publish(s, "sample", payload, job.id, job.rig)
+        row = s.get(RigRow, job.rig)
+        if row is not None:
+            if x.sample_s is not None:  # for the next job's estimate
+                row.sample_s = x.sample_s if row.sample_s is None else 0.8 * row.sample_s + 0.2 * x.sample_s
+            row.position, row.seen_at = sample.axes, utcnow()
+        s.commit()
+
+
+async def _landed(pending: asyncio.Task[None] | None) -> None:
+    """Wait for the previous sample's store, even while being cancelled: a measured sample is never dropped."""
+    if pending is not None:
+        await asyncio.shield(pending)
+
+
 async def run_job(
     sessions: sessionmaker[Session], rig: Rig, archive: Archive, job_id: int, retries: int = 2
 ) -> JobState:
@@ -104,71 +171,59 @@ async def run_job(
         model, stamps = RigModel.of_rig(rig), [s.captured_at for s in scan.samples]
         rig_row = session.get(RigRow, rig.name)
         capture_s = rig_row.sample_s if rig_row is not None else None
-        while True:
-            session.refresh(job)
-            if job.state is not JobState.running:  # paused or cancelled: stop at this sample boundary
-                if job.state is JobState.cancelled:
-                    _finish_scan(session, scan, "cancelled", archive)
-                elif scan.status != "paused":
-                    scan.status = "paused"
-                    session.commit()
-                return job.state
-            if scan.status != "running":
-                scan.status = "running"
-            point = sampler.ask()
-            if point is None:
-                break
-            t = path.t(point)
-            light, view = path.directions(t)
-            started = time.perf_counter()
-            try:
-                m = await _measure(session, rig, job, light, view, retries)
-            except RigError as e:
+        pending: asyncio.Task[None] | None = None
+        last: tuple[float, float] | None = None  # (start, move seconds) of the previous sample
+        try:
+            while True:
                 session.refresh(job)
-                set_state(session, job, JobState.failed, f"rig {rig.name}: {e}")
-                _hold(session, rig.name, "error", f"{type(e).__name__}: {e}")
-                _finish_scan(session, scan, "failed", archive)
-                return job.state
-            name, digest = archive.write_image(scan.folder, order, m.image)  # on disk before the row
-            sample = Sample(
-                scan_id=scan.id,
-                order=order,
-                theta_l=light.theta,
-                phi_l=light.phi,
-                theta_v=view.theta,
-                phi_v=view.phi,
-                axes=m.axes.as_dict(),
-                exposures=list(m.exposures),
-                mean_luminance=mean_luminance(m.image),
-                image=name,
-                sha256=digest,
-            )
-            sample.captured_at = utcnow()
-            stamps.append(sample.captured_at)
-            session.add(sample)
-            order += 1
-            payload = {
-                "scan": scan.id,
-                "order": sample.order,
-                "t": t,
-                "theta_l": light.theta,
-                "phi_l": light.phi,
-                "theta_v": view.theta,
-                "phi_v": view.phi,
-                "axes": sample.axes,
-                "mean_luminance": sample.mean_luminance,
-                "done": order,
-                "of": job.n,
-                "eta_s": estimate(model, path, job.n, job.n - order, stamps, capture_s),
-            }
-            publish(session, "sample", payload, job.id, rig.name)
-            row = session.get(RigRow, rig.name)
-            if row is not None:  # what a sample costs besides the move, for the next job's estimate
-                spent = time.perf_counter() - started - m.move_s
-                row.sample_s = spent if row.sample_s is None else 0.8 * row.sample_s + 0.2 * spent
-                row.position, row.seen_at = sample.axes, utcnow()
-            session.commit()
-            sampler.tell(point, m.image)
+                if job.state is not JobState.running:  # paused or cancelled: stop at this sample boundary
+                    await _landed(pending)
+                    if job.state is JobState.cancelled:
+                        _finish_scan(session, scan, "cancelled", archive)
+                    elif scan.status != "paused":
+                        scan.status = "paused"
+                        session.commit()
+                    return job.state
+                if scan.status != "running":
+                    scan.status = "running"
+                    session.commit()
+                point = sampler.ask()
+                if point is None:
+                    break
+                t = path.t(point)
+                light, view = path.directions(t)
+                started = time.perf_counter()
+                try:
+                    m = await _measure(session, rig, job, light, view, retries)
+                except RigError as e:
+                    await _landed(pending)
+                    session.refresh(job)
+                    set_state(session, job, JobState.failed, f"rig {rig.name}: {e}")
+                    _hold(session, rig.name, "error", f"{type(e).__name__}: {e}")
+                    _finish_scan(session, scan, "failed", archive)
+                    return job.state
+                await _landed(pending)  # rows commit in order, each after its image is on disk
+                stamps.append(utcnow())
+                eta = estimate(model, path, job.n, job.n - order - 1, stamps, capture_s)
+                spent = None if last is None else started - last[0] - last[1]
+                taken = _Taken(order, t, light, view, m, stamps[-1], eta, spent)
+                written = asyncio.get_running_loop().run_in_executor(  # starts now, not at the next await
+                    None, archive.write_image, scan.folder, order, m.image
+                )
+                pending = asyncio.create_task(_store(sessions, scan, job, taken, written))
+                last = (started, m.move_s)
+                order += 1
+                sampler.tell(point, m.image)
+            await _landed(pending)
+        except (OSError, ArchiveError) as e:  # the archive cannot take the image (disk full, permissions)
+            session.rollback()
+            session.refresh(job)
+            set_state(session, job, JobState.failed, f"archive: storing sample {order} failed: {e}")
+            _finish_scan(session, scan, "failed", archive)
+            return job.state
+        finally:
+            if pending is not None and not pending.done():
+                await asyncio.shield(pending)
         set_state(session, job, JobState.completed)
         _finish_scan(session, scan, "completed", archive)
         return job.state

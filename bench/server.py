@@ -1,0 +1,339 @@
+"""Benchmarks of the lab server; prints numbers (see README, "Benchmarks"). Not a test: nothing is asserted.
+
+.venv/bin/python bench/server.py [--only pipeline|archive|watchers] [--postgres URL]
+
+- pipeline: software overhead per sample of the worker (HDR merge, sampler, EXR write, DB commit, event) on the
+  simulated rig at time_scale 0, 512x512; the simulator's rendering is the camera's time, not overhead.
+- archive: listing and filtering 10,000 scans / 300,000 samples through the REST API, SQLite and PostgreSQL.
+- watchers: 100 WebSocket clients watching one running job on a real server; delivery and delay.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import itertools
+import json
+import os
+import random
+import signal
+import socket
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+import uuid
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from datetime import UTC, datetime, timedelta
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from sqlalchemy import create_engine, insert, text
+from sqlalchemy.orm import Session, sessionmaker
+
+from btfscan.geometry import InPlanePath
+from btfscan.materials import Material
+from btfscan.rig.camera import DEFAULT_EXPOSURES, VirtualCamera, merge_hdr
+from btfscan.rig.kinematics import Kinematics
+from btfscan.rig.rig import Rig
+from btfscan.rig.stage import SimulatedStage
+from btfscan.service.jobs import JobRequest, claim, submit
+from btfscan.service.worker import run_job
+from btfscan.store.archive import Archive
+from btfscan.store.db import make_engine, upgrade
+from btfscan.store.keys import create_key
+from btfscan.store.models import RigRow, Role, Sample, Scan
+
+PG = os.environ.get("BTFSCAN_TEST_POSTGRES", "postgresql+psycopg://postgres@127.0.0.1:5432/test")
+EXE = str(Path(sys.executable).parent / "btfscan")
+
+
+def pct(xs: list[float], q: float) -> float:
+    return float(np.percentile(np.array(xs), q))
+
+
+def line(label: str, xs: list[float]) -> str:
+    ms = [1000 * x for x in xs]
+    return f"  {label:34s} p50 {pct(ms, 50):7.2f} ms   p95 {pct(ms, 95):7.2f} ms   max {max(ms):7.2f} ms"
+
+
+@contextmanager
+def database(kind: str, folder: Path) -> Iterator[str]:
+    if kind == "sqlite":
+        yield f"sqlite:///{folder / f'bench-{uuid.uuid4().hex[:6]}.db'}"
+        return
+    name = f"btfscan_bench_{uuid.uuid4().hex[:10]}"
+    admin = create_engine(PG, isolation_level="AUTOCOMMIT")
+    with admin.connect() as c:
+        c.execute(text(f'CREATE DATABASE "{name}"'))
+    try:
+        yield PG.rsplit("/", 1)[0] + f"/{name}"
+    finally:
+        with admin.connect() as c:
+            c.execute(text(f'DROP DATABASE IF EXISTS "{name}" WITH (FORCE)'))
+        admin.dispose()
+
+
+def bench_pipeline(kinds: list[str], size: int = 512, n: int = 30) -> None:
+    print(f"pipeline overhead per sample, simulated rig at time_scale 0, {size}x{size}, n = {n}:")
+    kin = Kinematics()
+    frames_stage = SimulatedStage(time_scale=0)
+    camera = VirtualCamera(Material("green-resin", size), frames_stage, kin)
+
+    async def frames() -> list[Any]:
+        return [await camera.capture(e) for e in DEFAULT_EXPOSURES]
+
+    raw = asyncio.run(frames())
+    image = merge_hdr(raw)
+    merges, writes = [], []
+    with tempfile.TemporaryDirectory() as tmp:
+        archive = Archive(Path(tmp))
+        for i in range(10):
+            t0 = time.perf_counter()
+            merge_hdr(raw)
+            merges.append(time.perf_counter() - t0)
+            t0 = time.perf_counter()
+            archive.write_image("s", i, image)
+            writes.append(time.perf_counter() - t0)
+    merge, write = statistics.median(merges), statistics.median(writes)
+    print(f"  HDR merge of 5 frames (in the capture)     median {1000 * merge:6.1f} ms")
+    print(f"  EXR write + fsync + SHA-256 (in a thread)  median {1000 * write:6.1f} ms")
+    for kind in kinds:
+        with tempfile.TemporaryDirectory() as tmp, database(kind, Path(tmp)) as url:
+            upgrade(url)
+            engine = make_engine(url)
+            sessions = sessionmaker(engine, expire_on_commit=False)
+            with sessions() as s:
+                s.add(RigRow(name="sim", config={}))
+                s.commit()
+                plan = InPlanePath().to_json()
+                job = submit(s, JobRequest("sim", plan, "adaptive", n, "green-resin"), kin)
+                claim(s, "sim")
+            stage = SimulatedStage(time_scale=0)
+            rig = Rig("sim", stage, VirtualCamera(Material("green-resin", size), stage, kin), kin)
+            spans: list[tuple[float, float]] = []
+            real = rig.measure
+
+            async def timed_measure(light: Any, view: Any, real: Any = real, spans: Any = spans) -> Any:
+                t0 = time.perf_counter()
+                m = await real(light, view)
+                spans.append((t0, time.perf_counter()))
+                return m
+
+            rig.measure = timed_measure  # type: ignore[method-assign]
+            asyncio.run(rig.measure(*InPlanePath().directions(0.0)))  # the material's maps, outside the timing
+            spans.clear()
+            t0 = time.perf_counter()
+            asyncio.run(run_job(sessions, rig, Archive(Path(tmp) / "archive"), job.id))
+            total = time.perf_counter() - t0
+            engine.dispose()
+        gaps = [b[0] - a[1] for a, b in itertools.pairwise(spans)]
+        measure = statistics.mean(e - s for s, e in spans)
+        print(
+            f"  {kind:10s} per sample {1000 * total / n:6.1f} ms: rig.measure {1000 * measure:6.1f} ms, between "
+            f"samples median {1000 * statistics.median(gaps):5.1f} ms (p95 {pct([1000 * g for g in gaps], 95):5.1f});"
+            f" overhead on the critical path (merge + between) {1000 * (merge + statistics.median(gaps)):5.1f} ms"
+        )
+
+
+def populate(url: str, scans: int = 10_000, per_scan: int = 30) -> None:
+    upgrade(url)
+    engine = make_engine(url)
+    rng = random.Random(1)
+    materials = [f"material-{i:03d}" for i in range(200)]
+    tags = ["glossy", "matte", "fabric", "metal", "resin", "calibration", "demo", "dense"]
+    start = datetime(2026, 1, 1, tzinfo=UTC)
+    with Session(engine) as s:
+        s.add_all([RigRow(name=f"rig{i}", config={}) for i in range(4)])
+        s.commit()
+        rows = [
+            {
+                "rig": f"rig{i % 4}",
+                "material": rng.choice(materials),
+                "notes": f"batch {i // 100}, sample holder {rng.randint(1, 40)}",
+                "tags": rng.sample(tags, 2),
+                "operator": "bench",
+                "plan": InPlanePath().to_json(),
+                "strategy": "adaptive",
+                "n": per_scan,
+                "status": rng.choice(["completed"] * 8 + ["failed", "cancelled"]),
+                "folder": f"scans/{i + 1:06d}",
+                "created_at": start + timedelta(minutes=i),
+            }
+            for i in range(scans)
+        ]
+        for k in range(0, scans, 2000):
+            s.execute(insert(Scan), rows[k : k + 2000])
+        s.commit()
+        samples = [
+            {
+                "scan_id": scan,
+                "order": o,
+                "theta_l": 20.0,
+                "phi_l": 0.0,
+                "theta_v": 10.0,
+                "phi_v": 0.0,
+                "axes": {},
+                "exposures": [],
+                "mean_luminance": 0.1,
+                "image": f"images/{o:05d}.exr",
+                "sha256": "0" * 64,
+                "captured_at": start,
+            }
+            for scan in range(1, scans + 1)
+            for o in range(per_scan)
+        ]
+        for k in range(0, len(samples), 10_000):
+            s.execute(insert(Sample), samples[k : k + 10_000])
+        s.commit()
+    engine.dispose()
+
+
+def bench_archive(kinds: list[str], repeat: int = 40) -> None:
+    from fastapi.testclient import TestClient
+
+    from btfscan.api.app import create_app
+    from btfscan.api.settings import Settings
+
+    print(f"archive listing through the REST API (10,000 scans, 300,000 samples; {repeat} requests each):")
+    queries = {
+        "newest page (50)": "",
+        "material filter": "material=material-042",
+        "tag filter": "tag=calibration",
+        "text search": "q=holder 17",
+        "rig + status": "rig=rig2&status=failed",
+        "date range": "since=2026-01-02T00:00:00Z&until=2026-01-03T00:00:00Z",
+        "sort by material": "sort=material",
+        "deep page (offset 9000)": "offset=9000",
+    }
+    for kind in kinds:
+        with tempfile.TemporaryDirectory() as tmp, database(kind, Path(tmp)) as url:
+            t0 = time.perf_counter()
+            populate(url)
+            print(f" {kind} (filled in {time.perf_counter() - t0:.0f} s):")
+            engine = make_engine(url)
+            with Session(engine) as s:
+                key = create_key(s, "bench", Role.viewer)[1]
+            engine.dispose()
+            settings = Settings(database_url=url, archive=Path(tmp) / "archive", workers=False)
+            with TestClient(create_app(settings)) as client:
+                headers = {"Authorization": f"Bearer {key}"}
+                for label, q in queries.items():
+                    xs = []
+                    for _ in range(repeat):
+                        t0 = time.perf_counter()
+                        r = client.get(f"/api/scans?{q}", headers=headers)
+                        xs.append(time.perf_counter() - t0)
+                        assert r.status_code == 200, r.text
+                    print(line(f"{label} ({r.json()['total']} match)", xs))
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def bench_watchers(kinds: list[str], watchers: int = 100, n: int = 40) -> None:
+    import httpx
+
+    print(f"{watchers} WebSocket watchers of one running job (n = {n}, 64 px, time_scale 0.02), real server:")
+    for kind in kinds:
+        with tempfile.TemporaryDirectory() as tmp, database(kind, Path(tmp)) as url:
+            upgrade(url)
+            engine = make_engine(url)
+            with Session(engine) as s:
+                key = create_key(s, "bench", Role.operator)[1]
+            engine.dispose()
+            config = Path(tmp) / "rigs.toml"
+            config.write_text(
+                '[[rig]]\nname = "sim"\nexposures_ms = [0.25, 1, 4]\n[rig.stage]\nkind = "simulated"\n'
+                'time_scale = 0.02\n[rig.camera]\nkind = "virtual"\nmaterial = "green-resin"\nsize = 64\n',
+                encoding="utf-8",
+            )
+            port = free_port()
+            base = f"http://127.0.0.1:{port}"
+            cmd = [EXE, "serve", "--port", str(port), "--url", url, "--archive", f"{tmp}/archive"]
+            server = subprocess.Popen([*cmd, "--config", str(config), "--log-level", "warning"])
+            try:
+                deadline = time.monotonic() + 60
+                while True:
+                    try:
+                        if httpx.get(f"{base}/api/health").is_success:
+                            break
+                    except httpx.HTTPError:
+                        time.sleep(0.1)
+                    if time.monotonic() > deadline:
+                        raise RuntimeError("server did not start")
+                headers = {"Authorization": f"Bearer {key}"}
+                plan = InPlanePath().to_json()
+                body = {"rig": "sim", "plan": plan, "n": n, "material": "green-resin", "strategy": "adaptive"}
+                delays, counts = asyncio.run(_watch(base, key, headers, body, watchers))
+            finally:
+                server.send_signal(signal.SIGINT)
+                server.wait(60)
+        complete = sum(1 for c in counts if c == n)
+        print(
+            f"  {kind:10s} {complete}/{watchers} watchers got all {n} sample events; delay from commit to client: "
+            f"p50 {pct(delays, 50):6.1f} ms   p95 {pct(delays, 95):6.1f} ms   max {max(delays):6.1f} ms"
+        )
+
+
+async def _watch(
+    base: str, key: str, headers: dict[str, str], body: dict[str, Any], watchers: int
+) -> tuple[list[float], list[int]]:
+    import httpx
+    import websockets
+
+    ws_base = base.replace("http", "ws")
+    async with httpx.AsyncClient(base_url=base, headers=headers) as http:
+        blocker = (await http.post("/api/jobs", json={**body, "n": 1})).json()["id"]  # rig busy while we connect
+        job = (await http.post("/api/jobs", json=body)).json()["id"]
+        del blocker
+        delays: list[float] = []
+        counts: list[int] = []
+        ready = asyncio.Event()
+        connected = [0]
+
+        async def watcher() -> None:
+            got = 0
+            async with websockets.connect(f"{ws_base}/api/events?job={job}&key={key}", max_queue=None) as ws:
+                connected[0] += 1
+                if connected[0] == watchers:
+                    ready.set()
+                async for raw in ws:
+                    now = datetime.now(UTC)
+                    m = json.loads(raw)
+                    if m.get("kind") == "sample":
+                        got += 1
+                        delays.append((now - datetime.fromisoformat(m["at"])).total_seconds() * 1000)
+                    if m.get("kind") == "job" and m.get("state") in ("completed", "failed", "cancelled"):
+                        break
+            counts.append(got)
+
+        tasks = [asyncio.create_task(watcher()) for _ in range(watchers)]
+        await asyncio.wait_for(asyncio.gather(*tasks), 600)
+        return delays, counts
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__)
+    p.add_argument("--only", choices=["pipeline", "archive", "watchers"])
+    p.add_argument("--sqlite-only", action="store_true")
+    a = p.parse_args()
+    kinds = ["sqlite"] if a.sqlite_only else ["sqlite", "postgresql"]
+    benches: dict[str, Callable[[list[str]], None]] = {
+        "pipeline": bench_pipeline,
+        "archive": bench_archive,
+        "watchers": bench_watchers,
+    }
+    for name, bench in benches.items():
+        if a.only in (None, name):
+            bench(kinds)
+
+
+if __name__ == "__main__":
+    main()
