@@ -218,7 +218,8 @@ def bench_archive(kinds: list[str], repeat: int = 40) -> None:
             with Session(engine) as s:
                 key = create_key(s, "bench", Role.viewer)[1]
             engine.dispose()
-            settings = Settings(database_url=url, archive=Path(tmp) / "archive", workers=False)
+            # the rows have no image files: the start-up reconciliation would mark every scan damaged
+            settings = Settings(database_url=url, archive=Path(tmp) / "archive", workers=False, reconcile=False)
             with TestClient(create_app(settings)) as client:
                 headers = {"Authorization": f"Bearer {key}"}
                 for label, q in queries.items():

@@ -7,7 +7,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from btfscan.geometry import Axis, Direction, Grid, InPlanePath
+from btfscan.geometry import Axis, Direction, DirectionList, Grid, InPlanePath, plan_from_json
 
 
 def test_direction_vector_follows_the_sample_frame() -> None:
@@ -85,3 +85,28 @@ def test_path_json_round_trip_and_errors() -> None:
         InPlanePath.from_json({"kind": "full"})
     with pytest.raises(ValueError, match=r"path.start must be a number"):
         InPlanePath.from_json({"kind": "in-plane", "start": "a"})
+
+
+def test_a_list_of_directions_is_a_path_in_the_order_given() -> None:
+    pairs = (
+        (Direction(30, 0), Direction(10, 0)),
+        (Direction(45, 90), Direction(20, 270)),
+        (Direction(60, 10), Direction(0, 0)),
+    )
+    plan = DirectionList(pairs)
+    assert plan.grid.size == 3
+    assert [plan.directions(plan.t((k,))) for k in range(3)] == list(pairs)
+    assert plan.t_of(Direction(45, 90), Direction(20, 270)) == 1.0
+    assert plan_from_json(plan.to_json()) == plan
+    assert plan_from_json(InPlanePath().to_json()) == InPlanePath()
+    with pytest.raises(ValueError, match="not in the plan's list"):
+        plan.t_of(Direction(45, 91), Direction(20, 270))
+    with pytest.raises(ValueError, match="at least 2"):
+        DirectionList(pairs[:1])
+    with pytest.raises(ValueError, match="same .* pair twice"):
+        DirectionList((pairs[0], pairs[0]))
+    bad = {"kind": "directions", "directions": [{"light": {"theta": 95, "phi": 0}, "view": {"theta": 0, "phi": 0}}] * 2}
+    with pytest.raises(ValueError, match=r"plan.directions\[0\]: theta must be in \[0, 90\]"):
+        plan_from_json(bad)
+    with pytest.raises(ValueError, match="plan kind 'sphere' is not supported"):
+        plan_from_json({"kind": "sphere"})

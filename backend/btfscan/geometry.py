@@ -190,3 +190,90 @@ class InPlanePath:
                 raise ValueError(f"path.{key} must be a number, got {v!r}")
             values[key] = float(v)
         return InPlanePath(**values)
+
+
+@dataclass(frozen=True)
+class DirectionList:
+    """A plan of explicit (light, view) pairs, visited as a path in the order given: the samplers see the
+    positions 0..m-1 of the list as a one-axis grid, so `uniform` spreads n over the list and `adaptive`
+    places them where neighbouring pairs look most different. t is the position in the list."""
+
+    pairs: tuple[tuple[Direction, Direction], ...]
+
+    def __post_init__(self) -> None:
+        if len(self.pairs) < 2:
+            raise ValueError(f"a list of directions needs at least 2 (light, view) pairs, got {len(self.pairs)}")
+        if len(set(self.pairs)) != len(self.pairs):
+            raise ValueError("the list of directions holds the same (light, view) pair twice")
+
+    @property
+    def start(self) -> float:
+        return 0.0
+
+    @property
+    def stop(self) -> float:
+        return float(len(self.pairs) - 1)
+
+    @property
+    def axis(self) -> Axis:
+        return Axis(0.0, self.stop, 1.0)
+
+    @property
+    def grid(self) -> Grid:
+        return Grid((self.axis,))
+
+    def t(self, point: Point) -> float:
+        (k,) = point
+        return float(k)
+
+    def point(self, t: float) -> Point:
+        return (self.axis.index(t),)
+
+    def directions(self, t: float) -> tuple[Direction, Direction]:
+        return self.pairs[min(max(round(t), 0), len(self.pairs) - 1)]
+
+    def t_of(self, light: Direction, view: Direction) -> float:
+        wanted = _angles(light, view)
+        for k, (pl, pv) in enumerate(self.pairs):
+            if max(abs(a - b) for a, b in zip(_angles(pl, pv), wanted, strict=True)) < 1e-6:
+                return float(k)
+        raise ValueError(f"light {light} and view {view} are not in the plan's list of directions")
+
+    def to_json(self) -> dict[str, object]:
+        return {
+            "kind": "directions",
+            "directions": [
+                {"light": {"theta": lt.theta, "phi": lt.phi}, "view": {"theta": v.theta, "phi": v.phi}}
+                for lt, v in self.pairs
+            ],
+        }
+
+    @staticmethod
+    def from_json(obj: dict[str, object]) -> DirectionList:
+        items = obj.get("directions")
+        if not isinstance(items, list):
+            raise ValueError("plan.directions must be a list of {light: {theta, phi}, view: {theta, phi}}")
+        pairs = []
+        for i, item in enumerate(items):
+            try:
+                light, view = (Direction(float(item[w]["theta"]), float(item[w]["phi"])) for w in ("light", "view"))
+            except (TypeError, KeyError, ValueError) as e:
+                raise ValueError(f"plan.directions[{i}]: {e}") from None
+            pairs.append((light, view))
+        return DirectionList(tuple(pairs))
+
+
+def _angles(light: Direction, view: Direction) -> tuple[float, float, float, float]:
+    return light.theta, light.phi, view.theta, view.phi
+
+
+Plan = InPlanePath | DirectionList
+
+
+def plan_from_json(obj: object) -> Plan:
+    """A job's plan: the in-plane path (`kind: in-plane`) or an explicit list (`kind: directions`)."""
+    if isinstance(obj, dict) and obj.get("kind") == "directions":
+        return DirectionList.from_json(obj)
+    if isinstance(obj, dict) and obj.get("kind") not in ("in-plane", None):
+        raise ValueError(f"plan kind {obj.get('kind')!r} is not supported ('in-plane' or 'directions')")
+    return InPlanePath.from_json(obj)

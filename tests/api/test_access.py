@@ -64,7 +64,11 @@ def test_anonymous_reading_when_opened_but_never_writing(open_api: Api) -> None:
         ({"n": 0}, "n", "n: Input should be greater than or equal to 1 (got 0)"),
         ({"rig": "other"}, "rig", "rig: 'other' is not allowed; the name of a configured rig: sim"),
         ({"plan": {**PLAN, "light_offset": -3}}, "plan", "must stay 5 deg from the camera"),
-        ({"plan": {**PLAN, "kind": "sphere"}}, "plan.kind", "Input should be 'in-plane' (got 'sphere')"),
+        (
+            {"plan": {**PLAN, "kind": "sphere"}},
+            "plan",
+            "plan: the plan's kind must be 'in-plane' (the default) or 'directions'",
+        ),
         ({"plan": {**PLAN, "resolution": 7}}, "plan", "whole number"),
         ({"plan": {**PLAN, "resolution": -1}}, "plan.resolution", "greater than 0"),
         ({"material": ""}, "material", "at least 1 character"),

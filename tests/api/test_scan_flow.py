@@ -134,3 +134,32 @@ def test_bad_dataset_zips_are_refused_and_nothing_is_stored(api: Api) -> None:
     assert "samples" in detail
     assert api.client.get("/api/scans", headers=api.auth("viewer")).json()["total"] == 0
     assert not any((api.settings.archive / "scans").glob("*")) if (api.settings.archive / "scans").exists() else True
+
+
+def test_a_plan_of_explicit_directions(api: Api) -> None:
+    pairs = [((30, 0), (10, 0)), ((45, 90), (20, 270)), ((50, 0), (30, 180)), ((40, 45), (15, 135))]
+    plan = {
+        "kind": "directions",
+        "directions": [{"light": {"theta": a, "phi": b}, "view": {"theta": c, "phi": d}} for (a, b), (c, d) in pairs],
+    }
+    job = api.submit(plan=plan, n=4).json()
+    done = api.wait(job["id"], "completed")
+    samples = api.client.get(f"/api/scans/{done['scan_id']}/samples", headers=api.auth("viewer")).json()
+    got = sorted(((s["theta_l"], s["phi_l"]), (s["theta_v"], s["phi_v"])) for s in samples)
+    assert got == sorted(pairs)
+    assert sorted(s["t"] for s in samples) == [0, 1, 2, 3]
+    cylinder = api.client.get(f"/api/scans/{done['scan_id']}/cylinder.png", headers=api.auth("viewer"))
+    assert cylinder.status_code == 409
+    assert "not on an in-plane path" in cylinder.json()["detail"]
+
+    same = {
+        "kind": "directions",
+        "directions": [plan["directions"][0], {**plan["directions"][1], "light": {"theta": 20, "phi": 270}}],
+    }
+    r = api.submit(plan=same, n=2)
+    assert r.status_code == 422
+    assert r.json()["field"] == "plan"
+    assert "unreachable on rig sim" in r.json()["detail"]
+    low = {"kind": "directions", "directions": [{"light": {"theta": 95, "phi": 0}, "view": {"theta": 0, "phi": 0}}] * 2}
+    r = api.submit(plan=low, n=2)
+    assert (r.status_code, r.json()["field"]) == (422, "plan.directions.0.light.theta")

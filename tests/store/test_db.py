@@ -107,3 +107,16 @@ def test_a_database_with_jobs_migrates_keeping_their_queue_order(db_url: str) ->
         assert all(j.tags == [] and j.operator == "" for j in jobs)
         assert s.get(RigRow, "sim").state == "offline"  # type: ignore[union-attr]
     engine.dispose()
+
+
+def test_the_migrations_make_exactly_the_models_schema(db_url: str) -> None:
+    from alembic.autogenerate import compare_metadata
+    from alembic.runtime.migration import MigrationContext
+
+    from btfscan.store.models import Base
+
+    upgrade(db_url)
+    engine = make_engine(db_url)
+    with engine.connect() as conn:
+        assert compare_metadata(MigrationContext.configure(conn, opts={"compare_type": True}), Base.metadata) == []
+    engine.dispose()

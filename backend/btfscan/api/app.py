@@ -94,8 +94,9 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         specs = {spec.name: spec for spec in load_config(settings.config)}
         for spec in specs.values():
             register_rig(sessions, spec)
-        with sessions() as s:
-            log.warning("archive %s: %s", archive.root, archive.reconcile(s))
+        if settings.reconcile:
+            with sessions() as s:
+                log.warning("archive %s: %s", archive.root, archive.reconcile(s))
         hub = EventHub(engine, settings.event_poll_s)
         await hub.start()
         threads = []

@@ -139,6 +139,9 @@ ERRORS: dict[type[Exception], int] = {
 }
 
 
+PLAN_KINDS = ("in-plane", "directions")
+
+
 def _body(status: int, detail: str, field: str | None = None) -> JSONResponse:
     return JSONResponse({"detail": detail, "field": field}, status_code=status)
 
@@ -152,7 +155,9 @@ def install_error_handlers(app: FastAPI) -> None:
     async def invalid(_: Request, e: RequestValidationError) -> JSONResponse:
         errors = e.errors()
         first = errors[0] if errors else {"loc": (), "msg": "invalid request"}
-        loc = [str(p) for p in first.get("loc", ()) if p not in ("body", "query", "path")]
+        raw = [str(p) for p in first.get("loc", ()) if p not in ("body", "query", "path")]
+        # a tagged union (the plan) puts its tag in the location: plan.in-plane.resolution -> plan.resolution
+        loc = [p for i, p in enumerate(raw) if not (i > 0 and raw[i - 1] == "plan" and p in PLAN_KINDS)]
         where = ".".join(loc) or "request"
         value = first.get("input")
         shown = "" if isinstance(value, dict) or value is None else f" (got {value!r})"

@@ -20,7 +20,7 @@ from btfscan.api.schemas import (
     QueueIn,
     RigOut,
 )
-from btfscan.geometry import Direction, InPlanePath
+from btfscan.geometry import Direction, plan_from_json
 from btfscan.rig.config import RigSpec
 from btfscan.rig.kinematics import Axes
 from btfscan.service.eta import RigModel, estimate
@@ -192,7 +192,7 @@ def job_outs(state: State, session: Session, jobs: list[Job]) -> list[JobOut]:
             rig_row = session.get(RigRow, j.rig)
             eta = estimate(
                 RigModel.of_spec(state.specs[j.rig]),
-                InPlanePath.from_json(j.plan),
+                plan_from_json(j.plan),
                 j.n,
                 j.n - stored,
                 stamps.get(scan.id, []) if scan is not None else [],

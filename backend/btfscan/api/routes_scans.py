@@ -20,7 +20,7 @@ from typing import Annotated, Any
 from fastapi import APIRouter, BackgroundTasks, Form, Query, UploadFile
 from fastapi.responses import FileResponse, Response
 from PIL import Image as PILImage
-from sqlalchemy import String, cast, func, or_, select
+from sqlalchemy import String, cast, func, select
 from sqlalchemy.orm import Session
 
 from btfscan.api.deps import ApiError, Db, Operator, State, Viewer
@@ -30,7 +30,7 @@ from btfscan.evaluation.cylinder import render_cylinder
 from btfscan.evaluation.experiment import DenseScan
 from btfscan.evaluation.report import evaluate
 from btfscan.exr import read_exr, write_exr
-from btfscan.geometry import Direction, InPlanePath
+from btfscan.geometry import Direction, InPlanePath, Plan, plan_from_json
 from btfscan.imaging import Image, mean_luminance, to_srgb8
 from btfscan.sampling import STRATEGIES
 from btfscan.store.archive import sha256_file
@@ -117,19 +117,17 @@ def list_scans(
         where.append(Scan.created_at >= since)
     if until:
         where.append(Scan.created_at < until)
-    if q:
-        pattern = _like(q)
-        where.append(
-            or_(
-                Scan.material.ilike(pattern, escape="\\"),
-                Scan.notes.ilike(pattern, escape="\\"),
-                cast(Scan.tags, String).ilike(pattern, escape="\\"),
-            )
-        )
+    if q:  # one lower-cased LIKE over material, notes and tags: a single pass per row on both databases
+        text = Scan.material + " " + Scan.notes + " " + cast(Scan.tags, String)
+        where.append(func.lower(text).like(_like(q.lower()), escape="\\"))
     column = SORTS[sort.lstrip("-")]
     order: list[Any] = [column.desc(), Scan.id.desc()] if sort.startswith("-") else [column.asc(), Scan.id.asc()]
-    total = session.scalar(select(func.count(Scan.id)).where(*where)) or 0
-    scans = list(session.scalars(select(Scan).where(*where).order_by(*order).limit(limit).offset(offset)))
+    page = session.execute(  # the total rides along with the page (one query, not two)
+        select(Scan, func.count().over().label("total")).where(*where).order_by(*order).limit(limit).offset(offset)
+    ).all()
+    scans = [row[0] for row in page]
+    # past the end there is no row to carry the total: count separately
+    total = int(page[0][1]) if page else (session.scalar(select(func.count(Scan.id)).where(*where)) or 0)
     return ScanPage(items=scan_outs(session, scans), total=total, limit=limit, offset=offset)
 
 
@@ -168,7 +166,14 @@ def _path(scan: Scan) -> InPlanePath | None:
         return None
 
 
-def _t(path: InPlanePath | None, s: Sample) -> float | None:
+def _plan(scan: Scan) -> Plan | None:
+    try:
+        return plan_from_json(scan.plan)
+    except ValueError:
+        return None
+
+
+def _t(path: Plan | None, s: Sample) -> float | None:
     if path is None:
         return None
     try:
@@ -180,7 +185,7 @@ def _t(path: InPlanePath | None, s: Sample) -> float | None:
 @router.get("/scans/{scan_id}/samples", response_model=list[SampleOut])
 def list_samples(scan_id: int, _: Viewer, session: Db) -> list[SampleOut]:
     scan = _scan(session, scan_id)
-    path = _path(scan)
+    path = _plan(scan)
     return [
         SampleOut(
             order=s.order,

@@ -3,9 +3,9 @@
 from __future__ import annotations
 
 from datetime import datetime
-from typing import Any, Literal
+from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Discriminator, Field, Tag
 
 from btfscan.store.models import JobState, Role
 
@@ -39,10 +39,42 @@ class PlanIn(BaseModel):
     light_offset: float = Field(-20.0, description="light at t + light_offset, degrees")
 
 
+class DirectionIn(BaseModel):
+    theta: float = Field(ge=0, le=90)
+    phi: float
+
+
+class PairIn(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    light: DirectionIn
+    view: DirectionIn
+
+
+class DirectionsPlanIn(BaseModel):
+    """Explicit (light, view) pairs, visited as a path in the order given (t = the position in the list)."""
+
+    model_config = ConfigDict(extra="forbid")
+    kind: Literal["directions"]
+    directions: list[PairIn] = Field(min_length=2, max_length=10_000)
+
+
+def _plan_kind(value: Any) -> str | None:
+    """The plan's kind; a plan without one is the in-plane path."""
+    kind = value.get("kind", "in-plane") if isinstance(value, dict) else getattr(value, "kind", None)
+    return kind if isinstance(kind, str) else None
+
+
 class JobIn(BaseModel):
     model_config = ConfigDict(extra="forbid")
     rig: str = Field(min_length=1, max_length=100)
-    plan: PlanIn = Field(default_factory=lambda: PlanIn())
+    plan: Annotated[
+        Annotated[PlanIn, Tag("in-plane")] | Annotated[DirectionsPlanIn, Tag("directions")],
+        Discriminator(
+            _plan_kind,
+            custom_error_type="plan_kind",
+            custom_error_message="the plan's kind must be 'in-plane' (the default) or 'directions'",
+        ),
+    ] = Field(default_factory=lambda: PlanIn())
     strategy: str = "adaptive"
     n: int = Field(30, ge=1)
     material: str = Field(min_length=1, max_length=200)
@@ -111,11 +143,6 @@ class RigOut(BaseModel):
     job_id: int | None
     queued: int
     sample_s: float | None
-
-
-class DirectionIn(BaseModel):
-    theta: float = Field(ge=0, le=90)
-    phi: float
 
 
 class MoveIn(BaseModel):

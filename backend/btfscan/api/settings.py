@@ -27,6 +27,7 @@ class Settings(BaseSettings):
     event_poll_s: float = Field(0.05, gt=0, le=5)
     command_wait_s: float = Field(30.0, gt=0)
     max_upload_mb: int = Field(2048, gt=0)
+    reconcile: bool = True  # check the archive against the database on start (reads every scan's folder)
 
     def reading_is_open(self) -> bool:
         if self.anonymous_read is not None:

@@ -14,7 +14,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from datetime import datetime
 
-from btfscan.geometry import InPlanePath
+from btfscan.geometry import Plan
 from btfscan.rig.config import RigSpec
 from btfscan.rig.kinematics import AXIS_NAMES, Axes, Kinematics, Unreachable
 from btfscan.rig.rig import Rig
@@ -43,7 +43,7 @@ class RigModel:
         return RigModel(rig.kinematics, rig.stage.config, rig.exposures, float(getattr(rig.stage, "time_scale", 1.0)))
 
 
-def travel_s(model: RigModel, path: InPlanePath, n: int) -> float:
+def travel_s(model: RigModel, path: Plan, n: int) -> float:
     """Seconds of motion (at the rig's time scale) for n samples spread evenly over the path, in order."""
     if n < 2:
         return 0.0
@@ -63,7 +63,7 @@ def travel_s(model: RigModel, path: InPlanePath, n: int) -> float:
 
 def estimate(
     model: RigModel,
-    path: InPlanePath,
+    path: Plan,
     n: int,
     remaining: int,
     captured: Sequence[datetime] = (),

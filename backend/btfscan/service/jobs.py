@@ -14,7 +14,7 @@ from typing import Any
 from sqlalchemy import select
 from sqlalchemy.orm import Session
 
-from btfscan.geometry import InPlanePath
+from btfscan.geometry import Plan, plan_from_json
 from btfscan.rig.kinematics import Kinematics, Unreachable
 from btfscan.sampling import STRATEGIES
 from btfscan.service.events import publish
@@ -43,12 +43,12 @@ class JobRequest:
     tags: tuple[str, ...] = ()
 
 
-def validate(request: JobRequest, kinematics: Kinematics) -> InPlanePath:
+def validate(request: JobRequest, kinematics: Kinematics) -> Plan:
     """The job's path, if the rig can run the job; else `JobInvalid` for the first field that is wrong."""
     if request.strategy not in STRATEGIES:
         raise JobInvalid("strategy", request.strategy, f"one of {', '.join(sorted(STRATEGIES))}")
     try:
-        path = InPlanePath.from_json(request.plan)
+        path = plan_from_json(request.plan)
     except ValueError as e:
         raise JobInvalid("plan", request.plan, str(e)) from None
     size = path.grid.size

@@ -26,7 +26,7 @@ from sqlalchemy import select, update
 from sqlalchemy.orm import Session, sessionmaker
 
 from btfscan.exr import read_exr
-from btfscan.geometry import Direction, InPlanePath
+from btfscan.geometry import Direction, plan_from_json
 from btfscan.imaging import mean_luminance
 from btfscan.rig.errors import ConnectionLost, RigError, StageTimeout
 from btfscan.rig.kinematics import Axes, Unreachable
@@ -162,7 +162,7 @@ async def run_job(
         if job is None:
             raise ValueError(f"no job {job_id}")
         scan = _scan_for(session, job, archive)
-        path = InPlanePath.from_json(job.plan)
+        path = plan_from_json(job.plan)
         sampler = make_sampler(job.strategy, path.grid, job.n)
         for s in scan.samples:  # resume: the stored samples are the sampler's whole state
             t = path.t_of(Direction(s.theta_l, s.phi_l), Direction(s.theta_v, s.phi_v))

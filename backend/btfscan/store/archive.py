@@ -45,10 +45,17 @@ class Reconciliation:
             return "archive consistent: every image has its row and every row its image"
         parts = []
         if self.orphans:
-            parts.append(f"{len(self.orphans)} image(s) with no row moved to orphans/: {', '.join(self.orphans)}")
+            parts.append(f"{len(self.orphans)} image(s) with no row moved to orphans/: {_some(self.orphans)}")
         if self.missing:
-            parts.append(f"{len(self.missing)} sample row(s) whose image is missing: {', '.join(self.missing)}")
+            parts.append(f"{len(self.missing)} sample row(s) whose image is missing: {_some(self.missing)}")
         return "; ".join(parts)
+
+
+def _some(paths: list[str], shown: int = 10) -> str:
+    more = (
+        f" and {len(paths) - shown} more (each damaged scan lists its own in its notes)" if len(paths) > shown else ""
+    )
+    return ", ".join(paths[:shown]) + more
 
 
 class Archive:

@@ -10,7 +10,20 @@ import enum
 from datetime import UTC, datetime
 from typing import Any, ClassVar
 
-from sqlalchemy import JSON, DateTime, Enum, Float, ForeignKey, Integer, MetaData, String, Text, UniqueConstraint
+from sqlalchemy import (
+    JSON,
+    DateTime,
+    Dialect,
+    Enum,
+    Float,
+    ForeignKey,
+    Integer,
+    MetaData,
+    String,
+    Text,
+    TypeDecorator,
+    UniqueConstraint,
+)
 from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column, relationship
 
 NAMING = {
@@ -29,6 +42,19 @@ def utcnow() -> datetime:
 def aware(t: datetime) -> datetime:
     """A stored time as an aware UTC datetime (SQLite hands them back naive)."""
     return t if t.tzinfo is not None else t.replace(tzinfo=UTC)
+
+
+class UtcDateTime(TypeDecorator[datetime]):
+    """A timestamp stored with its time zone and always read back as an aware UTC datetime (SQLite keeps none)."""
+
+    impl = DateTime(timezone=True)
+    cache_ok = True
+
+    def process_bind_param(self, value: datetime | None, dialect: Dialect) -> datetime | None:
+        return None if value is None else aware(value).astimezone(UTC)
+
+    def process_result_value(self, value: datetime | None, dialect: Dialect) -> datetime | None:
+        return None if value is None else aware(value).astimezone(UTC)
 
 
 class Base(DeclarativeBase):
@@ -56,13 +82,13 @@ class RigRow(Base):
 
     name: Mapped[str] = mapped_column(String(100), primary_key=True)
     config: Mapped[dict[str, Any]] = mapped_column(default=dict)  # stage and camera kinds, limits, exposures
-    created_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=utcnow)
+    created_at: Mapped[datetime] = mapped_column(UtcDateTime(), default=utcnow)
     # what the rig's worker last reported (its heartbeat): idle, running, paused, stopped or error
     state: Mapped[str] = mapped_column(String(16), default="offline")
     position: Mapped[dict[str, Any] | None] = mapped_column(JSON)
     message: Mapped[str | None] = mapped_column(Text)
     worker: Mapped[str | None] = mapped_column(String(200))  # host:pid of the worker that owns the rig
-    seen_at: Mapped[datetime | None] = mapped_column(DateTime(timezone=True))
+    seen_at: Mapped[datetime | None] = mapped_column(UtcDateTime())
     sample_s: Mapped[float | None] = mapped_column(Float)  # measured seconds per sample (move + capture + store)
 
 
@@ -84,9 +110,9 @@ class Job(Base):
     material: Mapped[str] = mapped_column(String(200))
     notes: Mapped[str] = mapped_column(Text, default="")
     error: Mapped[str | None] = mapped_column(Text)
-    created_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=utcnow)
-    started_at: Mapped[datetime | None] = mapped_column(DateTime(timezone=True))
-    finished_at: Mapped[datetime | None] = mapped_column(DateTime(timezone=True))
+    created_at: Mapped[datetime] = mapped_column(UtcDateTime(), default=utcnow)
+    started_at: Mapped[datetime | None] = mapped_column(UtcDateTime())
+    finished_at: Mapped[datetime | None] = mapped_column(UtcDateTime())
     scan: Mapped[Scan | None] = relationship(back_populates="job")
 
 
@@ -107,9 +133,9 @@ class Scan(Base):
     n: Mapped[int] = mapped_column(default=0)
     status: Mapped[str] = mapped_column(String(16), index=True)
     folder: Mapped[str] = mapped_column(String(300), unique=True)  # relative to the archive root
-    created_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=utcnow, index=True)
-    started_at: Mapped[datetime | None] = mapped_column(DateTime(timezone=True))
-    finished_at: Mapped[datetime | None] = mapped_column(DateTime(timezone=True))
+    created_at: Mapped[datetime] = mapped_column(UtcDateTime(), default=utcnow, index=True)
+    started_at: Mapped[datetime | None] = mapped_column(UtcDateTime())
+    finished_at: Mapped[datetime | None] = mapped_column(UtcDateTime())
     job: Mapped[Job | None] = relationship(back_populates="scan")
     samples: Mapped[list[Sample]] = relationship(back_populates="scan", order_by="Sample.order")
 
@@ -130,7 +156,7 @@ class Sample(Base):
     mean_luminance: Mapped[float] = mapped_column(Float)
     image: Mapped[str] = mapped_column(String(300))  # relative to the scan folder
     sha256: Mapped[str] = mapped_column(String(64))
-    captured_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=utcnow)
+    captured_at: Mapped[datetime] = mapped_column(UtcDateTime(), default=utcnow)
     scan: Mapped[Scan] = relationship(back_populates="samples")
 
 
@@ -141,8 +167,8 @@ class ApiKey(Base):
     name: Mapped[str] = mapped_column(String(100))
     role: Mapped[Role] = mapped_column(Enum(Role, native_enum=False, length=16, validate_strings=True))
     digest: Mapped[str] = mapped_column(String(64), unique=True)  # SHA-256 of the key; the key itself is never kept
-    created_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=utcnow)
-    revoked_at: Mapped[datetime | None] = mapped_column(DateTime(timezone=True))
+    created_at: Mapped[datetime] = mapped_column(UtcDateTime(), default=utcnow)
+    revoked_at: Mapped[datetime | None] = mapped_column(UtcDateTime())
 
 
 class Event(Base):
@@ -159,7 +185,7 @@ class Event(Base):
     job_id: Mapped[int | None] = mapped_column(Integer, index=True)
     rig: Mapped[str | None] = mapped_column(String(100))
     payload: Mapped[dict[str, Any]]
-    created_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=utcnow)
+    created_at: Mapped[datetime] = mapped_column(UtcDateTime(), default=utcnow)
 
 
 class RigCommand(Base):
@@ -175,5 +201,5 @@ class RigCommand(Base):
     result: Mapped[dict[str, Any] | None] = mapped_column(JSON)
     error: Mapped[str | None] = mapped_column(Text)
     by: Mapped[str] = mapped_column(String(100), default="")
-    created_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=utcnow)
-    done_at: Mapped[datetime | None] = mapped_column(DateTime(timezone=True))
+    created_at: Mapped[datetime] = mapped_column(UtcDateTime(), default=utcnow)
+    done_at: Mapped[datetime | None] = mapped_column(UtcDateTime())
