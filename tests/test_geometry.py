@@ -103,7 +103,7 @@ def test_a_list_of_directions_is_a_path_in_the_order_given() -> None:
         plan.t_of(Direction(45, 91), Direction(20, 270))
     with pytest.raises(ValueError, match="at least 2"):
         DirectionList(pairs[:1])
-    with pytest.raises(ValueError, match="same .* pair twice"):
+    with pytest.raises(ValueError, match=r"same .* pair twice"):
         DirectionList((pairs[0], pairs[0]))
     bad = {"kind": "directions", "directions": [{"light": {"theta": 95, "phi": 0}, "view": {"theta": 0, "phi": 0}}] * 2}
     with pytest.raises(ValueError, match=r"plan.directions\[0\]: theta must be in \[0, 90\]"):
