@@ -43,8 +43,9 @@ check: lint typecheck unit
 
 test: check
 
-bench: setup
+bench: setup postgres
 	$(BIN)/python bench/run.py
+	$(BIN)/python bench/server.py
 
 clean:
 	rm -rf $(VENV) out .mypy_cache .ruff_cache .pytest_cache .hypothesis

@@ -155,6 +155,7 @@ def populate(url: str, scans: int = 10_000, per_scan: int = 30) -> None:
                 "material": rng.choice(materials),
                 "notes": f"batch {i // 100}, sample holder {rng.randint(1, 40)}",
                 "tags": rng.sample(tags, 2),
+                "search": "",  # filled below as the model would (a bulk insert skips the ORM's events)
                 "operator": "bench",
                 "plan": InPlanePath().to_json(),
                 "strategy": "adaptive",
@@ -165,6 +166,8 @@ def populate(url: str, scans: int = 10_000, per_scan: int = 30) -> None:
             }
             for i in range(scans)
         ]
+        for r in rows:
+            r["search"] = " ".join([r["material"], r["notes"], *r["tags"]]).lower()
         for k in range(0, scans, 2000):
             s.execute(insert(Scan), rows[k : k + 2000])
         s.commit()

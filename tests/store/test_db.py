@@ -97,6 +97,13 @@ def test_a_database_with_jobs_migrates_keeping_their_queue_order(db_url: str) ->
                     "VALUES ('sim', 'queued', 0, '{}', 'uniform', 5, 'resin', '', '2026-01-01')"
                 )
             )
+        conn.execute(
+            text(
+                "INSERT INTO scans (rig, material, notes, tags, operator, plan, strategy, n, status, folder, "
+                "created_at) VALUES ('sim', 'Green Resin', 'holder 4', '[\"Glossy\"]', '', '{}', 'uniform', 5, "
+                "'completed', 'scans/000001', '2026-01-01')"
+            )
+        )
     with pytest.raises(SchemaOutdated):
         check_schema(engine)
     upgrade(db_url)
@@ -106,6 +113,7 @@ def test_a_database_with_jobs_migrates_keeping_their_queue_order(db_url: str) ->
         assert [j.rank for j in jobs] == [j.id for j in jobs]
         assert all(j.tags == [] and j.operator == "" for j in jobs)
         assert s.get(RigRow, "sim").state == "offline"  # type: ignore[union-attr]
+        assert s.get(Scan, 1).search == "green resin holder 4 glossy"  # type: ignore[union-attr]
     engine.dispose()
 
 

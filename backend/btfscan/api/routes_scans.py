@@ -117,17 +117,13 @@ def list_scans(
         where.append(Scan.created_at >= since)
     if until:
         where.append(Scan.created_at < until)
-    if q:  # one lower-cased LIKE over material, notes and tags: a single pass per row on both databases
-        text = Scan.material + " " + Scan.notes + " " + cast(Scan.tags, String)
-        where.append(func.lower(text).like(_like(q.lower()), escape="\\"))
+    if q:  # the search column holds material, notes and tags lower-cased: one LIKE per row
+        where.append(Scan.search.like(_like(q.lower()), escape="\\"))
     column = SORTS[sort.lstrip("-")]
     order: list[Any] = [column.desc(), Scan.id.desc()] if sort.startswith("-") else [column.asc(), Scan.id.asc()]
-    page = session.execute(  # the total rides along with the page (one query, not two)
-        select(Scan, func.count().over().label("total")).where(*where).order_by(*order).limit(limit).offset(offset)
-    ).all()
-    scans = [row[0] for row in page]
-    # past the end there is no row to carry the total: count separately
-    total = int(page[0][1]) if page else (session.scalar(select(func.count(Scan.id)).where(*where)) or 0)
+    # two queries: a window count(*) over () would make SQLite materialise every matching row for each page
+    total = session.scalar(select(func.count()).select_from(Scan).where(*where)) or 0
+    scans = list(session.scalars(select(Scan).where(*where).order_by(*order).limit(limit).offset(offset)))
     return ScanPage(items=scan_outs(session, scans), total=total, limit=limit, offset=offset)
 
 

@@ -23,6 +23,7 @@ from sqlalchemy import (
     Text,
     TypeDecorator,
     UniqueConstraint,
+    event,
 )
 from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column, relationship
 
@@ -133,6 +134,7 @@ class Scan(Base):
     n: Mapped[int] = mapped_column(default=0)
     status: Mapped[str] = mapped_column(String(16), index=True)
     folder: Mapped[str] = mapped_column(String(300), unique=True)  # relative to the archive root
+    search: Mapped[str] = mapped_column(Text, default="")  # lower-cased material, notes and tags, kept by `_searchable`
     created_at: Mapped[datetime] = mapped_column(UtcDateTime(), default=utcnow, index=True)
     started_at: Mapped[datetime | None] = mapped_column(UtcDateTime())
     finished_at: Mapped[datetime | None] = mapped_column(UtcDateTime())
@@ -203,3 +205,10 @@ class RigCommand(Base):
     by: Mapped[str] = mapped_column(String(100), default="")
     created_at: Mapped[datetime] = mapped_column(UtcDateTime(), default=utcnow)
     done_at: Mapped[datetime | None] = mapped_column(UtcDateTime())
+
+
+@event.listens_for(Scan, "before_insert")
+@event.listens_for(Scan, "before_update")
+def _searchable(_mapper: Any, _connection: Any, scan: Scan) -> None:
+    """What the archive's text search looks in, one column so a search is one LIKE per row."""
+    scan.search = " ".join([scan.material or "", scan.notes or "", *(str(t) for t in scan.tags or [])]).lower()
