@@ -153,12 +153,18 @@ def write_dataset(
     return dataset
 
 
-def save_manifest(dataset: Dataset) -> None:
+def manifest(dataset: Dataset) -> dict[str, Any]:
+    """The manifest.json of a dataset, as an object."""
     obj: dict[str, Any] = {"format": FORMAT, "version": VERSION, "material": dataset.material}
     if dataset.path is not None:
         obj["path"] = dataset.path.to_json()
     obj.update(dataset.extra)
     obj["samples"] = [{**s.angles(), "image": s.image, **s.extra} for s in dataset.samples]
+    return obj
+
+
+def save_manifest(dataset: Dataset) -> None:
+    obj = manifest(dataset)
     tmp = dataset.root / f".{MANIFEST}.tmp"
     tmp.write_text(json.dumps(obj, indent=1) + "\n", encoding="utf-8")
     with open(tmp, "rb+") as fh:

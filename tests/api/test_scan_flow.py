@@ -7,11 +7,14 @@ import hashlib
 import io
 import json
 import zipfile
+from pathlib import Path
 
 import numpy as np
 from PIL import Image
 
 from btfscan.exr import read_exr
+from btfscan.geometry import InPlanePath
+from btfscan.simulation import simulate_scan
 from btfscan.store.archive import sha256_file
 from tests.api.conftest import Api
 
@@ -163,3 +166,40 @@ def test_a_plan_of_explicit_directions(api: Api) -> None:
     low = {"kind": "directions", "directions": [{"light": {"theta": 95, "phi": 0}, "view": {"theta": 0, "phi": 0}}] * 2}
     r = api.submit(plan=low, n=2)
     assert (r.status_code, r.json()["field"]) == (422, "plan.directions.0.light.theta")
+
+
+def zipped(folder: Path) -> bytes:
+    buffer = io.BytesIO()
+    with zipfile.ZipFile(buffer, "w") as z:
+        for f in sorted(folder.rglob("*")):
+            if f.is_file():
+                z.write(f, f"dense/{f.relative_to(folder)}")
+    return buffer.getvalue()
+
+
+def test_an_imported_dense_scan_is_evaluated(api: Api, tmp_path: Path) -> None:
+    simulate_scan("stainless-sus2b", tmp_path / "dense", size=16, path=InPlanePath(-30, 30, 2, -10))
+    operator, viewer = api.auth("operator"), api.auth("viewer")
+    r = api.client.post(
+        "/api/scans/import", files={"file": ("dense.zip", zipped(tmp_path / "dense"))}, headers=operator
+    )
+    assert r.status_code == 201, r.text
+    scan = r.json()
+    assert (scan["material"], scan["samples"], scan["plan"]["start"]) == ("stainless-sus2b", 31, -30.0)
+    assert api.client.get(f"/api/scans/{scan['id']}/evaluation", headers=viewer).status_code == 404
+    body = {"strategies": ["adaptive", "uniform"], "ns": [5, 10]}
+    ev = api.client.post(f"/api/scans/{scan['id']}/evaluation", json=body, headers=operator)
+    assert ev.status_code == 200, ev.text
+    scores = {(s["strategy"], s["n"]): s for s in ev.json()["scores"]}
+    assert set(scores) == {("adaptive", 5), ("adaptive", 10), ("uniform", 5), ("uniform", 10)}
+    assert all(0 < s["ssim"] <= 1 and len(s["samples"]) == s["n"] for s in scores.values())
+    assert scores[("uniform", 10)]["ssim"] > scores[("uniform", 5)]["ssim"]
+    assert api.client.get(f"/api/scans/{scan['id']}/evaluation", headers=viewer).json() == ev.json()
+    assert api.client.post(f"/api/scans/{scan['id']}/evaluation", json=body, headers=viewer).status_code == 403
+    bad = api.client.post(f"/api/scans/{scan['id']}/evaluation", json={"ns": [99]}, headers=operator)
+    assert (bad.status_code, bad.json()["field"]) == (422, "ns")
+
+    sparse = api.wait(api.submit(n=3).json()["id"], "completed")["scan_id"]
+    refused = api.client.post(f"/api/scans/{sparse}/evaluation", json=body, headers=operator)
+    assert refused.status_code == 409, refused.text
+    assert "is not dense: it has 3 of the 31 points" in refused.json()["detail"]

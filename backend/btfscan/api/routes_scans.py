@@ -25,7 +25,7 @@ from sqlalchemy.orm import Session
 
 from btfscan.api.deps import ApiError, Db, Operator, State, Viewer
 from btfscan.api.schemas import EvaluationIn, EvaluationOut, SampleOut, ScanOut, ScanPage, ScanPatch, ScoreOut
-from btfscan.dataset import FORMAT, MANIFEST, VERSION, DatasetError, load_dataset
+from btfscan.dataset import MANIFEST, DatasetError, load_dataset, manifest
 from btfscan.evaluation.cylinder import render_cylinder
 from btfscan.evaluation.experiment import DenseScan
 from btfscan.evaluation.report import evaluate
@@ -294,29 +294,6 @@ def cylinder_exr(
     return Response(data, media_type="image/x-exr", headers=headers)
 
 
-def _manifest(scan: Scan) -> dict[str, Any]:
-    obj: dict[str, Any] = {"format": FORMAT, "version": VERSION, "material": scan.material}
-    path = _path(scan)
-    if path is not None:
-        obj["path"] = path.to_json()
-    obj.update({"scan_id": scan.id, "rig": scan.rig, "strategy": scan.strategy, "notes": scan.notes, "tags": scan.tags})
-    obj["samples"] = [
-        {
-            "theta_l": s.theta_l,
-            "phi_l": s.phi_l,
-            "theta_v": s.theta_v,
-            "phi_v": s.phi_v,
-            "image": s.image,
-            "order": s.order,
-            "sha256": s.sha256,
-            "axes": s.axes,
-            "exposures": s.exposures,
-        }
-        for s in scan.samples
-    ]
-    return obj
-
-
 @router.get("/scans/{scan_id}/export.zip", response_class=Response, responses=ZIP)
 def export_zip(scan_id: int, _: Viewer, state: State, session: Db, background: BackgroundTasks) -> FileResponse:
     """The scan folder as a zip in the dataset format (the manifest made from the rows, so a scan still
@@ -325,7 +302,7 @@ def export_zip(scan_id: int, _: Viewer, state: State, session: Db, background: B
     root = f"scan{scan.id:06d}"
     handle = tempfile.NamedTemporaryFile(suffix=".zip", delete=False)  # noqa: SIM115 - removed after sending
     with zipfile.ZipFile(handle, "w", zipfile.ZIP_STORED) as z:  # EXRs are compressed already
-        z.writestr(f"{root}/{MANIFEST}", json.dumps(_manifest(scan), indent=1) + "\n")
+        z.writestr(f"{root}/{MANIFEST}", json.dumps(manifest(state.archive.dataset(scan)), indent=1) + "\n")
         for s in scan.samples:
             z.write(state.archive.resolve(f"{scan.folder}/{s.image}"), f"{root}/{s.image}")
     handle.close()

@@ -11,6 +11,7 @@ from __future__ import annotations
 import hashlib
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 from sqlalchemy import select
 from sqlalchemy.orm import Session
@@ -18,7 +19,7 @@ from sqlalchemy.orm import Session
 from btfscan.dataset import Dataset, save_manifest
 from btfscan.dataset import Sample as DatasetSample
 from btfscan.exr import write_exr
-from btfscan.geometry import Direction
+from btfscan.geometry import Direction, DirectionList, InPlanePath, plan_from_json
 from btfscan.imaging import Image
 from btfscan.store.models import Scan
 
@@ -84,6 +85,10 @@ class Archive:
 
     def write_manifest(self, scan: Scan) -> None:
         """The scan folder's manifest.json from its rows, so an archived scan is a dataset folder."""
+        save_manifest(self.dataset(scan))
+
+    def dataset(self, scan: Scan) -> Dataset:
+        """The scan as a dataset (its manifest made from the rows)."""
         folder = self.resolve(scan.folder)
         samples = [
             DatasetSample(
@@ -94,8 +99,18 @@ class Archive:
             )
             for s in sorted(scan.samples, key=lambda s: s.order)
         ]
-        extra = {"scan_id": scan.id, "rig": scan.rig, "strategy": scan.strategy, "notes": scan.notes, "tags": scan.tags}
-        save_manifest(Dataset(folder, scan.material, samples, None, extra))
+        extra: dict[str, Any] = {
+            "scan_id": scan.id,
+            "rig": scan.rig,
+            "strategy": scan.strategy,
+            "notes": scan.notes,
+            "tags": scan.tags,
+        }
+        plan = plan_from_json(scan.plan) if scan.plan else None
+        if isinstance(plan, DirectionList):
+            extra["plan"] = plan.to_json()
+        path = plan if isinstance(plan, InPlanePath) else None  # the path the scan samples, not one inferred
+        return Dataset(folder, scan.material, samples, path, extra)
 
     def reconcile(self, session: Session) -> Reconciliation:
         report = Reconciliation()
