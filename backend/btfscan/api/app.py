@@ -35,7 +35,7 @@ from btfscan.api.deps import (
     principal,
     websocket_principal,
 )
-from btfscan.api.schemas import HealthOut, KeyIn, KeyOut, MeOut, NewKeyOut
+from btfscan.api.schemas import HealthOut, KeyIn, KeyOut, MeOut, NewKeyOut, build
 from btfscan.api.settings import Settings
 from btfscan.rig.config import build_rig, load_config
 from btfscan.service.events import EventHub
@@ -161,7 +161,7 @@ def _core_router() -> APIRouter:
     @router.post("/keys", response_model=NewKeyOut, status_code=201, tags=["keys"])
     def new_key(body: KeyIn, _: Admin, session: Db) -> NewKeyOut:
         row, key = create_key(session, body.name, body.role)
-        return NewKeyOut(**_key_out(row).model_dump(), key=key)
+        return build(NewKeyOut, row, key=key)
 
     @router.delete("/keys/{key_id}", response_model=KeyOut, tags=["keys"])
     def revoke_key(key_id: int, _: Admin, session: Db) -> KeyOut:
@@ -214,7 +214,7 @@ def _core_router() -> APIRouter:
 
 
 def _key_out(row: ApiKey) -> KeyOut:
-    return KeyOut(id=row.id, name=row.name, role=row.role, created_at=row.created_at, revoked_at=row.revoked_at)
+    return build(KeyOut, row)
 
 
 def _mount_frontend(app: FastAPI, dist: Path) -> None:

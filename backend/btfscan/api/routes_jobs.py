@@ -19,6 +19,7 @@ from btfscan.api.schemas import (
     MoveIn,
     QueueIn,
     RigOut,
+    build,
 )
 from btfscan.geometry import Direction, plan_from_json
 from btfscan.rig.config import RigSpec
@@ -81,7 +82,7 @@ def _command(state: State, name: str, kind: str, args: dict[str, Any], who: str,
         c = command(state.sessions, name, kind, args, who, wait_s)
     except KeyError:
         raise ApiError(404, f"no rig {name!r}") from None
-    return CommandOut(id=c.id, rig=c.rig, kind=c.kind, state=c.state, result=c.result, error=c.error)
+    return build(CommandOut, c)
 
 
 def _answer(out: CommandOut) -> CommandOut:
@@ -134,7 +135,7 @@ def rig_commands(
 ) -> list[CommandOut]:
     _row(session, name)
     rows = session.scalars(select(RigCommand).where(RigCommand.rig == name).order_by(RigCommand.id.desc()).limit(limit))
-    return [CommandOut(id=c.id, rig=c.rig, kind=c.kind, state=c.state, result=c.result, error=c.error) for c in rows]
+    return [build(CommandOut, c) for c in rows]
 
 
 @router.get("/rigs/{name}/queue", response_model=list[JobOut], tags=["jobs"])
@@ -204,22 +205,10 @@ def job_outs(state: State, session: Session, jobs: list[Job]) -> list[JobOut]:
                 positions[j.rig] = {q.id: i for i, q in enumerate(queue(session, j.rig))}
             position = positions[j.rig].get(j.id)
         out.append(
-            JobOut(
-                id=j.id,
-                rig=j.rig,
-                state=j.state,
-                priority=j.priority,
-                plan=j.plan,
-                strategy=j.strategy,
-                n=j.n,
-                material=j.material,
-                notes=j.notes,
+            build(
+                JobOut,
+                j,
                 tags=list(j.tags),
-                operator=j.operator,
-                error=j.error,
-                created_at=j.created_at,
-                started_at=j.started_at,
-                finished_at=j.finished_at,
                 scan_id=scan.id if scan is not None else None,
                 done=stored,
                 eta_s=eta,

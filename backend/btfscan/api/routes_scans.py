@@ -24,7 +24,7 @@ from sqlalchemy import String, cast, func, select
 from sqlalchemy.orm import Session
 
 from btfscan.api.deps import ApiError, Db, Operator, State, Viewer
-from btfscan.api.schemas import EvaluationIn, EvaluationOut, SampleOut, ScanOut, ScanPage, ScanPatch, ScoreOut
+from btfscan.api.schemas import EvaluationIn, EvaluationOut, SampleOut, ScanOut, ScanPage, ScanPatch, ScoreOut, build
 from btfscan.dataset import MANIFEST, DatasetError, load_dataset, manifest
 from btfscan.evaluation.cylinder import render_cylinder
 from btfscan.evaluation.experiment import DenseScan
@@ -63,26 +63,7 @@ def scan_outs(session: Session, scans: list[Scan]) -> list[ScanOut]:
             select(Sample.scan_id, func.count(Sample.id)).where(Sample.scan_id.in_(ids)).group_by(Sample.scan_id)
         ).all()
     )
-    return [
-        ScanOut(
-            id=s.id,
-            job_id=s.job_id,
-            rig=s.rig,
-            material=s.material,
-            notes=s.notes,
-            tags=list(s.tags),
-            operator=s.operator,
-            plan=s.plan,
-            strategy=s.strategy,
-            n=s.n,
-            status=s.status,
-            created_at=s.created_at,
-            started_at=s.started_at,
-            finished_at=s.finished_at,
-            samples=int(counts.get(s.id, 0)),
-        )
-        for s in scans
-    ]
+    return [build(ScanOut, s, tags=list(s.tags), samples=int(counts.get(s.id, 0))) for s in scans]
 
 
 def _like(text: str) -> str:
@@ -182,23 +163,7 @@ def _t(path: Plan | None, s: Sample) -> float | None:
 def list_samples(scan_id: int, _: Viewer, session: Db) -> list[SampleOut]:
     scan = _scan(session, scan_id)
     path = _plan(scan)
-    return [
-        SampleOut(
-            order=s.order,
-            theta_l=s.theta_l,
-            phi_l=s.phi_l,
-            theta_v=s.theta_v,
-            phi_v=s.phi_v,
-            t=_t(path, s),
-            axes=s.axes,
-            exposures=s.exposures,
-            mean_luminance=s.mean_luminance,
-            image=s.image,
-            sha256=s.sha256,
-            captured_at=s.captured_at,
-        )
-        for s in scan.samples
-    ]
+    return [build(SampleOut, s, t=_t(path, s)) for s in scan.samples]
 
 
 def _sample(session: Session, scan_id: int, order: int) -> tuple[Scan, Sample]:

@@ -3,11 +3,18 @@
 from __future__ import annotations
 
 from datetime import datetime
-from typing import Annotated, Any, Literal
+from typing import Annotated, Any, Literal, TypeVar
 
 from pydantic import BaseModel, ConfigDict, Discriminator, Field, Tag
 
 from btfscan.store.models import JobState, Role
+
+M = TypeVar("M", bound=BaseModel)
+
+
+def build(model: type[M], obj: object, **given: Any) -> M:
+    """`model` from the attributes of `obj` that it has fields for, with `given` for the rest."""
+    return model(**{name: getattr(obj, name) for name in model.model_fields if name not in given}, **given)
 
 
 class ErrorOut(BaseModel):
