@@ -189,7 +189,7 @@ def add_commands(sub: Any) -> None:
     s.add_argument("--start", type=float, default=-79.0)
     s.add_argument("--stop", type=float, default=79.0)
     s.add_argument("--resolution", type=float, default=1.0)
-    s.add_argument("--light-offset", type=float, default=-20.0)
+    s.add_argument("--light-offset", type=float, default=-10.0)
     s.add_argument("--notes", default="")
     s.add_argument("--tag", action="append", default=[])
     s.add_argument("--priority", type=int, default=0)

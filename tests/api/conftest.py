@@ -70,8 +70,12 @@ def make_api(
         for role in Role:
             keys[role.value] = create_key(s, f"{role.value}-key", role)[1]
     engine.dispose()
-    config = tmp_path / "rigs.toml"
-    config.write_text(RIGS.format(time_scale=time_scale), encoding="utf-8")
+    config: Path | None = tmp_path / "rigs.toml"
+    if settings.pop("default_rig", False):
+        config = None  # the embedded default rig
+    else:
+        assert config is not None
+        config.write_text(RIGS.format(time_scale=time_scale), encoding="utf-8")
     s = Settings(
         database_url=db_url,
         archive=tmp_path / "archive",

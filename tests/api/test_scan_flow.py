@@ -10,13 +10,18 @@ import zipfile
 from pathlib import Path
 
 import numpy as np
+import pytest
 from PIL import Image
+from sqlalchemy import update
+from sqlalchemy.orm import Session
 
 from btfscan.exr import read_exr
 from btfscan.geometry import InPlanePath
 from btfscan.simulation import simulate_scan
 from btfscan.store.archive import sha256_file
-from tests.api.conftest import Api
+from btfscan.store.db import make_engine
+from btfscan.store.models import Sample
+from tests.api.conftest import Api, make_api
 
 
 def test_a_submitted_scan_runs_to_the_archive(api: Api) -> None:
@@ -203,3 +208,37 @@ def test_an_imported_dense_scan_is_evaluated(api: Api, tmp_path: Path) -> None:
     refused = api.client.post(f"/api/scans/{sparse}/evaluation", json=body, headers=operator)
     assert refused.status_code == 409, refused.text
     assert "is not dense: it has 3 of the 31 points" in refused.json()["detail"]
+
+
+def test_files_outside_the_archive_are_never_served(api: Api) -> None:
+    done = api.wait(api.submit(n=2).json()["id"], "completed")
+    engine = make_engine(api.settings.database_url)
+    with Session(engine) as s:  # a row that was tampered with points outside the archive
+        s.execute(update(Sample).where(Sample.order == 0).values(image="../../../../etc/passwd"))
+        s.commit()
+    engine.dispose()
+    viewer = api.auth("viewer")
+    for path in ("samples/0/image.exr", "samples/0/thumbnail.png", "export.zip", "cylinder.png"):
+        r = api.client.get(f"/api/scans/{done['scan_id']}/{path}", headers=viewer)
+        assert r.status_code == 400, path
+        assert "points outside the archive" in r.json()["detail"]
+        assert b"root:" not in r.content
+
+
+def test_a_scan_on_the_embedded_default_rig(db_url: str, tmp_path: Path) -> None:
+    """The rig `make run` serves: 512 px, motion at a tenth of real time."""
+    if db_url.startswith("postgresql"):
+        pytest.skip("the default rig is the embedded SQLite deployment")
+    server = make_api(db_url, tmp_path, default_rig=True)
+    api = next(server)
+    try:
+        body = {"rig": "sim", "material": "green-resin", "n": 3}
+        job = api.client.post("/api/jobs", json=body, headers=api.auth("operator")).json()
+        assert job["plan"]["start"] == -79.0
+        done = api.wait(job["id"], "completed", timeout=120)
+        scan = api.client.get(f"/api/scans/{done['scan_id']}", headers=api.auth("viewer")).json()
+        assert scan["samples"] == 3
+        image = read_exr(api.settings.archive / f"scans/{scan['id']:06d}/images/00000.exr")
+        assert image.shape == (512, 512, 3)
+    finally:
+        server.close()

@@ -43,7 +43,7 @@ class PlanIn(BaseModel):
     start: float = Field(-79.0, description="first signed view angle t, degrees")
     stop: float = Field(79.0, description="last signed view angle t, degrees")
     resolution: float = Field(1.0, gt=0, description="grid step of t, degrees")
-    light_offset: float = Field(-20.0, description="light at t + light_offset, degrees")
+    light_offset: float = Field(-10.0, description="light at t + light_offset, degrees")
 
 
 class DirectionIn(BaseModel):
