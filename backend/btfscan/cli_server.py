@@ -26,6 +26,7 @@ def cmd_serve(a: argparse.Namespace) -> None:
     import uvicorn
 
     from btfscan.api.app import create_app
+    from btfscan.api.logs import log_config
     from btfscan.api.settings import Settings
 
     overrides: dict[str, Any] = {"host": a.host, "port": a.port}
@@ -50,6 +51,7 @@ def cmd_serve(a: argparse.Namespace) -> None:
         host=settings.host,
         port=settings.port,
         log_level=a.log_level,
+        log_config=log_config(),  # API keys never reach the log
         timeout_graceful_shutdown=5,  # watchers' WebSockets would otherwise hold the shutdown
     )
 

@@ -52,7 +52,8 @@ def test_the_server_and_the_command_line_client(db_url: str, tmp_path: Path) -> 
     port = free_port()
     server_url = f"http://127.0.0.1:{port}"
     cmd = [EXE, "serve", "--port", str(port), "--url", db_url, "--archive", str(tmp_path / "archive")]
-    server = subprocess.Popen([*cmd, "--config", str(config), "--log-level", "warning"], stderr=subprocess.PIPE)
+    log = open(tmp_path / "server.log", "w+b")  # noqa: SIM115 - closed after the server stops
+    server = subprocess.Popen([*cmd, "--config", str(config), "--log-level", "info"], stderr=log)
     try:
         deadline = time.monotonic() + 60
         while True:
@@ -84,6 +85,12 @@ def test_the_server_and_the_command_line_client(db_url: str, tmp_path: Path) -> 
         assert dataset.material == "green-resin"
     finally:
         server.send_signal(signal.SIGTERM)
-        _, err = server.communicate(timeout=60)
-    assert server.returncode in (0, -signal.SIGTERM), err.decode()  # uvicorn re-raises the signal once shut down
-    assert b"Traceback" not in err
+        server.wait(timeout=60)
+        log.seek(0)
+        err = log.read().decode()
+        log.close()
+    assert server.returncode in (0, -signal.SIGTERM), err  # uvicorn re-raises the signal once shut down
+    assert "Traceback" not in err
+    assert "WebSocket /api/events?job=1&key=***" in err
+    assert operator not in err  # keys never reach the log
+    assert viewer not in err
