@@ -4,9 +4,22 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.setup-done
 
-.PHONY: setup run experiment test check lint typecheck unit bench clean postgres
+.PHONY: setup run experiment test check lint typecheck unit bench clean postgres frontend-check e2e browser api
 
-setup: $(STAMP)
+FRONT := frontend
+FRONT_STAMP := $(FRONT)/node_modules/.install-done
+FRONT_BUILD := $(FRONT)/dist/index.html
+FRONT_SOURCES := $(shell find $(FRONT)/src -type f 2>/dev/null) $(FRONT)/index.html $(FRONT)/vite.config.ts $(FRONT)/tsconfig.json
+
+setup: $(STAMP) $(FRONT_BUILD)
+
+# the dashboard: npm packages from package-lock.json, then the Vite build the server serves at /
+$(FRONT_STAMP): $(FRONT)/package.json $(FRONT)/package-lock.json
+	cd $(FRONT) && npm ci --no-audit --no-fund --loglevel=error
+	touch $(FRONT_STAMP)
+
+$(FRONT_BUILD): $(FRONT_STAMP) $(FRONT_SOURCES)
+	cd $(FRONT) && npm run build --silent
 
 $(STAMP): pyproject.toml requirements.lock
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -39,13 +52,29 @@ postgres:
 unit: setup postgres
 	$(BIN)/pytest
 
-check: lint typecheck unit
+# svelte-check, the client's types against the server's schema, and the unit tests of the dashboard
+frontend-check: setup
+	cd $(FRONT) && npm run --silent check && npm run --silent api:check && npm test --silent
 
-test: check
+# Debian's Chromium for the browser tests (CI runs as root on a clean machine)
+browser:
+	@test -x /usr/bin/chromium || (apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium)
+
+e2e: setup browser
+	cd $(FRONT) && npm run --silent e2e
+
+# regenerate the dashboard's API client after the API changed
+api: setup
+	$(BIN)/btfscan openapi --out $(FRONT)/src/lib/openapi.json
+	cd $(FRONT) && npm run --silent api
+
+check: lint typecheck unit frontend-check
+
+test: check e2e
 
 bench: setup postgres
 	$(BIN)/python bench/run.py
 	$(BIN)/python bench/server.py
 
 clean:
-	rm -rf $(VENV) out .mypy_cache .ruff_cache .pytest_cache .hypothesis
+	rm -rf $(VENV) out .mypy_cache .ruff_cache .pytest_cache .hypothesis $(FRONT)/node_modules $(FRONT)/dist

@@ -56,6 +56,24 @@ def cmd_serve(a: argparse.Namespace) -> None:
     )
 
 
+def openapi_schema() -> str:
+    """The API's OpenAPI schema as stable JSON (what the dashboard's client is generated from)."""
+    import json
+
+    from btfscan.api.app import create_app
+    from btfscan.api.settings import Settings
+
+    return json.dumps(create_app(Settings()).openapi(), indent=1, sort_keys=True) + "\n"
+
+
+def cmd_openapi(a: argparse.Namespace) -> None:
+    text = openapi_schema()
+    if a.out is None:
+        sys.stdout.write(text)
+    else:
+        a.out.write_text(text, encoding="utf-8")
+
+
 def cmd_keys(a: argparse.Namespace) -> None:
     engine = make_engine(database_url(a))
     check_schema(engine)
@@ -163,6 +181,10 @@ def add_commands(sub: Any) -> None:
     s.add_argument("--no-anonymous-read", dest="anonymous_read", action="store_false")
     s.add_argument("--log-level", default="info", choices=["critical", "error", "warning", "info", "debug"])
     s.set_defaults(func=cmd_serve)
+
+    o = sub.add_parser("openapi", help="print (or write) the API's OpenAPI schema")
+    o.add_argument("--out", type=Path)
+    o.set_defaults(func=cmd_openapi)
 
     k = sub.add_parser("keys", help="API keys: create (shown once), list, revoke")
     k.add_argument("--url", help="database URL (default: $BTFSCAN_DATABASE_URL, else sqlite:///btfscan.db)")

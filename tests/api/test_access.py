@@ -121,3 +121,10 @@ def test_every_response_in_the_openapi_schema_is_typed(idle_api: Api) -> None:
                     untyped.append(f"{method.upper()} {path} {code}")
     assert untyped == []
     assert len(schema["paths"]) >= 25
+
+
+def test_a_download_link_may_carry_its_key_for_reading_only(idle_api: Api) -> None:
+    key = idle_api.keys["operator"]
+    assert idle_api.client.get(f"/api/scans?key={key}").status_code == 200
+    assert idle_api.client.get("/api/scans?key=btf_wrong").status_code == 401
+    assert idle_api.client.post(f"/api/jobs?key={key}", json={}).status_code == 401  # writes need the header

@@ -95,7 +95,10 @@ def principal(
     credentials: Annotated[HTTPAuthorizationCredentials | None, Depends(bearer)],
     key: Annotated[str | None, Depends(header_key)],
 ) -> Principal:
-    return identify(server(request), credentials.credentials if credentials else key)
+    presented = credentials.credentials if credentials else key
+    if presented is None and request.method == "GET":  # a download link cannot send headers; reads only
+        presented = request.query_params.get("key")
+    return identify(server(request), presented)
 
 
 def check(state: ServerState, who: Principal, needed: Role) -> Principal:

@@ -1,0 +1,198 @@
+// Browser tests: a real server on the simulated rig (time scale 0) and Debian's Chromium driven by
+// playwright-core. Run by `make test` (npm run e2e). Screenshots of every view go to test-results/.
+import assert from "node:assert/strict";
+import { execFileSync, spawn } from "node:child_process";
+import { mkdirSync, mkdtempSync, readFileSync, rmSync, writeFileSync } from "node:fs";
+import { createServer } from "node:net";
+import { tmpdir } from "node:os";
+import { dirname, join } from "node:path";
+import { fileURLToPath } from "node:url";
+import { chromium } from "playwright-core";
+
+const here = dirname(fileURLToPath(import.meta.url));
+const root = join(here, "..", "..");
+const btfscan = process.env.BTFSCAN_EXE ?? join(root, ".venv", "bin", "btfscan");
+const results = join(here, "..", "test-results");
+const CHROMIUM_FLAGS = [
+  "--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+  "--disable-background-networking", "--disable-component-update", "--disable-sync",
+];
+
+function freePort() {
+  return new Promise((resolve) => {
+    const s = createServer();
+    s.listen(0, "127.0.0.1", () => {
+      const { port } = s.address();
+      s.close(() => resolve(port));
+    });
+  });
+}
+
+async function startServer(work) {
+  const db = `sqlite:///${join(work, "e2e.db")}`;
+  execFileSync(btfscan, ["db", "--url", db, "upgrade"]);
+  const key = (role) => execFileSync(btfscan, ["keys", "--url", db, "create", "--role", role]).toString().trim().split("\n").pop();
+  const keys = { operator: key("operator"), viewer: key("viewer") };
+  const config = join(work, "rigs.toml");
+  writeFileSync(config, [
+    '[[rig]]', 'name = "sim"', "exposures_ms = [0.25, 1, 4]",
+    "[rig.stage]", 'kind = "simulated"', "time_scale = 0",
+    "[rig.camera]", 'kind = "virtual"', 'material = "green-resin"', "size = 64", "",
+  ].join("\n"));
+  const port = await freePort();
+  const server = spawn(btfscan, ["serve", "--port", String(port), "--url", db, "--archive", join(work, "archive"),
+    "--config", config, "--log-level", "warning"], { stdio: ["ignore", "inherit", "inherit"] });
+  const base = `http://127.0.0.1:${port}`;
+  for (let i = 0; ; i++) {
+    try {
+      const r = await fetch(`${base}/api/health`);
+      if (r.ok) break;
+    } catch {
+      /* not up yet */
+    }
+    if (i > 300) throw new Error("the server did not start");
+    await new Promise((r) => setTimeout(r, 100));
+  }
+  return { server, base, keys };
+}
+
+function pngSize(bytes) {
+  assert.deepEqual([...bytes.subarray(0, 8)], [137, 80, 78, 71, 13, 10, 26, 10], "the file is not a PNG");
+  return { width: bytes.readUInt32BE(16), height: bytes.readUInt32BE(20) };
+}
+
+const work = mkdtempSync(join(tmpdir(), "btfscan-e2e-"));
+mkdirSync(results, { recursive: true });
+const { server, base, keys } = await startServer(work);
+const context = await chromium.launchPersistentContext(join(work, "profile"), {
+  executablePath: process.env.CHROMIUM ?? "/usr/bin/chromium",
+  args: CHROMIUM_FLAGS,
+  viewport: { width: 1280, height: 900 },
+  acceptDownloads: true,
+});
+const problems = [];
+let expected = null; // a console error a step provokes on purpose (the browser logs a refused request)
+const page = context.pages()[0] ?? (await context.newPage());
+page.on("console", (m) => {
+  if (m.type() === "error" && !(expected && expected.test(m.text()))) problems.push(`console: ${m.text()}`);
+});
+page.on("pageerror", (e) => problems.push(`page error: ${e.message}`));
+const shot = (name) => page.screenshot({ path: join(results, `${name}.png`), fullPage: true });
+let failed = false;
+
+async function step(name, fn) {
+  try {
+    await fn();
+    console.log(`ok   ${name}`);
+  } catch (e) {
+    failed = true;
+    console.log(`FAIL ${name}\n${e.stack ?? e}`);
+    await shot(`failed-${name.replace(/\W+/g, "-")}`).catch(() => {});
+  }
+}
+
+async function useKey(key) {
+  await page.goto(`${base}/#/keys`);
+  await page.getByTestId("key").fill(key);
+  await page.getByTestId("save-key").click();
+}
+
+let jobUrl = "";
+await step("an operator key is taken and its role shown", async () => {
+  await useKey(keys.operator);
+  await page.getByTestId("role").filter({ hasText: "role operator" }).waitFor();
+  await shot("keys");
+});
+
+await step("submit a scan through the form and watch it reach 100 % with n points on the plot", async () => {
+  await page.goto(`${base}/#/new`);
+  await page.getByTestId("material").fill("green-resin");
+  await page.getByTestId("start").fill("-30");
+  await page.getByTestId("stop").fill("30");
+  await page.getByTestId("resolution").fill("2");
+  await page.getByTestId("n").fill("6");
+  await page.getByTestId("estimate").waitFor();
+  await shot("new-scan");
+  await page.getByTestId("submit").click();
+  await page.waitForURL(/#\/job\/\d+/);
+  jobUrl = page.url();
+  await page.getByTestId("job-state").filter({ hasText: "completed" }).waitFor({ timeout: 60000 });
+  await page.getByTestId("job-done").filter({ hasText: "6 / 6 samples (100 %)" }).waitFor();
+  const points = page.locator('[data-testid="placement"] .scatterlayer .trace:nth-of-type(2) .points path');
+  await page.waitForFunction(() => document.querySelectorAll('[data-testid="placement"] .scatterlayer .trace:nth-of-type(2) .points path').length === 6);
+  assert.equal(await points.count(), 6);
+  await page.getByTestId("cylinder").waitFor();
+  await shot("live-scan");
+});
+
+await step("open it in the archive and download the cylinder PNG", async () => {
+  await page.goto(`${base}/#/archive`);
+  await page.getByTestId("search").fill("green");
+  await page.keyboard.press("Enter");
+  await page.getByTestId("total").filter({ hasText: "1 scan(s)" }).waitFor();
+  await shot("archive");
+  await page.getByTestId("scans").getByRole("link").first().click();
+  await page.getByTestId("scan-status").filter({ hasText: "completed" }).waitFor();
+  const [download] = await Promise.all([page.waitForEvent("download"), page.getByTestId("download-cylinder-png").click()]);
+  const file = join(work, "cylinder.png");
+  await download.saveAs(file);
+  const { width, height } = pngSize(readFileSync(file));
+  assert.equal(width, 512);
+  assert.equal(height, 64);
+  await shot("scan");
+});
+
+await step("an invalid scan shows the API's message", async () => {
+  await page.goto(`${base}/#/new`);
+  await page.getByTestId("material").fill("green-resin");
+  await page.getByTestId("start").fill("-30");
+  await page.getByTestId("stop").fill("30");
+  await page.getByTestId("resolution").fill("2");
+  await page.getByTestId("n").fill("500");
+  expected = /status of 422/;
+  await page.getByTestId("local-error").filter({ hasText: "between 1 and 31" }).waitFor();
+  await page.getByTestId("submit").click();
+  await page.getByTestId("api-error").filter({ hasText: "n: 500 is not allowed; between 1 and 31 (the points of this plan)" }).waitFor();
+  await shot("invalid-scan");
+  expected = null;
+});
+
+await step("the rigs view shows the rig, its position and the emergency stop", async () => {
+  await page.goto(`${base}/#/`);
+  await page.getByTestId("rig-sim").waitFor();
+  await page.getByTestId("rig-state").filter({ hasText: "idle" }).waitFor();
+  await page.getByTestId("position").waitFor();
+  await page.getByTestId("live").filter({ hasText: "live" }).waitFor();
+  await shot("rigs");
+  await page.setViewportSize({ width: 1024, height: 768 });
+  await shot("rigs-laptop");
+  await page.emulateMedia({ colorScheme: "dark" });
+  await page.goto(jobUrl);
+  await page.getByTestId("job-state").waitFor();
+  await shot("live-scan-dark");
+  await page.emulateMedia({ colorScheme: "light" });
+  await page.setViewportSize({ width: 1280, height: 900 });
+});
+
+await step("a viewer key cannot submit, and the form says why", async () => {
+  await useKey(keys.viewer);
+  await page.getByTestId("role").filter({ hasText: "role viewer" }).waitFor();
+  await page.goto(`${base}/#/new`);
+  const submit = page.getByTestId("submit");
+  await submit.waitFor();
+  assert.equal(await submit.isDisabled(), true);
+  assert.match(await submit.getAttribute("title"), /viewer key cannot do this: it needs an operator key/);
+  await page.goto(`${base}/#/`);
+  assert.equal(await page.getByTestId("estop").isDisabled(), true);
+  await shot("viewer");
+});
+
+await step("no console errors", async () => {
+  assert.deepEqual(problems, []);
+});
+
+await context.close();
+server.kill("SIGTERM");
+await new Promise((r) => server.on("exit", r));
+rmSync(work, { recursive: true, force: true });
+process.exit(failed ? 1 : 0);

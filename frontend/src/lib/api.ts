@@ -1,0 +1,96 @@
+// The dashboard's API client: typed by schema.d.ts, which openapi-typescript generates from the server's
+// OpenAPI schema (src/lib/openapi.json, written by `btfscan openapi`); a test fails when either is stale.
+import type { components } from "./schema";
+
+type S = components["schemas"];
+export type Rig = S["RigOut"];
+export type Job = S["JobOut"];
+export type JobIn = S["JobIn"];
+export type Scan = S["ScanOut"];
+export type ScanPage = S["ScanPage"];
+export type Sample = S["SampleOut"];
+export type Me = S["MeOut"];
+export type Estimate = S["EstimateOut"];
+export type Command = S["CommandOut"];
+export type Evaluation = S["EvaluationOut"];
+export type Plan = S["PlanIn"];
+
+const KEY = "btfscan-key";
+
+export function apiKey(): string {
+  return globalThis.localStorage?.getItem(KEY) ?? "";
+}
+
+export function setApiKey(key: string): void {
+  if (key) localStorage.setItem(KEY, key.trim());
+  else localStorage.removeItem(KEY);
+}
+
+/** The server's refusal: its message, the HTTP status and the request field at fault. */
+export class ApiError extends Error {
+  constructor(
+    public status: number,
+    message: string,
+    public field: string | null = null,
+  ) {
+    super(message);
+  }
+}
+
+async function call<T>(method: string, path: string, body?: unknown): Promise<T> {
+  const headers: Record<string, string> = {};
+  const key = apiKey();
+  if (key) headers.Authorization = `Bearer ${key}`;
+  if (body !== undefined) headers["Content-Type"] = "application/json";
+  let r: Response;
+  try {
+    r = await fetch(path, { method, headers, body: body === undefined ? undefined : JSON.stringify(body) });
+  } catch (e) {
+    throw new ApiError(0, `the server cannot be reached (${(e as Error).message})`);
+  }
+  if (!r.ok) {
+    let detail = r.statusText;
+    let field: string | null = null;
+    try {
+      const b = (await r.json()) as S["ErrorOut"];
+      detail = b.detail;
+      field = b.field ?? null;
+    } catch {
+      /* not JSON: keep the status text */
+    }
+    throw new ApiError(r.status, detail, field);
+  }
+  return (await r.json()) as T;
+}
+
+function query(params: Record<string, string | number | undefined | null>): string {
+  const q = new URLSearchParams();
+  for (const [k, v] of Object.entries(params)) if (v !== undefined && v !== null && v !== "") q.set(k, String(v));
+  const s = q.toString();
+  return s ? `?${s}` : "";
+}
+
+/** A link to a file of the API (downloads cannot send headers, so the key rides in the query). */
+export function fileUrl(path: string, params: Record<string, string | number> = {}): string {
+  const key = apiKey();
+  return path + query({ ...params, ...(key ? { key } : {}) });
+}
+
+export const api = {
+  me: () => call<Me>("GET", "/api/me"),
+  rigs: () => call<Rig[]>("GET", "/api/rigs"),
+  rigCommand: (rig: string, kind: "stop" | "reset" | "home") => call<Command>("POST", `/api/rigs/${rig}/${kind}`),
+  queue: (rig: string) => call<Job[]>("GET", `/api/rigs/${rig}/queue`),
+  reorder: (rig: string, order: number[]) => call<Job[]>("PUT", `/api/rigs/${rig}/queue`, { order }),
+  jobs: (params: { rig?: string; limit?: number } = {}) => call<Job[]>("GET", `/api/jobs${query(params)}`),
+  job: (id: number) => call<Job>("GET", `/api/jobs/${id}`),
+  submit: (job: JobIn) => call<Job>("POST", "/api/jobs", job),
+  estimate: (job: JobIn) => call<Estimate>("POST", "/api/jobs/estimate", job),
+  act: (id: number, action: "cancel" | "pause" | "resume") => call<Job>("POST", `/api/jobs/${id}/${action}`),
+  scans: (params: Record<string, string | number | undefined>) => call<ScanPage>("GET", `/api/scans${query(params)}`),
+  scan: (id: number) => call<Scan>("GET", `/api/scans/${id}`),
+  samples: (id: number) => call<Sample[]>("GET", `/api/scans/${id}/samples`),
+  evaluation: (id: number) => call<Evaluation>("GET", `/api/scans/${id}/evaluation`),
+  evaluate: (id: number, ns: number[]) =>
+    call<Evaluation>("POST", `/api/scans/${id}/evaluation`, { strategies: ["adaptive", "paper", "uniform"], ns }),
+};

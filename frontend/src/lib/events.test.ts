@@ -1,0 +1,76 @@
+import { afterEach, beforeEach, describe, expect, it, vi } from "vitest";
+import { EventStream, type ServerEvent, type Socket } from "./events";
+
+class FakeSocket implements Socket {
+  onmessage: ((e: { data: string }) => void) | null = null;
+  onclose: (() => void) | null = null;
+  onopen: (() => void) | null = null;
+  closed = false;
+  constructor(public url: string) {}
+  close(): void {
+    this.closed = true;
+    this.onclose?.();
+  }
+  send(e: object): void {
+    this.onmessage?.({ data: JSON.stringify(e) });
+  }
+}
+
+describe("EventStream", () => {
+  let sockets: FakeSocket[];
+  beforeEach(() => {
+    vi.useFakeTimers();
+    sockets = [];
+  });
+  afterEach(() => vi.useRealTimers());
+
+  function stream(jobs: number[] = []): { seen: ServerEvent[]; s: EventStream } {
+    const seen: ServerEvent[] = [];
+    const s = new EventStream((e) => seen.push(e), jobs, (url) => {
+      const f = new FakeSocket(url);
+      sockets.push(f);
+      return f;
+    }, "ws://x");
+    return { seen, s };
+  }
+
+  it("reconnects after the server goes away and asks for what it missed", () => {
+    const { seen, s } = stream([7]);
+    expect(sockets[0].url).toBe("ws://x/api/events?job=7");
+    sockets[0].onopen?.();
+    sockets[0].send({ kind: "hello", id: 0 });
+    sockets[0].send({ kind: "job", id: 3, job: 7, state: "running" });
+    sockets[0].send({ kind: "sample", id: 4, job: 7, done: 1 });
+    sockets[0].onclose?.(); // server restart
+    expect(sockets).toHaveLength(1);
+    vi.advanceTimersByTime(1000);
+    expect(sockets).toHaveLength(2);
+    expect(sockets[1].url).toBe("ws://x/api/events?job=7&after=4");
+    sockets[1].send({ kind: "sample", id: 4, job: 7, done: 1 }); // a duplicate is dropped
+    sockets[1].send({ kind: "sample", id: 5, job: 7, done: 2 });
+    expect(seen.map((e) => e.id)).toEqual([3, 4, 5]);
+    s.close();
+    vi.advanceTimersByTime(60000);
+    expect(sockets).toHaveLength(2);
+  });
+
+  it("backs off and never retries in a tight loop", () => {
+    stream();
+    for (let t = 0; t < 60000; t += 100) {
+      const last = sockets[sockets.length - 1];
+      if (!last.closed) last.close(); // the server refuses every connection at once
+      vi.advanceTimersByTime(100);
+    }
+    expect(sockets.length).toBeLessThanOrEqual(8); // 1 + 2 + 4 + 8 + 15 + 15 + 15 s
+  });
+
+  it("watching everything starts from the newest event", () => {
+    const { seen } = stream();
+    sockets[0].send({ kind: "hello", id: 41 });
+    sockets[0].send({ kind: "rig", id: 42, job: null, rig: "sim", state: "stopped" });
+    sockets[0].onclose?.();
+    vi.advanceTimersByTime(1000);
+    expect(sockets[1].url).toBe("ws://x/api/events?after=42");
+    expect(seen).toHaveLength(1);
+  });
+});

@@ -1,0 +1,35 @@
+import { describe, expect, it } from "vitest";
+import { checkN, duration, moved, PAPER, planPoints } from "./plan";
+
+describe("plan limits (as the API checks them)", () => {
+  it("counts the paper's 159 points", () => {
+    expect(planPoints(PAPER)).toEqual({ points: 159 });
+    expect(planPoints({ kind: "in-plane", start: -30, stop: 30, resolution: 2, light_offset: -10 })).toEqual({ points: 31 });
+  });
+  it("names the field at fault", () => {
+    expect(planPoints({ ...PAPER, resolution: 7 })).toMatchObject({ field: "plan.resolution" });
+    expect(planPoints({ ...PAPER, stop: -80 })).toMatchObject({ field: "plan.stop" });
+    expect(planPoints({ ...PAPER, light_offset: -20 })).toMatchObject({ field: "plan", message: expect.stringContaining("below the horizon") });
+    expect(planPoints({ ...PAPER, resolution: 0.5 })).toEqual({ points: 317 });
+  });
+  it("checks n against the plan", () => {
+    expect(checkN(30, 159)).toBeNull();
+    expect(checkN(0, 159)).toContain("between 1 and 159");
+    expect(checkN(160, 159)).toContain("between 1 and 159");
+    expect(checkN(2.5, 159)).not.toBeNull();
+  });
+});
+
+describe("helpers", () => {
+  it("formats durations", () => {
+    expect(duration(12.4)).toBe("12 s");
+    expect(duration(125)).toBe("2 min 5 s");
+    expect(duration(7260)).toBe("2 h 1 min");
+    expect(duration(null)).toBe("–");
+  });
+  it("moves a job in the queue", () => {
+    expect(moved([1, 2, 3], 3, -1)).toEqual([1, 3, 2]);
+    expect(moved([1, 2, 3], 1, -1)).toEqual([1, 2, 3]);
+    expect(moved([1, 2, 3], 1, 1)).toEqual([2, 1, 3]);
+  });
+});

@@ -1,0 +1,53 @@
+// The same limits the API checks, so the form can say what is wrong before it asks the server.
+import type { Plan } from "./api";
+
+export const PAPER: Plan = { kind: "in-plane", start: -79, stop: 79, resolution: 1, light_offset: -10 };
+
+function exact(x: number): number {
+  return Math.round(x * 1e6);
+}
+
+/** Grid points of an in-plane path, or an error naming the field. */
+export function planPoints(plan: Plan): { points: number } | { field: string; message: string } {
+  const { start, stop, resolution, light_offset } = { ...PAPER, ...plan } as Required<Plan>;
+  for (const [name, v] of Object.entries({ start, stop, resolution, light_offset })) {
+    if (!Number.isFinite(v)) return { field: `plan.${name}`, message: `${name} must be a number` };
+  }
+  if (resolution <= 0) return { field: "plan.resolution", message: "resolution must be positive" };
+  if (stop <= start) return { field: "plan.stop", message: `stop (${stop}) must be greater than start (${start})` };
+  const span = exact(stop - start);
+  const step = exact(resolution);
+  if (span % step !== 0) {
+    return { field: "plan.resolution", message: `range ${start}..${stop} is not a whole number of ${resolution}-degree steps` };
+  }
+  for (const t of [start, stop]) {
+    if (Math.abs(t) > 90 || Math.abs(t + light_offset) > 90) {
+      return { field: "plan", message: `the path end t=${t} puts the view or light (t${light_offset >= 0 ? "+" : ""}${light_offset}) below the horizon` };
+    }
+  }
+  return { points: span / step + 1 };
+}
+
+export function checkN(n: number, points: number): string | null {
+  if (!Number.isInteger(n) || n < 1 || n > points) return `n must be between 1 and ${points} (the points of this plan)`;
+  return null;
+}
+
+export function duration(seconds: number | null | undefined): string {
+  if (seconds === null || seconds === undefined) return "–";
+  const s = Math.round(seconds);
+  if (s < 60) return `${s} s`;
+  const m = Math.floor(s / 60);
+  if (m < 60) return `${m} min ${s % 60} s`;
+  return `${Math.floor(m / 60)} h ${m % 60} min`;
+}
+
+/** The queue after moving job `id` one place up (-1) or down (+1). */
+export function moved(order: number[], id: number, by: -1 | 1): number[] {
+  const i = order.indexOf(id);
+  const j = i + by;
+  if (i < 0 || j < 0 || j >= order.length) return order;
+  const out = [...order];
+  [out[i], out[j]] = [out[j], out[i]];
+  return out;
+}

@@ -1,0 +1,7 @@
+declare module "plotly.js-dist-min" {
+  const Plotly: {
+    react(el: HTMLElement, data: object[], layout: object, config?: object): Promise<unknown>;
+    purge(el: HTMLElement): void;
+  };
+  export default Plotly;
+}

@@ -1,0 +1,133 @@
+<script lang="ts">
+  import { api, fileUrl, type Evaluation, type Sample, type Scan } from "../lib/api";
+  import Plot from "../lib/Plot.svelte";
+  import { denied } from "../lib/session.svelte";
+
+  let { scanId, version = 0 }: { scanId: number; version?: number } = $props();
+  let scan = $state<Scan | null>(null);
+  let samples = $state<Sample[]>([]);
+  let evaluation = $state<Evaluation | null>(null);
+  let error = $state<string | null>(null);
+  let evaluating = $state(false);
+
+  async function load(): Promise<void> {
+    try {
+      [scan, samples] = await Promise.all([api.scan(scanId), api.samples(scanId)]);
+      error = null;
+    } catch (e) {
+      error = (e as Error).message;
+    }
+  }
+
+  $effect(() => {
+    void version;
+    load();
+  });
+
+  const inPlane = $derived(scan?.plan?.kind !== "directions");
+  const points = $derived.by(() => {
+    const p = scan?.plan as { start?: number; stop?: number; resolution?: number } | undefined;
+    if (!p?.resolution || p.start === undefined || p.stop === undefined) return 0;
+    return Math.round((p.stop - p.start) / p.resolution) + 1;
+  });
+  const dense = $derived(inPlane && points > 0 && samples.length === points);
+  const byT = $derived([...samples].sort((a, b) => (a.t ?? 0) - (b.t ?? 0)));
+  const newest = $derived(samples.length ? samples[samples.length - 1] : null);
+  const placement = $derived([
+    { x: byT.map((s) => s.t), y: byT.map((s) => s.mean_luminance), mode: "lines", name: "mean luminance", line: { color: "#888", width: 1 }, hoverinfo: "skip" },
+    {
+      x: samples.map((s) => s.t),
+      y: samples.map((s) => s.mean_luminance),
+      mode: "markers+text",
+      name: "samples",
+      text: samples.map((s) => String(s.order + 1)),
+      textposition: "top center",
+      marker: { size: 8, color: samples.map((s) => s.order), colorscale: "Viridis" },
+      hovertemplate: "t = %{x}°<br>luminance %{y:.4g}<br>sample %{text}<extra></extra>",
+    },
+  ]);
+
+  $effect(() => {
+    if (dense) api.evaluation(scanId).then((e) => (evaluation = e), () => (evaluation = null));
+  });
+
+  async function evaluate(): Promise<void> {
+    evaluating = true;
+    try {
+      const ns = [5, 10, 15, 20, 30, 40, 60].filter((n) => n <= points);
+      evaluation = await api.evaluate(scanId, ns);
+    } catch (e) {
+      error = (e as Error).message;
+    } finally {
+      evaluating = false;
+    }
+  }
+
+  const curves = $derived(
+    evaluation
+      ? [...new Set(evaluation.scores.map((s) => s.strategy))].map((st) => ({
+          x: evaluation!.scores.filter((s) => s.strategy === st).map((s) => s.n),
+          y: evaluation!.scores.filter((s) => s.strategy === st).map((s) => s.ssim),
+          mode: "lines+markers",
+          name: st,
+        }))
+      : [],
+  );
+</script>
+
+{#if error}<p class="error">{error}</p>{/if}
+{#if scan}
+  <section class="card">
+    <h2>Scan {scan.id}: {scan.material} <span class={`state ${scan.status}`} data-testid="scan-status">{scan.status}</span></h2>
+    <p class="muted">{scan.strategy}, {scan.samples} of n = {scan.n} samples, rig {scan.rig ?? "–"}, {scan.operator}
+      {#if scan.tags.length}· tags {scan.tags.join(", ")}{/if}</p>
+    {#if scan.notes}<p>{scan.notes}</p>{/if}
+    <div class="row">
+      <a href={fileUrl(`/api/scans/${scan.id}/export.zip`)} download data-testid="download-zip">dataset (zip)</a>
+      {#if inPlane && samples.length}
+        <a href={fileUrl(`/api/scans/${scan.id}/cylinder.png`)} download data-testid="download-cylinder-png">cylinder (PNG)</a>
+        <a href={fileUrl(`/api/scans/${scan.id}/cylinder.exr`)} download>cylinder (EXR)</a>
+      {/if}
+    </div>
+  </section>
+  <div class="grid">
+    <section class="card">
+      <h3>Sample placement (numbers: acquisition order)</h3>
+      <Plot testid="placement" data={placement} layout={{ xaxis: { title: { text: "t (deg)" } }, yaxis: { title: { text: "mean luminance" } }, showlegend: false }} />
+    </section>
+    <section class="card">
+      {#if newest}
+        <h3>Newest sample ({newest.order + 1}: t = {newest.t ?? "–"}°)</h3>
+        <img class="preview" alt="newest sample" data-testid="newest" src={fileUrl(`/api/scans/${scan.id}/samples/${newest.order}/thumbnail.png`, { size: 512 })} />
+      {/if}
+      {#if inPlane && samples.length}
+        <h3>Cylinder from the samples so far</h3>
+        <img class="preview" alt="cylinder preview" data-testid="cylinder" src={fileUrl(`/api/scans/${scan.id}/cylinder.png`, { n: samples.length })} />
+      {/if}
+    </section>
+  </div>
+  {#if dense}
+    <section class="card">
+      <h3>Strategy comparison on this dense scan (the paper's Figure 6)</h3>
+      {#if evaluation}
+        <Plot testid="comparison" data={curves} layout={{ xaxis: { title: { text: "n" } }, yaxis: { title: { text: "SSIM of the cylinder" } } }} />
+      {/if}
+      <button disabled={evaluating || !!denied("submit")} title={denied("submit") ?? "score every strategy at several n"} onclick={evaluate}>
+        {evaluating ? "evaluating…" : evaluation ? "evaluate again" : "evaluate the strategies"}</button>
+    </section>
+  {/if}
+  <section class="card">
+    <h3>Samples</h3>
+    <div class="thumbs">
+      {#each samples as s (s.order)}
+        <figure>
+          <img alt={`sample ${s.order}`} loading="lazy" src={fileUrl(`/api/scans/${scan.id}/samples/${s.order}/thumbnail.png`, { size: 128 })} />
+          <figcaption>
+            {s.order + 1}: light {s.theta_l.toFixed(1)}°/{s.phi_l.toFixed(0)}°, view {s.theta_v.toFixed(1)}°/{s.phi_v.toFixed(0)}°
+            <a href={fileUrl(`/api/scans/${scan.id}/samples/${s.order}/image.exr`)} download>EXR</a>
+          </figcaption>
+        </figure>
+      {/each}
+    </div>
+  </section>
+{/if}
