@@ -40,9 +40,16 @@ async function startServer(work) {
     "[rig.camera]", 'kind = "virtual"', 'material = "green-resin"', "size = 64", "",
   ].join("\n"));
   const port = await freePort();
-  const server = spawn(btfscan, ["serve", "--port", String(port), "--url", db, "--archive", join(work, "archive"),
-    "--config", config, "--log-level", "warning"], { stdio: ["ignore", "inherit", "inherit"] });
-  const base = `http://127.0.0.1:${port}`;
+  const launch = async () => {
+    const server = spawn(btfscan, ["serve", "--port", String(port), "--url", db, "--archive", join(work, "archive"),
+      "--config", config, "--log-level", "warning"], { stdio: ["ignore", "inherit", "inherit"] });
+    await up(`http://127.0.0.1:${port}`);
+    return server;
+  };
+  return { server: await launch(), launch, base: `http://127.0.0.1:${port}`, keys };
+}
+
+async function up(base) {
   for (let i = 0; ; i++) {
     try {
       const r = await fetch(`${base}/api/health`);
@@ -53,7 +60,12 @@ async function startServer(work) {
     if (i > 300) throw new Error("the server did not start");
     await new Promise((r) => setTimeout(r, 100));
   }
-  return { server, base, keys };
+}
+
+async function stopServer(server) {
+  const exited = new Promise((r) => server.on("exit", r));
+  server.kill("SIGTERM");
+  await exited;
 }
 
 function pngSize(bytes) {
@@ -63,7 +75,7 @@ function pngSize(bytes) {
 
 const work = mkdtempSync(join(tmpdir(), "btfscan-e2e-"));
 mkdirSync(results, { recursive: true });
-const { server, base, keys } = await startServer(work);
+let { server, launch, base, keys } = await startServer(work);
 const context = await chromium.launchPersistentContext(join(work, "profile"), {
   executablePath: process.env.CHROMIUM ?? "/usr/bin/chromium",
   args: CHROMIUM_FLAGS,
@@ -174,6 +186,32 @@ await step("the rigs view shows the rig, its position and the emergency stop", a
   await page.setViewportSize({ width: 1280, height: 900 });
 });
 
+await step("the page reconnects after the server restarts and catches up with what it missed", async () => {
+  await page.goto(`${base}/#/`);
+  await page.getByTestId("live").filter({ hasText: "live" }).waitFor();
+  expected = /ERR_CONNECTION_REFUSED|WebSocket/; // the browser logs the refused reconnections
+  await stopServer(server);
+  await page.getByTestId("live").filter({ hasText: "reconnecting" }).waitFor();
+  server = await launch();
+  const r = await fetch(`${base}/api/jobs`, {
+    method: "POST",
+    headers: { Authorization: `Bearer ${keys.operator}`, "Content-Type": "application/json" },
+    body: JSON.stringify({ rig: "sim", material: "after-restart", n: 3, plan: { start: -30, stop: 30, resolution: 2 } }),
+  });
+  const text = await r.text();
+  assert.equal(r.status, 201, text);
+  const job = JSON.parse(text);
+  await page.getByTestId("live").filter({ hasText: "live" }).waitFor({ timeout: 30000 });
+  await page.goto(`${base}/#/job/${job.id}`); // the events it missed while away arrive as it reconnects
+  try {
+    await page.getByTestId("job-state").filter({ hasText: "completed" }).waitFor({ timeout: 30000 });
+  } catch (e) {
+    const now = await (await fetch(`${base}/api/jobs/${job.id}`, { headers: { Authorization: `Bearer ${keys.operator}` } })).json();
+    throw new Error(`job ${job.id} is ${JSON.stringify(now)}: ${e.message}`);
+  }
+  expected = null;
+});
+
 await step("a viewer key cannot submit, and the form says why", async () => {
   await useKey(keys.viewer);
   await page.getByTestId("role").filter({ hasText: "role viewer" }).waitFor();
@@ -192,7 +230,6 @@ await step("no console errors", async () => {
 });
 
 await context.close();
-server.kill("SIGTERM");
-await new Promise((r) => server.on("exit", r));
+await stopServer(server);
 rmSync(work, { recursive: true, force: true });
 process.exit(failed ? 1 : 0);

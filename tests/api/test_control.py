@@ -125,7 +125,9 @@ def test_move_and_the_emergency_stop(slow_api: Api) -> None:
     refused = api.client.post(f"/api/jobs/{job}/resume", headers=operator)
     assert refused.status_code == 409
     assert "reset it before resuming" in refused.json()["detail"]
-    assert api.client.post("/api/rigs/sim/reset", headers=operator).json()["state"] == "done"
+    reset = api.client.post("/api/rigs/sim/reset", headers=operator)
+    assert reset.status_code == 200, reset.text
+    assert reset.json()["state"] == "done"
     assert api.client.get("/api/rigs/sim", headers=viewer).json()["state"] == "paused"
     assert api.client.post(f"/api/jobs/{job}/resume", headers=operator).status_code == 200
     assert api.wait(job, "completed")["done"] == 12

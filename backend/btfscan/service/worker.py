@@ -388,7 +388,7 @@ class RigWorker:
     async def _carry_out(self, command: RigCommand) -> dict[str, Any]:
         if command.kind == "stop":
             return await self._emergency_stop(command.by)
-        if self.current is not None:
+        if self.current is not None and not self.current.done():
             raise ValueError(f"rig {self.rig.name} is running job {self.current_job}; pause or cancel it first")
         if command.kind == "reset":
             reset = getattr(self.rig.stage, "reset_alarms", None)
