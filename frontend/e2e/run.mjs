@@ -141,7 +141,7 @@ await step("open it in the archive and download the cylinder PNG", async () => {
   await page.goto(`${base}/#/archive`);
   await page.getByTestId("search").fill("green");
   await page.keyboard.press("Enter");
-  await page.getByTestId("total").filter({ hasText: "1 scan(s)" }).waitFor();
+  await page.getByTestId("total").filter({ hasText: "1 scan(s)" }).waitFor(); // the resin scan, not the steel one
   await shot("archive");
   await page.getByTestId("scans").getByRole("link").first().click();
   await page.getByTestId("scan-status").filter({ hasText: "completed" }).waitFor();
@@ -152,6 +152,23 @@ await step("open it in the archive and download the cylinder PNG", async () => {
   assert.equal(width, 512);
   assert.equal(height, 64);
   await shot("scan");
+});
+
+await step("a dense scan imported into the archive shows the strategy comparison (Figure 6)", async () => {
+  const dense = join(work, "dense");
+  execFileSync(btfscan, ["simulate", "stainless-sus2b", dense, "--size", "16", "--start", "-30", "--stop", "30",
+    "--resolution", "2", "--light-offset", "-10"]);
+  const python = join(root, ".venv", "bin", "python");
+  execFileSync(python, ["-c", "import shutil, sys; shutil.make_archive(sys.argv[1], 'zip', sys.argv[2])", join(work, "dense"), dense]);
+  const form = new FormData();
+  form.append("file", new Blob([readFileSync(join(work, "dense.zip"))]), "dense.zip");
+  const r = await fetch(`${base}/api/scans/import`, { method: "POST", body: form, headers: { Authorization: `Bearer ${keys.operator}` } });
+  const text = await r.text();
+  assert.equal(r.status, 201, text);
+  await page.goto(`${base}/#/scan/${JSON.parse(text).id}`);
+  await page.getByRole("button", { name: "evaluate the strategies" }).click();
+  await page.waitForFunction(() => document.querySelectorAll('[data-testid="comparison"] .scatterlayer .trace').length === 3, null, { timeout: 120000 });
+  await shot("dense-scan-comparison");
 });
 
 await step("an invalid scan shows the API's message", async () => {

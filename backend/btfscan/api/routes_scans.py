@@ -56,14 +56,23 @@ EXR = _binary("image/x-exr", "OpenEXR, linear float32 RGB")
 ZIP = _binary("application/zip", "the scan folder in the dataset format")
 
 
-def scan_outs(session: Session, scans: list[Scan]) -> list[ScanOut]:
+def scan_outs(state: State, session: Session, scans: list[Scan]) -> list[ScanOut]:
     ids = [s.id for s in scans]
     counts = dict(
         session.execute(
             select(Sample.scan_id, func.count(Sample.id)).where(Sample.scan_id.in_(ids)).group_by(Sample.scan_id)
         ).all()
     )
-    return [build(ScanOut, s, tags=list(s.tags), samples=int(counts.get(s.id, 0))) for s in scans]
+    return [
+        build(
+            ScanOut,
+            s,
+            tags=list(s.tags),
+            samples=int(counts.get(s.id, 0)),
+            evaluated=_evaluation_file(state, s).is_file(),
+        )
+        for s in scans
+    ]
 
 
 def _like(text: str) -> str:
@@ -73,6 +82,7 @@ def _like(text: str) -> str:
 @router.get("/scans", response_model=ScanPage)
 def list_scans(
     _: Viewer,
+    state: State,
     session: Db,
     material: str | None = None,
     tag: str | None = None,
@@ -105,7 +115,7 @@ def list_scans(
     # two queries: a window count(*) over () would make SQLite materialise every matching row for each page
     total = session.scalar(select(func.count()).select_from(Scan).where(*where)) or 0
     scans = list(session.scalars(select(Scan).where(*where).order_by(*order).limit(limit).offset(offset)))
-    return ScanPage(items=scan_outs(session, scans), total=total, limit=limit, offset=offset)
+    return ScanPage(items=scan_outs(state, session, scans), total=total, limit=limit, offset=offset)
 
 
 def _scan(session: Session, scan_id: int) -> Scan:
@@ -116,8 +126,8 @@ def _scan(session: Session, scan_id: int) -> Scan:
 
 
 @router.get("/scans/{scan_id}", response_model=ScanOut)
-def get_scan(scan_id: int, _: Viewer, session: Db) -> ScanOut:
-    return scan_outs(session, [_scan(session, scan_id)])[0]
+def get_scan(scan_id: int, _: Viewer, state: State, session: Db) -> ScanOut:
+    return scan_outs(state, session, [_scan(session, scan_id)])[0]
 
 
 @router.patch("/scans/{scan_id}", response_model=ScanOut)
@@ -133,7 +143,7 @@ def patch_scan(scan_id: int, body: ScanPatch, _: Operator, state: State, session
     if scan.status not in ("running", "paused"):
         session.refresh(scan)
         state.archive.write_manifest(scan)
-    return scan_outs(session, [scan])[0]
+    return scan_outs(state, session, [scan])[0]
 
 
 def _path(scan: Scan) -> InPlanePath | None:
@@ -379,7 +389,7 @@ def import_scan(
             raise
     session.refresh(scan)
     state.archive.write_manifest(scan)
-    return scan_outs(session, [scan])[0]
+    return scan_outs(state, session, [scan])[0]
 
 
 def _evaluation_file(state: State, scan: Scan) -> Path:

@@ -199,6 +199,7 @@ class ScanOut(BaseModel):
     started_at: datetime | None
     finished_at: datetime | None
     samples: int
+    evaluated: bool = Field(description="an evaluation of this (dense) scan is stored: GET .../evaluation")
 
 
 class ScanPage(BaseModel):

@@ -966,6 +966,11 @@ export interface components {
              * Format: date-time
              */
             created_at: string;
+            /**
+             * Evaluated
+             * @description an evaluation of this (dense) scan is stored: GET .../evaluation
+             */
+            evaluated: boolean;
             /** Finished At */
             finished_at: string | null;
             /** Id */

@@ -48,7 +48,7 @@
   ]);
 
   $effect(() => {
-    if (dense) api.evaluation(scanId).then((e) => (evaluation = e), () => (evaluation = null));
+    if (dense && scan?.evaluated) api.evaluation(scanId).then((e) => (evaluation = e), () => (evaluation = null));
   });
 
   async function evaluate(): Promise<void> {
