@@ -109,6 +109,15 @@ async function useKey(key) {
   await page.getByTestId("save-key").click();
 }
 
+async function fillScan(n) {
+  await page.goto(`${base}/#/new`);
+  await page.getByTestId("material").fill("green-resin");
+  await page.getByTestId("start").fill("-30");
+  await page.getByTestId("stop").fill("30");
+  await page.getByTestId("resolution").fill("2");
+  await page.getByTestId("n").fill(String(n));
+}
+
 let jobUrl = "";
 await step("an operator key is taken and its role shown", async () => {
   await useKey(keys.operator);
@@ -117,12 +126,7 @@ await step("an operator key is taken and its role shown", async () => {
 });
 
 await step("submit a scan through the form and watch it reach 100 % with n points on the plot", async () => {
-  await page.goto(`${base}/#/new`);
-  await page.getByTestId("material").fill("green-resin");
-  await page.getByTestId("start").fill("-30");
-  await page.getByTestId("stop").fill("30");
-  await page.getByTestId("resolution").fill("2");
-  await page.getByTestId("n").fill("6");
+  await fillScan(6);
   await page.getByTestId("estimate").waitFor();
   await shot("new-scan");
   await page.getByTestId("submit").click();
@@ -172,12 +176,7 @@ await step("a dense scan imported into the archive shows the strategy comparison
 });
 
 await step("an invalid scan shows the API's message", async () => {
-  await page.goto(`${base}/#/new`);
-  await page.getByTestId("material").fill("green-resin");
-  await page.getByTestId("start").fill("-30");
-  await page.getByTestId("stop").fill("30");
-  await page.getByTestId("resolution").fill("2");
-  await page.getByTestId("n").fill("500");
+  await fillScan(500);
   expected = /status of 422/;
   await page.getByTestId("local-error").filter({ hasText: "between 1 and 31" }).waitFor();
   await page.getByTestId("submit").click();
