@@ -31,6 +31,8 @@
             j.done = e.done ?? j.done;
             j.eta_s = e.eta_s ?? j.eta_s;
           }
+          const r = rigs.find((x) => x.name === e.rig);
+          if (r && e.axes) r.position = e.axes as Record<string, number>; // where the sample was taken
         } else load();
       },
       [],
