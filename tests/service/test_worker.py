@@ -4,7 +4,9 @@ pause and cancel at a sample boundary, rig failure, and resuming after a crash w
 from __future__ import annotations
 
 import asyncio
+import socket
 from collections.abc import Callable, Iterator
+from datetime import timedelta
 from pathlib import Path
 from typing import Any
 
@@ -21,10 +23,11 @@ from btfscan.rig.kinematics import Kinematics
 from btfscan.rig.rig import Rig
 from btfscan.rig.stage import SimulatedStage
 from btfscan.service.jobs import JobInvalid, JobRequest, claim, submit, transition
-from btfscan.service.worker import run_job
+from btfscan.service.rigs import RigTaken, take_rig
+from btfscan.service.worker import RigWorker, run_job
 from btfscan.store.archive import Archive, sha256_file
 from btfscan.store.db import make_engine, upgrade
-from btfscan.store.models import Event, Job, JobState, RigRow, Sample
+from btfscan.store.models import Event, Job, JobState, RigRow, Sample, utcnow
 
 PLAN = InPlanePath(-30, 30, 2, -10).to_json()
 KIN = Kinematics()
@@ -215,3 +218,45 @@ def test_a_timeout_is_retried_before_the_job_fails(env: Any) -> None:
         retries = s.scalars(select(Event).where(Event.kind == "retry").order_by(Event.id)).all()
         assert [e.payload["error"] for e in retries] == ["tilt: no reply within 0.5 s"] * 2
         assert len(s.scalars(select(Sample)).all()) == 5
+
+
+def test_one_live_worker_per_rig(env: Any) -> None:
+    sessions, _ = env
+    take_rig(sessions, "sim", "hostA:1")
+    with pytest.raises(RigTaken, match=r"rig sim is served by the worker hostA:1 \(heartbeat 0 s ago\)"):
+        take_rig(sessions, "sim", "hostB:2")
+    take_rig(sessions, "sim", "hostA:1")  # its own lease: renewed
+    with sessions() as s:
+        row = s.get(RigRow, "sim")
+        assert row is not None
+        row.seen_at = utcnow() - timedelta(seconds=11)  # hostA went silent
+        s.commit()
+    take_rig(sessions, "sim", "hostB:2")
+    with sessions() as s:
+        row = s.get(RigRow, "sim")
+        assert row is not None
+        row.worker = f"{socket.gethostname()}:999999"  # a worker of this machine that was killed
+        row.seen_at = utcnow()
+        s.commit()
+    take_rig(sessions, "sim", "hostC:3")  # taken over at once: its process is gone
+
+
+def test_a_worker_that_loses_its_rig_stops(env: Any) -> None:
+    sessions, archive = env
+    worker = RigWorker(sessions, make_rig(), archive, poll_s=0.01, heartbeat_s=0.05)
+
+    async def main() -> None:
+        running = asyncio.create_task(worker.run())
+        await asyncio.sleep(0.3)
+        with pytest.raises(RigTaken):
+            take_rig(sessions, "sim", "elsewhere:1")  # the lease is fresh
+        with sessions() as s:
+            row = s.get(RigRow, "sim")
+            assert row is not None
+            row.worker = "elsewhere:1"  # an operator forced the rig over to another worker
+            s.commit()
+        await asyncio.wait_for(running, 5)
+
+    asyncio.run(main())
+    with sessions() as s:
+        assert s.get(RigRow, "sim").worker == "elsewhere:1"  # type: ignore[union-attr]

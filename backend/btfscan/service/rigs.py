@@ -8,16 +8,68 @@ queues an order for the rig's worker and waits for its outcome.
 
 from __future__ import annotations
 
+import os
+import socket
 import time
+from datetime import timedelta
 from typing import Any
 
-from sqlalchemy import select, update
+from sqlalchemy import or_, select, update
 from sqlalchemy.orm import Session, sessionmaker
 
 from btfscan.rig.config import RigSpec
 from btfscan.store.models import Job, JobState, RigCommand, RigRow, aware, utcnow
 
 OFFLINE_S = 10.0
+
+
+class RigTaken(ValueError):
+    """Another live worker already serves this rig (one worker per rig: two would drive one stage)."""
+
+
+def _alive_here(worker: str) -> bool:
+    """Whether `worker` (host:pid) is a process on this machine that still runs."""
+    host, _, pid = worker.rpartition(":")
+    if host != socket.gethostname() or not pid.isdigit():
+        return True  # another machine's: only its lease can say
+    try:
+        os.kill(int(pid), 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def take_rig(sessions: sessionmaker[Session], rig: str, identity: str) -> None:
+    """Become the rig's worker: atomically, unless another worker's lease (its heartbeat) is fresh. A worker
+    of this machine that has died (a SIGKILLed process) is taken over at once; another machine's after
+    `OFFLINE_S` without a heartbeat."""
+    with sessions() as s:
+        row = s.get(RigRow, rig)
+        if row is None:
+            raise KeyError(rig)
+        stale = utcnow() - timedelta(seconds=OFFLINE_S)
+        free = or_(RigRow.worker.is_(None), RigRow.worker == identity, RigRow.seen_at.is_(None), RigRow.seen_at < stale)
+        if row.worker is not None and not _alive_here(row.worker):
+            free = or_(free, RigRow.worker == row.worker)
+        result = s.execute(update(RigRow).where(RigRow.name == rig, free).values(worker=identity, seen_at=utcnow()))
+        s.commit()
+        if not getattr(result, "rowcount", 0):
+            s.refresh(row)
+            age = (utcnow() - aware(row.seen_at)).total_seconds() if row.seen_at else 0.0
+            raise RigTaken(
+                f"rig {rig} is served by the worker {row.worker} (heartbeat {age:.0f} s ago): stop that worker "
+                f"first, or, if it is gone, wait {max(OFFLINE_S - age, 0):.0f} s for its lease to run out"
+            )
+
+
+def beat(session: Session, rig: str, identity: str) -> bool:
+    """Renew the rig's lease; False when another worker has taken the rig over."""
+    result = session.execute(
+        update(RigRow).where(RigRow.name == rig, RigRow.worker == identity).values(seen_at=utcnow())
+    )
+    return bool(getattr(result, "rowcount", 0))
 
 
 class RigBusy(RuntimeError):

@@ -35,6 +35,7 @@ from btfscan.sampling import make_sampler
 from btfscan.service.eta import RigModel, estimate
 from btfscan.service.events import publish
 from btfscan.service.jobs import claim, set_state
+from btfscan.service.rigs import beat, take_rig
 from btfscan.store.archive import Archive, ArchiveError
 from btfscan.store.models import Job, JobState, RigCommand, RigRow, Sample, Scan, utcnow
 
@@ -263,12 +264,11 @@ class RigWorker:
 
     async def run(self, once: bool = False) -> None:
         """Until `stop()` (or, with `once`, until no job is waiting): claim and run jobs, beat, obey commands."""
+        take_rig(self.sessions, self.rig.name, self.identity)  # RigTaken if another live worker has it
         with self.sessions() as s:
             row = s.get(RigRow, self.rig.name)
-            if row is not None:
-                if row.state not in HELD:
-                    row.state, row.message = "idle", None
-                row.worker, row.seen_at = self.identity, utcnow()
+            if row is not None and row.state not in HELD:
+                row.state, row.message = "idle", None
                 s.commit()
         await self.rig.prepare()
         helpers = [asyncio.create_task(self._beat()), asyncio.create_task(self._obey())]
@@ -322,6 +322,13 @@ class RigWorker:
             except RigError as e:
                 position, message = None, f"{type(e).__name__}: {e}"
             with self.sessions() as s:
+                if not beat(s, self.rig.name, self.identity):
+                    log.error("rig %s was taken over by another worker; this one stops", self.rig.name)
+                    s.rollback()
+                    self.stop()
+                    if self.current is not None:
+                        self.current.cancel()
+                    return
                 row = s.get(RigRow, self.rig.name)
                 if row is not None:
                     if position is not None:
@@ -329,8 +336,7 @@ class RigWorker:
                     if message is not None and row.state not in HELD:
                         row.state, row.message = "error", message
                         publish(s, "rig", {"state": "error", "message": message}, None, self.rig.name)
-                    row.worker, row.seen_at = self.identity, utcnow()
-                    s.commit()
+                s.commit()
             await asyncio.sleep(self.heartbeat_s)
 
     async def _obey(self) -> None:
