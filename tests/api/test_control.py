@@ -10,6 +10,7 @@ from pathlib import Path
 
 import pytest
 from sqlalchemy import select
+from sqlalchemy.exc import OperationalError
 from sqlalchemy.orm import sessionmaker
 
 from btfscan.rig.config import build_rig, load_config
@@ -136,3 +137,25 @@ def test_move_and_the_emergency_stop(slow_api: Api) -> None:
         points = [(x.theta_v, x.phi_v) for x in s.scalars(select(Sample))]
     engine.dispose()
     assert len(points) == len(set(points)) == 12  # the sample cut short by the stop was measured once, later
+
+
+def test_an_embedded_worker_that_fails_is_started_again(
+    db_url: str, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import btfscan.service.worker as worker_module
+    from btfscan.api.app import EmbeddedWorker
+
+    real, failures = worker_module.claim, [0]
+
+    def flaky_claim(session: object, rig: str) -> object:
+        if failures[0] < 2:
+            failures[0] += 1
+            raise OperationalError("SELECT ...", {}, Exception("the database went away"))
+        return real(session, rig)  # type: ignore[arg-type]
+
+    monkeypatch.setattr(worker_module, "claim", flaky_claim)
+    monkeypatch.setattr(EmbeddedWorker, "RESTART_S", 0.1)
+    for api in make_api(db_url, tmp_path):
+        job = api.submit(n=3).json()["id"]
+        assert api.wait(job, "completed")["done"] == 3
+    assert failures[0] == 2

@@ -39,7 +39,7 @@ from btfscan.api.schemas import HealthOut, KeyIn, KeyOut, MeOut, NewKeyOut, buil
 from btfscan.api.settings import Settings
 from btfscan.rig.config import build_rig, load_config
 from btfscan.service.events import EventHub
-from btfscan.service.rigs import register_rig
+from btfscan.service.rigs import RigTaken, register_rig
 from btfscan.service.worker import RigWorker
 from btfscan.store.archive import Archive
 from btfscan.store.db import check_schema, head_revision, make_engine
@@ -51,7 +51,11 @@ FRONTEND = Path(__file__).resolve().parents[3] / "frontend" / "dist"
 
 
 class EmbeddedWorker(threading.Thread):
-    """A rig's worker on its own thread and event loop (drivers' clients are bound to the loop they run on)."""
+    """A rig's worker on its own thread and event loop (drivers' clients are bound to the loop they run on).
+    A worker that fails (the database away for a moment, a driver's bug) is started again after `RESTART_S`;
+    one that finds its rig served by another worker is not."""
+
+    RESTART_S = 5.0
 
     def __init__(self, worker: RigWorker) -> None:
         super().__init__(name=f"worker-{worker.rig.name}", daemon=True)
@@ -64,7 +68,15 @@ class EmbeddedWorker(threading.Thread):
             self.loop = asyncio.get_running_loop()
             self.ready.set()
             try:
-                await self.worker.run()
+                while not self.worker.stopping:
+                    try:
+                        await self.worker.run()
+                    except RigTaken as e:
+                        log.error("the worker of rig %s does not start: %s", self.worker.rig.name, e)
+                        return
+                    except Exception:
+                        log.exception("the worker of rig %s failed; restarting it", self.worker.rig.name)
+                        await self.worker.pause(self.RESTART_S)
             finally:
                 await self.worker.rig.stage.close()
 

@@ -262,6 +262,15 @@ class RigWorker:
     def stop(self) -> None:
         self._stopping.set()
 
+    @property
+    def stopping(self) -> bool:
+        return self._stopping.is_set()
+
+    async def pause(self, seconds: float) -> None:
+        """Wait `seconds`, or less if the worker is told to stop meanwhile."""
+        with contextlib.suppress(TimeoutError):
+            await asyncio.wait_for(self._stopping.wait(), seconds)
+
     async def run(self, once: bool = False) -> None:
         """Until `stop()` (or, with `once`, until no job is waiting): claim and run jobs, beat, obey commands."""
         take_rig(self.sessions, self.rig.name, self.identity)  # RigTaken if another live worker has it
@@ -304,8 +313,7 @@ class RigWorker:
             if job is None:
                 if once:
                     return
-                with contextlib.suppress(TimeoutError):
-                    await asyncio.wait_for(self._stopping.wait(), self.poll_s)
+                await self.pause(self.poll_s)
                 continue
             self.current_job = job.id
             self.current = asyncio.create_task(run_job(self.sessions, self.rig, self.archive, job.id, self.retries))
