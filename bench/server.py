@@ -31,7 +31,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from sqlalchemy import create_engine, insert, text
+from sqlalchemy import insert
 from sqlalchemy.orm import Session, sessionmaker
 
 from btfscan.geometry import InPlanePath
@@ -43,7 +43,7 @@ from btfscan.rig.stage import SimulatedStage
 from btfscan.service.jobs import JobRequest, claim, submit
 from btfscan.service.worker import run_job
 from btfscan.store.archive import Archive
-from btfscan.store.db import make_engine, upgrade
+from btfscan.store.db import make_engine, scratch_postgres, upgrade
 from btfscan.store.keys import create_key
 from btfscan.store.models import RigRow, Role, Sample, Scan
 
@@ -65,16 +65,8 @@ def database(kind: str, folder: Path) -> Iterator[str]:
     if kind == "sqlite":
         yield f"sqlite:///{folder / f'bench-{uuid.uuid4().hex[:6]}.db'}"
         return
-    name = f"btfscan_bench_{uuid.uuid4().hex[:10]}"
-    admin = create_engine(PG, isolation_level="AUTOCOMMIT")
-    with admin.connect() as c:
-        c.execute(text(f'CREATE DATABASE "{name}"'))
-    try:
-        yield PG.rsplit("/", 1)[0] + f"/{name}"
-    finally:
-        with admin.connect() as c:
-            c.execute(text(f'DROP DATABASE IF EXISTS "{name}" WITH (FORCE)'))
-        admin.dispose()
+    with scratch_postgres(PG, "btfscan_bench") as url:
+        yield url
 
 
 def bench_pipeline(kinds: list[str], size: int = 512, n: int = 30) -> None:

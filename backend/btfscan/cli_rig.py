@@ -48,7 +48,7 @@ def _parse_axes(text: str) -> Axes:
 
 async def _status(rig: Rig, a: argparse.Namespace) -> None:
     s = await rig.stage.status()
-    axes = await rig.stage.position()
+    axes = s.position
     print(f"rig {rig.name}: {'busy' if s.busy else 'idle'}")
     print(f"  axes   {_axes_text(axes)}")
     try:

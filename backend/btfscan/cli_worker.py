@@ -1,6 +1,7 @@
 """`btfscan worker --rig NAME`: the process next to a rig that claims its jobs and runs them, one at a time.
 
-On start it reconciles the archive (reported, never dropped) and resumes a job it had left running.
+On start it takes its rig, reconciles the rig's scans (reported, never dropped) and resumes a job it had left
+running.
 """
 
 from __future__ import annotations
@@ -35,9 +36,7 @@ def cmd_worker(a: argparse.Namespace) -> None:
     sessions = sessionmaker(engine, expire_on_commit=False)
     archive = Archive(a.archive)
     register_rig(sessions, spec)
-    with sessions() as s:
-        print(f"worker for rig {a.rig}: {archive.reconcile(s)}", flush=True)
-    worker = RigWorker(sessions, build_rig(spec), archive, poll_s=a.poll)
+    worker = RigWorker(sessions, build_rig(spec), archive, poll_s=a.poll, report=lambda text: print(text, flush=True))
 
     async def main() -> None:
         loop = asyncio.get_running_loop()

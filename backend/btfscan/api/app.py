@@ -1,5 +1,6 @@
 """The server: `create_app(settings)` builds the FastAPI app; its lifespan checks the schema, registers the
-configured rigs, reconciles the archive, starts the event hub and (embedded default) one worker per rig.
+configured rigs, reconciles the scans no rig's worker owns, starts the event hub and (embedded default) one
+worker per rig.
 
 Contract: the app refuses to start on an outdated schema (`SchemaOutdated` says which command fixes it);
 every route is typed in the OpenAPI schema; errors reach clients as `{"detail", "field"}` JSON only.
@@ -106,9 +107,9 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         specs = {spec.name: spec for spec in load_config(settings.config)}
         for spec in specs.values():
             register_rig(sessions, spec)
-        if settings.reconcile:
+        if settings.reconcile:  # scans of no rig here; each rig's worker checks its own (it alone writes them)
             with sessions() as s:
-                log.warning("archive %s: %s", archive.root, archive.reconcile(s))
+                log.warning("archive %s: %s", archive.root, archive.reconcile(s, unowned=True))
         hub = EventHub(engine, settings.event_poll_s)
         await hub.start()
         threads = []

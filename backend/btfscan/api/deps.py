@@ -28,6 +28,7 @@ from btfscan.exr import ExrError
 from btfscan.rig.config import RigSpec
 from btfscan.rig.errors import RigError
 from btfscan.rig.kinematics import Unreachable
+from btfscan.service.eta import RigModel
 from btfscan.service.events import EventHub
 from btfscan.service.jobs import JobInvalid
 from btfscan.service.rigs import RigBusy
@@ -54,6 +55,10 @@ class ServerState:
     specs: dict[str, RigSpec]
     hub: EventHub
     workers: list[str] = field(default_factory=list)
+    models: dict[str, RigModel] = field(init=False)  # one per rig, so its plans' travel is computed once
+
+    def __post_init__(self) -> None:
+        self.models = {name: RigModel.of_spec(spec) for name, spec in self.specs.items()}
 
 
 def server(request: Request) -> ServerState:
@@ -129,7 +134,7 @@ Admin = Annotated[Principal, need(Role.admin)]
 Db = Annotated[Session, Depends(db)]
 State = Annotated[ServerState, Depends(server)]
 
-# domain errors -> (status, field attribute or None)
+# domain errors -> their status (the body's `field` is the error's own `field` attribute, if it has one)
 ERRORS: dict[type[Exception], int] = {
     JobInvalid: 422,
     DatasetError: 422,

@@ -6,7 +6,7 @@ from typing import Annotated, Any
 
 from fastapi import APIRouter, Query
 from sqlalchemy import func, select
-from sqlalchemy.orm import Session
+from sqlalchemy.orm import Session, selectinload
 
 from btfscan.api.deps import ApiError, Db, Operator, State, Viewer
 from btfscan.api.schemas import (
@@ -24,10 +24,10 @@ from btfscan.api.schemas import (
 from btfscan.geometry import Direction, plan_from_json
 from btfscan.rig.config import RigSpec
 from btfscan.rig.kinematics import Axes
-from btfscan.service.eta import RigModel, estimate
-from btfscan.service.jobs import JobInvalid, JobRequest, queue, reorder, set_state, submit, validate
-from btfscan.service.rigs import command, rig_state
-from btfscan.store.models import Job, JobState, RigCommand, RigRow, Sample, utcnow
+from btfscan.service.eta import estimate
+from btfscan.service.jobs import JobInvalid, JobRequest, finish_scan, queue, reorder, set_state, submit, validate
+from btfscan.service.rigs import HELD, command, rig_state
+from btfscan.store.models import Job, JobState, RigCommand, RigRow, Sample
 
 router = APIRouter(prefix="/api")
 
@@ -192,7 +192,7 @@ def job_outs(state: State, session: Session, jobs: list[Job]) -> list[JobOut]:
                 stamps[scan.id] = list(recent)
             rig_row = session.get(RigRow, j.rig)
             eta = estimate(
-                RigModel.of_spec(state.specs[j.rig]),
+                state.models[j.rig],
                 plan_from_json(j.plan),
                 j.n,
                 j.n - stored,
@@ -239,7 +239,7 @@ def estimate_job(body: JobIn, _: Viewer, state: State, session: Db) -> EstimateO
     path = validate(_request(body, ""), spec.kinematics)
     row = session.get(RigRow, body.rig)
     measured = row.sample_s if row is not None else None
-    seconds = estimate(RigModel.of_spec(spec), path, body.n, body.n, (), measured)
+    seconds = estimate(state.models[body.rig], path, body.n, body.n, (), measured)
     return EstimateOut(seconds=seconds, samples=body.n, basis="measured" if measured is not None else "motion model")
 
 
@@ -252,7 +252,7 @@ def list_jobs(
     job_state: Annotated[list[JobState] | None, Query(alias="state")] = None,
     limit: Annotated[int, Query(ge=1, le=1000)] = 100,
 ) -> list[JobOut]:
-    query = select(Job).order_by(Job.id.desc()).limit(limit)
+    query = select(Job).options(selectinload(Job.scan)).order_by(Job.id.desc()).limit(limit)  # scans in one query
     if rig is not None:
         query = query.where(Job.rig == rig)
     if job_state:
@@ -284,15 +284,12 @@ def _act(state: State, session: Session, job_id: int, wanted: JobState) -> JobOu
     job = _job(session, job_id)
     if wanted is JobState.running:
         row = session.get(RigRow, job.rig)
-        if row is not None and row.state in ("error", "stopped"):
+        if row is not None and row.state in HELD:
             raise ApiError(409, f"rig {job.rig} is {row.state} ({row.message}); reset it before resuming job {job_id}")
     was = job.state
     set_state(session, job, wanted)
     if wanted is JobState.cancelled and was is JobState.paused and job.scan is not None:
-        job.scan.status, job.scan.finished_at = "cancelled", utcnow()  # no worker holds it: close the scan here
-        session.commit()
-        session.refresh(job.scan)
-        state.archive.write_manifest(job.scan)
+        finish_scan(session, job.scan, "cancelled", state.archive)  # no worker holds it: close the scan here
     session.commit()
     return job_outs(state, session, [job])[0]
 

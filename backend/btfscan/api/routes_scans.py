@@ -147,10 +147,9 @@ def patch_scan(scan_id: int, body: ScanPatch, _: Operator, state: State, session
 
 
 def _path(scan: Scan) -> InPlanePath | None:
-    try:
-        return InPlanePath.from_json(scan.plan)
-    except ValueError:
-        return None
+    """The scan's in-plane path (what the cylinder needs), if its plan is one."""
+    plan = _plan(scan)
+    return plan if isinstance(plan, InPlanePath) else None
 
 
 def _plan(scan: Scan) -> Plan | None:

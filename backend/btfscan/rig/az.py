@@ -173,7 +173,7 @@ class AzStage:
         busy, alarms = await self._states()
         limits = tuple(n for n, c in alarms.items() if c in OVERTRAVEL)
         text = "; ".join(f"{n}: {alarm_text(c)}" for n, c in alarms.items())
-        return StageStatus(busy=busy, limits=limits, alarm=text or None)
+        return StageStatus(busy=busy, position=await self.position(), limits=limits, alarm=text or None)
 
     async def wait_idle(self, timeout: float) -> Axes:
         deadline = time.monotonic() + timeout

@@ -14,8 +14,8 @@ from btfscan.geometry import Direction
 from btfscan.imaging import Image
 from btfscan.rig.camera import DEFAULT_EXPOSURES, Camera, merge_hdr
 from btfscan.rig.errors import RigError
-from btfscan.rig.kinematics import AXIS_NAMES, Axes, Kinematics
-from btfscan.rig.stage import Stage
+from btfscan.rig.kinematics import Axes, Kinematics
+from btfscan.rig.stage import Stage, move_time
 
 
 @dataclass(frozen=True)
@@ -46,7 +46,7 @@ class Rig:
 
     def move_time(self, start: Axes, target: Axes) -> float:
         """Seconds the motion model expects for a move, at real time."""
-        return max(self.stage.config[n].profile.duration(getattr(target, n) - getattr(start, n)) for n in AXIS_NAMES)
+        return move_time(self.stage.config, start, target)
 
     async def move_to(self, target: Axes) -> Axes:
         self.kinematics.check(target)

@@ -138,7 +138,7 @@ class ShotStage:
     async def status(self) -> StageStatus:
         s = await self._status()
         limits = () if s.sensor == "K" else tuple(AXIS_NAMES[i] for i in LIMIT_CODES[s.sensor])
-        return StageStatus(busy=s.busy, limits=limits)
+        return StageStatus(busy=s.busy, position=self._axes(s.pulses), limits=limits)
 
     async def close(self) -> None:
         await asyncio.to_thread(self._close)

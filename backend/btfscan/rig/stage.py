@@ -45,6 +45,11 @@ def default_axes() -> dict[str, AxisConfig]:
     }
 
 
+def move_time(config: dict[str, AxisConfig], start: Axes, target: Axes) -> float:
+    """Seconds the motion model expects for a move, at real time: the slowest axis decides."""
+    return max(config[n].profile.duration(getattr(target, n) - getattr(start, n)) for n in AXIS_NAMES)
+
+
 def check_soft_limits(config: dict[str, AxisConfig], axes: Axes) -> None:
     for name in AXIS_NAMES:
         c, value = config[name], getattr(axes, name)
@@ -63,6 +68,7 @@ def from_pulses(config: dict[str, AxisConfig], pulses: dict[str, int]) -> Axes:
 @dataclass(frozen=True)
 class StageStatus:
     busy: bool
+    position: Axes  # where the axes are (read with the status: one round trip on a SHOT controller)
     limits: tuple[str, ...] = ()  # axes whose limit sensor is active
     alarm: str | None = None
 
@@ -183,7 +189,8 @@ class SimulatedStage:
         self.motion.halt()
 
     async def status(self) -> StageStatus:
-        return StageStatus(busy=self.motion.busy(), limits=self._tripped if not self.motion.busy() else ())
+        busy = self.motion.busy()
+        return StageStatus(busy=busy, position=self.motion.now(), limits=self._tripped if not busy else ())
 
     async def close(self) -> None:
         await self.stop()

@@ -8,6 +8,7 @@ capture time per sample (or the exposures plus a fixed readout allowance when th
 
 from __future__ import annotations
 
+import functools
 import itertools
 import statistics
 from collections.abc import Sequence
@@ -16,17 +17,18 @@ from datetime import datetime
 
 from btfscan.geometry import Plan
 from btfscan.rig.config import RigSpec
-from btfscan.rig.kinematics import AXIS_NAMES, Axes, Kinematics, Unreachable
+from btfscan.rig.kinematics import Axes, Kinematics, Unreachable
 from btfscan.rig.rig import Rig
-from btfscan.rig.stage import AxisConfig
+from btfscan.rig.stage import AxisConfig, move_time
 from btfscan.store.models import aware
 
 READOUT_S = 0.3  # per sample when nothing is measured yet: readout of the exposures, merge, EXR write
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class RigModel:
-    """What an estimate needs to know of a rig: its geometry, its axes' motion, exposures and time scale."""
+    """What an estimate needs to know of a rig: its geometry, its axes' motion, exposures and time scale.
+    Compared by identity, so the travel over a plan is computed once per model (see `travel_s`)."""
 
     kinematics: Kinematics
     axes: dict[str, AxisConfig]
@@ -43,12 +45,14 @@ class RigModel:
         return RigModel(rig.kinematics, rig.stage.config, rig.exposures, float(getattr(rig.stage, "time_scale", 1.0)))
 
 
+@functools.lru_cache(maxsize=512)
 def travel_s(model: RigModel, path: Plan, n: int) -> float:
-    """Seconds of motion (at the rig's time scale) for n samples spread evenly over the path, in order."""
+    """Seconds of motion (at the rig's time scale) for n samples spread evenly over the path, in order (an
+    inverse kinematics per sample: 60 ms at n = 159, so cached: a queue is listed again on every event)."""
     if n < 2:
         return 0.0
     ts = [path.start + (path.stop - path.start) * i / (n - 1) for i in range(n)]
-    total, current = 0.0, Axes()
+    current = Axes()
     try:
         poses = []
         for t in ts:
@@ -56,8 +60,7 @@ def travel_s(model: RigModel, path: Plan, n: int) -> float:
             poses.append(current)
     except Unreachable:
         return 0.0  # validation refuses such plans; an estimate is not the place to fail
-    for a, b in itertools.pairwise(poses):
-        total += max(model.axes[x].profile.duration(getattr(b, x) - getattr(a, x)) for x in AXIS_NAMES)
+    total = sum(move_time(model.axes, a, b) for a, b in itertools.pairwise(poses))
     return total * model.time_scale
 
 

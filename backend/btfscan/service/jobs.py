@@ -12,13 +12,14 @@ from dataclasses import dataclass
 from typing import Any
 
 from sqlalchemy import select
-from sqlalchemy.orm import Session
+from sqlalchemy.orm import Session, selectinload
 
 from btfscan.geometry import Plan, plan_from_json
 from btfscan.rig.kinematics import Kinematics, Unreachable
 from btfscan.sampling import STRATEGIES
 from btfscan.service.events import publish
-from btfscan.store.models import Job, JobState, RigRow, utcnow
+from btfscan.store.archive import Archive
+from btfscan.store.models import Job, JobState, RigRow, Scan, utcnow
 from btfscan.store.states import check_transition
 
 QUEUE_ORDER = (Job.priority.desc(), Job.rank, Job.id)
@@ -120,9 +121,18 @@ def set_state(session: Session, job: Job, wanted: JobState, error: str | None = 
     publish(session, "job", payload, job.id, job.rig)
 
 
+def finish_scan(session: Session, scan: Scan, status: str, archive: Archive) -> None:
+    """The scan's end: its status and time committed, then its manifest, so the folder is a dataset."""
+    scan.status, scan.finished_at = status, utcnow()
+    session.commit()
+    session.refresh(scan)
+    archive.write_manifest(scan)
+
+
 def queue(session: Session, rig: str) -> list[Job]:
     """The queued jobs of `rig` in the order they will run."""
-    return list(session.scalars(select(Job).where(Job.rig == rig, Job.state == JobState.queued).order_by(*QUEUE_ORDER)))
+    query = select(Job).where(Job.rig == rig, Job.state == JobState.queued).order_by(*QUEUE_ORDER)
+    return list(session.scalars(query.options(selectinload(Job.scan))))
 
 
 def reorder(session: Session, rig: str, ids: list[int]) -> list[Job]:

@@ -21,6 +21,7 @@ from btfscan.rig.config import RigSpec
 from btfscan.store.models import Job, JobState, RigCommand, RigRow, aware, utcnow
 
 OFFLINE_S = 10.0
+HELD = ("error", "stopped")  # rig states in which its worker starts no job until an operator resets it
 
 
 class RigTaken(ValueError):
@@ -113,7 +114,7 @@ def rig_state(session: Session, row: RigRow) -> tuple[str, int | None]:
     job_id = job.id if job is not None else None
     if row.seen_at is None or (utcnow() - aware(row.seen_at)).total_seconds() > OFFLINE_S:
         return "offline", job_id
-    if row.state in ("error", "stopped"):
+    if row.state in HELD:
         return row.state, job_id
     if job is not None:
         return job.state.value, job_id

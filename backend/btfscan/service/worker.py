@@ -18,6 +18,7 @@ import logging
 import os
 import socket
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from datetime import datetime
 from typing import Any
@@ -34,13 +35,12 @@ from btfscan.rig.rig import Measurement, Rig
 from btfscan.sampling import make_sampler
 from btfscan.service.eta import RigModel, estimate
 from btfscan.service.events import publish
-from btfscan.service.jobs import claim, set_state
-from btfscan.service.rigs import beat, take_rig
+from btfscan.service.jobs import claim, finish_scan, set_state
+from btfscan.service.rigs import HELD, beat, take_rig
 from btfscan.store.archive import Archive, ArchiveError
 from btfscan.store.models import Job, JobState, RigCommand, RigRow, Sample, Scan, utcnow
 
 RETRYABLE = (StageTimeout, ConnectionLost)
-HELD = ("error", "stopped")  # rig states in which the worker starts no job
 log = logging.getLogger(__name__)
 
 
@@ -81,13 +81,6 @@ async def _measure(
             session.commit()
             await asyncio.sleep(0.2 * 2**attempt)
     raise AssertionError("unreachable")
-
-
-def _finish_scan(session: Session, scan: Scan, status: str, archive: Archive) -> None:
-    scan.status, scan.finished_at = status, utcnow()
-    session.commit()
-    session.refresh(scan)
-    archive.write_manifest(scan)
 
 
 @dataclass(frozen=True)
@@ -180,7 +173,7 @@ async def run_job(
                 if job.state is not JobState.running:  # paused or cancelled: stop at this sample boundary
                     await _landed(pending)
                     if job.state is JobState.cancelled:
-                        _finish_scan(session, scan, "cancelled", archive)
+                        finish_scan(session, scan, "cancelled", archive)
                     elif scan.status != "paused":
                         scan.status = "paused"
                         session.commit()
@@ -201,7 +194,7 @@ async def run_job(
                     session.refresh(job)
                     set_state(session, job, JobState.failed, f"rig {rig.name}: {e}")
                     _hold(session, rig.name, "error", f"{type(e).__name__}: {e}")
-                    _finish_scan(session, scan, "failed", archive)
+                    finish_scan(session, scan, "failed", archive)
                     return job.state
                 await _landed(pending)  # rows commit in order, each after its image is on disk
                 stamps.append(utcnow())
@@ -220,13 +213,13 @@ async def run_job(
             session.rollback()
             session.refresh(job)
             set_state(session, job, JobState.failed, f"archive: storing sample {order} failed: {e}")
-            _finish_scan(session, scan, "failed", archive)
+            finish_scan(session, scan, "failed", archive)
             return job.state
         finally:
             if pending is not None and not pending.done():
                 await asyncio.shield(pending)
         set_state(session, job, JobState.completed)
-        _finish_scan(session, scan, "completed", archive)
+        finish_scan(session, scan, "completed", archive)
         return job.state
 
 
@@ -250,10 +243,12 @@ class RigWorker:
         heartbeat_s: float = 1.0,
         command_poll_s: float = 0.1,
         retries: int = 2,
+        report: Callable[[str], None] = log.warning,
     ) -> None:
         self.sessions, self.rig, self.archive = sessions, rig, archive
         self.poll_s, self.heartbeat_s, self.command_poll_s, self.retries = poll_s, heartbeat_s, command_poll_s, retries
         self.identity = f"{socket.gethostname()}:{os.getpid()}"
+        self.report = report  # where the start-up reconciliation of the rig's scans is said
         self.current: asyncio.Task[JobState] | None = None
         self.current_job: int | None = None
         self.manual: asyncio.Task[None] | None = None  # a home or move command being carried out
@@ -274,7 +269,8 @@ class RigWorker:
     async def run(self, once: bool = False) -> None:
         """Until `stop()` (or, with `once`, until no job is waiting): claim and run jobs, beat, obey commands."""
         take_rig(self.sessions, self.rig.name, self.identity)  # RigTaken if another live worker has it
-        with self.sessions() as s:
+        with self.sessions() as s:  # the rig's scans, now that no other process writes them
+            self.report(f"worker for rig {self.rig.name}: {self.archive.reconcile(s, rig=self.rig.name)}")
             row = s.get(RigRow, self.rig.name)
             if row is not None and row.state not in HELD:
                 row.state, row.message = "idle", None
@@ -325,7 +321,7 @@ class RigWorker:
         while True:
             try:
                 status = await self.rig.stage.status()
-                position = (await self.rig.stage.position()).as_dict()
+                position = status.position.as_dict()
                 message = status.alarm or (f"limit sensor on {', '.join(status.limits)}" if status.limits else None)
             except RigError as e:
                 position, message = None, f"{type(e).__name__}: {e}"

@@ -13,15 +13,15 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from sqlalchemy import select
-from sqlalchemy.orm import Session
+from sqlalchemy import or_, select
+from sqlalchemy.orm import Session, selectinload
 
 from btfscan.dataset import Dataset, save_manifest
 from btfscan.dataset import Sample as DatasetSample
 from btfscan.exr import write_exr
 from btfscan.geometry import Direction, DirectionList, InPlanePath, plan_from_json
 from btfscan.imaging import Image
-from btfscan.store.models import Scan
+from btfscan.store.models import RigRow, Scan
 
 
 class ArchiveError(ValueError):
@@ -112,9 +112,17 @@ class Archive:
         path = plan if isinstance(plan, InPlanePath) else None  # the path the scan samples, not one inferred
         return Dataset(folder, scan.material, samples, path, extra)
 
-    def reconcile(self, session: Session) -> Reconciliation:
+    def reconcile(self, session: Session, rig: str | None = None, unowned: bool = False) -> Reconciliation:
+        """Check every scan (or only `rig`'s, or with `unowned` only those of no registered rig). A scan that a
+        worker is writing must be checked by that worker alone: an image on disk whose row is about to commit
+        would look like an orphan to anyone else."""
         report = Reconciliation()
-        for scan in session.scalars(select(Scan)):
+        query = select(Scan).options(selectinload(Scan.samples))
+        if rig is not None:
+            query = query.where(Scan.rig == rig)
+        if unowned:
+            query = query.where(or_(Scan.rig.is_(None), Scan.rig.not_in(select(RigRow.name))))
+        for scan in session.scalars(query):
             folder = self.resolve(scan.folder)
             known = {s.image for s in scan.samples}
             images = folder / "images"
