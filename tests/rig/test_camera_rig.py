@@ -68,6 +68,29 @@ def test_the_virtual_camera_shows_the_highlight_at_the_mirror_direction_through_
     assert lum[5.0] > 3 * lum[-30.0]
 
 
+class StartsThenFails(SimulatedStage):
+    """A stage whose controller starts the move and then answers something the driver cannot take."""
+
+    async def move_to(self, axes: Axes) -> None:
+        await super().move_to(axes)
+        raise DeviceError("garbled reply after the move started")
+
+
+def test_a_fault_after_the_move_started_leaves_the_rig_stopped_whatever_the_stage() -> None:
+    kin = Kinematics()
+    stage = StartsThenFails(time_scale=0.1)
+    rig = Rig("t", stage, VirtualCamera(Material("green-resin", 8), stage, kin), kin)
+
+    async def go() -> bool:
+        with pytest.raises(DeviceError, match="garbled reply after the move started"):
+            await rig.move_to(Axes(pan=80, light=30))
+        await asyncio.sleep(0.2)
+        return (await stage.status()).busy
+
+    assert asyncio.run(go()) is False
+    assert stage.motion.now().pan < 10
+
+
 def test_a_wrong_kinematics_shows_up_in_the_pictures() -> None:
     true_kin = Kinematics()
     stage = SimulatedStage(time_scale=0)

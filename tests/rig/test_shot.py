@@ -11,9 +11,20 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from btfscan.rig.errors import ConnectionLost, DeviceError, OutOfRange, StageTimeout
-from btfscan.rig.kinematics import Axes
-from btfscan.rig.shot import STATUS_LENGTH, ShotStage, ShotStatus, format_move, format_status, parse_status
+from btfscan.materials import Material
+from btfscan.rig.camera import VirtualCamera
+from btfscan.rig.errors import ConnectionLost, DeviceError, LimitHit, OutOfRange, StageTimeout
+from btfscan.rig.kinematics import Axes, Kinematics
+from btfscan.rig.rig import Rig
+from btfscan.rig.shot import (
+    STATUS_LENGTH,
+    ShotStage,
+    ShotStatus,
+    format_move,
+    format_status,
+    limit_axes,
+    parse_status,
+)
 from btfscan.rig.sim_shot import ShotSimulator
 from btfscan.rig.stage import default_axes
 
@@ -45,6 +56,46 @@ def test_status_line_is_49_characters_and_round_trips() -> None:
     for bad in ("", line[:-1], line.replace("K,K,B", "K,Z,B"), line.replace(",", ";")):
         with pytest.raises(ValueError, match=r"status|ACK2"):
             parse_status(bad)  # the message names the line
+
+
+def test_the_limit_field_is_a_hex_digit_of_axis_bits_and_every_axis_on_a_limit_is_named() -> None:
+    assert limit_axes("K") == ()
+    assert limit_axes("1") == ("pan",)
+    assert limit_axes("4") == ("roll",)
+    assert limit_axes("A") == ("tilt", "light")
+    assert limit_axes("F") == limit_axes("W") == ("pan", "tilt", "roll", "light")
+    for bad in ("L", "0", "G", "?"):
+        with pytest.raises(ValueError, match="ACK2"):
+            limit_axes(bad)
+    line = format_status(ShotStatus((0, 0, 0, 0), True, "5", False))
+    assert parse_status(line).sensor == "5"
+
+
+def test_a_status_with_two_axes_on_their_limits_names_both(stage: ShotStage, device: ShotSimulator) -> None:
+    device.faults.limits = {"pan": (-10, 10), "roll": (-5, 5)}
+    run(stage.move_to(Axes(pan=20, roll=30)))
+    with pytest.raises(LimitHit, match=r"limit sensor on pan, roll \(ACK2 5\)"):
+        run(stage.wait_idle(5))
+    assert run(stage.status()).limits == ("pan", "roll")
+
+
+def test_a_controller_gone_silent_is_reported_by_its_first_fault(stage: ShotStage, device: ShotSimulator) -> None:
+    kin = Kinematics()
+    rig = Rig("t", stage, VirtualCamera(Material("green-resin", 8), stage, kin), kin)
+    device.motion.time_scale = 1.0
+
+    async def go() -> None:
+        moving = asyncio.ensure_future(rig.move_to(Axes(pan=60, light=30)))  # about 3 s at real time
+        await asyncio.sleep(0.2)
+        device.faults.drop = 1000  # silent from here on, to the stop included
+        await moving
+
+    with pytest.raises(StageTimeout) as caught:
+        run(go())
+    message = str(caught.value)
+    assert message.startswith("SHOT-304GS: 'Q:' failed after 3 tries: no reply")  # the first cause, first
+    assert "the stop after it failed too" in message
+    assert "'L:E' failed after 3 tries" in message
 
 
 def test_move_command_format() -> None:

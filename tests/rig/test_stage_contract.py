@@ -1,5 +1,6 @@
-"""The contract every stage keeps, run against the simulated stage and against the SHOT-304GS driver talking to
-its simulator over a real pty and over TCP."""
+"""The contract every stage keeps, run against the simulated stage, the SHOT-304GS driver talking to its
+simulator over a real pty and over TCP, and the AZ driver over RTU on a pty, RTU through a TCP bridge and
+Modbus TCP through a gateway."""
 
 from __future__ import annotations
 
@@ -9,9 +10,10 @@ from dataclasses import dataclass
 from typing import Any
 
 import pytest
+from pymodbus.constants import ExcCodes
 
 from btfscan.rig.az import AzStage
-from btfscan.rig.errors import LimitHit, OutOfRange, StageTimeout
+from btfscan.rig.errors import DeviceError, LimitHit, OutOfRange, StageTimeout
 from btfscan.rig.kinematics import Axes
 from btfscan.rig.shot import ShotStage
 from btfscan.rig.sim_az import AzSimulator
@@ -47,20 +49,35 @@ class Rig:
         else:
             self.device.faults.limits[axis] = (low, high)
 
+    def fail_next_start(self) -> None:
+        """The next move fails after the controller has started it: SHOT garbles its reply to G: (which it
+        obeyed), an AZ tilt driver refuses its write after pan is already running."""
+        if isinstance(self.device, ShotSimulator):
+            self.device.faults.only, self.device.faults.garble = "G:", 1
+        elif isinstance(self.device, AzSimulator):
+            self.device.faults.refuse["tilt"] = ExcCodes.DEVICE_FAILURE
+        else:
+            pytest.skip("the simulated stage has no wire: nothing can fail once its move has started")
+
     def sent(self) -> int:
         if isinstance(self.device, AzSimulator):
             return len(self.device.writes)
         return len(self.device.received) if self.device else 0
 
 
-@pytest.fixture(params=["simulated", "shot-pty", "shot-tcp", "az-pty", "az-tcp"])
+@pytest.fixture(params=["simulated", "shot-pty", "shot-tcp", "az-pty", "az-tcp", "az-modbus-tcp"])
 def rig(request: pytest.FixtureRequest) -> Iterator[Rig]:
     if request.param == "simulated":
         yield Rig(SimulatedStage(time_scale=SCALE), None)
         return
     if request.param.startswith("az"):
         az = AzSimulator(time_scale=SCALE)
-        url = az.serve_pty() if request.param == "az-pty" else f"socket://127.0.0.1:{az.start()}"
+        if request.param == "az-pty":
+            url = az.serve_pty()
+        elif request.param == "az-tcp":
+            url = f"socket://127.0.0.1:{az.start()}"
+        else:
+            url = f"modbus-tcp://127.0.0.1:{az.start(framing='tcp')}"
         stage = AzStage(url, timeout=0.5, parity="N")
         run(stage.connect())
         yield Rig(stage, az)
@@ -154,3 +171,17 @@ def test_stop_gets_through_while_someone_waits_on_the_move(rig: Rig) -> None:
     reached = run(go())
     # the stop got between the waiter's polls and reached the controller long before the move could end
     assert -85 < reached.pan < -5
+
+
+def test_a_fault_while_a_move_starts_leaves_the_stage_stopped(rig: Rig) -> None:
+    rig.fail_next_start()
+
+    async def go() -> tuple[bool, Axes]:
+        with pytest.raises(DeviceError):
+            await rig.stage.move_to(Axes(pan=80, tilt=30))
+        await asyncio.sleep(0.2)  # long enough for pan to get far, had it not been stopped
+        return (await rig.stage.status()).busy, await rig.stage.position()
+
+    busy, here = run(go())
+    assert not busy
+    assert 0 <= here.pan < 40

@@ -1,4 +1,6 @@
-"""Oriental Motor AZ series drivers over Modbus RTU (pymodbus): one device id per axis, as a `Stage`.
+"""Oriental Motor AZ series drivers over Modbus (pymodbus): one device id per axis, as a `Stage`. RTU framing
+on a serial line or through a transparent RS-485 bridge (`socket://host:port`), Modbus TCP framing (MBAP
+header) through a Modbus TCP gateway (`modbus-tcp://host:port`, port 502 by default).
 
 Contract: a move is one FC16 write of 16 registers at 0x0058 (direct data operation: data no., type 1 =
 absolute, position in steps, speed Hz, acceleration and deceleration Hz/s, current per mille, trigger 1),
@@ -21,7 +23,7 @@ from pymodbus.exceptions import ModbusException
 
 from btfscan.rig.errors import Alarm, ConnectionLost, DeviceError, LimitHit, StageTimeout
 from btfscan.rig.kinematics import AXIS_NAMES, Axes
-from btfscan.rig.stage import AxisConfig, StageStatus, check_soft_limits, default_axes, to_pulses
+from btfscan.rig.stage import AxisConfig, StageStatus, check_soft_limits, default_axes, stop_after, to_pulses
 
 DIRECT_DATA = 0x0058
 INPUT_COMMAND = 0x007C
@@ -57,7 +59,20 @@ ALARMS = {
     0x85: "RS-485 communication timeout",
 }
 OVERTRAVEL = (0x66, 0x67)
-MODBUS_EXCEPTIONS = {1: "illegal function", 2: "illegal data address", 3: "illegal data value", 4: "device failure"}
+STOP_TRIES = 3  # a stop is worth repeating: each axis is tried this often before the stop is called failed
+# URL schemes of network transports: RTU frames through a transparent bridge, or Modbus TCP through a gateway
+FRAMINGS = {"socket": FramerType.RTU, "modbus-tcp": FramerType.SOCKET}
+MODBUS_EXCEPTIONS = {
+    1: "illegal function",
+    2: "illegal data address",
+    3: "illegal data value",
+    4: "device failure",
+    5: "acknowledge",
+    6: "device busy",
+    10: "gateway path unavailable",
+    11: "gateway target device failed to respond",
+}
+GATEWAY_NO_REPLY = 11  # a gateway's word that the driver behind it is silent: a timeout, as on a serial line
 
 
 def words(values: Sequence[int]) -> list[int]:
@@ -86,7 +101,8 @@ def direct_move(steps: int, config: AxisConfig) -> list[int]:
 
 
 class AzStage:
-    """Four AZ drivers on one RS-485 line (a serial port path) or behind a Modbus gateway (socket://host:port)."""
+    """Four AZ drivers on one RS-485 line (a serial port path), behind a transparent bridge (socket://host:port)
+    or behind a Modbus TCP gateway (modbus-tcp://host:port)."""
 
     def __init__(
         self,
@@ -110,11 +126,11 @@ class AzStage:
     @staticmethod
     def _make_client(url: str, baudrate: int, parity: str, timeout: float, retries: int) -> Any:
         parsed = urlparse(url)
-        if parsed.scheme == "socket":
+        if parsed.scheme in FRAMINGS:
             return AsyncModbusTcpClient(
                 parsed.hostname or "127.0.0.1",
                 port=parsed.port or 502,
-                framer=FramerType.RTU,
+                framer=FRAMINGS[parsed.scheme],
                 timeout=timeout,
                 retries=retries,
                 reconnect_delay=0,
@@ -148,8 +164,12 @@ class AzStage:
     async def move_to(self, axes: Axes) -> None:
         check_soft_limits(self.config, axes)  # before any frame is sent
         steps = to_pulses(self.config, axes)
-        for name in AXIS_NAMES:
-            await self._write(name, DIRECT_DATA, direct_move(steps[name], self.config[name]))
+        try:
+            for name in AXIS_NAMES:
+                await self._write(name, DIRECT_DATA, direct_move(steps[name], self.config[name]))
+        except Exception as e:  # the axes written before the fault are already running
+            await stop_after(self, e)
+            raise
 
     async def position(self) -> Axes:
         values = {}
@@ -179,23 +199,37 @@ class AzStage:
         deadline = time.monotonic() + timeout
         while True:
             busy, alarms = await self._states()
+            error: Exception | None = None
             if alarms:
-                await self.stop()
                 limits = [n for n, c in alarms.items() if c in OVERTRAVEL]
                 text = "; ".join(f"{n}: {alarm_text(c)}" for n, c in alarms.items())
                 if limits:
-                    raise LimitHit(f"AZ: limit sensor on {', '.join(limits)} ({text}); all axes stopped")
-                raise Alarm(f"AZ {text}; all axes stopped")
-            if not busy:
+                    error = LimitHit(f"AZ: limit sensor on {', '.join(limits)} ({text}); all axes stopped")
+                else:
+                    error = Alarm(f"AZ {text}; all axes stopped")
+            elif not busy:
                 return await self.position()
-            if time.monotonic() > deadline:
-                await self.stop()
-                raise StageTimeout(f"AZ: the move did not finish within {timeout:g} s; all axes stopped")
+            elif time.monotonic() > deadline:
+                error = StageTimeout(f"AZ: the move did not finish within {timeout:g} s; all axes stopped")
+            if error is not None:
+                await stop_after(self, error)
+                raise error
             await asyncio.sleep(self.poll)
 
     async def stop(self) -> None:
+        """Stop every axis; an axis that does not answer does not keep the others from their stop (the first
+        fault is raised once all were tried)."""
+        first: Exception | None = None
         for name in AXIS_NAMES:
-            await self._pulse(name, STOP)
+            for attempt in range(STOP_TRIES):
+                try:
+                    await self._pulse(name, STOP)
+                    break
+                except Exception as e:
+                    if attempt == STOP_TRIES - 1:
+                        first = first or e
+        if first is not None:
+            raise first
 
     async def reset_alarms(self) -> None:
         for name in AXIS_NAMES:
@@ -237,5 +271,7 @@ class AzStage:
             raise StageTimeout(f"{where}: no valid reply ({text})") from e
         if reply.isError():
             code = getattr(reply, "exception_code", 0)
+            if code == GATEWAY_NO_REPLY:
+                raise StageTimeout(f"{where}: Modbus exception {code} ({MODBUS_EXCEPTIONS[code]})")
             raise DeviceError(f"{where}: Modbus exception {code} ({MODBUS_EXCEPTIONS.get(code, 'unknown')})")
         return reply

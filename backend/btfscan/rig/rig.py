@@ -13,9 +13,8 @@ from dataclasses import dataclass
 from btfscan.geometry import Direction
 from btfscan.imaging import Image
 from btfscan.rig.camera import DEFAULT_EXPOSURES, Camera, merge_hdr
-from btfscan.rig.errors import RigError
 from btfscan.rig.kinematics import Axes, Kinematics
-from btfscan.rig.stage import Stage, move_time
+from btfscan.rig.stage import Stage, move_time, stop_after
 
 
 @dataclass(frozen=True)
@@ -49,13 +48,16 @@ class Rig:
         return move_time(self.stage.config, start, target)
 
     async def move_to(self, target: Axes) -> Axes:
+        """Move to `target` and wait until the stage stands there. Any fault from the first byte of the move on
+        (a garbled reply to a command the controller obeyed, an axis refused after others started, a timeout)
+        ends with the stage stopped and raises that first fault (a failed stop is added to its message)."""
         self.kinematics.check(target)
         start = await self.stage.position()
-        await self.stage.move_to(target)
         try:
+            await self.stage.move_to(target)
             return await self.stage.wait_idle(self.settle_margin * self.move_time(start, target) + 1.0)
-        except RigError:
-            await self.stage.stop()
+        except Exception as e:
+            await stop_after(self.stage, e)
             raise
 
     async def point(self, light: Direction, view: Direction) -> Axes:

@@ -1,8 +1,9 @@
 """Sigma Koki SHOT-304GS 4-axis controller: its ASCII protocol and a `Stage` driver over any pyserial URL.
 
 Contract: commands and replies end in CRLF; set commands answer OK or NG; `Q:` answers four 10-character
-position fields (sign, then right-aligned pulses) and ACK1 (X error / K accepted), ACK2 (K normal, or the
-limit-sensor code below), ACK3 (B busy / R ready): 49 characters. The port is a URL (`/dev/ttyUSB0`, a
+position fields (sign, then right-aligned pulses) and ACK1 (X error / K accepted), ACK2 (K normal, else the
+axes on a limit sensor as one hex digit 1-F, bit 0 = axis 1, or W for all), ACK3 (B busy / R ready): 49
+characters. The port is a URL (`/dev/ttyUSB0`, a
 pty, `socket://host:port`), 8 data bits, no parity by default, 1 stop bit, RTS/CTS.
 """
 
@@ -20,12 +21,39 @@ import serial
 
 from btfscan.rig.errors import ConnectionLost, DeviceError, LimitHit, StageTimeout
 from btfscan.rig.kinematics import AXIS_NAMES, Axes
-from btfscan.rig.stage import AxisConfig, StageStatus, check_soft_limits, default_axes, from_pulses, to_pulses
+from btfscan.rig.stage import (
+    AxisConfig,
+    StageStatus,
+    check_soft_limits,
+    default_axes,
+    from_pulses,
+    stop_after,
+    to_pulses,
+)
 
 CRLF = b"\r\n"
 STATUS_LENGTH = 49
-# ACK2 limit-sensor codes: one letter per axis (1..4), W for more than one
-LIMIT_CODES = {"L": (0,), "M": (1,), "N": (2,), "O": (3,), "W": (0, 1, 2, 3)}
+
+
+def limit_axes(ack2: str) -> tuple[str, ...]:
+    """The axes a SHOT-304GS status names on a limit sensor: ACK2 is K (none), one hex digit 1-F whose bits
+    0..3 are axes 1..4 (as Sigma Koki's own library for the 4-axis controller decodes it), or W (all)."""
+    if ack2 == "K":
+        return ()
+    if ack2 == "W":
+        return AXIS_NAMES
+    if len(ack2) != 1 or ack2 not in "123456789ABCDEF":
+        raise ValueError(f"unknown ACK2 limit code {ack2!r} (K, 1-F or W)")
+    bits = int(ack2, 16)
+    return tuple(name for i, name in enumerate(AXIS_NAMES) if bits & (1 << i))
+
+
+def limit_code(axes: Sequence[int]) -> str:
+    """ACK2 for the axes (0-based) on a limit sensor."""
+    bits = sum(1 << i for i in set(axes))
+    return "K" if bits == 0 else f"{bits:X}"
+
+
 _STATUS = re.compile(r"^([ +-][ 0-9]{9}),([ +-][ 0-9]{9}),([ +-][ 0-9]{9}),([ +-][ 0-9]{9}),([XK]),(\w),([BR])$")
 
 
@@ -33,7 +61,7 @@ _STATUS = re.compile(r"^([ +-][ 0-9]{9}),([ +-][ 0-9]{9}),([ +-][ 0-9]{9}),([ +-
 class ShotStatus:
     pulses: tuple[int, int, int, int]
     accepted: bool  # ACK1
-    sensor: str  # ACK2: K normal, else a LIMIT_CODES key
+    sensor: str  # ACK2: K normal, else the axes on a limit (see `limit_axes`)
     busy: bool  # ACK3
 
 
@@ -53,8 +81,10 @@ def parse_status(line: str) -> ShotStatus:
         raise ValueError(f"not a {STATUS_LENGTH}-character Q: status: {line!r}")
     pulses = tuple(int(f.replace(" ", "") or "0") for f in m.groups()[:4])
     ack1, ack2, ack3 = m.groups()[4:]
-    if ack2 != "K" and ack2 not in LIMIT_CODES:
-        raise ValueError(f"unknown ACK2 code {ack2!r} in {line!r}")
+    try:
+        limit_axes(ack2)
+    except ValueError as e:
+        raise ValueError(f"{e} in {line!r}") from None
     return ShotStatus((pulses[0], pulses[1], pulses[2], pulses[3]), ack1 == "K", ack2, ack3 == "B")
 
 
@@ -108,8 +138,12 @@ class ShotStage:
     async def move_to(self, axes: Axes) -> None:
         check_soft_limits(self.config, axes)  # before any byte is sent
         pulses = to_pulses(self.config, axes)
-        await self._call(format_move([pulses[n] for n in AXIS_NAMES]), expect_ok=True)
-        await self._call("G:", expect_ok=True, retry=False)
+        try:
+            await self._call(format_move([pulses[n] for n in AXIS_NAMES]), expect_ok=True)
+            await self._call("G:", expect_ok=True, retry=False)
+        except Exception as e:  # a garbled reply to G: may hide a move the controller already started
+            await stop_after(self, e)
+            raise
 
     async def position(self) -> Axes:
         return self._axes((await self._status()).pulses)
@@ -120,16 +154,17 @@ class ShotStage:
             s = await self._status()
             if not s.busy:
                 if s.sensor != "K":
-                    names = ", ".join(AXIS_NAMES[i] for i in LIMIT_CODES[s.sensor])
+                    names = ", ".join(limit_axes(s.sensor))
                     raise LimitHit(
                         f"SHOT-304GS: limit sensor on {names} (ACK2 {s.sensor}); stopped at {self._axes(s.pulses)}"
                     )
                 return self._axes(s.pulses)
             if time.monotonic() > deadline:
-                await self.stop()
-                raise StageTimeout(
+                error = StageTimeout(
                     f"SHOT-304GS: the move did not finish within {timeout:g} s; stopped at {self._axes(s.pulses)}"
                 )
+                await stop_after(self, error)
+                raise error
             await asyncio.sleep(self.poll)
 
     async def stop(self) -> None:
@@ -137,8 +172,7 @@ class ShotStage:
 
     async def status(self) -> StageStatus:
         s = await self._status()
-        limits = () if s.sensor == "K" else tuple(AXIS_NAMES[i] for i in LIMIT_CODES[s.sensor])
-        return StageStatus(busy=s.busy, position=self._axes(s.pulses), limits=limits)
+        return StageStatus(busy=s.busy, position=self._axes(s.pulses), limits=limit_axes(s.sensor))
 
     async def close(self) -> None:
         await asyncio.to_thread(self._close)

@@ -1,8 +1,10 @@
 """Simulated AZ drivers: a pymodbus server (RTU over a pty or TCP) with one device per axis and real motion timing.
 
-Contract: the same registers as `btfscan.rig.az` documents; `start()` serves RTU over TCP on a port the OS picks
-and returns it, `serve_pty()` serves RTU on a serial line (a pty) and returns the driver's device path.
-Faults: an alarm raised part-way through a move, late replies, limit sensors (overtravel alarm 0x66).
+Contract: the same registers as `btfscan.rig.az` documents; `start()` serves RTU over TCP (a transparent bridge) or
+Modbus TCP (a gateway, `framing="tcp"`) on a port the OS picks and returns it, `serve_pty()` serves RTU on a
+serial line (a pty) and returns the driver's device path. Faults: an alarm raised part-way through a move, late
+replies, limit sensors (overtravel alarm 0x66), a Modbus exception on the next direct-data write of an axis,
+or at random: a share of all exchanges late, answered with an exception, or alarmed mid-move (seeded).
 """
 
 from __future__ import annotations
@@ -10,6 +12,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import os
+import random
 import select
 import threading
 import time
@@ -60,6 +63,22 @@ class AzFaults:
     alarm: dict[str, tuple[int, float]] = field(default_factory=dict)  # axis -> (code, seconds into the move)
     delay: float = 0.0  # seconds before every reply
     limits: dict[str, tuple[float, float]] = field(default_factory=dict)  # axis -> sensor positions (deg)
+    refuse: dict[str, ExcCodes] = field(default_factory=dict)  # axis -> exception for its next move write
+    rate: float = 0.0  # share of exchanges that go wrong at random: late, an exception, an alarm mid-move
+    late_s: float = 1.0  # how late a random late reply is (longer than a driver's timeout)
+    seed: int = 0
+    rng: random.Random = field(init=False, repr=False)
+    injected: dict[str, int] = field(default_factory=lambda: {"late": 0, "exception": 0, "alarm": 0})
+
+    def __post_init__(self) -> None:
+        self.rng = random.Random(self.seed)
+
+    def pick(self) -> str | None:
+        if self.rate <= 0 or self.rng.random() >= self.rate:
+            return None
+        kind = self.rng.choice(("late", "exception", "alarm"))
+        self.injected[kind] += 1
+        return kind
 
 
 class AzSimulator:
@@ -120,14 +139,19 @@ class AzSimulator:
         registers: list[int],
         values: list[int] | list[bool] | None,
     ) -> ExcCodes | None:
-        if self.faults.delay:
-            await asyncio.sleep(self.faults.delay)
+        chance = self.faults.pick()
+        if self.faults.delay or chance == "late":
+            await asyncio.sleep(self.faults.delay + (self.faults.late_s if chance == "late" else 0.0))
+        if chance == "exception":
+            return ExcCodes.DEVICE_BUSY
         if values is None:
             self._refresh(name, registers, start_address)
             return None
         regs = [int(v) for v in values]
         self.writes.append((name, address, regs))
         if address == DIRECT_DATA and count == 16:
+            if name in self.faults.refuse:
+                return self.faults.refuse.pop(name)
             fields = [int32(regs[i], regs[i + 1]) for i in range(0, 16, 2)]
             _, op_type, position, speed, accel, decel, current, trigger = fields
             a = self.axes[name]
@@ -139,6 +163,9 @@ class AzSimulator:
                 ppd = self.config[name].pulses_per_degree
                 self.config[name] = replace(self.config[name], profile=Profile(speed / ppd, accel / ppd))
                 self._go(name, position / ppd)
+                if chance == "alarm":  # an overload part-way through this move
+                    travel = self.config[name].profile.duration(self.motion.distance(name))
+                    self.faults.alarm.setdefault(name, (0x30, travel * self.faults.rng.uniform(0.1, 0.9)))
             return None
         if address == INPUT_COMMAND and count == 2:
             command = int32(regs[0], regs[1])
@@ -181,14 +208,18 @@ class AzSimulator:
         ]
 
     # -- the transport ------------------------------------------------------------------------------------
-    def start(self, host: str = "127.0.0.1", port: int = 0) -> int:
-        """Serve in a background thread; returns the TCP port (RTU frames over TCP, as a gateway does)."""
+    def start(self, host: str = "127.0.0.1", port: int = 0, framing: str = "rtu") -> int:
+        """Serve in a background thread; returns the TCP port. `framing` "rtu": RTU frames over TCP, as a
+        transparent RS-485 bridge passes them; "tcp": Modbus TCP (MBAP header), as a Modbus TCP gateway speaks."""
+        if framing not in ("rtu", "tcp"):
+            raise ValueError(f"framing must be rtu or tcp, got {framing!r}")
+        framer = FramerType.RTU if framing == "rtu" else FramerType.SOCKET
         ready = threading.Event()
         found: list[int] = []
 
         async def serve() -> None:
             self._loop = asyncio.get_running_loop()
-            self._server = ModbusTcpServer(self.devices(), framer=FramerType.RTU, address=(host, port))
+            self._server = ModbusTcpServer(self.devices(), framer=framer, address=(host, port))
             task = asyncio.create_task(self._server.serve_forever())
             while self._server.transport is None:
                 await asyncio.sleep(0.01)

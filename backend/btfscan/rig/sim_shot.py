@@ -2,13 +2,15 @@
 
 Contract: `ShotSimulator.handle(line)` is the device (one command in, one reply out, or None to stay
 silent); `serve_pty()` / `serve_tcp()` put it on a transport and return the address a driver opens.
-Faults can be injected: drop or garble the next replies, answer late, trip a limit sensor.
+Faults can be injected: drop or garble the next replies (of every command, or of one), answer late, trip a
+limit sensor, or at random: a share of all exchanges dropped, garbled or late (seeded, for soak tests).
 """
 
 from __future__ import annotations
 
 import contextlib
 import os
+import random
 import re
 import socket
 import threading
@@ -19,13 +21,12 @@ from dataclasses import dataclass, field, replace
 
 from btfscan.rig.kinematics import AXIS_NAMES, Axes
 from btfscan.rig.motion import Profile
-from btfscan.rig.shot import CRLF, ShotStatus, format_status
+from btfscan.rig.shot import CRLF, ShotStatus, format_status, limit_code
 from btfscan.rig.stage import AxisConfig, AxisMotion, default_axes, to_pulses
 
 _MOVE_ALL = re.compile(r"^A:W([+-])P(\d+)([+-])P(\d+)([+-])P(\d+)([+-])P(\d+)$")
 _MOVE_ONE = re.compile(r"^A:([1-4])([+-])P(\d+)$")
 _SPEED = re.compile(r"^D:([1-4])S(\d+)F(\d+)R(\d+)$")
-_LIMIT_CODE = {0: "L", 1: "M", 2: "N", 3: "O"}
 
 
 @dataclass
@@ -34,8 +35,25 @@ class Faults:
 
     drop: int = 0  # replies not sent at all
     garble: int = 0  # replies sent mangled
+    only: str = ""  # drop and garble only the replies to commands that start with this ("G:"), if set
     delay: float = 0.0  # seconds before every reply
     limits: dict[str, tuple[float, float]] = field(default_factory=dict)  # limit sensor positions (deg)
+    rate: float = 0.0  # share of exchanges that go wrong at random: dropped, garbled or late (each a third)
+    late_s: float = 1.5  # how late a random late reply is (longer than a driver's timeout)
+    seed: int = 0
+    rng: random.Random = field(init=False, repr=False)
+    injected: dict[str, int] = field(default_factory=lambda: {"drop": 0, "garble": 0, "late": 0})
+
+    def __post_init__(self) -> None:
+        self.rng = random.Random(self.seed)
+
+    def pick(self) -> str | None:
+        """The random fault of this exchange, if any."""
+        if self.rate <= 0 or self.rng.random() >= self.rate:
+            return None
+        kind = self.rng.choice(("drop", "garble", "late"))
+        self.injected[kind] += 1
+        return kind
 
 
 class ShotSimulator:
@@ -61,13 +79,16 @@ class ShotSimulator:
         with self._lock:
             self.received.append(line)
             reply = self._reply(line)
-            if self.faults.delay:
-                time.sleep(self.faults.delay)
-            if self.faults.drop:
-                self.faults.drop -= 1
+            f = self.faults
+            chance = f.pick()
+            if f.delay or chance == "late":
+                time.sleep(f.delay + (f.late_s if chance == "late" else 0.0))
+            targeted = line.startswith(f.only)
+            if chance == "drop" or (f.drop and targeted):
+                f.drop -= chance != "drop"
                 return None
-            if self.faults.garble:
-                self.faults.garble -= 1
+            if chance == "garble" or (f.garble and targeted):
+                f.garble -= chance != "garble"
                 return reply[::-1][:-1] + "?"
             return reply
 
@@ -129,9 +150,7 @@ class ShotSimulator:
     def _status(self) -> str:
         busy = self.motion.busy()
         here = to_pulses(self.config, self.motion.now())
-        sensor = "K"
-        if self.tripped and not busy:
-            sensor = _LIMIT_CODE[self.tripped[0]] if len(self.tripped) == 1 else "W"
+        sensor = limit_code(self.tripped) if not busy else "K"
         pulses = tuple(here[n] for n in AXIS_NAMES)
         return format_status(ShotStatus((pulses[0], pulses[1], pulses[2], pulses[3]), True, sensor, busy))
 

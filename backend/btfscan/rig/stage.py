@@ -12,7 +12,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Protocol
 
-from btfscan.rig.errors import LimitHit, OutOfRange, StageTimeout
+from btfscan.rig.errors import LimitHit, OutOfRange, RigError, StageTimeout
 from btfscan.rig.kinematics import AXIS_NAMES, Axes
 from btfscan.rig.motion import Profile
 
@@ -48,6 +48,19 @@ def default_axes() -> dict[str, AxisConfig]:
 def move_time(config: dict[str, AxisConfig], start: Axes, target: Axes) -> float:
     """Seconds the motion model expects for a move, at real time: the slowest axis decides."""
     return max(config[n].profile.duration(getattr(target, n) - getattr(start, n)) for n in AXIS_NAMES)
+
+
+async def stop_after(stage: Stage, error: BaseException) -> None:
+    """Stop `stage` because of `error` (a fault from the first byte of a move on), keeping `error` the cause:
+    a stop that fails too (a controller gone silent) is added to `error` as a note, never raised instead."""
+    try:
+        await stage.stop()
+    except Exception as e:
+        note = f"the stop after it failed too: {type(e).__name__}: {e}"
+        if isinstance(error, RigError) and len(error.args) == 1:
+            error.args = (f"{error.args[0]} ({note})",)  # the message the job and the events carry
+        else:
+            error.add_note(note)
 
 
 def check_soft_limits(config: dict[str, AxisConfig], axes: Axes) -> None:
