@@ -122,7 +122,12 @@ def test_move_and_the_emergency_stop(slow_api: Api) -> None:
     state = api.client.get(f"/api/jobs/{job}", headers=viewer).json()
     assert state["state"] == "paused"
     assert "emergency stop by operator-key" in state["error"]
-    assert api.client.get("/api/rigs/sim", headers=viewer).json()["state"] == "stopped"
+    rig = api.client.get("/api/rigs/sim", headers=viewer).json()
+    assert rig["state"] == "stopped"
+    stopped_at, done = rig["position"], state["done"]
+    time.sleep(1.0)  # long enough for several samples at this time scale: the stage must not move again
+    assert api.client.get(f"/api/jobs/{job}", headers=viewer).json()["done"] == done
+    assert api.client.get("/api/rigs/sim", headers=viewer).json()["position"] == stopped_at
     refused = api.client.post(f"/api/jobs/{job}/resume", headers=operator)
     assert refused.status_code == 409
     assert "reset it before resuming" in refused.json()["detail"]

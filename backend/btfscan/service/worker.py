@@ -252,6 +252,7 @@ class RigWorker:
         self.current: asyncio.Task[JobState] | None = None
         self.current_job: int | None = None
         self.manual: asyncio.Task[None] | None = None  # a home or move command being carried out
+        self.halting = False  # an emergency stop is under way: no job may be claimed until the rig is held
         self._stopping = asyncio.Event()
 
     def stop(self) -> None:
@@ -303,7 +304,7 @@ class RigWorker:
     async def _jobs(self, once: bool) -> None:
         while not self._stopping.is_set():
             job = None
-            if not self._held() and not self._manual_busy():
+            if not self.halting and not self._held() and not self._manual_busy():
                 with self.sessions() as s:
                     job = claim(s, self.rig.name)
             if job is None:
@@ -429,26 +430,33 @@ class RigWorker:
         return {"position": position}
 
     async def _emergency_stop(self, by: str) -> dict[str, Any]:
-        """Stop the stage now; a running job is paused (the sample in flight is not stored) and the rig held."""
-        task, job_id = self.current, self.current_job
-        tasks = [t for t in (task, self.manual) if t is not None and not t.done()]
-        for t in tasks:
-            t.cancel()
-        await self.rig.stage.stop()
-        if tasks:
-            await asyncio.wait(tasks)
-        position = (await self.rig.stage.position()).as_dict()
-        note = f"emergency stop by {by or 'an operator'}"
-        with self.sessions() as s:
-            if job_id is not None:
-                job = s.get(Job, job_id)
-                if job is not None and job.state is JobState.running:
-                    set_state(s, job, JobState.paused, f"{note}; reset the rig, then resume the job")
-                    if job.scan is not None:
-                        job.scan.status = "paused"
-            row = s.get(RigRow, self.rig.name)
-            if row is not None:
-                row.position = position
-            s.commit()
-            _hold(s, self.rig.name, "stopped", f"{note}: reset or home the rig before the next job")
+        """Stop the stage now; a running job is paused (the sample in flight is not stored) and the rig held.
+        When this returns, the job's task is gone and no job can start until the rig is reset or homed: the job
+        loop claims nothing while the stop is under way (else, woken by the cancelled task, it would claim the
+        still-running job again and move the stage after the stop)."""
+        self.halting = True
+        try:
+            task, job_id = self.current, self.current_job
+            tasks = [t for t in (task, self.manual) if t is not None and not t.done()]
+            for t in tasks:
+                t.cancel()
+            await self.rig.stage.stop()
+            if tasks:
+                await asyncio.wait(tasks)
+            position = (await self.rig.stage.position()).as_dict()
+            note = f"emergency stop by {by or 'an operator'}"
+            with self.sessions() as s:
+                if job_id is not None:
+                    job = s.get(Job, job_id)
+                    if job is not None and job.state is JobState.running:
+                        set_state(s, job, JobState.paused, f"{note}; reset the rig, then resume the job")
+                        if job.scan is not None:
+                            job.scan.status = "paused"
+                row = s.get(RigRow, self.rig.name)
+                if row is not None:
+                    row.position = position
+                s.commit()
+                _hold(s, self.rig.name, "stopped", f"{note}: reset or home the rig before the next job")
+        finally:
+            self.halting = False
         return {"position": position, "job": job_id}
