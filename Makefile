@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.setup-done
 
-.PHONY: setup run experiment test check lint typecheck unit bench clean postgres frontend-check e2e browser api
+.PHONY: setup run experiment test check lint typecheck unit bench soak fuzz repeat clean postgres frontend-check e2e browser api
 
 FRONT := frontend
 FRONT_STAMP := $(FRONT)/node_modules/.install-done
@@ -75,6 +75,20 @@ test: check e2e
 bench: setup postgres
 	$(BIN)/python bench/run.py
 	$(BIN)/python bench/server.py
+	$(BIN)/python bench/soak.py
+
+# 20 scans on two fault-injecting rigs, workers killed twice (a few minutes); writes bench/results/soak.json
+soak: setup
+	$(BIN)/python bench/soak.py
+
+# schemathesis over every operation with 200 cases each (`make test` runs 10 each)
+fuzz: setup
+	BTFSCAN_FUZZ_EXAMPLES=200 $(BIN)/pytest tests/api/test_fuzz.py -q
+
+# the whole Python suite N times in a row (default 5), stopping at the first failure: a flaky test shows here
+N ?= 5
+repeat: setup postgres
+	for i in $$(seq $(N)); do echo "run $$i of $(N)"; $(BIN)/pytest -q || exit 1; done
 
 clean:
 	rm -rf $(VENV) out .mypy_cache .ruff_cache .pytest_cache .hypothesis $(FRONT)/node_modules $(FRONT)/dist

@@ -57,13 +57,15 @@ def cmd_serve(a: argparse.Namespace) -> None:
 
 
 def openapi_schema() -> str:
-    """The API's OpenAPI schema as stable JSON (what the dashboard's client is generated from)."""
+    """The API's OpenAPI schema as stable JSON (what the dashboard's client is generated from): any server's,
+    so rig names are strings and every read takes a key (a served schema names its own rigs)."""
     import json
 
-    from btfscan.api.app import create_app
+    from btfscan.api.app import create_app, served_schema
     from btfscan.api.settings import Settings
 
-    return json.dumps(create_app(Settings()).openapi(), indent=1, sort_keys=True) + "\n"
+    schema = served_schema(create_app(Settings(config=None)), None, open_reading=False)
+    return json.dumps(schema, indent=1, sort_keys=True) + "\n"
 
 
 def cmd_openapi(a: argparse.Namespace) -> None:

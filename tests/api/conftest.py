@@ -82,7 +82,7 @@ def make_api(
         config=config,
         workers=workers,
         anonymous_read=settings.pop("anonymous_read", False),
-        static=tmp_path / "no-frontend",
+        static=settings.pop("static", tmp_path / "no-frontend"),
         **settings,
     )
     with TestClient(create_app(s)) as client:

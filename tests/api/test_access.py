@@ -56,10 +56,20 @@ def test_anonymous_reading_when_opened_but_never_writing(open_api: Api) -> None:
     assert open_api.client.post("/api/jobs/1/cancel").status_code == 401
 
 
+def test_a_number_json_cannot_hold_is_refused(idle_api: Api) -> None:
+    body = '{"rig": "sim", "material": "m", "plan": {"start": -30, "stop": 1e999, "resolution": 2}}'
+    r = idle_api.client.post(
+        "/api/jobs", content=body, headers={**idle_api.auth("operator"), "Content-Type": "application/json"}
+    )
+    assert r.status_code == 422
+    assert r.json()["field"] == "plan.stop"
+    assert "finite number" in r.json()["detail"]
+
+
 @pytest.mark.parametrize(
     ("change", "field", "message"),
     [
-        ({"strategy": "best"}, "strategy", "strategy: 'best' is not allowed; one of adaptive, paper, uniform"),
+        ({"strategy": "best"}, "strategy", "strategy: Input should be 'adaptive', 'paper' or 'uniform' (got 'best')"),
         ({"n": 40}, "n", "n: 40 is not allowed; between 1 and 31 (the points of this plan)"),
         ({"n": 0}, "n", "n: Input should be greater than or equal to 1 (got 0)"),
         ({"rig": "other"}, "rig", "rig: 'other' is not allowed; the name of a configured rig: sim"),
@@ -70,7 +80,16 @@ def test_anonymous_reading_when_opened_but_never_writing(open_api: Api) -> None:
             "plan: the plan's kind must be 'in-plane' (the default) or 'directions'",
         ),
         ({"plan": {**PLAN, "resolution": 7}}, "plan", "whole number"),
-        ({"plan": {**PLAN, "resolution": -1}}, "plan.resolution", "greater than 0"),
+        ({"plan": {**PLAN, "resolution": -1}}, "plan.resolution", "greater than or equal to 0.001"),
+        ({"plan": {**PLAN, "resolution": 1e-300}}, "plan.resolution", "greater than or equal to 0.001"),
+        ({"plan": {**PLAN, "resolution": 0.001}}, "plan.resolution", "no finer than 0.002 deg"),
+        (
+            {"plan": {**PLAN, "start": -80, "stop": 80, "resolution": 0.01}},
+            "plan",
+            "at most 10,000 points; this one has 16,001",
+        ),
+        ({"n": 10**30}, "n", "less than or equal to 10000"),
+        ({"tags": ["x" * 101]}, "tags.0", "at most 100 characters"),
         ({"material": ""}, "material", "at least 1 character"),
         ({"colour": "red"}, "colour", "Extra inputs are not permitted"),
     ],

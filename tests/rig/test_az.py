@@ -122,3 +122,19 @@ def test_no_frame_ever_leaves_a_soft_limit(
             degrees = int32(regs[4], regs[5]) / c.pulses_per_degree
             if c.low is not None and c.high is not None:
                 assert c.low <= degrees <= c.high
+
+
+def test_a_busy_driver_is_asked_again_and_named_when_it_stays_busy(loop: Any) -> None:
+    sim = AzSimulator(time_scale=0.0)
+    stage = AzStage(f"modbus-tcp://127.0.0.1:{sim.start(framing='tcp')}", timeout=0.3, retries=2)
+    try:
+        sim.faults.busy = 2
+        assert loop.run_until_complete(stage.position()) == Axes()  # two busy answers, then the reply
+        sim.faults.busy = 3
+        with pytest.raises(
+            DeviceError, match=r"AZ pan \(id 1\): read 0x0120: Modbus exception 6 \(device busy\) after 3"
+        ):
+            loop.run_until_complete(stage.position())
+    finally:
+        loop.run_until_complete(stage.close())
+        sim.close()

@@ -84,9 +84,10 @@ def test_reconcile_reports_and_repairs_without_dropping_anything(setup: Setup) -
     (folder / "images/.00008.exr.tmp").write_bytes(b"half")  # a crash during a write
     (folder / "images/00001.exr").unlink()  # an image lost afterwards
     report = archive.reconcile(session)
-    assert report.orphans == [f"{scan.folder}/images/00007.exr"]
+    assert report.orphans == [f"{scan.folder}/images/00007.exr", f"{scan.folder}/images/.00008.exr.tmp"]
     assert report.missing == [f"{scan.folder}/images/00001.exr"]
     assert (folder / "orphans/00007.exr").is_file()  # kept, out of the way
+    assert (folder / "orphans/.00008.exr.tmp").read_bytes() == b"half"  # quarantined too: nothing is deleted
     assert not (folder / "images/.00008.exr.tmp").exists()
     session.refresh(scan)
     assert scan.status == "damaged"

@@ -14,11 +14,14 @@ import logging
 import threading
 from collections.abc import AsyncIterator
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Any
 
 from fastapi import APIRouter, Depends, FastAPI, Query, WebSocket, WebSocketDisconnect
+from fastapi.openapi.utils import get_openapi
 from fastapi.responses import FileResponse, HTMLResponse
+from fastapi.routing import APIRoute
 from fastapi.staticfiles import StaticFiles
+from pydantic import Field
 from sqlalchemy import select
 from sqlalchemy.orm import sessionmaker
 
@@ -26,16 +29,21 @@ import btfscan
 from btfscan.api import routes_jobs, routes_scans
 from btfscan.api.deps import (
     ERROR_RESPONSES,
+    MAX_ID,
+    OPEN_PATHS,
     Admin,
     ApiError,
     Db,
+    DbId,
     Principal,
     ServerState,
     State,
     install_error_handlers,
     principal,
+    roles,
     websocket_principal,
 )
+from btfscan.api.guard import Guard
 from btfscan.api.schemas import HealthOut, KeyIn, KeyOut, MeOut, NewKeyOut, build
 from btfscan.api.settings import Settings
 from btfscan.rig.config import build_rig, load_config
@@ -135,19 +143,57 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         responses=ERROR_RESPONSES,
     )
     install_error_handlers(app)
-    app.include_router(routes_jobs.router)
-    app.include_router(routes_scans.router)
-    app.include_router(_core_router())
+    app.add_middleware(Guard, limits={"/api/scans/import": settings.max_upload_mb << 20})
+    routers = [routes_jobs.router, routes_scans.router, _core_router()]
+    for router in routers:
+        app.include_router(router)
     _mount_frontend(app, settings.static or FRONTEND)
+    rigs = [spec.name for spec in load_config(settings.config)]
+    app.state.routers = routers
+    app.openapi = lambda: served_schema(app, rigs, settings.reading_is_open())  # type: ignore[method-assign]
     return app
+
+
+def served_schema(app: FastAPI, rigs: list[str] | None, open_reading: bool) -> dict[str, Any]:
+    """The OpenAPI schema as this server answers: with `rigs`, rig names are an enum of the configured ones;
+    with `open_reading`, reads need no key; `/api/me` and `/api/health` never need one. Without `rigs` (the
+    schema the dashboard's client is generated from) a rig name is any string."""
+    if app.openapi_schema is not None:
+        return app.openapi_schema
+    schema = get_openapi(title=app.title, version=app.version, description=app.description, routes=app.routes)
+    readable = {
+        (route.path, method.lower())
+        for router in app.state.routers
+        for route in router.routes
+        if isinstance(route, APIRoute) and Role.viewer in roles(route.dependant)
+        for method in route.methods or ()
+    }
+    for path, operations in schema["paths"].items():
+        for method, op in operations.items():
+            security = op.get("security")
+            if security and (path in OPEN_PATHS or (open_reading and (path, method) in readable)):
+                op["security"] = [{}, *security]  # {}: no key needed
+            for param in op.get("parameters", []):
+                if rigs and param["name"] == "name" and path.startswith("/api/rigs/"):
+                    param["schema"] = {"type": "string", "enum": rigs}
+    if rigs:
+        schema["components"]["schemas"]["JobIn"]["properties"]["rig"]["enum"] = rigs
+    app.openapi_schema = schema
+    return schema
 
 
 def _core_router() -> APIRouter:
     router = APIRouter(prefix="/api")
 
     @router.get("/health", response_model=HealthOut, tags=["server"])
-    def health(state: State, session: Db) -> HealthOut:
-        session.execute(select(1))
+    async def health(state: State) -> HealthOut:
+        """Answers even while every request thread is busy: its one query runs on a thread of its own pool."""
+
+        def ping() -> None:
+            with state.sessions() as session:
+                session.execute(select(1))
+
+        await asyncio.to_thread(ping)
         return HealthOut(
             status="ok",
             version=btfscan.__version__,
@@ -176,8 +222,8 @@ def _core_router() -> APIRouter:
         row, key = create_key(session, body.name, body.role)
         return build(NewKeyOut, row, key=key)
 
-    @router.delete("/keys/{key_id}", response_model=KeyOut, tags=["keys"])
-    def revoke_key(key_id: int, _: Admin, session: Db) -> KeyOut:
+    @router.delete("/keys/{key_id:id}", response_model=KeyOut, tags=["keys"])
+    def revoke_key(key_id: DbId, _: Admin, session: Db) -> KeyOut:
         row = revoke(session, key_id)
         if row is None:
             raise ApiError(404, f"no key {key_id}")
@@ -186,8 +232,11 @@ def _core_router() -> APIRouter:
     @router.websocket("/events")
     async def events(
         ws: WebSocket,
-        job: Annotated[list[int] | None, Query(description="watch these jobs (all events when absent)")] = None,
-        after: Annotated[int | None, Query(description="send stored events after this id first")] = None,
+        job: Annotated[
+            list[Annotated[int, Field(ge=1, le=MAX_ID)]] | None,
+            Query(description="watch these jobs (all events when absent)", max_length=100),
+        ] = None,
+        after: Annotated[int | None, Query(ge=0, le=MAX_ID, description="send stored events after this id")] = None,
     ) -> None:
         """Live events as JSON: `job` (state changes), `sample` (each stored sample with progress and ETA),
         `rig`, `retry`, `queue`. A client watching jobs first gets their stored events (or those after
@@ -215,15 +264,25 @@ def _core_router() -> APIRouter:
             done, _ = await asyncio.wait(tasks, return_when=asyncio.FIRST_COMPLETED)
             for t in done:
                 error = None if t.cancelled() else t.exception()
-                if isinstance(error, OverflowError):
-                    await ws.close(code=1013, reason=str(error))
-                elif error is not None and not isinstance(error, WebSocketDisconnect | RuntimeError):
+                if error is not None and not isinstance(error, WebSocketDisconnect | RuntimeError):
                     raise error
         finally:
             for t in tasks:  # the stream closes with its task; nothing here waits on a client that left
                 t.cancel()
 
     return router
+
+
+def _inside(root: Path, page: str) -> Path | None:
+    """The file `page` names inside `root`, if there is one; a name no file can have (a NUL, a part longer
+    than the file system takes) is simply not there."""
+    if "\x00" in page or len(page) > 1024 or any(len(part) > 255 for part in page.split("/")):
+        return None
+    try:
+        target = (root / page).resolve()
+        return target if target.is_relative_to(root) and target.is_file() else None
+    except (OSError, ValueError):
+        return None
 
 
 def _key_out(row: ApiKey) -> KeyOut:
@@ -233,15 +292,18 @@ def _key_out(row: ApiKey) -> KeyOut:
 def _mount_frontend(app: FastAPI, dist: Path) -> None:
     if (dist / "index.html").is_file():
         app.mount("/assets", StaticFiles(directory=dist / "assets", check_dir=False), name="assets")
+        root = dist.resolve()
 
         @app.get("/{page:path}", include_in_schema=False)
         def spa(page: str) -> FileResponse:
-            if page.startswith("api/"):
-                raise ApiError(404, f"no API route /{page}")
-            target = (dist / page).resolve()
-            if page and target.is_file() and target.is_relative_to(dist.resolve()):
-                return FileResponse(target)
-            return FileResponse(dist / "index.html")
+            """The dashboard (one page; its views are #/ routes) and the files of its build; nothing else."""
+            if page in ("", "index.html"):
+                return FileResponse(dist / "index.html")
+            target = _inside(root, page)
+            if target is None:
+                where = "API route" if page.startswith("api/") else "page"
+                raise ApiError(404, f"no {where} /{page[:200]}")
+            return FileResponse(target)
 
         return
 

@@ -9,17 +9,23 @@ says only that, never a stack trace.
 from __future__ import annotations
 
 import logging
-from collections.abc import Iterator
+from collections.abc import Iterator, Mapping
 from dataclasses import dataclass, field
 from typing import Annotated, Any
+from urllib.parse import unquote_plus
 
-from fastapi import Depends, FastAPI, Request, WebSocket
+from fastapi import Depends, FastAPI, Path, Request, WebSocket
+from fastapi.dependencies.models import Dependant
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
+from fastapi.routing import APIRoute
 from fastapi.security import APIKeyHeader, HTTPAuthorizationCredentials, HTTPBearer
 from sqlalchemy import Engine
 from sqlalchemy.orm import Session, sessionmaker
+from starlette.convertors import Convertor, register_url_convertor
 from starlette.exceptions import HTTPException as StarletteHTTPException
+from starlette.routing import Match
+from starlette.types import Scope
 
 from btfscan.api.schemas import ErrorOut
 from btfscan.api.settings import Settings
@@ -40,10 +46,37 @@ from btfscan.store.states import IllegalTransition
 log = logging.getLogger("btfscan.api")
 
 
+class IdConvertor(Convertor[int]):
+    """`{name:id}` in a route path: a signed whole number, so `/api/jobs/estimate` is not job "estimate" (a
+    method it lacks is a 405 there, not a 422), while -1 or 2^63 still reach the schema's bounds (422)."""
+
+    regex = "-?[0-9]+"
+
+    def convert(self, value: str) -> int:
+        return int(value)
+
+    def to_string(self, value: int) -> str:
+        return str(value)
+
+
+register_url_convertor("id", IdConvertor())
+
+# ids and positions are PostgreSQL `integer` columns: anything larger is refused by the schema (422), not the database
+MAX_ID = 2**31 - 1
+DbId = Annotated[int, Path(ge=1, le=MAX_ID, description="an id of the archive (1 .. 2^31 - 1)")]
+Order = Annotated[int, Path(ge=0, le=MAX_ID, description="a sample's position in its scan, from 0")]
+# the one documented place of a key in a query string (download links and the browser's WebSocket)
+KEY_PARAMETER = "key"
+BEARER_CHALLENGE = {"WWW-Authenticate": 'Bearer realm="btfscan"'}
+
+
 class ApiError(Exception):
-    def __init__(self, status: int, detail: str, field: str | None = None) -> None:
+    def __init__(
+        self, status: int, detail: str, field: str | None = None, headers: dict[str, str] | None = None
+    ) -> None:
         super().__init__(detail)
         self.status, self.detail, self.field = status, detail, field
+        self.headers = headers if headers is not None else (BEARER_CHALLENGE if status == 401 else None)
 
 
 @dataclass
@@ -95,6 +128,16 @@ def identify(state: ServerState, key: str | None) -> Principal:
         return Principal(row.role, row.name)
 
 
+def query_key(query_string: bytes) -> str | None:
+    """The key given as `key=` in a raw query string, under exactly that name: a name that only decodes to
+    `key` (`%6Bey=`) is not the documented parameter, so it authenticates nobody (and is redacted from logs)."""
+    for part in query_string.split(b"&"):
+        name, eq, value = part.partition(b"=")
+        if eq and name == KEY_PARAMETER.encode():
+            return unquote_plus(value.decode("latin-1")) or None
+    return None
+
+
 def principal(
     request: Request,
     credentials: Annotated[HTTPAuthorizationCredentials | None, Depends(bearer)],
@@ -102,7 +145,7 @@ def principal(
 ) -> Principal:
     presented = credentials.credentials if credentials else key
     if presented is None and request.method == "GET":  # a download link cannot send headers; reads only
-        presented = request.query_params.get("key")
+        presented = query_key(request.scope.get("query_string", b""))
     return identify(server(request), presented)
 
 
@@ -120,12 +163,27 @@ def need(role: Role) -> Any:
     def dependency(request: Request, who: Annotated[Principal, Depends(principal)]) -> Principal:
         return check(server(request), who, role)
 
+    dependency.role = role  # type: ignore[attr-defined]  # read by `roles`, for the served schema
     return Depends(dependency)
+
+
+def roles(dependant: Dependant) -> set[Role]:
+    """The roles a route's dependencies ask for."""
+    found = set()
+    for d in dependant.dependencies:
+        role = getattr(d.call, "role", None)
+        if isinstance(role, Role):
+            found.add(role)
+        found |= roles(d)
+    return found
+
+
+OPEN_PATHS = ("/api/me",)  # routes that take a key but answer without one too
 
 
 def websocket_principal(ws: WebSocket) -> Principal:
     state: ServerState = ws.app.state.btfscan
-    return check(state, identify(state, ws.query_params.get("key")), Role.viewer)
+    return check(state, identify(state, query_key(ws.scope.get("query_string", b""))), Role.viewer)
 
 
 Viewer = Annotated[Principal, need(Role.viewer)]
@@ -150,14 +208,16 @@ ERRORS: dict[type[Exception], int] = {
 PLAN_KINDS = ("in-plane", "directions")
 
 
-def _body(status: int, detail: str, field: str | None = None) -> JSONResponse:
-    return JSONResponse({"detail": detail, "field": field}, status_code=status)
+def error_body(
+    status: int, detail: str, field: str | None = None, headers: Mapping[str, str] | None = None
+) -> JSONResponse:
+    return JSONResponse({"detail": detail, "field": field}, status_code=status, headers=headers)
 
 
 def install_error_handlers(app: FastAPI) -> None:
     @app.exception_handler(ApiError)
     async def api_error(_: Request, e: ApiError) -> JSONResponse:
-        return _body(e.status, e.detail, e.field)
+        return error_body(e.status, e.detail, e.field, e.headers)
 
     @app.exception_handler(RequestValidationError)
     async def invalid(_: Request, e: RequestValidationError) -> JSONResponse:
@@ -170,23 +230,36 @@ def install_error_handlers(app: FastAPI) -> None:
         value = first.get("input")
         shown = "" if isinstance(value, dict) or value is None else f" (got {value!r})"
         more = f"; and {len(errors) - 1} more problem(s)" if len(errors) > 1 else ""
-        return _body(422, f"{where}: {first.get('msg', 'invalid')}{shown}{more}", where)
+        return error_body(422, f"{where}: {first.get('msg', 'invalid')}{shown}{more}", where)
 
     @app.exception_handler(StarletteHTTPException)
-    async def http_error(_: Request, e: StarletteHTTPException) -> JSONResponse:
-        return _body(e.status_code, str(e.detail))
+    async def http_error(request: Request, e: StarletteHTTPException) -> JSONResponse:
+        headers = dict(e.headers or {})
+        if e.status_code == 401:
+            headers.update(BEARER_CHALLENGE)
+        if e.status_code == 405:  # every method of the path, not only those of the first route that matched it
+            headers["Allow"] = ", ".join(allowed_methods(request.app, request.scope))
+        return error_body(e.status_code, str(e.detail), getattr(e, "field", None), headers)
 
     for kind, status in ERRORS.items():
 
         async def domain(_: Request, e: Exception, status: int = status) -> JSONResponse:
-            return _body(status, str(e), getattr(e, "field", None))
+            return error_body(status, str(e), getattr(e, "field", None))
 
         app.add_exception_handler(kind, domain)
 
-    @app.exception_handler(Exception)
-    async def unexpected(request: Request, e: Exception) -> JSONResponse:
-        log.exception("unexpected error in %s %s", request.method, request.url.path)
-        return _body(500, f"internal error ({type(e).__name__}); the server's log has the details")
+
+def allowed_methods(app: FastAPI, scope: Scope) -> list[str]:
+    methods: set[str] = set()
+    for router in getattr(app.state, "routers", []):
+        for route in router.routes:
+            if isinstance(route, APIRoute) and route.matches(scope)[0] is not Match.NONE:
+                methods |= route.methods or set()
+    return sorted(methods)
+
+
+def internal_error(e: Exception) -> JSONResponse:
+    return error_body(500, f"internal error ({type(e).__name__}); the server's log has the details")
 
 
 ERROR_RESPONSES: dict[int | str, dict[str, Any]] = {
@@ -197,6 +270,7 @@ ERROR_RESPONSES: dict[int | str, dict[str, Any]] = {
         403: "the key's role does not allow this",
         404: "no such object",
         409: "not possible in the object's current state",
+        413: "the request body is larger than the server takes",
         422: "the request is invalid; `field` names what",
         503: "the rig reported a fault",
     }.items()

@@ -8,7 +8,7 @@ from fastapi import APIRouter, Query
 from sqlalchemy import func, select
 from sqlalchemy.orm import Session, selectinload
 
-from btfscan.api.deps import ApiError, Db, Operator, State, Viewer
+from btfscan.api.deps import ApiError, Db, DbId, Operator, State, Viewer
 from btfscan.api.schemas import (
     AxisOut,
     CommandOut,
@@ -260,13 +260,13 @@ def list_jobs(
     return job_outs(state, session, list(session.scalars(query)))
 
 
-@router.get("/jobs/{job_id}", response_model=JobOut, tags=["jobs"])
-def get_job(job_id: int, _: Viewer, state: State, session: Db) -> JobOut:
+@router.get("/jobs/{job_id:id}", response_model=JobOut, tags=["jobs"])
+def get_job(job_id: DbId, _: Viewer, state: State, session: Db) -> JobOut:
     return job_outs(state, session, [_job(session, job_id)])[0]
 
 
-@router.patch("/jobs/{job_id}", response_model=JobOut, tags=["jobs"])
-def patch_job(job_id: int, body: JobPatch, _: Operator, state: State, session: Db) -> JobOut:
+@router.patch("/jobs/{job_id:id}", response_model=JobOut, tags=["jobs"])
+def patch_job(job_id: DbId, body: JobPatch, _: Operator, state: State, session: Db) -> JobOut:
     job = _job(session, job_id)
     if body.priority is not None:
         if job.state is not JobState.queued:
@@ -280,7 +280,7 @@ def patch_job(job_id: int, body: JobPatch, _: Operator, state: State, session: D
     return job_outs(state, session, [job])[0]
 
 
-def _act(state: State, session: Session, job_id: int, wanted: JobState) -> JobOut:
+def _act(state: State, session: Session, job_id: DbId, wanted: JobState) -> JobOut:
     job = _job(session, job_id)
     if wanted is JobState.running:
         row = session.get(RigRow, job.rig)
@@ -294,18 +294,18 @@ def _act(state: State, session: Session, job_id: int, wanted: JobState) -> JobOu
     return job_outs(state, session, [job])[0]
 
 
-@router.post("/jobs/{job_id}/cancel", response_model=JobOut, tags=["jobs"])
-def cancel_job(job_id: int, _: Operator, state: State, session: Db) -> JobOut:
+@router.post("/jobs/{job_id:id}/cancel", response_model=JobOut, tags=["jobs"])
+def cancel_job(job_id: DbId, _: Operator, state: State, session: Db) -> JobOut:
     """Cancel: a queued or paused job at once, a running one at the next sample boundary (samples kept)."""
     return _act(state, session, job_id, JobState.cancelled)
 
 
-@router.post("/jobs/{job_id}/pause", response_model=JobOut, tags=["jobs"])
-def pause_job(job_id: int, _: Operator, state: State, session: Db) -> JobOut:
+@router.post("/jobs/{job_id:id}/pause", response_model=JobOut, tags=["jobs"])
+def pause_job(job_id: DbId, _: Operator, state: State, session: Db) -> JobOut:
     """Pause at the next sample boundary; the job keeps its rig until resumed or cancelled."""
     return _act(state, session, job_id, JobState.paused)
 
 
-@router.post("/jobs/{job_id}/resume", response_model=JobOut, tags=["jobs"])
-def resume_job(job_id: int, _: Operator, state: State, session: Db) -> JobOut:
+@router.post("/jobs/{job_id:id}/resume", response_model=JobOut, tags=["jobs"])
+def resume_job(job_id: DbId, _: Operator, state: State, session: Db) -> JobOut:
     return _act(state, session, job_id, JobState.running)

@@ -11,8 +11,8 @@ import json
 import shutil
 import tempfile
 import zipfile
+import zlib
 from collections import OrderedDict
-from datetime import datetime
 from pathlib import Path, PurePosixPath
 from threading import Lock
 from typing import Annotated, Any
@@ -20,12 +20,24 @@ from typing import Annotated, Any
 from fastapi import APIRouter, BackgroundTasks, Form, Query, UploadFile
 from fastapi.responses import FileResponse, Response
 from PIL import Image as PILImage
+from pydantic import ValidationError
 from sqlalchemy import String, cast, func, select
 from sqlalchemy.orm import Session
 
-from btfscan.api.deps import ApiError, Db, Operator, State, Viewer
-from btfscan.api.schemas import EvaluationIn, EvaluationOut, SampleOut, ScanOut, ScanPage, ScanPatch, ScoreOut, build
-from btfscan.dataset import MANIFEST, DatasetError, load_dataset, manifest
+from btfscan.api.deps import MAX_ID, ApiError, Db, DbId, Operator, Order, State, Viewer
+from btfscan.api.schemas import (
+    MAX_TAGS,
+    EvaluationIn,
+    EvaluationOut,
+    IsoTime,
+    SampleOut,
+    ScanOut,
+    ScanPage,
+    ScanPatch,
+    ScoreOut,
+    build,
+)
+from btfscan.dataset import MANIFEST, Dataset, DatasetError, load_dataset, manifest
 from btfscan.evaluation.cylinder import render_cylinder
 from btfscan.evaluation.experiment import DenseScan
 from btfscan.evaluation.report import evaluate
@@ -33,7 +45,7 @@ from btfscan.exr import read_exr, write_exr
 from btfscan.geometry import Direction, InPlanePath, Plan, plan_from_json
 from btfscan.imaging import Image, mean_luminance, to_srgb8
 from btfscan.sampling import STRATEGIES
-from btfscan.store.archive import sha256_file
+from btfscan.store.archive import ArchiveError, sha256_file
 from btfscan.store.models import Sample, Scan, utcnow
 
 router = APIRouter(prefix="/api", tags=["scans"])
@@ -88,12 +100,12 @@ def list_scans(
     tag: str | None = None,
     rig: str | None = None,
     status: str | None = None,
-    since: datetime | None = None,
-    until: datetime | None = None,
-    q: Annotated[str | None, Query(description="text in the material, notes or tags")] = None,
+    since: Annotated[IsoTime | None, Query(description="created at or after (ISO 8601)")] = None,
+    until: Annotated[IsoTime | None, Query(description="created before (ISO 8601)")] = None,
+    q: Annotated[str | None, Query(description="text in the material, notes or tags", max_length=200)] = None,
     sort: Annotated[str, Query(pattern=r"^-?(created_at|material|n|status|id)$")] = "-created_at",
     limit: Annotated[int, Query(ge=1, le=500)] = 50,
-    offset: Annotated[int, Query(ge=0)] = 0,
+    offset: Annotated[int, Query(ge=0, le=MAX_ID)] = 0,
 ) -> ScanPage:
     where: list[Any] = []
     if material:
@@ -125,13 +137,13 @@ def _scan(session: Session, scan_id: int) -> Scan:
     return scan
 
 
-@router.get("/scans/{scan_id}", response_model=ScanOut)
-def get_scan(scan_id: int, _: Viewer, state: State, session: Db) -> ScanOut:
+@router.get("/scans/{scan_id:id}", response_model=ScanOut)
+def get_scan(scan_id: DbId, _: Viewer, state: State, session: Db) -> ScanOut:
     return scan_outs(state, session, [_scan(session, scan_id)])[0]
 
 
-@router.patch("/scans/{scan_id}", response_model=ScanOut)
-def patch_scan(scan_id: int, body: ScanPatch, _: Operator, state: State, session: Db) -> ScanOut:
+@router.patch("/scans/{scan_id:id}", response_model=ScanOut)
+def patch_scan(scan_id: DbId, body: ScanPatch, _: Operator, state: State, session: Db) -> ScanOut:
     scan = _scan(session, scan_id)
     if body.material is not None:
         scan.material = body.material
@@ -168,8 +180,8 @@ def _t(path: Plan | None, s: Sample) -> float | None:
         return None
 
 
-@router.get("/scans/{scan_id}/samples", response_model=list[SampleOut])
-def list_samples(scan_id: int, _: Viewer, session: Db) -> list[SampleOut]:
+@router.get("/scans/{scan_id:id}/samples", response_model=list[SampleOut])
+def list_samples(scan_id: DbId, _: Viewer, session: Db) -> list[SampleOut]:
     scan = _scan(session, scan_id)
     path = _plan(scan)
     return [build(SampleOut, s, t=_t(path, s)) for s in scan.samples]
@@ -183,8 +195,8 @@ def _sample(session: Session, scan_id: int, order: int) -> tuple[Scan, Sample]:
     return scan, sample
 
 
-@router.get("/scans/{scan_id}/samples/{order}/image.exr", response_class=Response, responses=EXR)
-def sample_exr(scan_id: int, order: int, _: Viewer, state: State, session: Db) -> FileResponse:
+@router.get("/scans/{scan_id:id}/samples/{order:id}/image.exr", response_class=Response, responses=EXR)
+def sample_exr(scan_id: DbId, order: Order, _: Viewer, state: State, session: Db) -> FileResponse:
     scan, sample = _sample(session, scan_id, order)
     file = state.archive.resolve(f"{scan.folder}/{sample.image}")
     if not file.is_file():
@@ -202,9 +214,9 @@ def png(image: Image, size: int | None = None) -> bytes:
     return out.getvalue()
 
 
-@router.get("/scans/{scan_id}/samples/{order}/thumbnail.png", response_class=Response, responses=PNG)
+@router.get("/scans/{scan_id:id}/samples/{order:id}/thumbnail.png", response_class=Response, responses=PNG)
 def sample_png(
-    scan_id: int, order: int, _: Viewer, state: State, session: Db, size: Annotated[int, Query(ge=16, le=2048)] = 256
+    scan_id: DbId, order: Order, _: Viewer, state: State, session: Db, size: Annotated[int, Query(ge=16, le=2048)] = 256
 ) -> Response:
     """The sample tone-mapped for display (its own white point, sRGB)."""
     scan, sample = _sample(session, scan_id, order)
@@ -247,17 +259,17 @@ class CylinderCache:
 cylinders = CylinderCache()
 
 
-@router.get("/scans/{scan_id}/cylinder.png", response_class=Response, responses=PNG)
+@router.get("/scans/{scan_id:id}/cylinder.png", response_class=Response, responses=PNG)
 def cylinder_png(
-    scan_id: int, _: Viewer, state: State, session: Db, width: Annotated[int, Query(ge=16, le=4096)] = 512
+    scan_id: DbId, _: Viewer, state: State, session: Db, width: Annotated[int, Query(ge=16, le=4096)] = 512
 ) -> Response:
     """The paper's cylinder rendered from the samples stored so far, tone-mapped."""
     return Response(png(cylinders.get(state, _scan(session, scan_id), width)), media_type="image/png")
 
 
-@router.get("/scans/{scan_id}/cylinder.exr", response_class=Response, responses=EXR)
+@router.get("/scans/{scan_id:id}/cylinder.exr", response_class=Response, responses=EXR)
 def cylinder_exr(
-    scan_id: int, _: Viewer, state: State, session: Db, width: Annotated[int, Query(ge=16, le=4096)] = 512
+    scan_id: DbId, _: Viewer, state: State, session: Db, width: Annotated[int, Query(ge=16, le=4096)] = 512
 ) -> Response:
     """The cylinder as linear radiance."""
     image = cylinders.get(state, _scan(session, scan_id), width)
@@ -268,8 +280,8 @@ def cylinder_exr(
     return Response(data, media_type="image/x-exr", headers=headers)
 
 
-@router.get("/scans/{scan_id}/export.zip", response_class=Response, responses=ZIP)
-def export_zip(scan_id: int, _: Viewer, state: State, session: Db, background: BackgroundTasks) -> FileResponse:
+@router.get("/scans/{scan_id:id}/export.zip", response_class=Response, responses=ZIP)
+def export_zip(scan_id: DbId, _: Viewer, state: State, session: Db, background: BackgroundTasks) -> FileResponse:
     """The scan folder as a zip in the dataset format (the manifest made from the rows, so a scan still
     running exports what it has)."""
     scan = _scan(session, scan_id)
@@ -284,35 +296,85 @@ def export_zip(scan_id: int, _: Viewer, state: State, session: Db, background: B
     return FileResponse(handle.name, media_type="application/zip", filename=f"{root}.zip")
 
 
+MAX_RATIO = 100  # unpacked / packed, per member and in all: EXR is compressed already, so a dataset is ~1
+
+
+def _refuse(status: int, detail: str) -> ApiError:
+    return ApiError(status, f"file: {detail}", "file")
+
+
 def _unpack(upload: UploadFile, into: Path, limit: int) -> Path:
-    """Extract a dataset zip safely (no absolute paths, no '..', a size limit); returns the dataset root."""
+    """Extract a dataset zip safely; returns the dataset root. No absolute paths or '..'; the sizes the zip
+    declares are checked before anything is unpacked (in all at most `limit`, and at most `MAX_RATIO` times
+    the packed size, per member and in all), and the bytes are counted while unpacking, so a member that holds
+    more than it declares is refused as soon as it does. A corrupt member is a 422 naming it."""
     raw = into / "upload.zip"
-    with open(raw, "wb") as out:
-        copied = 0
-        while block := upload.file.read(1 << 20):
-            copied += len(block)
-            if copied > limit:
-                raise ApiError(413, f"the upload is larger than the limit of {limit >> 20} MB", "file")
-            out.write(block)
+    with open(raw, "wb") as out:  # the request guard has held the body to the upload limit already
+        shutil.copyfileobj(upload.file, out, 1 << 20)
+    packed = raw.stat().st_size
     try:
         archive = zipfile.ZipFile(raw)
-    except zipfile.BadZipFile:
-        raise ApiError(422, f"file: {upload.filename!r} is not a zip archive", "file") from None
+    except (zipfile.BadZipFile, OSError, ValueError):
+        raise _refuse(422, f"{upload.filename!r} is not a zip archive") from None
     root = into / "dataset"
     with archive:
-        total = 0
-        for info in archive.infolist():
+        infos = archive.infolist()
+        declared = 0
+        for info in infos:
             name = PurePosixPath(info.filename)
-            if name.is_absolute() or ".." in name.parts or "\\" in info.filename:
-                raise ApiError(422, f"file: the zip member {info.filename!r} points outside the dataset", "file")
-            total += info.file_size
-            if total > limit * 4:
-                raise ApiError(413, "the zip unpacks to more than four times the upload limit", "file")
-        archive.extractall(root)
+            if name.is_absolute() or ".." in name.parts or "\\" in info.filename or "\x00" in info.filename:
+                raise _refuse(422, f"the zip member {info.filename!r} points outside the dataset")
+            if info.file_size > MAX_RATIO * max(info.compress_size, 1) + 4096:
+                raise _refuse(
+                    422,
+                    f"the zip member {info.filename!r} would unpack {info.compress_size:,} bytes to "
+                    f"{info.file_size:,}, more than {MAX_RATIO} times",
+                )
+            declared += info.file_size
+        if declared > limit:
+            raise _refuse(413, f"the zip unpacks to {declared:,} bytes, more than the limit of {limit >> 20} MB")
+        if declared > MAX_RATIO * packed + 4096:
+            raise _refuse(422, f"the zip unpacks to more than {MAX_RATIO} times its {packed:,} bytes")
+        for info in infos:
+            _extract(archive, info, root)
     manifests = sorted(root.rglob(MANIFEST), key=lambda p: len(p.parts))
     if not manifests:
-        raise ApiError(422, f"file: the zip holds no {MANIFEST} (a dataset folder has one at its top)", "file")
+        raise _refuse(422, f"the zip holds no {MANIFEST} (a dataset folder has one at its top)")
     return manifests[0].parent
+
+
+def _extract(archive: zipfile.ZipFile, info: zipfile.ZipInfo, root: Path) -> None:
+    target = root / info.filename
+    if info.is_dir():
+        target.mkdir(parents=True, exist_ok=True)
+        return
+    target.parent.mkdir(parents=True, exist_ok=True)
+    try:
+        with archive.open(info) as source, open(target, "wb") as out:
+            written = 0
+            while block := source.read(1 << 20):
+                written += len(block)
+                if written > info.file_size:
+                    raise _refuse(
+                        422,
+                        f"the zip member {info.filename!r} holds more than the {info.file_size:,} "
+                        "bytes its header declares",
+                    )
+                out.write(block)
+    except (zipfile.BadZipFile, zlib.error, EOFError, NotImplementedError, RuntimeError, ValueError) as e:
+        raise _refuse(422, f"the zip member {info.filename!r} is corrupt ({e})") from None
+
+
+def _import_text(value: object, what: str, most: int) -> str:
+    if not isinstance(value, str) or len(value) > most:
+        raise _refuse(422, f"the manifest's {what} must be text of at most {most:,} characters")
+    return value
+
+
+def _import_tags(value: object) -> list[str]:
+    if not isinstance(value, list) or len(value) > MAX_TAGS:
+        raise _refuse(422, f"the manifest's tags must be a list of at most {MAX_TAGS}")
+    return [_import_text(t, "tags", 100).strip() for t in value if str(t).strip()]
 
 
 @router.post("/scans/import", response_model=ScanOut, status_code=201)
@@ -321,9 +383,9 @@ def import_scan(
     who: Operator,
     state: State,
     session: Db,
-    material: Annotated[str | None, Form(max_length=200)] = None,
+    material: Annotated[str | None, Form(min_length=1, max_length=200)] = None,
     notes: Annotated[str, Form(max_length=10_000)] = "",
-    tags: Annotated[str, Form(description="comma-separated")] = "",
+    tags: Annotated[str, Form(description="comma-separated, each at most 100 characters", max_length=5_100)] = "",
 ) -> ScanOut:
     """A dataset folder zip (as `export.zip` makes, or `btfscan simulate` writes) as a new archived scan."""
     incoming = state.archive.resolve("incoming")
@@ -343,14 +405,18 @@ def import_scan(
                 path = dataset.in_plane_path()
             except DatasetError:
                 path = None
+        given_tags = [t.strip() for t in tags.split(",") if t.strip()]
+        if len(given_tags) > MAX_TAGS or any(len(t) > 100 for t in given_tags):
+            raise ApiError(422, f"tags: at most {MAX_TAGS} tags of at most 100 characters each", "tags")
+        clean = _clean_copy(state, dataset, root, Path(tmp) / "clean")  # only what the format defines
         scan = Scan(
             rig=None,
-            material=material or dataset.material,
-            notes=notes or str(dataset.extra.get("notes", "")),
-            tags=[t.strip() for t in tags.split(",") if t.strip()] or list(dataset.extra.get("tags", [])),
+            material=material or _import_text(dataset.material, "material", 200),
+            notes=notes or _import_text(dataset.extra.get("notes", ""), "notes", 10_000),
+            tags=given_tags or _import_tags(dataset.extra.get("tags", [])),
             operator=who.who,
             plan=path.to_json() if path is not None else {},
-            strategy=str(dataset.extra.get("strategy", "imported")),
+            strategy=_import_text(dataset.extra.get("strategy", "imported"), "strategy", 100),
             n=len(dataset.samples),
             status="imported",
             folder=f"pending-import-{Path(tmp).name}",
@@ -377,10 +443,10 @@ def import_scan(
                     exposures=s.extra.get("exposures", []) if isinstance(s.extra.get("exposures"), list) else [],
                     mean_luminance=lum,
                     image=s.image,
-                    sha256=sha256_file(root / s.image),
+                    sha256=sha256_file(clean / s.image),
                 )
             )
-        shutil.move(root, target)  # the folder is in place before its rows commit
+        shutil.move(clean, target)  # the folder is in place before its rows commit
         try:
             session.commit()
         except Exception:
@@ -391,12 +457,27 @@ def import_scan(
     return scan_outs(state, session, [scan])[0]
 
 
+def _clean_copy(state: State, dataset: Dataset, root: Path, clean: Path) -> Path:
+    """A folder of just the dataset's images (its manifest is written from the rows later): anything else the
+    zip carried (an evaluation, files the archive uses for itself) stays behind. Names the archive keeps for
+    its own files are refused."""
+    for i, s in enumerate(dataset.samples):
+        try:
+            state.archive.check_sample_name(s.image)
+        except ArchiveError as e:
+            raise _refuse(422, f"sample {i}: {e}") from None
+        target = clean / s.image
+        target.parent.mkdir(parents=True, exist_ok=True)
+        shutil.copyfile(root / s.image, target)
+    return clean
+
+
 def _evaluation_file(state: State, scan: Scan) -> Path:
     return state.archive.resolve(f"{scan.folder}/evaluation.json")
 
 
-@router.post("/scans/{scan_id}/evaluation", response_model=EvaluationOut)
-def run_evaluation(scan_id: int, body: EvaluationIn, _: Operator, state: State, session: Db) -> EvaluationOut:
+@router.post("/scans/{scan_id:id}/evaluation", response_model=EvaluationOut)
+def run_evaluation(scan_id: DbId, body: EvaluationIn, _: Operator, state: State, session: Db) -> EvaluationOut:
     """`btfscan evaluate` on an archived dense scan: each strategy at each n, scored on the cylinder."""
     scan = _scan(session, scan_id)
     if scan.status in ("running", "paused"):
@@ -431,9 +512,14 @@ def run_evaluation(scan_id: int, body: EvaluationIn, _: Operator, state: State, 
     return out
 
 
-@router.get("/scans/{scan_id}/evaluation", response_model=EvaluationOut)
-def get_evaluation(scan_id: int, _: Viewer, state: State, session: Db) -> EvaluationOut:
+@router.get("/scans/{scan_id:id}/evaluation", response_model=EvaluationOut)
+def get_evaluation(scan_id: DbId, _: Viewer, state: State, session: Db) -> EvaluationOut:
     file = _evaluation_file(state, _scan(session, scan_id))
     if not file.is_file():
         raise ApiError(404, f"scan {scan_id} has not been evaluated (POST to this address to run it)")
-    return EvaluationOut.model_validate_json(file.read_text(encoding="utf-8"))
+    try:
+        return EvaluationOut.model_validate_json(file.read_text(encoding="utf-8"))
+    except (ValidationError, OSError, UnicodeDecodeError) as e:
+        raise ApiError(
+            409, f"the stored evaluation of scan {scan_id} cannot be read ({type(e).__name__}); POST to run it again"
+        ) from None

@@ -2,11 +2,24 @@
 
 from __future__ import annotations
 
-from datetime import datetime
-from typing import Annotated, Any, Literal, TypeVar
+import re
+from datetime import UTC, datetime
+from typing import Annotated, Any, Literal, TypeVar, get_args
 
-from pydantic import BaseModel, ConfigDict, Discriminator, Field, Tag
+from pydantic import (
+    BaseModel,
+    BeforeValidator,
+    ConfigDict,
+    Discriminator,
+    Field,
+    PlainValidator,
+    StrictBool,
+    StrictFloat,
+    Tag,
+    WithJsonSchema,
+)
 
+from btfscan.service.jobs import MAX_PLAN_POINTS
 from btfscan.store.models import JobState, Role
 
 M = TypeVar("M", bound=BaseModel)
@@ -15,6 +28,43 @@ M = TypeVar("M", bound=BaseModel)
 def build(model: type[M], obj: object, **given: Any) -> M:
     """`model` from the attributes of `obj` that it has fields for, with `given` for the rest."""
     return model(**{name: getattr(obj, name) for name in model.model_fields if name not in given}, **given)
+
+
+def _not_a_truth_value(value: object) -> object:
+    if isinstance(value, bool | str):  # JSON true is not 1, "3" is not 3 (while 3.0 is, as in JSON Schema)
+        raise ValueError("a whole number is needed")
+    return value
+
+
+WholeNumber = Annotated[int, BeforeValidator(_not_a_truth_value)]
+StrategyName = Literal["adaptive", "paper", "uniform"]  # btfscan.sampling.STRATEGIES (a test keeps them equal)
+STRATEGY_NAMES: tuple[StrategyName, ...] = get_args(StrategyName)
+TagText = Annotated[str, Field(max_length=100)]
+MAX_TAGS = 50
+
+_ISO = re.compile(r"^\d{4}-\d{2}-\d{2}([T ]\d{2}:\d{2}(:\d{2}(\.\d{1,6})?)?)?(Z|[+-]\d{2}(:?\d{2})?)?$")
+
+
+def iso_time(value: object) -> datetime:
+    """An ISO 8601 date (and time), as UTC; a time without an offset is UTC. Numbers are not dates."""
+    if isinstance(value, datetime):
+        moment = value
+    elif isinstance(value, str) and _ISO.match(value):
+        try:
+            moment = datetime.fromisoformat(value)
+        except ValueError as e:
+            raise ValueError(f"not a date and time ({e})") from None
+    else:
+        raise ValueError("an ISO 8601 date and time is needed, such as 2026-12-13T09:30:00Z")
+    if moment.tzinfo is None:
+        moment = moment.replace(tzinfo=UTC)
+    try:
+        return moment.astimezone(UTC)
+    except OverflowError:
+        raise ValueError("outside the years 1 to 9999 once taken to UTC") from None
+
+
+IsoTime = Annotated[datetime, PlainValidator(iso_time), WithJsonSchema({"type": "string", "format": "date-time"})]
 
 
 class ErrorOut(BaseModel):
@@ -38,17 +88,20 @@ class MeOut(BaseModel):
 
 
 class PlanIn(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
     kind: Literal["in-plane"] = "in-plane"
-    start: float = Field(-79.0, description="first signed view angle t, degrees")
-    stop: float = Field(79.0, description="last signed view angle t, degrees")
-    resolution: float = Field(1.0, gt=0, description="grid step of t, degrees")
-    light_offset: float = Field(-10.0, description="light at t + light_offset, degrees")
+    start: StrictFloat = Field(-79.0, ge=-90, le=90, description="first signed view angle t, degrees")
+    stop: StrictFloat = Field(79.0, ge=-90, le=90, description="last signed view angle t, degrees")
+    resolution: StrictFloat = Field(
+        1.0, ge=0.001, le=180, description="grid step of t, degrees (no finer than the rig's axes can step)"
+    )
+    light_offset: StrictFloat = Field(-10.0, ge=-180, le=180, description="light at t + light_offset, degrees")
 
 
 class DirectionIn(BaseModel):
-    theta: float = Field(ge=0, le=90)
-    phi: float
+    model_config = ConfigDict(allow_inf_nan=False)
+    theta: StrictFloat = Field(ge=0, le=90)
+    phi: StrictFloat = Field(ge=0, lt=360, description="azimuth, degrees in [0, 360)")
 
 
 class PairIn(BaseModel):
@@ -62,7 +115,7 @@ class DirectionsPlanIn(BaseModel):
 
     model_config = ConfigDict(extra="forbid")
     kind: Literal["directions"]
-    directions: list[PairIn] = Field(min_length=2, max_length=10_000)
+    directions: list[PairIn] = Field(min_length=2, max_length=MAX_PLAN_POINTS)
 
 
 def _plan_kind(value: Any) -> str | None:
@@ -82,17 +135,17 @@ class JobIn(BaseModel):
             custom_error_message="the plan's kind must be 'in-plane' (the default) or 'directions'",
         ),
     ] = Field(default_factory=lambda: PlanIn())
-    strategy: str = "adaptive"
-    n: int = Field(30, ge=1)
+    strategy: StrategyName = "adaptive"
+    n: WholeNumber = Field(30, ge=1, le=MAX_PLAN_POINTS)
     material: str = Field(min_length=1, max_length=200)
     notes: str = Field("", max_length=10_000)
-    tags: list[str] = Field(default_factory=list, max_length=50)
-    priority: int = Field(0, ge=-100, le=100)
+    tags: list[TagText] = Field(default_factory=list, max_length=MAX_TAGS)
+    priority: WholeNumber = Field(0, ge=-100, le=100)
 
 
 class JobPatch(BaseModel):
     model_config = ConfigDict(extra="forbid")
-    priority: int | None = Field(None, ge=-100, le=100)
+    priority: WholeNumber | None = Field(None, ge=-100, le=100)
     notes: str | None = Field(None, max_length=10_000)
 
 
@@ -125,7 +178,7 @@ class JobOut(BaseModel):
 
 
 class QueueIn(BaseModel):
-    order: list[int] = Field(description="every queued job of the rig, in the order wanted")
+    order: list[WholeNumber] = Field(description="every queued job of the rig, in the order wanted")
 
 
 class AxisOut(BaseModel):
@@ -153,10 +206,12 @@ class RigOut(BaseModel):
 
 
 class MoveIn(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
     light: DirectionIn | None = None
     view: DirectionIn | None = None
-    axes: dict[str, float] | None = Field(None, description="pan, tilt, roll, light in degrees (instead of directions)")
+    axes: dict[str, StrictFloat] | None = Field(
+        None, description="pan, tilt, roll, light in degrees (instead of directions)"
+    )
 
 
 class CommandOut(BaseModel):
@@ -213,14 +268,16 @@ class ScanPatch(BaseModel):
     model_config = ConfigDict(extra="forbid")
     material: str | None = Field(None, min_length=1, max_length=200)
     notes: str | None = Field(None, max_length=10_000)
-    tags: list[str] | None = Field(None, max_length=50)
+    tags: list[TagText] | None = Field(None, max_length=MAX_TAGS)
 
 
 class EvaluationIn(BaseModel):
     model_config = ConfigDict(extra="forbid")
-    strategies: list[str] = Field(default_factory=lambda: ["adaptive", "paper", "uniform"], min_length=1)
-    ns: list[int] = Field(default_factory=lambda: [10, 20, 30, 40], min_length=1, max_length=40)
-    flip: bool = False
+    strategies: list[StrategyName] = Field(default_factory=lambda: list(STRATEGY_NAMES), min_length=1, max_length=3)
+    ns: list[Annotated[WholeNumber, Field(ge=2, le=MAX_PLAN_POINTS)]] = Field(
+        default_factory=lambda: [10, 20, 30, 40], min_length=1, max_length=40
+    )
+    flip: StrictBool = False
 
 
 class ScoreOut(BaseModel):

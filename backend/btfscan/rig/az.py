@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import asyncio
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from functools import partial
 from typing import Any
 from urllib.parse import urlparse
@@ -72,6 +72,7 @@ MODBUS_EXCEPTIONS = {
     10: "gateway path unavailable",
     11: "gateway target device failed to respond",
 }
+RETRY_CODES = (5, 6)  # acknowledge, device busy: the driver did nothing and asks to be asked again
 GATEWAY_NO_REPLY = 11  # a gateway's word that the driver behind it is silent: a timeout, as on a serial line
 
 
@@ -118,7 +119,7 @@ class AzStage:
     ) -> None:
         self.config = config or default_axes()
         self.ids = device_ids or {name: i for i, name in enumerate(AXIS_NAMES, 1)}
-        self.url, self.poll = url, poll
+        self.url, self.poll, self.busy_retries = url, poll, retries
         self._open = partial(self._make_client, url, baudrate, parity, timeout, retries)
         self._client: Any = None
         self._loop: asyncio.AbstractEventLoop | None = None
@@ -203,14 +204,18 @@ class AzStage:
             if alarms:
                 limits = [n for n, c in alarms.items() if c in OVERTRAVEL]
                 text = "; ".join(f"{n}: {alarm_text(c)}" for n, c in alarms.items())
+                move = f"during the move started by write 0x{DIRECT_DATA:04X}"
                 if limits:
-                    error = LimitHit(f"AZ: limit sensor on {', '.join(limits)} ({text}); all axes stopped")
+                    error = LimitHit(f"AZ: limit sensor on {', '.join(limits)} ({text}) {move}; all axes stopped")
                 else:
-                    error = Alarm(f"AZ {text}; all axes stopped")
+                    error = Alarm(f"AZ {text} {move}; all axes stopped")
             elif not busy:
                 return await self.position()
             elif time.monotonic() > deadline:
-                error = StageTimeout(f"AZ: the move did not finish within {timeout:g} s; all axes stopped")
+                error = StageTimeout(
+                    f"AZ: the move started by write 0x{DIRECT_DATA:04X} did not finish within {timeout:g} s; "
+                    "all axes stopped"
+                )
             if error is not None:
                 await stop_after(self, error)
                 raise error
@@ -248,30 +253,47 @@ class AzStage:
         await self._write(name, INPUT_COMMAND, words([0]))
 
     async def _write(self, name: str, address: int, registers: list[int]) -> None:
-        client = await self.connect()
-        await self._call(name, "write", address, client.write_registers(address, registers, device_id=self.ids[name]))
+        def request(client: Any) -> Any:
+            return client.write_registers(address, registers, device_id=self.ids[name])
+
+        await self._call(name, "write", address, request)
 
     async def _read(self, name: str, address: int, count: int) -> list[int]:
-        client = await self.connect()
-        request = client.read_holding_registers(address, count=count, device_id=self.ids[name])
-        reply = await self._call(name, "read", address, request)
-        regs: list[int] = reply.registers
-        if len(regs) != count:
-            raise DeviceError(f"AZ {name} (id {self.ids[name]}): read 0x{address:04X} returned {len(regs)} registers")
-        return regs
+        def request(client: Any) -> Any:
+            return client.read_holding_registers(address, count=count, device_id=self.ids[name])
 
-    async def _call(self, name: str, what: str, address: int, request: Any) -> Any:
+        tries = self.busy_retries + 1
+        for _ in range(tries):  # a reply of the wrong size is another request's, late
+            reply = await self._call(name, "read", address, request)
+            regs: list[int] = reply.registers
+            if len(regs) == count:
+                return regs
+            await asyncio.sleep(self.poll)
+        raise DeviceError(
+            f"AZ {name} (id {self.ids[name]}): read 0x{address:04X} returned {len(regs)} registers, not {count}, "
+            f"{tries} times"
+        )
+
+    async def _call(self, name: str, what: str, address: int, request: Callable[[Any], Any]) -> Any:
+        """One request, repeated while the driver answers "busy" (exceptions 5 and 6 mean it did nothing and
+        asks to be asked again; every request here is safe to repeat). Timeouts are repeated by pymodbus."""
         where = f"AZ {name} (id {self.ids[name]}): {what} 0x{address:04X}"
-        try:
-            reply = await request
-        except ModbusException as e:
-            text = str(e)
-            if "connect" in text.lower():
-                raise ConnectionLost(f"{where}: connection lost ({text})") from e
-            raise StageTimeout(f"{where}: no valid reply ({text})") from e
-        if reply.isError():
+        for attempt in range(self.busy_retries + 1):
+            client = await self.connect()
+            try:
+                reply = await request(client)
+            except ModbusException as e:
+                text = str(e)
+                if "connect" in text.lower():
+                    raise ConnectionLost(f"{where}: connection lost ({text})") from e
+                raise StageTimeout(f"{where}: no valid reply ({text})") from e
+            if not reply.isError():
+                return reply
             code = getattr(reply, "exception_code", 0)
+            text = f"{where}: Modbus exception {code} ({MODBUS_EXCEPTIONS.get(code, 'unknown')})"
             if code == GATEWAY_NO_REPLY:
-                raise StageTimeout(f"{where}: Modbus exception {code} ({MODBUS_EXCEPTIONS[code]})")
-            raise DeviceError(f"{where}: Modbus exception {code} ({MODBUS_EXCEPTIONS.get(code, 'unknown')})")
-        return reply
+                raise StageTimeout(text)
+            if code not in RETRY_CODES or attempt == self.busy_retries:
+                raise DeviceError(text + (f" after {attempt + 1} tries" if code in RETRY_CODES else ""))
+            await asyncio.sleep(self.poll)
+        raise AssertionError("unreachable")

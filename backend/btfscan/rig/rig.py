@@ -38,7 +38,10 @@ class Rig:
     settle_margin: float = 2.0  # a move may take this many times the motion model's time (+1 s) before it fails
 
     async def prepare(self) -> None:
-        """Bring the controller in line with the configuration (the SHOT-304GS takes its speeds by D:)."""
+        """Take over the stage: stop whatever it is doing (a worker killed mid-move left it running, and a
+        controller takes no new command while it moves), then bring the controller in line with the
+        configuration (the SHOT-304GS takes its speeds by D:)."""
+        await self.stage.stop()
         configure = getattr(self.stage, "configure_speeds", None)
         if configure is not None:
             await configure()

@@ -156,12 +156,14 @@ class ShotStage:
                 if s.sensor != "K":
                     names = ", ".join(limit_axes(s.sensor))
                     raise LimitHit(
-                        f"SHOT-304GS: limit sensor on {names} (ACK2 {s.sensor}); stopped at {self._axes(s.pulses)}"
+                        f"SHOT-304GS: limit sensor on {names} (ACK2 {s.sensor}) after 'G:'; "
+                        f"stopped at {self._axes(s.pulses)}"
                     )
                 return self._axes(s.pulses)
             if time.monotonic() > deadline:
                 error = StageTimeout(
-                    f"SHOT-304GS: the move did not finish within {timeout:g} s; stopped at {self._axes(s.pulses)}"
+                    f"SHOT-304GS: the move started by 'G:' did not finish within {timeout:g} s; "
+                    f"stopped at {self._axes(s.pulses)}"
                 )
                 await stop_after(self, error)
                 raise error
@@ -210,6 +212,7 @@ class ShotStage:
                     raise ConnectionLost(f"SHOT-304GS at {self.url}: connection lost during {command!r} ({e})") from e
                 if not raw.endswith(CRLF):
                     last = f"no reply within {self.timeout:g} s" + (f" (partial {raw!r})" if raw else "")
+                    time.sleep(self.timeout)  # a reply that is only late must not pass for the next one's
                     continue
                 line = raw[:-2].decode("ascii", errors="replace")
                 if expect_ok:

@@ -64,6 +64,7 @@ class AzFaults:
     delay: float = 0.0  # seconds before every reply
     limits: dict[str, tuple[float, float]] = field(default_factory=dict)  # axis -> sensor positions (deg)
     refuse: dict[str, ExcCodes] = field(default_factory=dict)  # axis -> exception for its next move write
+    busy: int = 0  # the next requests (of any axis) answered "device busy"
     rate: float = 0.0  # share of exchanges that go wrong at random: late, an exception, an alarm mid-move
     late_s: float = 1.0  # how late a random late reply is (longer than a driver's timeout)
     seed: int = 0
@@ -95,6 +96,7 @@ class AzSimulator:
         self.axes = {n: DriverState() for n in AXIS_NAMES}
         self.faults = AzFaults()
         self.writes: list[tuple[str, int, list[int]]] = []
+        self.requests = 0  # every request served, reads too
         self._loop: asyncio.AbstractEventLoop | None = None
         self._server: ModbusTcpServer | ModbusSerialServer | None = None
         self._bridging = False
@@ -139,10 +141,12 @@ class AzSimulator:
         registers: list[int],
         values: list[int] | list[bool] | None,
     ) -> ExcCodes | None:
+        self.requests += 1
         chance = self.faults.pick()
         if self.faults.delay or chance == "late":
             await asyncio.sleep(self.faults.delay + (self.faults.late_s if chance == "late" else 0.0))
-        if chance == "exception":
+        if chance == "exception" or self.faults.busy:
+            self.faults.busy = max(0, self.faults.busy - 1)
             return ExcCodes.DEVICE_BUSY
         if values is None:
             self._refresh(name, registers, start_address)

@@ -100,8 +100,11 @@ class EventHub:
         listener = asyncio.create_task(self._listen()) if self.engine.dialect.name == "postgresql" else None
         try:
             while True:
+                # asyncio.timeout, not wait_for: Python 3.11's wait_for can swallow a cancel that meets a wake-up,
+                # and then stop() waits for this loop forever
                 with contextlib.suppress(TimeoutError):
-                    await asyncio.wait_for(self._wake.wait(), self.poll_s if listener is None else 1.0)
+                    async with asyncio.timeout(self.poll_s if listener is None else 1.0):
+                        await self._wake.wait()
                 self._wake.clear()
                 try:
                     messages = await self._in_thread(self.last_id)

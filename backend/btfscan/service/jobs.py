@@ -14,8 +14,8 @@ from typing import Any
 from sqlalchemy import select
 from sqlalchemy.orm import Session, selectinload
 
-from btfscan.geometry import Plan, plan_from_json
-from btfscan.rig.kinematics import Kinematics, Unreachable
+from btfscan.geometry import InPlanePath, Plan, plan_from_json
+from btfscan.rig.kinematics import AXIS_NAMES, Kinematics, Unreachable
 from btfscan.sampling import STRATEGIES
 from btfscan.service.events import publish
 from btfscan.store.archive import Archive
@@ -23,11 +23,15 @@ from btfscan.store.models import Job, JobState, RigRow, Scan, utcnow
 from btfscan.store.states import check_transition
 
 QUEUE_ORDER = (Job.priority.desc(), Job.rank, Job.id)
+MAX_PLAN_POINTS = 10_000  # the most points a plan may have: checked before any per-point work
 
 
 class JobInvalid(ValueError):
     def __init__(self, field: str, value: object, allowed: str) -> None:
-        super().__init__(f"{field}: {value!r} is not allowed; {allowed}")
+        shown = repr(value)
+        if len(shown) > 120:  # a plan of thousands of directions is named, not repeated back
+            shown = f"{shown[:100]}... ({len(shown):,} characters)"
+        super().__init__(f"{field}: {shown} is not allowed; {allowed}")
         self.field = field
 
 
@@ -52,7 +56,17 @@ def validate(request: JobRequest, kinematics: Kinematics) -> Plan:
         path = plan_from_json(request.plan)
     except ValueError as e:
         raise JobInvalid("plan", request.plan, str(e)) from None
-    size = path.grid.size
+    if isinstance(path, InPlanePath):
+        step = max(kinematics.limit(name).resolution for name in AXIS_NAMES)
+        if path.resolution < step - 1e-12:
+            raise JobInvalid(
+                "plan.resolution",
+                path.resolution,
+                f"no finer than {step:g} deg, the coarsest step of the axes of rig {request.rig}",
+            )
+    size = path.grid.size  # O(1): from the plan's range and step, before anything is done per point
+    if size > MAX_PLAN_POINTS:
+        raise JobInvalid("plan", request.plan, f"a plan of at most {MAX_PLAN_POINTS:,} points; this one has {size:,}")
     if not 1 <= request.n <= size:
         raise JobInvalid("n", request.n, f"between 1 and {size} (the points of this plan)")
     for k in range(path.axis.steps + 1):

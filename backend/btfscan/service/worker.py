@@ -234,6 +234,8 @@ def _hold(session: Session, rig: str, state: str, message: str) -> None:
 class RigWorker:
     """One rig's worker: its jobs one at a time, its heartbeat and the commands the API sends it."""
 
+    SILENT_BEATS = 3  # status polls that must fail in a row before the heartbeat holds the rig in error
+
     def __init__(
         self,
         sessions: sessionmaker[Session],
@@ -264,8 +266,9 @@ class RigWorker:
 
     async def pause(self, seconds: float) -> None:
         """Wait `seconds`, or less if the worker is told to stop meanwhile."""
-        with contextlib.suppress(TimeoutError):
-            await asyncio.wait_for(self._stopping.wait(), seconds)
+        with contextlib.suppress(TimeoutError):  # asyncio.timeout: wait_for can swallow a cancel on 3.11
+            async with asyncio.timeout(seconds):
+                await self._stopping.wait()
 
     async def run(self, once: bool = False) -> None:
         """Until `stop()` (or, with `once`, until no job is waiting): claim and run jobs, beat, obey commands."""
@@ -319,13 +322,17 @@ class RigWorker:
             self.current, self.current_job = None, None
 
     async def _beat(self) -> None:
+        failed = 0  # status polls failed in a row: one lost reply is not a rig fault, a silent controller is
         while True:
             try:
                 status = await self.rig.stage.status()
                 position = status.position.as_dict()
                 message = status.alarm or (f"limit sensor on {', '.join(status.limits)}" if status.limits else None)
+                failed = 0
             except RigError as e:
-                position, message = None, f"{type(e).__name__}: {e}"
+                failed += 1
+                position = None
+                message = f"{type(e).__name__}: {e}" if failed >= self.SILENT_BEATS else None
             with self.sessions() as s:
                 if not beat(s, self.rig.name, self.identity):
                     log.error("rig %s was taken over by another worker; this one stops", self.rig.name)

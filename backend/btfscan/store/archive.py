@@ -3,14 +3,15 @@
 Contract: `write_image` puts an EXR in place atomically (temporary name, fsync, rename) and returns its path
 and SHA-256, so the caller commits the row only for an image that is on disk; `resolve` never leaves the
 archive; `reconcile` finds images with no row and rows with no image, moves the first aside into the scan's
-`orphans/` folder and marks the second as missing on the scan, and says what it did: nothing is dropped.
+`orphans/` folder (unfinished writes too) and marks the second as missing on the scan, and says what it did:
+nothing is deleted or dropped.
 """
 
 from __future__ import annotations
 
 import hashlib
 from dataclasses import dataclass, field
-from pathlib import Path
+from pathlib import Path, PurePosixPath
 from typing import Any
 
 from sqlalchemy import or_, select
@@ -73,6 +74,19 @@ class Archive:
             raise ArchiveError(f"{relative!r} points outside the archive")
         return target
 
+    RESERVED = ("manifest.json", "evaluation.json", "orphans")  # a scan folder's own top-level names
+
+    def check_sample_name(self, name: str) -> None:
+        """Refuse an image name (relative to a scan folder) that the archive keeps for itself: a hidden or
+        temporary file (`.x.exr.tmp`: what a write in progress is called), the manifest, an evaluation,
+        the orphans folder."""
+        parts = PurePosixPath(name).parts
+        if not parts or parts[0] in self.RESERVED or any(p.startswith(".") for p in parts) or name.endswith(".tmp"):
+            raise ArchiveError(
+                f"the image name {name!r} is one the archive keeps for its own files (hidden or temporary "
+                f"names, {', '.join(self.RESERVED)})"
+            )
+
     def scan_folder(self, scan_id: int) -> str:
         return f"scans/{scan_id:06d}"
 
@@ -134,8 +148,11 @@ class Archive:
                         quarantine.parent.mkdir(exist_ok=True)
                         path.replace(quarantine)
                         report.orphans.append(f"{scan.folder}/{rel}")
-                for path in images.glob(".*.tmp"):
-                    path.unlink()  # a write that never finished: its row was never committed either
+                for path in sorted(images.glob(".*.tmp")):  # a write that never finished: no row has it
+                    quarantine = folder / "orphans" / path.name
+                    quarantine.parent.mkdir(exist_ok=True)
+                    path.replace(quarantine)
+                    report.orphans.append(f"{scan.folder}/images/{path.name}")
             lost = [s for s in scan.samples if not (folder / s.image).is_file()]
             if lost:
                 report.missing += [f"{scan.folder}/{s.image}" for s in lost]

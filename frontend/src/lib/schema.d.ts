@@ -11,7 +11,10 @@ export interface paths {
             path?: never;
             cookie?: never;
         };
-        /** Health */
+        /**
+         * Health
+         * @description Answers even while every request thread is busy: its one query runs on a thread of its own pool.
+         */
         get: operations["health_api_health_get"];
         put?: never;
         post?: never;
@@ -562,7 +565,7 @@ export interface components {
             notes: string;
             /**
              * Tags
-             * @description comma-separated
+             * @description comma-separated, each at most 100 characters
              * @default
              */
             tags: string;
@@ -586,7 +589,10 @@ export interface components {
         };
         /** DirectionIn */
         DirectionIn: {
-            /** Phi */
+            /**
+             * Phi
+             * @description azimuth, degrees in [0, 360)
+             */
             phi: number;
             /** Theta */
             theta: number;
@@ -639,7 +645,7 @@ export interface components {
             /** Ns */
             ns?: number[];
             /** Strategies */
-            strategies?: string[];
+            strategies?: ("adaptive" | "paper" | "uniform")[];
         };
         /** EvaluationOut */
         EvaluationOut: {
@@ -697,8 +703,9 @@ export interface components {
             /**
              * Strategy
              * @default adaptive
+             * @enum {string}
              */
-            strategy: string;
+            strategy: "adaptive" | "paper" | "uniform";
             /** Tags */
             tags?: string[];
         };
@@ -858,7 +865,7 @@ export interface components {
             light_offset: number;
             /**
              * Resolution
-             * @description grid step of t, degrees
+             * @description grid step of t, degrees (no finer than the rig's axes can step)
              * @default 1
              */
             resolution: number;
@@ -1107,6 +1114,15 @@ export interface operations {
                     "application/json": components["schemas"]["ErrorOut"];
                 };
             };
+            /** @description the request body is larger than the server takes */
+            413: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorOut"];
+                };
+            };
             /** @description the request is invalid; `field` names what */
             422: {
                 headers: {
@@ -1187,6 +1203,15 @@ export interface operations {
             };
             /** @description not possible in the object's current state */
             409: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorOut"];
+                };
+            };
+            /** @description the request body is larger than the server takes */
+            413: {
                 headers: {
                     [name: string]: unknown;
                 };
@@ -1281,6 +1306,15 @@ export interface operations {
                     "application/json": components["schemas"]["ErrorOut"];
                 };
             };
+            /** @description the request body is larger than the server takes */
+            413: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorOut"];
+                };
+            };
             /** @description the request is invalid; `field` names what */
             422: {
                 headers: {
@@ -1368,6 +1402,15 @@ export interface operations {
                     "application/json": components["schemas"]["ErrorOut"];
                 };
             };
+            /** @description the request body is larger than the server takes */
+            413: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorOut"];
+                };
+            };
             /** @description the request is invalid; `field` names what */
             422: {
                 headers: {
@@ -1393,6 +1436,7 @@ export interface operations {
             query?: never;
             header?: never;
             path: {
+                /** @description an id of the archive (1 .. 2^31 - 1) */
                 job_id: number;
             };
             cookie?: never;
@@ -1453,6 +1497,15 @@ export interface operations {
                     "application/json": components["schemas"]["ErrorOut"];
                 };
             };
+            /** @description the request body is larger than the server takes */
+            413: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorOut"];
+                };
+            };
             /** @description the request is invalid; `field` names what */
             422: {
                 headers: {
@@ -1478,6 +1531,7 @@ export interface operations {
             query?: never;
             header?: never;
             path: {
+                /** @description an id of the archive (1 .. 2^31 - 1) */
                 job_id: number;
             };
             cookie?: never;
@@ -1542,6 +1596,15 @@ export interface operations {
                     "application/json": components["schemas"]["ErrorOut"];
                 };
             };
+            /** @description the request body is larger than the server takes */
+            413: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorOut"];
+                };
+            };
             /** @description the request is invalid; `field` names what */
             422: {
                 headers: {
@@ -1567,6 +1630,7 @@ export interface operations {
             query?: never;
             header?: never;
             path: {
+                /** @description an id of the archive (1 .. 2^31 - 1) */
                 job_id: number;
             };
             cookie?: never;
@@ -1620,6 +1684,15 @@ export interface operations {
             };
             /** @description not possible in the object's current state */
             409: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorOut"];
+                };
+            };
+            /** @description the request body is larger than the server takes */
+            413: {
                 headers: {
                     [name: string]: unknown;
                 };
@@ -1652,6 +1725,7 @@ export interface operations {
             query?: never;
             header?: never;
             path: {
+                /** @description an id of the archive (1 .. 2^31 - 1) */
                 job_id: number;
             };
             cookie?: never;
@@ -1705,6 +1779,15 @@ export interface operations {
             };
             /** @description not possible in the object's current state */
             409: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorOut"];
+                };
+            };
+            /** @description the request body is larger than the server takes */
+            413: {
                 headers: {
                     [name: string]: unknown;
                 };
@@ -1737,6 +1820,7 @@ export interface operations {
             query?: never;
             header?: never;
             path: {
+                /** @description an id of the archive (1 .. 2^31 - 1) */
                 job_id: number;
             };
             cookie?: never;
@@ -1790,6 +1874,15 @@ export interface operations {
             };
             /** @description not possible in the object's current state */
             409: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorOut"];
+                };
+            };
+            /** @description the request body is larger than the server takes */
+            413: {
                 headers: {
                     [name: string]: unknown;
                 };
@@ -1873,6 +1966,15 @@ export interface operations {
             };
             /** @description not possible in the object's current state */
             409: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorOut"];
+                };
+            };
+            /** @description the request body is larger than the server takes */
+            413: {
                 headers: {
                     [name: string]: unknown;
                 };
@@ -1967,6 +2069,15 @@ export interface operations {
                     "application/json": components["schemas"]["ErrorOut"];
                 };
             };
+            /** @description the request body is larger than the server takes */
+            413: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorOut"];
+                };
+            };
             /** @description the request is invalid; `field` names what */
             422: {
                 headers: {
@@ -1992,6 +2103,7 @@ export interface operations {
             query?: never;
             header?: never;
             path: {
+                /** @description an id of the archive (1 .. 2^31 - 1) */
                 key_id: number;
             };
             cookie?: never;
@@ -2045,6 +2157,15 @@ export interface operations {
             };
             /** @description not possible in the object's current state */
             409: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorOut"];
+                };
+            };
+            /** @description the request body is larger than the server takes */
+            413: {
                 headers: {
                     [name: string]: unknown;
                 };
@@ -2135,6 +2256,15 @@ export interface operations {
                     "application/json": components["schemas"]["ErrorOut"];
                 };
             };
+            /** @description the request body is larger than the server takes */
+            413: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorOut"];
+                };
+            };
             /** @description the request is invalid; `field` names what */
             422: {
                 headers: {
@@ -2211,6 +2341,15 @@ export interface operations {
             };
             /** @description not possible in the object's current state */
             409: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorOut"];
+                };
+            };
+            /** @description the request body is larger than the server takes */
+            413: {
                 headers: {
                     [name: string]: unknown;
                 };
@@ -2296,6 +2435,15 @@ export interface operations {
             };
             /** @description not possible in the object's current state */
             409: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorOut"];
+                };
+            };
+            /** @description the request body is larger than the server takes */
+            413: {
                 headers: {
                     [name: string]: unknown;
                 };
@@ -2390,6 +2538,15 @@ export interface operations {
                     "application/json": components["schemas"]["ErrorOut"];
                 };
             };
+            /** @description the request body is larger than the server takes */
+            413: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorOut"];
+                };
+            };
             /** @description the request is invalid; `field` names what */
             422: {
                 headers: {
@@ -2468,6 +2625,15 @@ export interface operations {
             };
             /** @description not possible in the object's current state */
             409: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorOut"];
+                };
+            };
+            /** @description the request body is larger than the server takes */
+            413: {
                 headers: {
                     [name: string]: unknown;
                 };
@@ -2564,6 +2730,15 @@ export interface operations {
                     "application/json": components["schemas"]["ErrorOut"];
                 };
             };
+            /** @description the request body is larger than the server takes */
+            413: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorOut"];
+                };
+            };
             /** @description the request is invalid; `field` names what */
             422: {
                 headers: {
@@ -2642,6 +2817,15 @@ export interface operations {
             };
             /** @description not possible in the object's current state */
             409: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorOut"];
+                };
+            };
+            /** @description the request body is larger than the server takes */
+            413: {
                 headers: {
                     [name: string]: unknown;
                 };
@@ -2738,6 +2922,15 @@ export interface operations {
                     "application/json": components["schemas"]["ErrorOut"];
                 };
             };
+            /** @description the request body is larger than the server takes */
+            413: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorOut"];
+                };
+            };
             /** @description the request is invalid; `field` names what */
             422: {
                 headers: {
@@ -2816,6 +3009,15 @@ export interface operations {
             };
             /** @description not possible in the object's current state */
             409: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorOut"];
+                };
+            };
+            /** @description the request body is larger than the server takes */
+            413: {
                 headers: {
                     [name: string]: unknown;
                 };
@@ -2908,6 +3110,15 @@ export interface operations {
                     "application/json": components["schemas"]["ErrorOut"];
                 };
             };
+            /** @description the request body is larger than the server takes */
+            413: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorOut"];
+                };
+            };
             /** @description the request is invalid; `field` names what */
             422: {
                 headers: {
@@ -2935,7 +3146,9 @@ export interface operations {
                 tag?: string | null;
                 rig?: string | null;
                 status?: string | null;
+                /** @description created at or after (ISO 8601) */
                 since?: string | null;
+                /** @description created before (ISO 8601) */
                 until?: string | null;
                 /** @description text in the material, notes or tags */
                 q?: string | null;
@@ -2996,6 +3209,15 @@ export interface operations {
             };
             /** @description not possible in the object's current state */
             409: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorOut"];
+                };
+            };
+            /** @description the request body is larger than the server takes */
+            413: {
                 headers: {
                     [name: string]: unknown;
                 };
@@ -3090,6 +3312,15 @@ export interface operations {
                     "application/json": components["schemas"]["ErrorOut"];
                 };
             };
+            /** @description the request body is larger than the server takes */
+            413: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorOut"];
+                };
+            };
             /** @description the request is invalid; `field` names what */
             422: {
                 headers: {
@@ -3115,6 +3346,7 @@ export interface operations {
             query?: never;
             header?: never;
             path: {
+                /** @description an id of the archive (1 .. 2^31 - 1) */
                 scan_id: number;
             };
             cookie?: never;
@@ -3175,6 +3407,15 @@ export interface operations {
                     "application/json": components["schemas"]["ErrorOut"];
                 };
             };
+            /** @description the request body is larger than the server takes */
+            413: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorOut"];
+                };
+            };
             /** @description the request is invalid; `field` names what */
             422: {
                 headers: {
@@ -3200,6 +3441,7 @@ export interface operations {
             query?: never;
             header?: never;
             path: {
+                /** @description an id of the archive (1 .. 2^31 - 1) */
                 scan_id: number;
             };
             cookie?: never;
@@ -3264,6 +3506,15 @@ export interface operations {
                     "application/json": components["schemas"]["ErrorOut"];
                 };
             };
+            /** @description the request body is larger than the server takes */
+            413: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorOut"];
+                };
+            };
             /** @description the request is invalid; `field` names what */
             422: {
                 headers: {
@@ -3291,6 +3542,7 @@ export interface operations {
             };
             header?: never;
             path: {
+                /** @description an id of the archive (1 .. 2^31 - 1) */
                 scan_id: number;
             };
             cookie?: never;
@@ -3351,6 +3603,15 @@ export interface operations {
                     "application/json": components["schemas"]["ErrorOut"];
                 };
             };
+            /** @description the request body is larger than the server takes */
+            413: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorOut"];
+                };
+            };
             /** @description the request is invalid; `field` names what */
             422: {
                 headers: {
@@ -3378,6 +3639,7 @@ export interface operations {
             };
             header?: never;
             path: {
+                /** @description an id of the archive (1 .. 2^31 - 1) */
                 scan_id: number;
             };
             cookie?: never;
@@ -3438,6 +3700,15 @@ export interface operations {
                     "application/json": components["schemas"]["ErrorOut"];
                 };
             };
+            /** @description the request body is larger than the server takes */
+            413: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorOut"];
+                };
+            };
             /** @description the request is invalid; `field` names what */
             422: {
                 headers: {
@@ -3463,6 +3734,7 @@ export interface operations {
             query?: never;
             header?: never;
             path: {
+                /** @description an id of the archive (1 .. 2^31 - 1) */
                 scan_id: number;
             };
             cookie?: never;
@@ -3523,6 +3795,15 @@ export interface operations {
                     "application/json": components["schemas"]["ErrorOut"];
                 };
             };
+            /** @description the request body is larger than the server takes */
+            413: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorOut"];
+                };
+            };
             /** @description the request is invalid; `field` names what */
             422: {
                 headers: {
@@ -3548,6 +3829,7 @@ export interface operations {
             query?: never;
             header?: never;
             path: {
+                /** @description an id of the archive (1 .. 2^31 - 1) */
                 scan_id: number;
             };
             cookie?: never;
@@ -3612,6 +3894,15 @@ export interface operations {
                     "application/json": components["schemas"]["ErrorOut"];
                 };
             };
+            /** @description the request body is larger than the server takes */
+            413: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorOut"];
+                };
+            };
             /** @description the request is invalid; `field` names what */
             422: {
                 headers: {
@@ -3637,6 +3928,7 @@ export interface operations {
             query?: never;
             header?: never;
             path: {
+                /** @description an id of the archive (1 .. 2^31 - 1) */
                 scan_id: number;
             };
             cookie?: never;
@@ -3697,6 +3989,15 @@ export interface operations {
                     "application/json": components["schemas"]["ErrorOut"];
                 };
             };
+            /** @description the request body is larger than the server takes */
+            413: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorOut"];
+                };
+            };
             /** @description the request is invalid; `field` names what */
             422: {
                 headers: {
@@ -3722,6 +4023,7 @@ export interface operations {
             query?: never;
             header?: never;
             path: {
+                /** @description an id of the archive (1 .. 2^31 - 1) */
                 scan_id: number;
             };
             cookie?: never;
@@ -3782,6 +4084,15 @@ export interface operations {
                     "application/json": components["schemas"]["ErrorOut"];
                 };
             };
+            /** @description the request body is larger than the server takes */
+            413: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorOut"];
+                };
+            };
             /** @description the request is invalid; `field` names what */
             422: {
                 headers: {
@@ -3807,7 +4118,9 @@ export interface operations {
             query?: never;
             header?: never;
             path: {
+                /** @description an id of the archive (1 .. 2^31 - 1) */
                 scan_id: number;
+                /** @description a sample's position in its scan, from 0 */
                 order: number;
             };
             cookie?: never;
@@ -3868,6 +4181,15 @@ export interface operations {
                     "application/json": components["schemas"]["ErrorOut"];
                 };
             };
+            /** @description the request body is larger than the server takes */
+            413: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorOut"];
+                };
+            };
             /** @description the request is invalid; `field` names what */
             422: {
                 headers: {
@@ -3895,7 +4217,9 @@ export interface operations {
             };
             header?: never;
             path: {
+                /** @description an id of the archive (1 .. 2^31 - 1) */
                 scan_id: number;
+                /** @description a sample's position in its scan, from 0 */
                 order: number;
             };
             cookie?: never;
@@ -3949,6 +4273,15 @@ export interface operations {
             };
             /** @description not possible in the object's current state */
             409: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorOut"];
+                };
+            };
+            /** @description the request body is larger than the server takes */
+            413: {
                 headers: {
                     [name: string]: unknown;
                 };

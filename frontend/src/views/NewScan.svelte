@@ -9,7 +9,7 @@
   let material = $state("");
   let notes = $state("");
   let tags = $state("");
-  let strategy = $state("adaptive");
+  let strategy = $state<JobIn["strategy"]>("adaptive");
   let n = $state(30);
   let start = $state(PAPER.start ?? -79);
   let stop = $state(PAPER.stop ?? 79);

@@ -1,0 +1,81 @@
+"""The outermost layer of the app: request bodies held to a size, and unexpected errors answered as JSON.
+
+Contract: a body over its limit (the upload limit on the import route, `JSON_LIMIT` elsewhere) gets a 413 as
+soon as the limit is passed: at once when its Content-Length says so (with `Connection: close`, unread), else
+when the counted bytes pass it. An unexpected exception is logged and answered with a 500 `{"detail"}` that
+names only its type; it is not raised on to the server, so the keep-alive connection stays usable.
+"""
+
+from __future__ import annotations
+
+import logging
+
+from starlette.exceptions import HTTPException
+from starlette.types import ASGIApp, Message, Receive, Scope, Send
+
+from btfscan.api.deps import error_body, internal_error
+
+log = logging.getLogger("btfscan.api")
+
+JSON_LIMIT = 16 << 20  # the largest JSON body (a directions plan of 10,000 pairs is about 1 MB)
+
+
+class BodyTooLarge(HTTPException):
+    def __init__(self, limit: int) -> None:
+        super().__init__(413, f"the request body is larger than the limit of {_size(limit)}")
+        self.field = "body"
+
+
+def _size(limit: int) -> str:
+    return f"{limit >> 20} MB" if limit >= 1 << 20 else f"{limit} bytes"
+
+
+class Guard:
+    def __init__(self, app: ASGIApp, limits: dict[str, int], default_limit: int = JSON_LIMIT) -> None:
+        self.app, self.limits, self.default_limit = app, limits, default_limit
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] != "http":
+            await self.app(scope, receive, send)
+            return
+        limit = self.limits.get(scope["path"], self.default_limit)
+        declared = _content_length(scope)
+        if declared is not None and declared > limit:
+            await error_body(413, str(BodyTooLarge(limit).detail), "body", {"Connection": "close"})(
+                scope, receive, send
+            )
+            return
+        received, started = 0, False
+
+        async def counted() -> Message:
+            nonlocal received
+            message = await receive()
+            if message["type"] == "http.request":
+                received += len(message.get("body", b""))
+                if received > limit:
+                    raise BodyTooLarge(limit)  # the route's body parsing passes HTTP errors on unchanged
+            return message
+
+        async def watched(message: Message) -> None:
+            nonlocal started
+            if message["type"] == "http.response.start":
+                started = True
+            await send(message)
+
+        try:
+            await self.app(scope, counted, watched)
+        except Exception as e:
+            if started:
+                raise
+            log.exception("unexpected error in %s %s", scope.get("method"), scope.get("path"))
+            await internal_error(e)(scope, receive, send)
+
+
+def _content_length(scope: Scope) -> int | None:
+    for name, value in scope.get("headers", []):
+        if name == b"content-length":
+            try:
+                return int(value)
+            except ValueError:
+                return None
+    return None

@@ -1,0 +1,369 @@
+"""What a hostile or careless client tried, each a regression test: integers past the database's range, dates
+out of range, odd paths, corrupt and oversized zips, keys under other names, plans too big to check, imports
+carrying files the format does not define, and the HTTP details a pooled client or a fuzzer relies on."""
+
+from __future__ import annotations
+
+import http.client
+import io
+import json
+import logging
+import socket
+import struct
+import threading
+import time
+import zipfile
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+import uvicorn
+from fastapi import FastAPI
+from starlette.websockets import WebSocketDisconnect
+
+from btfscan.api.app import create_app
+from btfscan.api.logs import RedactKeys, redact
+from btfscan.api.schemas import STRATEGY_NAMES
+from btfscan.dataset import write_dataset
+from btfscan.geometry import InPlanePath
+from btfscan.sampling import STRATEGIES
+from btfscan.store.archive import Archive
+from tests.api.conftest import PLAN, Api, make_api
+
+HUGE = "9223372036854775808"  # 2^63: past SQLite's and PostgreSQL's integers
+
+
+@pytest.mark.parametrize(
+    ("method", "path"),
+    [
+        ("GET", f"/api/scans/{HUGE}"),
+        ("GET", f"/api/jobs/{HUGE}"),
+        ("GET", f"/api/scans/1/samples/{HUGE}/image.exr"),
+        ("GET", f"/api/scans/1/samples/{HUGE}/thumbnail.png"),
+        ("DELETE", f"/api/keys/{HUGE}"),
+        ("GET", "/api/scans?offset=99999999999999999999"),
+        ("POST", "/api/jobs/-1/pause"),
+        ("POST", "/api/jobs/-1/cancel"),
+        ("POST", "/api/jobs/0/resume"),
+        ("GET", "/api/scans/1/samples/-1/image.exr"),
+    ],
+)
+def test_an_integer_out_of_range_is_a_422_not_a_500(idle_api: Api, method: str, path: str) -> None:
+    r = idle_api.client.request(method, path, headers=idle_api.auth("admin"))
+    assert r.status_code == 422, r.text
+    assert r.json()["field"] in ("scan_id", "job_id", "order", "key_id", "offset")
+
+
+def test_a_websocket_watching_a_job_out_of_range_is_refused_by_the_schema(idle_api: Api) -> None:
+    key = idle_api.keys["viewer"]
+    url = f"/api/events?job=99999999999999999999&key={key}"
+    with pytest.raises(WebSocketDisconnect) as closed, idle_api.client.websocket_connect(url) as ws:
+        ws.receive_json()
+    assert closed.value.code == 1008  # policy violation: the query is invalid (was 1013 from the database)
+
+
+@pytest.mark.parametrize(
+    ("query", "field"),
+    [("since=0001-01-01T00:00:00%2B14:00", "since"), ("until=0.5", "until"), ("since=yesterday", "since")],
+)
+def test_a_date_that_is_not_one_is_a_422(idle_api: Api, query: str, field: str) -> None:
+    r = idle_api.client.get(f"/api/scans?{query}", headers=idle_api.auth("viewer"))
+    assert r.status_code == 422, r.text
+    assert r.json()["field"] == field
+
+
+def test_dates_with_and_without_an_offset_filter_as_utc(idle_api: Api) -> None:
+    viewer = idle_api.auth("viewer")
+    for query in ("since=2000-01-01", "since=2000-01-01T00:00:00Z", "until=9999-12-31T10:00:00-05:00"):
+        r = idle_api.client.get(f"/api/scans?{query}", headers=viewer)
+        assert r.status_code == 200, (query, r.text)
+
+
+@pytest.fixture
+def spa_api(db_url: str, tmp_path: Path) -> Iterator[Api]:
+    dist = tmp_path / "dist"
+    (dist / "assets").mkdir(parents=True)
+    (dist / "index.html").write_text("<!doctype html><title>btfscan</title>", encoding="utf-8")
+    (dist / "favicon.svg").write_text("<svg/>", encoding="utf-8")
+    yield from make_api(db_url, tmp_path, workers=False, static=dist)
+
+
+def test_the_dashboard_serves_its_page_and_files_and_404_for_anything_else(spa_api: Api) -> None:
+    c = spa_api.client
+    assert c.get("/").status_code == 200
+    assert "btfscan" in c.get("/index.html").text
+    assert c.get("/favicon.svg").text == "<svg/>"
+    for path in ("/%00", "/" + "a" * 5000, "/no/such/page", "/../etc/passwd", "/api/nothing", "/a%00b/c"):
+        r = c.get(path)
+        assert r.status_code == 404, (path, r.status_code)
+        assert r.json()["detail"].startswith("no ")
+
+
+def _dataset_zip(tmp_path: Path, extra: dict[str, bytes] | None = None, method: int = zipfile.ZIP_STORED) -> bytes:
+    path = InPlanePath(-2, 2, 1, -10)
+    images = [np.full((4, 4, 3), 0.1 * (i + 1), np.float32) for i in range(5)]
+    root = tmp_path / "ds"
+    write_dataset(root, "green-resin", [(*path.directions(t), images[i]) for i, t in enumerate(range(-2, 3))], path)
+    out = io.BytesIO()
+    with zipfile.ZipFile(out, "w", method) as z:
+        for file in sorted(root.rglob("*")):
+            if file.is_file():
+                z.write(file, f"ds/{file.relative_to(root)}")
+        for name, data in (extra or {}).items():
+            z.writestr(f"ds/{name}", data)
+    return out.getvalue()
+
+
+def _upload(api: Api, data: bytes, **form: str) -> Any:
+    return api.client.post(
+        "/api/scans/import",
+        files={"file": ("scan.zip", data, "application/zip")},
+        data=form,
+        headers=api.auth("operator"),
+    )
+
+
+def _corrupt_member(data: bytes, member: str) -> bytes:
+    """`data` with one byte of `member`'s stored bytes changed (its CRC then fails)."""
+    with zipfile.ZipFile(io.BytesIO(data)) as z:
+        info = z.getinfo(member)
+    start = info.header_offset + 30 + len(info.filename.encode()) + len(info.extra)
+    raw = bytearray(data)
+    raw[start + info.compress_size // 2] ^= 0xFF
+    return bytes(raw)
+
+
+def _false_size(data: bytes, member: str, size: int) -> bytes:
+    """`data` with `member`'s uncompressed size in both its headers replaced by `size`."""
+    raw = bytearray(data)
+    name = member.encode()
+    local = raw.index(b"PK\x03\x04")
+    while raw[local + 30 : local + 30 + len(name)] != name:
+        local = raw.index(b"PK\x03\x04", local + 4)
+    struct.pack_into("<I", raw, local + 22, size)
+    central = raw.index(b"PK\x01\x02")
+    while raw[central + 46 : central + 46 + len(name)] != name:
+        central = raw.index(b"PK\x01\x02", central + 4)
+    struct.pack_into("<I", raw, central + 24, size)
+    return bytes(raw)
+
+
+def test_a_zip_with_a_corrupt_member_is_a_422_naming_it(api: Api, tmp_path: Path) -> None:
+    good = _dataset_zip(tmp_path)
+    r = _upload(api, _corrupt_member(good, "ds/images/00002.exr"))
+    assert r.status_code == 422, r.text
+    assert "ds/images/00002.exr" in r.json()["detail"]
+    r = _upload(api, _false_size(good, "ds/images/00001.exr", 100))
+    assert r.status_code == 422, r.text
+    assert "ds/images/00001.exr" in r.json()["detail"]
+    assert api.client.get("/api/scans", headers=api.auth("viewer")).json()["total"] == 0  # nothing half-stored
+
+
+def test_a_zip_bomb_is_refused_before_it_is_unpacked(api: Api, tmp_path: Path) -> None:
+    bomb = _dataset_zip(tmp_path, {"padding.bin": bytes(200 << 20)}, zipfile.ZIP_DEFLATED)
+    assert len(bomb) < 1 << 20
+    r = _upload(api, bomb)
+    assert r.status_code == 422, r.text
+    assert "padding.bin" in r.json()["detail"]
+    assert "more than 100 times" in r.json()["detail"]
+    incoming = api.settings.archive / "incoming"
+    assert sum(f.stat().st_size for f in incoming.rglob("*") if f.is_file()) == 0
+
+
+def test_an_upload_over_the_limit_is_refused_by_its_declared_length(db_url: str, tmp_path: Path) -> None:
+    for api in make_api(db_url, tmp_path, workers=False, max_upload_mb=1):
+        r = _upload(api, bytes(3 << 20))
+        assert r.status_code == 413
+        assert "limit of 1 MB" in r.json()["detail"]
+        assert "413" in json.dumps(api.client.get("/openapi.json").json()["paths"]["/api/scans/import"]["post"])
+
+
+def test_an_import_keeps_only_what_the_format_defines(api: Api, tmp_path: Path) -> None:
+    forged = json.dumps({"scan_id": 1, "material": "x", "scores": "not a list", "created_at": "now"}).encode()
+    r = _upload(api, _dataset_zip(tmp_path, {"evaluation.json": forged, "notes.txt": b"hello"}))
+    assert r.status_code == 201, r.text
+    scan = r.json()
+    assert scan["evaluated"] is False
+    assert api.client.get(f"/api/scans/{scan['id']}/evaluation", headers=api.auth("viewer")).status_code == 404
+    folder = api.settings.archive / "scans" / f"{scan['id']:06d}"
+    assert sorted(p.name for p in folder.iterdir()) == ["images", "manifest.json"]
+
+
+def test_an_import_naming_an_archive_temporary_file_is_refused(api: Api, tmp_path: Path) -> None:
+    data = _dataset_zip(tmp_path)
+    with zipfile.ZipFile(io.BytesIO(data)) as z:
+        files = {i.filename: z.read(i) for i in z.infolist()}
+    manifest = json.loads(files["ds/manifest.json"])
+    manifest["samples"][0]["image"] = "images/.trap.exr.tmp"
+    files["ds/manifest.json"] = json.dumps(manifest).encode()
+    files["ds/images/.trap.exr.tmp"] = files["ds/images/00000.exr"]
+    out = io.BytesIO()
+    with zipfile.ZipFile(out, "w") as z:
+        for name, content in files.items():
+            z.writestr(name, content)
+    r = _upload(api, out.getvalue())
+    assert r.status_code == 422, r.text
+    assert "images/.trap.exr.tmp" in r.json()["detail"]
+
+
+def test_reconciliation_quarantines_an_unfinished_write_and_deletes_nothing(api: Api, tmp_path: Path) -> None:
+    scan = _upload(api, _dataset_zip(tmp_path)).json()
+    folder = api.settings.archive / "scans" / f"{scan['id']:06d}"
+    (folder / "images" / ".00009.exr.tmp").write_bytes(b"half an image")
+    from sqlalchemy.orm import Session
+
+    from btfscan.store.db import make_engine
+
+    engine = make_engine(api.settings.database_url)
+    with Session(engine) as s:
+        report = Archive(api.settings.archive).reconcile(s)
+    engine.dispose()
+    assert (folder / "orphans" / ".00009.exr.tmp").read_bytes() == b"half an image"
+    assert "images/.00009.exr.tmp" in str(report)
+
+
+def test_a_key_counts_only_under_its_documented_name(idle_api: Api) -> None:
+    key = idle_api.keys["admin"]
+    for name in ("%6Bey", "k%65y", "KEY"):
+        r = idle_api.client.get(f"/api/me?{name}={key}")
+        assert r.status_code == 200
+        assert r.json()["role"] is None, name  # anonymous: the key under another name is not the key
+    assert idle_api.client.get(f"/api/me?key={key}").json()["role"] == "admin"
+
+
+def test_keys_are_redacted_from_log_lines_by_their_decoded_name() -> None:
+    key = "btf_abcdef0123456789"
+    for line in (f"GET /api/me?%6Bey={key} HTTP/1.1", f"GET /x?a=1&k%65y={key}", f"/ws?KEY={key}&job=3"):
+        assert key not in redact(line)
+        assert "***" in redact(line)
+    assert redact("GET /api/scans?q=monkey&keyword=x") == "GET /api/scans?q=monkey&keyword=x"
+    record = logging.LogRecord(
+        "uvicorn.access", logging.INFO, "", 0, '%s - "%s %s"', ("1.2.3.4", "GET", f"/?%6bey={key}"), None
+    )
+    RedactKeys().filter(record)
+    assert key not in record.getMessage()
+
+
+def test_a_plan_too_fine_to_check_is_refused_at_once(idle_api: Api) -> None:
+    body = {"rig": "sim", "material": "m", "n": 10, "plan": {**PLAN, "resolution": 1e-300}}
+    r = idle_api.client.post("/api/jobs/estimate", json=body, headers=idle_api.auth("viewer"))
+    assert r.status_code == 422
+    assert r.json()["field"] == "plan.resolution"
+    body["plan"] = {**PLAN, "start": -80, "stop": 80, "resolution": 0.004}
+    r = idle_api.client.post("/api/jobs/estimate", json=body, headers=idle_api.auth("viewer"))
+    assert r.status_code == 422
+    assert "at most 10,000 points; this one has 40,001" in r.json()["detail"]
+    assert len(r.json()["detail"]) < 400  # the plan is named, not repeated back
+
+
+def test_method_and_auth_errors_carry_their_headers(idle_api: Api) -> None:
+    r = idle_api.client.post("/api/health")
+    assert r.status_code == 405
+    assert r.headers["allow"] == "GET"
+    r = idle_api.client.get("/api/jobs", headers={"Authorization": "Bearer not-a-key"})
+    assert r.status_code == 401
+    assert r.headers["www-authenticate"].startswith("Bearer")
+    r = idle_api.client.get("/api/jobs")
+    assert r.status_code == 401
+    assert r.headers["www-authenticate"].startswith("Bearer")
+
+
+def test_the_served_schema_says_what_is_open_and_names_the_known_sets(idle_api: Api) -> None:
+    schema = idle_api.client.get("/openapi.json").json()
+    assert {} in schema["paths"]["/api/me"]["get"]["security"]
+    assert {} not in schema["paths"]["/api/jobs"]["get"]["security"]  # anonymous reading is off here
+    job_in = schema["components"]["schemas"]["JobIn"]["properties"]
+    assert job_in["rig"]["enum"] == ["sim"]
+    assert job_in["strategy"]["enum"] == sorted(STRATEGIES)
+    rig_param = next(p for p in schema["paths"]["/api/rigs/{name}"]["get"]["parameters"] if p["name"] == "name")
+    assert rig_param["schema"]["enum"] == ["sim"]
+    assert set(STRATEGY_NAMES) == set(STRATEGIES)
+
+
+def test_reads_are_open_in_the_schema_when_they_are_on_the_server(db_url: str, tmp_path: Path) -> None:
+    for api in make_api(db_url, tmp_path, workers=False, anonymous_read=True):
+        schema = api.client.get("/openapi.json").json()
+        assert {} in schema["paths"]["/api/jobs"]["get"]["security"]
+        assert {} not in schema["paths"]["/api/jobs"]["post"]["security"]
+
+
+# -- a real server: keep-alive and streaming need a socket ---------------------------------------------------
+
+
+class LiveServer:
+    def __init__(self, app: FastAPI) -> None:
+        self.server = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=0, log_level="warning"))
+        self.thread = threading.Thread(target=self.server.run, daemon=True)
+
+    def __enter__(self) -> int:
+        self.thread.start()
+        deadline = time.monotonic() + 20
+        while not self.server.started:
+            if time.monotonic() > deadline or not self.thread.is_alive():
+                raise RuntimeError("the test server did not start")
+            time.sleep(0.02)
+        return int(self.server.servers[0].sockets[0].getsockname()[1])
+
+    def __exit__(self, *exc: object) -> None:
+        self.server.should_exit = True
+        self.thread.join(20)
+
+
+@pytest.fixture
+def live(idle_api: Api) -> Iterator[tuple[int, Api]]:
+    app = create_app(idle_api.settings.model_copy(update={"max_upload_mb": 1}))
+
+    @app.get("/api/test-boom", include_in_schema=False)
+    def boom() -> None:
+        raise RuntimeError("a bug in a route")
+
+    with LiveServer(app) as port:
+        yield port, idle_api
+
+
+def test_after_a_500_the_same_keep_alive_connection_still_works(live: tuple[int, Api]) -> None:
+    port, _ = live
+    conn = http.client.HTTPConnection("127.0.0.1", port, timeout=10)
+    conn.request("GET", "/api/test-boom")
+    r = conn.getresponse()
+    body = json.loads(r.read())
+    assert r.status == 500
+    assert body["detail"].startswith("internal error (RuntimeError)")
+    conn.request("GET", "/api/health")  # the same connection, as a pooled client reuses it
+    r = conn.getresponse()
+    assert r.status == 200
+    assert json.loads(r.read())["status"] == "ok"
+    conn.close()
+
+
+def test_a_streamed_upload_is_refused_as_soon_as_it_passes_the_limit(live: tuple[int, Api]) -> None:
+    port, api = live
+    sock = socket.create_connection(("127.0.0.1", port), timeout=10)
+    head = (
+        "POST /api/scans/import HTTP/1.1\r\nHost: x\r\nTransfer-Encoding: chunked\r\n"
+        f"Authorization: Bearer {api.keys['operator']}\r\n"
+        "Content-Type: multipart/form-data; boundary=b\r\n\r\n"
+    )
+    part = 'Content-Disposition: form-data; name="file"; filename="a.zip"\r\nContent-Type: application/zip\r\n\r\n'
+    preamble = f"--b\r\n{part}".encode()
+    sock.sendall(head.encode() + b"%x\r\n%s\r\n" % (len(preamble), preamble))
+    chunk = b"x" * (64 << 10)
+    sent, total, answer = 0, 64 << 20, b""
+    sock.setblocking(False)
+    while sent < total and not answer:
+        try:
+            sock.sendall(b"%x\r\n%s\r\n" % (len(chunk), chunk))
+            sent += len(chunk)
+        except (BlockingIOError, BrokenPipeError, ConnectionResetError):
+            time.sleep(0.01)
+        try:
+            answer = sock.recv(4096)
+        except BlockingIOError:
+            pass
+        except ConnectionResetError:
+            break
+    sock.close()
+    assert b" 413 " in answer.split(b"\r\n", 1)[0]
+    assert sent < 8 << 20  # refused once past 1 MB, long before the 64 MB were sent
