@@ -16,6 +16,7 @@ from __future__ import annotations
 import argparse
 import hashlib
 import json
+import logging
 import os
 import random
 import re
@@ -167,6 +168,7 @@ def soak(
     time_scale: float = 0.05,
     timeout_s: float = 1500.0,
 ) -> Figures:
+    logging.getLogger("pymodbus").setLevel(logging.CRITICAL)  # the simulator's own log of dropped connections
     rnd = random.Random(seed)
     work = workdir or Path(tempfile.mkdtemp(prefix="btfscan-soak-"))
     url = url or f"sqlite:///{work / 'soak.db'}"

@@ -208,6 +208,24 @@ def test_a_rig_fault_fails_the_job_with_the_rigs_error(env: Any) -> None:
         assert len(job.scan.samples) == 2  # type: ignore[union-attr]  # what was measured is kept
 
 
+def test_a_fault_at_the_first_sample_fails_the_job_once_and_the_scan_is_a_dataset(env: Any) -> None:
+    sessions, archive = env
+    job_id = new_job(sessions)
+    with sessions() as s:
+        claim(s, "sim")
+    # before: the empty scan had no folder, its manifest failed with an OSError, and the worker crashed
+    # failing the failed job a second time
+    assert asyncio.run(run_job(sessions, make_rig(fail_after=0), archive, job_id)) is JobState.failed
+    with sessions() as s:
+        job = s.get(Job, job_id)
+        assert job is not None
+        assert job.scan is not None
+        assert job.scan.status == "failed"
+        assert (archive.resolve(job.scan.folder) / "manifest.json").is_file()
+        failures = s.scalars(select(Event).where(Event.job_id == job_id, Event.kind == "job")).all()
+        assert [e.payload["state"] for e in failures] == ["queued", "running", "failed"]
+
+
 def test_a_timeout_is_retried_before_the_job_fails(env: Any) -> None:
     sessions, archive = env
     job_id = new_job(sessions, n=5)

@@ -212,7 +212,9 @@ async def run_job(
         except (OSError, ArchiveError) as e:  # the archive cannot take the image (disk full, permissions)
             session.rollback()
             session.refresh(job)
-            set_state(session, job, JobState.failed, f"archive: storing sample {order} failed: {e}")
+            if job.state in (JobState.running, JobState.paused):  # not if it failed already, and this is why
+                set_state(session, job, JobState.failed, f"archive: storing sample {order} failed: {e}")
+                session.commit()
             finish_scan(session, scan, "failed", archive)
             return job.state
         finally:

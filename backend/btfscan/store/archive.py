@@ -98,8 +98,11 @@ class Archive:
         return name, sha256_file(target)
 
     def write_manifest(self, scan: Scan) -> None:
-        """The scan folder's manifest.json from its rows, so an archived scan is a dataset folder."""
-        save_manifest(self.dataset(scan))
+        """The scan folder's manifest.json from its rows, so an archived scan is a dataset folder (a scan
+        that ended before its first image gets its folder here)."""
+        dataset = self.dataset(scan)
+        dataset.root.mkdir(parents=True, exist_ok=True)
+        save_manifest(dataset)
 
     def dataset(self, scan: Scan) -> Dataset:
         """The scan as a dataset (its manifest made from the rows)."""
