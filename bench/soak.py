@@ -8,7 +8,9 @@ At the end every scan must be completed, or failed with a reason that names the 
 stage must be standing still whenever a failure is seen; the archive must be consistent (the image files are
 the rows, every checksum matches, no sample twice); nothing measured may be lost. Prints the figures.
 
-    .venv/bin/python bench/soak.py [--scans 20] [--kills 2] [--rate 0.05] [--seed 1] [--url postgresql://...]
+    .venv/bin/python bench/soak.py [--scans 20] [--kills 2] [--rate 0.05] [--seed 1] [--postgres ADMIN_URL]
+
+With --postgres the soak runs on a new database of that server (dropped afterwards); else on SQLite.
 """
 
 from __future__ import annotations
@@ -39,7 +41,7 @@ from btfscan.api.app import create_app
 from btfscan.api.settings import Settings
 from btfscan.rig.sim_az import AzSimulator
 from btfscan.rig.sim_shot import ShotSimulator
-from btfscan.store.db import make_engine, upgrade
+from btfscan.store.db import make_engine, scratch_postgres, upgrade
 from btfscan.store.keys import create_key
 from btfscan.store.models import Role, Sample, Scan
 
@@ -291,14 +293,18 @@ def main(argv: Iterator[str] | None = None) -> None:
     ap.add_argument("--kills", type=int, default=2)
     ap.add_argument("--rate", type=float, default=0.05)
     ap.add_argument("--seed", type=int, default=1)
-    ap.add_argument("--url", help="database URL (default: a fresh SQLite file)")
+    ap.add_argument("--postgres", metavar="ADMIN_URL", help="a PostgreSQL server to make a scratch database on")
     a = ap.parse_args(list(argv) if argv is not None else None)
-    figures = soak(a.scans, a.kills, a.rate, a.seed, a.url)
+    if a.postgres:
+        with scratch_postgres(a.postgres, "btfscan_soak") as url:
+            figures = soak(a.scans, a.kills, a.rate, a.seed, url)
+    else:
+        figures = soak(a.scans, a.kills, a.rate, a.seed)
     print(figures.report())
     out = Path("bench/results")
     out.mkdir(parents=True, exist_ok=True)
     summary = {k: v for k, v in vars(figures).items() if k != "reasons"} | {"reasons": dict(figures.reasons)}
-    (out / "soak.json").write_text(json.dumps(summary, indent=1) + "\n", encoding="utf-8")
+    (out / f"soak-{'postgresql' if a.postgres else 'sqlite'}.json").write_text(json.dumps(summary, indent=1) + "\n", encoding="utf-8")
     sys.exit(1 if figures.problems else 0)
 
 
