@@ -238,6 +238,42 @@ def test_a_timeout_is_retried_before_the_job_fails(env: Any) -> None:
         assert len(s.scalars(select(Sample)).all()) == 5
 
 
+def test_the_heartbeat_holds_a_rig_only_when_its_controller_stays_silent(env: Any) -> None:
+    sessions, archive = env
+    rig = make_rig()
+    real, silent = rig.stage.status, [0]
+
+    async def status() -> Any:
+        if silent[0]:
+            silent[0] -= 1
+            raise StageTimeout("SHOT-304GS: 'Q:' failed after 3 tries: no reply within 1 s")
+        return await real()
+
+    rig.stage.status = status  # type: ignore[method-assign]
+    worker = RigWorker(sessions, rig, archive, heartbeat_s=0.01)
+    take_rig(sessions, "sim", worker.identity)
+
+    def state_after(failures: int) -> str | None:
+        silent[0] = failures
+
+        async def beat() -> None:
+            task = asyncio.create_task(worker._beat())
+            while silent[0]:
+                await asyncio.sleep(0.005)
+            await asyncio.sleep(0.05)
+            task.cancel()
+
+        asyncio.run(beat())
+        with sessions() as s:
+            row = s.get(RigRow, "sim")
+            assert row is not None
+            return row.state
+
+    assert state_after(1) != "error"  # one lost reply: the rig is fine
+    assert state_after(2) != "error"
+    assert state_after(3) == "error"  # silent three polls in a row: a fault
+
+
 def test_one_live_worker_per_rig(env: Any) -> None:
     sessions, _ = env
     take_rig(sessions, "sim", "hostA:1")
