@@ -39,8 +39,9 @@ from sqlalchemy.orm import Session
 
 from btfscan.api.app import create_app
 from btfscan.api.settings import Settings
-from btfscan.rig.sim_az import AzSimulator
-from btfscan.rig.sim_shot import ShotSimulator
+from btfscan.rig.faults import RandomFaults
+from btfscan.rig.sim_az import AZ_FAULTS, AzSimulator
+from btfscan.rig.sim_shot import SHOT_FAULTS, ShotSimulator
 from btfscan.store.db import make_engine, scratch_postgres, upgrade
 from btfscan.store.keys import create_key
 from btfscan.store.models import Role, Sample, Scan
@@ -179,10 +180,8 @@ def soak(
     devices: dict[str, ShotSimulator | AzSimulator] = {"shot": shot, "az": az}
     config = work / "rigs.toml"
     config.write_text(RIGS.format(shot=shot.serve_tcp(), az=az.start(framing="tcp")), encoding="utf-8")
-    shot.faults.rate, shot.faults.late_s, shot.faults.seed = rate, 0.5, seed
-    az.faults.rate, az.faults.late_s, az.faults.seed = rate, 0.5, seed + 1
-    shot.faults.__post_init__()
-    az.faults.__post_init__()
+    shot.faults.chance, shot.faults.late_s = RandomFaults(SHOT_FAULTS, rate, seed), 0.5
+    az.faults.chance, az.faults.late_s = RandomFaults(AZ_FAULTS, rate, seed + 1), 0.5
     upgrade(url)
     engine = make_engine(url)
     with Session(engine) as s:
@@ -239,7 +238,7 @@ def soak(
     finally:
         workers.stop()
         for name, device in devices.items():
-            figures.faults[name] = dict(device.faults.injected)
+            figures.faults[name] = dict(device.faults.chance.injected)
             figures.exchanges[name] = len(device.received) if isinstance(device, ShotSimulator) else device.requests
             device.close()
         engine.dispose()
@@ -304,7 +303,9 @@ def main(argv: Iterator[str] | None = None) -> None:
     out = Path("bench/results")
     out.mkdir(parents=True, exist_ok=True)
     summary = {k: v for k, v in vars(figures).items() if k != "reasons"} | {"reasons": dict(figures.reasons)}
-    (out / f"soak-{'postgresql' if a.postgres else 'sqlite'}.json").write_text(json.dumps(summary, indent=1) + "\n", encoding="utf-8")
+    (out / f"soak-{'postgresql' if a.postgres else 'sqlite'}.json").write_text(
+        json.dumps(summary, indent=1) + "\n", encoding="utf-8"
+    )
     sys.exit(1 if figures.problems else 0)
 
 

@@ -12,7 +12,6 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import os
-import random
 import select
 import threading
 import time
@@ -43,6 +42,7 @@ from btfscan.rig.az import (
     int32,
     words,
 )
+from btfscan.rig.faults import RandomFaults
 from btfscan.rig.kinematics import AXIS_NAMES, Axes
 from btfscan.rig.motion import Profile
 from btfscan.rig.stage import AxisConfig, AxisMotion, default_axes
@@ -58,6 +58,9 @@ class DriverState:
     inputs: int = 0
 
 
+AZ_FAULTS: tuple[str, ...] = ("late", "exception", "alarm")  # the kinds of random fault
+
+
 @dataclass
 class AzFaults:
     alarm: dict[str, tuple[int, float]] = field(default_factory=dict)  # axis -> (code, seconds into the move)
@@ -65,21 +68,8 @@ class AzFaults:
     limits: dict[str, tuple[float, float]] = field(default_factory=dict)  # axis -> sensor positions (deg)
     refuse: dict[str, ExcCodes] = field(default_factory=dict)  # axis -> exception for its next move write
     busy: int = 0  # the next requests (of any axis) answered "device busy"
-    rate: float = 0.0  # share of exchanges that go wrong at random: late, an exception, an alarm mid-move
     late_s: float = 1.0  # how late a random late reply is (longer than a driver's timeout)
-    seed: int = 0
-    rng: random.Random = field(init=False, repr=False)
-    injected: dict[str, int] = field(default_factory=lambda: {"late": 0, "exception": 0, "alarm": 0})
-
-    def __post_init__(self) -> None:
-        self.rng = random.Random(self.seed)
-
-    def pick(self) -> str | None:
-        if self.rate <= 0 or self.rng.random() >= self.rate:
-            return None
-        kind = self.rng.choice(("late", "exception", "alarm"))
-        self.injected[kind] += 1
-        return kind
+    chance: RandomFaults = field(default_factory=lambda: RandomFaults(AZ_FAULTS))  # faults at random
 
 
 class AzSimulator:
@@ -142,7 +132,7 @@ class AzSimulator:
         values: list[int] | list[bool] | None,
     ) -> ExcCodes | None:
         self.requests += 1
-        chance = self.faults.pick()
+        chance = self.faults.chance.pick()
         if self.faults.delay or chance == "late":
             await asyncio.sleep(self.faults.delay + (self.faults.late_s if chance == "late" else 0.0))
         if chance == "exception" or self.faults.busy:
@@ -169,7 +159,7 @@ class AzSimulator:
                 self._go(name, position / ppd)
                 if chance == "alarm":  # an overload part-way through this move
                     travel = self.config[name].profile.duration(self.motion.distance(name))
-                    self.faults.alarm.setdefault(name, (0x30, travel * self.faults.rng.uniform(0.1, 0.9)))
+                    self.faults.alarm.setdefault(name, (0x30, travel * self.faults.chance.rng.uniform(0.1, 0.9)))
             return None
         if address == INPUT_COMMAND and count == 2:
             command = int32(regs[0], regs[1])

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import contextlib
 import os
-import random
 import re
 import socket
 import threading
@@ -19,6 +18,7 @@ import tty
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 
+from btfscan.rig.faults import RandomFaults
 from btfscan.rig.kinematics import AXIS_NAMES, Axes
 from btfscan.rig.motion import Profile
 from btfscan.rig.shot import CRLF, ShotStatus, format_status, limit_code
@@ -27,6 +27,9 @@ from btfscan.rig.stage import AxisConfig, AxisMotion, default_axes, to_pulses
 _MOVE_ALL = re.compile(r"^A:W([+-])P(\d+)([+-])P(\d+)([+-])P(\d+)([+-])P(\d+)$")
 _MOVE_ONE = re.compile(r"^A:([1-4])([+-])P(\d+)$")
 _SPEED = re.compile(r"^D:([1-4])S(\d+)F(\d+)R(\d+)$")
+
+
+SHOT_FAULTS: tuple[str, ...] = ("drop", "garble", "late")  # the kinds of random fault
 
 
 @dataclass
@@ -38,22 +41,8 @@ class Faults:
     only: str = ""  # drop and garble only the replies to commands that start with this ("G:"), if set
     delay: float = 0.0  # seconds before every reply
     limits: dict[str, tuple[float, float]] = field(default_factory=dict)  # limit sensor positions (deg)
-    rate: float = 0.0  # share of exchanges that go wrong at random: dropped, garbled or late (each a third)
     late_s: float = 1.5  # how late a random late reply is (longer than a driver's timeout)
-    seed: int = 0
-    rng: random.Random = field(init=False, repr=False)
-    injected: dict[str, int] = field(default_factory=lambda: {"drop": 0, "garble": 0, "late": 0})
-
-    def __post_init__(self) -> None:
-        self.rng = random.Random(self.seed)
-
-    def pick(self) -> str | None:
-        """The random fault of this exchange, if any."""
-        if self.rate <= 0 or self.rng.random() >= self.rate:
-            return None
-        kind = self.rng.choice(("drop", "garble", "late"))
-        self.injected[kind] += 1
-        return kind
+    chance: RandomFaults = field(default_factory=lambda: RandomFaults(SHOT_FAULTS))  # faults at random
 
 
 class ShotSimulator:
@@ -80,7 +69,7 @@ class ShotSimulator:
             self.received.append(line)
             reply = self._reply(line)
             f = self.faults
-            chance = f.pick()
+            chance = f.chance.pick()
             if f.delay or chance == "late":
                 time.sleep(f.delay + (f.late_s if chance == "late" else 0.0))
             targeted = line.startswith(f.only)
