@@ -112,11 +112,14 @@ def test_errors_are_json_without_traces(idle_api: Api) -> None:
         ("/api/scans/99/samples/0/image.exr", 404),
         ("/api/rigs/none", 404),
         ("/api/nothing", 404),
-        ("/api/jobs/abc", 422),
+        ("/api/jobs/abc", 404),  # ids are whole numbers: no route takes "abc"
+        ("/api/jobs/-3", 422),
     ):
         r = idle_api.client.get(path, headers=viewer)
         assert r.status_code == status, path
         assert set(r.json()) == {"detail", "field"}
+        if status == 404 and path.startswith("/api/jobs/abc"):
+            assert r.json()["detail"] == "no such address: GET /api/jobs/abc"
         assert "Traceback" not in r.text
     cancel_twice = idle_api.submit().json()["id"]
     operator = idle_api.auth("operator")

@@ -65,7 +65,7 @@ def test_an_alarm_mid_move_stops_everything_and_names_axis_and_code(
         await stage.move_to(Axes(roll=90))
         await stage.wait_idle(5)
 
-    with pytest.raises(Alarm, match=r"roll: alarm 0x30 \(overload\); all axes stopped"):
+    with pytest.raises(Alarm, match=r"roll: alarm 0x30 \(overload\) during the move started by write 0x0058; all axes"):
         loop.run_until_complete(go())
     assert (loop.run_until_complete(stage.status())).alarm == "roll: alarm 0x30 (overload)"
     # an alarmed driver refuses operations until its alarm is reset

@@ -239,6 +239,8 @@ def install_error_handlers(app: FastAPI) -> None:
             headers.update(BEARER_CHALLENGE)
         if e.status_code == 405:  # every method of the path, not only those of the first route that matched it
             headers["Allow"] = ", ".join(allowed_methods(request.app, request.scope))
+        if e.status_code == 404 and e.detail == "Not Found":  # no route at all: say which address
+            return error_body(404, f"no such address: {request.method} {request.url.path[:200]}", None, headers)
         return error_body(e.status_code, str(e.detail), getattr(e, "field", None), headers)
 
     for kind, status in ERRORS.items():
