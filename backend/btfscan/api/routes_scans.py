@@ -11,9 +11,8 @@ import json
 import shutil
 import tempfile
 import zipfile
-import zlib
 from collections import OrderedDict
-from pathlib import Path, PurePosixPath
+from pathlib import Path
 from threading import Lock
 from typing import Annotated, Any
 
@@ -37,7 +36,8 @@ from btfscan.api.schemas import (
     ScoreOut,
     build,
 )
-from btfscan.dataset import MANIFEST, Dataset, DatasetError, load_dataset, manifest
+from btfscan.api.zipimport import clean_copy, manifest_tags, manifest_text, unpack
+from btfscan.dataset import MANIFEST, DatasetError, load_dataset, manifest
 from btfscan.evaluation.cylinder import render_cylinder
 from btfscan.evaluation.experiment import DenseScan
 from btfscan.evaluation.report import evaluate
@@ -45,7 +45,7 @@ from btfscan.exr import read_exr, write_exr
 from btfscan.geometry import Direction, InPlanePath, Plan, plan_from_json
 from btfscan.imaging import Image, mean_luminance, to_srgb8
 from btfscan.sampling import STRATEGIES
-from btfscan.store.archive import ArchiveError, sha256_file
+from btfscan.store.archive import sha256_file
 from btfscan.store.models import Sample, Scan, utcnow
 
 router = APIRouter(prefix="/api", tags=["scans"])
@@ -296,87 +296,6 @@ def export_zip(scan_id: DbId, _: Viewer, state: State, session: Db, background: 
     return FileResponse(handle.name, media_type="application/zip", filename=f"{root}.zip")
 
 
-MAX_RATIO = 100  # unpacked / packed, per member and in all: EXR is compressed already, so a dataset is ~1
-
-
-def _refuse(status: int, detail: str) -> ApiError:
-    return ApiError(status, f"file: {detail}", "file")
-
-
-def _unpack(upload: UploadFile, into: Path, limit: int) -> Path:
-    """Extract a dataset zip safely; returns the dataset root. No absolute paths or '..'; the sizes the zip
-    declares are checked before anything is unpacked (in all at most `limit`, and at most `MAX_RATIO` times
-    the packed size, per member and in all), and the bytes are counted while unpacking, so a member that holds
-    more than it declares is refused as soon as it does. A corrupt member is a 422 naming it."""
-    raw = into / "upload.zip"
-    with open(raw, "wb") as out:  # the request guard has held the body to the upload limit already
-        shutil.copyfileobj(upload.file, out, 1 << 20)
-    packed = raw.stat().st_size
-    try:
-        archive = zipfile.ZipFile(raw)
-    except (zipfile.BadZipFile, OSError, ValueError):
-        raise _refuse(422, f"{upload.filename!r} is not a zip archive") from None
-    root = into / "dataset"
-    with archive:
-        infos = archive.infolist()
-        declared = 0
-        for info in infos:
-            name = PurePosixPath(info.filename)
-            if name.is_absolute() or ".." in name.parts or "\\" in info.filename or "\x00" in info.filename:
-                raise _refuse(422, f"the zip member {info.filename!r} points outside the dataset")
-            if info.file_size > MAX_RATIO * max(info.compress_size, 1) + 4096:
-                raise _refuse(
-                    422,
-                    f"the zip member {info.filename!r} would unpack {info.compress_size:,} bytes to "
-                    f"{info.file_size:,}, more than {MAX_RATIO} times",
-                )
-            declared += info.file_size
-        if declared > limit:
-            raise _refuse(413, f"the zip unpacks to {declared:,} bytes, more than the limit of {limit >> 20} MB")
-        if declared > MAX_RATIO * packed + 4096:
-            raise _refuse(422, f"the zip unpacks to more than {MAX_RATIO} times its {packed:,} bytes")
-        for info in infos:
-            _extract(archive, info, root)
-    manifests = sorted(root.rglob(MANIFEST), key=lambda p: len(p.parts))
-    if not manifests:
-        raise _refuse(422, f"the zip holds no {MANIFEST} (a dataset folder has one at its top)")
-    return manifests[0].parent
-
-
-def _extract(archive: zipfile.ZipFile, info: zipfile.ZipInfo, root: Path) -> None:
-    target = root / info.filename
-    if info.is_dir():
-        target.mkdir(parents=True, exist_ok=True)
-        return
-    target.parent.mkdir(parents=True, exist_ok=True)
-    try:
-        with archive.open(info) as source, open(target, "wb") as out:
-            written = 0
-            while block := source.read(1 << 20):
-                written += len(block)
-                if written > info.file_size:
-                    raise _refuse(
-                        422,
-                        f"the zip member {info.filename!r} holds more than the {info.file_size:,} "
-                        "bytes its header declares",
-                    )
-                out.write(block)
-    except (zipfile.BadZipFile, zlib.error, EOFError, NotImplementedError, RuntimeError, ValueError) as e:
-        raise _refuse(422, f"the zip member {info.filename!r} is corrupt ({e})") from None
-
-
-def _import_text(value: object, what: str, most: int) -> str:
-    if not isinstance(value, str) or len(value) > most:
-        raise _refuse(422, f"the manifest's {what} must be text of at most {most:,} characters")
-    return value
-
-
-def _import_tags(value: object) -> list[str]:
-    if not isinstance(value, list) or len(value) > MAX_TAGS:
-        raise _refuse(422, f"the manifest's tags must be a list of at most {MAX_TAGS}")
-    return [_import_text(t, "tags", 100).strip() for t in value if str(t).strip()]
-
-
 @router.post("/scans/import", response_model=ScanOut, status_code=201)
 def import_scan(
     file: UploadFile,
@@ -391,7 +310,7 @@ def import_scan(
     incoming = state.archive.resolve("incoming")
     incoming.mkdir(exist_ok=True)
     with tempfile.TemporaryDirectory(dir=incoming) as tmp:
-        root = _unpack(file, Path(tmp), state.settings.max_upload_mb << 20)
+        root = unpack(file, Path(tmp), state.settings.max_upload_mb << 20)
         try:
             dataset = load_dataset(root)
             if not dataset.samples:
@@ -408,15 +327,15 @@ def import_scan(
         given_tags = [t.strip() for t in tags.split(",") if t.strip()]
         if len(given_tags) > MAX_TAGS or any(len(t) > 100 for t in given_tags):
             raise ApiError(422, f"tags: at most {MAX_TAGS} tags of at most 100 characters each", "tags")
-        clean = _clean_copy(state, dataset, root, Path(tmp) / "clean")  # only what the format defines
+        clean = clean_copy(state.archive, dataset, root, Path(tmp) / "clean")  # only what the format defines
         scan = Scan(
             rig=None,
-            material=material or _import_text(dataset.material, "material", 200),
-            notes=notes or _import_text(dataset.extra.get("notes", ""), "notes", 10_000),
-            tags=given_tags or _import_tags(dataset.extra.get("tags", [])),
+            material=material or manifest_text(dataset.material, "material", 200),
+            notes=notes or manifest_text(dataset.extra.get("notes", ""), "notes", 10_000),
+            tags=given_tags or manifest_tags(dataset.extra.get("tags", [])),
             operator=who.who,
             plan=path.to_json() if path is not None else {},
-            strategy=_import_text(dataset.extra.get("strategy", "imported"), "strategy", 100),
+            strategy=manifest_text(dataset.extra.get("strategy", "imported"), "strategy", 100),
             n=len(dataset.samples),
             status="imported",
             folder=f"pending-import-{Path(tmp).name}",
@@ -455,21 +374,6 @@ def import_scan(
     session.refresh(scan)
     state.archive.write_manifest(scan)
     return scan_outs(state, session, [scan])[0]
-
-
-def _clean_copy(state: State, dataset: Dataset, root: Path, clean: Path) -> Path:
-    """A folder of just the dataset's images (its manifest is written from the rows later): anything else the
-    zip carried (an evaluation, files the archive uses for itself) stays behind. Names the archive keeps for
-    its own files are refused."""
-    for i, s in enumerate(dataset.samples):
-        try:
-            state.archive.check_sample_name(s.image)
-        except ArchiveError as e:
-            raise _refuse(422, f"sample {i}: {e}") from None
-        target = clean / s.image
-        target.parent.mkdir(parents=True, exist_ok=True)
-        shutil.copyfile(root / s.image, target)
-    return clean
 
 
 def _evaluation_file(state: State, scan: Scan) -> Path:
