@@ -89,7 +89,7 @@ def _parse_sample(obj: object, i: int, root: Path, manifest: Path) -> Sample:
     except ValueError as e:
         raise DatasetError(f"{where}: {e}") from e
     image = obj.get("image")
-    if not isinstance(image, str) or not image:
+    if not isinstance(image, str) or not image or "\x00" in image:
         raise DatasetError(f"{where}: image must be a relative file path, got {image!r}")
     target = (root / image).resolve()
     if Path(image).is_absolute() or not target.is_relative_to(root.resolve()):

@@ -7,10 +7,11 @@ not a dataset) and answers 422 naming the field, by design. Bounded for `make te
 
 from __future__ import annotations
 
+import contextlib
 import os
-import shutil
 import tempfile
 from collections.abc import Iterator
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -24,62 +25,97 @@ from sqlalchemy.orm import Session
 
 from btfscan.api.app import create_app
 from btfscan.api.settings import Settings
-from btfscan.store.db import make_engine, upgrade
+from btfscan.store.db import make_engine, scratch_postgres, upgrade
 from btfscan.store.keys import create_key
 from btfscan.store.models import ApiKey, Role
 from tests.api.conftest import RIGS, Api
+from tests.conftest import PG_ADMIN
 
 EXAMPLES = int(os.environ.get("BTFSCAN_FUZZ_EXAMPLES", "10"))
 
 
-HERE = Path(tempfile.mkdtemp(prefix="btfscan-fuzz-"))
-APP_SETTINGS: dict[str, Any] = {}
+STACK = contextlib.ExitStack()  # closed by the `servers` fixture: the scratch database and the folders
 
 
-def _app() -> Any:
-    """The app fuzzed: its schema is read at collection; it serves once `fuzzed` has run its start-up."""
-    (HERE / "rigs.toml").write_text(RIGS.format(time_scale=0), encoding="utf-8")
+@dataclass
+class Target:
+    """One app fuzzed: built (database migrated, keys made) at collection, since its schema is read then;
+    it serves once `servers` has run its start-up."""
+
+    name: str
+    settings: Settings
+    keys: dict[str, str]
+    app: Any
+
+
+def _target(name: str, url: str) -> Target:
+    here = Path(STACK.enter_context(tempfile.TemporaryDirectory(prefix=f"btfscan-fuzz-{name}-")))
+    (here / "rigs.toml").write_text(RIGS.format(time_scale=0), encoding="utf-8")
     settings_ = Settings(
-        database_url=f"sqlite:///{HERE / 'fuzz.db'}",
-        archive=HERE / "archive",
-        config=HERE / "rigs.toml",
+        database_url=url,
+        archive=here / "archive",
+        config=here / "rigs.toml",
         workers=False,
         anonymous_read=False,
-        static=HERE / "no-frontend",
+        static=here / "no-frontend",
     )
-    upgrade(settings_.database_url)
-    engine = make_engine(settings_.database_url)
+    upgrade(url)
+    engine = make_engine(url)
     with Session(engine) as s:
-        APP_SETTINGS["keys"] = {role.value: create_key(s, f"{role.value}-key", role)[1] for role in Role}
+        keys = {role.value: create_key(s, f"{role.value}-key", role)[1] for role in Role}
     engine.dispose()
-    APP_SETTINGS["settings"] = settings_
-    return create_app(settings_)
+    return Target(name, settings_, keys, create_app(settings_))
 
 
-APP = _app()
-schema = schemathesis.openapi.from_asgi("/openapi.json", APP)
+def _sqlite_url() -> str:
+    folder = STACK.enter_context(tempfile.TemporaryDirectory(prefix="btfscan-fuzz-db-"))
+    return f"sqlite:///{folder}/fuzz.db"
+
+
+# SQLite, the embedded default, and PostgreSQL, the stricter one (no NUL in text, 32-bit integers)
+TARGETS = {
+    "sqlite": _target("sqlite", _sqlite_url()),
+    "postgresql": _target("postgresql", STACK.enter_context(scratch_postgres(PG_ADMIN, "btfscan_fuzz"))),
+}
+SQLITE = schemathesis.openapi.from_asgi("/openapi.json", TARGETS["sqlite"].app)
+POSTGRES = schemathesis.openapi.from_asgi("/openapi.json", TARGETS["postgresql"].app)
 
 
 @pytest.fixture(scope="module")
-def fuzzed() -> Iterator[Api]:
-    """The one server of the whole run (SQLite, no workers: jobs stay queued, nothing moves)."""
-    with TestClient(APP) as client:
-        yield Api(client, APP_SETTINGS["settings"], APP_SETTINGS["keys"])
-    shutil.rmtree(HERE, ignore_errors=True)
+def servers() -> Iterator[dict[str, Api]]:
+    """Both servers for the whole run (no workers: jobs stay queued, nothing moves)."""
+    with STACK, TestClient(TARGETS["sqlite"].app) as lite, TestClient(TARGETS["postgresql"].app) as pg:
+        yield {
+            "sqlite": Api(lite, TARGETS["sqlite"].settings, TARGETS["sqlite"].keys),
+            "postgresql": Api(pg, TARGETS["postgresql"].settings, TARGETS["postgresql"].keys),
+        }
 
 
-@schema.parametrize()
-@settings(
+FUZZ = settings(
     max_examples=EXAMPLES,
     derandomize=True,  # the same cases every run: a failure here is the code's, never the dice's
     database=None,
     deadline=None,
     suppress_health_check=list(HealthCheck),
 )
-def test_no_operation_answers_outside_its_schema(case: Any, fuzzed: Api) -> None:
-    case.call_and_validate(headers=fuzzed.auth("admin"), excluded_checks=[positive_data_acceptance])
-    engine = make_engine(fuzzed.settings.database_url)
+
+
+def _check(case: Any, api: Api) -> None:
+    case.call_and_validate(headers=api.auth("admin"), excluded_checks=[positive_data_acceptance])
+    engine = make_engine(api.settings.database_url)
     with Session(engine) as s:  # a fuzzed DELETE /api/keys/{id} may have revoked the key the next case needs
         s.execute(update(ApiKey).values(revoked_at=None))
         s.commit()
     engine.dispose()
+
+
+@SQLITE.parametrize()
+@FUZZ
+def test_no_operation_answers_outside_its_schema_on_sqlite(case: Any, servers: dict[str, Api]) -> None:
+    _check(case, servers["sqlite"])
+
+
+@POSTGRES.parametrize()
+@FUZZ
+def test_no_operation_answers_outside_its_schema_on_postgresql(case: Any, servers: dict[str, Api]) -> None:
+    _check(case, servers["postgresql"])

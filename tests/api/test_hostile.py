@@ -367,3 +367,19 @@ def test_a_streamed_upload_is_refused_as_soon_as_it_passes_the_limit(live: tuple
     sock.close()
     assert b" 413 " in answer.split(b"\r\n", 1)[0]
     assert sent < 8 << 20  # refused once past 1 MB, long before the 64 MB were sent
+
+
+def test_a_nul_character_is_a_422_on_either_database(api: Api, tmp_path: Path) -> None:
+    """PostgreSQL cannot store or compare a NUL in text: every way one can come in is refused by name."""
+    admin, viewer = api.auth("admin"), api.auth("viewer")
+    r = api.submit(material="a\x00b")
+    assert (r.status_code, r.json()["field"]) == (422, "material")
+    r = api.client.post("/api/keys", json={"name": "k\x00", "role": "viewer"}, headers=admin)
+    assert (r.status_code, r.json()["field"]) == (422, "name")
+    for path in ("/api/scans?q=a%00b", "/api/scans?material=%00", "/api/rigs/s%00m", "/api/jobs?rig=%00"):
+        r = api.client.get(path, headers=viewer)
+        assert r.status_code == 422, path
+        assert "NUL" in r.json()["detail"]
+    r = _upload(api, _dataset_zip(tmp_path), material="x\x00")
+    assert (r.status_code, r.json()["field"]) == (422, "material")
+    assert api.client.get("/api/scans?q=%2500", headers=viewer).status_code == 200  # the text "%00" is fine

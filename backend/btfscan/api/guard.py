@@ -1,14 +1,16 @@
-"""The outermost layer of the app: request bodies held to a size, and unexpected errors answered as JSON.
+"""The outermost layer of the app: request addresses and bodies checked, unexpected errors answered as JSON.
 
-Contract: a body over its limit (the upload limit on the import route, `JSON_LIMIT` elsewhere) gets a 413 as
-soon as the limit is passed: at once when its Content-Length says so (with `Connection: close`, unread), else
-when the counted bytes pass it. An unexpected exception is logged and answered with a 500 `{"detail"}` that
-names only its type; it is not raised on to the server, so the keep-alive connection stays usable.
+Contract: an API address holding a NUL character is a 422. A body over its limit (the upload limit on the
+import route, `JSON_LIMIT` elsewhere) gets a 413 as soon as the limit is passed: at once when its
+Content-Length says so (with `Connection: close`, unread), else when the counted bytes pass it. An
+unexpected exception is logged and answered with a 500 `{"detail"}` that names only its type; it is not
+raised on to the server, so the keep-alive connection stays usable.
 """
 
 from __future__ import annotations
 
 import logging
+from urllib.parse import unquote_plus
 
 from starlette.exceptions import HTTPException
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
@@ -37,6 +39,12 @@ class Guard:
     async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
         if scope["type"] != "http":
             await self.app(scope, receive, send)
+            return
+        query = unquote_plus(scope.get("query_string", b"").decode("latin-1"))
+        if scope["path"].startswith("/api/") and ("\x00" in scope["path"] or "\x00" in query):
+            # no id, name or filter holds a NUL character (and PostgreSQL could not compare one): say so
+            refusal = error_body(422, "the address holds a NUL character (%00), which no name or value may", "request")
+            await refusal(scope, receive, send)
             return
         limit = self.limits.get(scope["path"], self.default_limit)
         declared = _content_length(scope)

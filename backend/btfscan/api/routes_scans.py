@@ -324,6 +324,9 @@ def import_scan(
                 path = dataset.in_plane_path()
             except DatasetError:
                 path = None
+        for name, text in (("material", material or ""), ("notes", notes), ("tags", tags)):
+            if "\x00" in text:
+                raise ApiError(422, f"{name}: text must not contain NUL characters", name)
         given_tags = [t.strip() for t in tags.split(",") if t.strip()]
         if len(given_tags) > MAX_TAGS or any(len(t) > 100 for t in given_tags):
             raise ApiError(422, f"tags: at most {MAX_TAGS} tags of at most 100 characters each", "tags")

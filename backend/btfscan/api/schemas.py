@@ -17,6 +17,7 @@ from pydantic import (
     StrictFloat,
     Tag,
     WithJsonSchema,
+    field_validator,
 )
 
 from btfscan.service.jobs import MAX_PLAN_POINTS
@@ -67,6 +68,29 @@ def iso_time(value: object) -> datetime:
 IsoTime = Annotated[datetime, PlainValidator(iso_time), WithJsonSchema({"type": "string", "format": "date-time"})]
 
 
+def has_nul(value: object) -> bool:
+    """Whether a text, or any text inside a list or a mapping, holds a NUL character (PostgreSQL cannot
+    store one in a text column, and no name or note needs one)."""
+    if isinstance(value, str):
+        return "\x00" in value
+    if isinstance(value, list | tuple):
+        return any(has_nul(v) for v in value)
+    if isinstance(value, dict):
+        return any(has_nul(k) or has_nul(v) for k, v in value.items())
+    return False
+
+
+class Input(BaseModel):
+    """A request body: no text in it may hold a NUL character (a 422 naming the field)."""
+
+    @field_validator("*", mode="after")
+    @classmethod
+    def _no_nul(cls, value: Any) -> Any:
+        if has_nul(value):
+            raise ValueError("text must not contain NUL characters")
+        return value
+
+
 class ErrorOut(BaseModel):
     detail: str = Field(description="what is wrong, in words")
     field: str | None = Field(None, description="the request field at fault, when one is")
@@ -87,7 +111,7 @@ class MeOut(BaseModel):
     can: dict[str, bool] = Field(description="read, submit, control (pause/cancel/move), admin")
 
 
-class PlanIn(BaseModel):
+class PlanIn(Input):
     model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
     kind: Literal["in-plane"] = "in-plane"
     start: StrictFloat = Field(-79.0, ge=-90, le=90, description="first signed view angle t, degrees")
@@ -98,19 +122,19 @@ class PlanIn(BaseModel):
     light_offset: StrictFloat = Field(-10.0, ge=-180, le=180, description="light at t + light_offset, degrees")
 
 
-class DirectionIn(BaseModel):
+class DirectionIn(Input):
     model_config = ConfigDict(allow_inf_nan=False)
     theta: StrictFloat = Field(ge=0, le=90)
     phi: StrictFloat = Field(ge=0, lt=360, description="azimuth, degrees in [0, 360)")
 
 
-class PairIn(BaseModel):
+class PairIn(Input):
     model_config = ConfigDict(extra="forbid")
     light: DirectionIn
     view: DirectionIn
 
 
-class DirectionsPlanIn(BaseModel):
+class DirectionsPlanIn(Input):
     """Explicit (light, view) pairs, visited as a path in the order given (t = the position in the list)."""
 
     model_config = ConfigDict(extra="forbid")
@@ -124,7 +148,7 @@ def _plan_kind(value: Any) -> str | None:
     return kind if isinstance(kind, str) else None
 
 
-class JobIn(BaseModel):
+class JobIn(Input):
     model_config = ConfigDict(extra="forbid")
     rig: str = Field(min_length=1, max_length=100)
     plan: Annotated[
@@ -143,7 +167,7 @@ class JobIn(BaseModel):
     priority: WholeNumber = Field(0, ge=-100, le=100)
 
 
-class JobPatch(BaseModel):
+class JobPatch(Input):
     model_config = ConfigDict(extra="forbid")
     priority: WholeNumber | None = Field(None, ge=-100, le=100)
     notes: str | None = Field(None, max_length=10_000)
@@ -177,7 +201,7 @@ class JobOut(BaseModel):
     queue_position: int | None = Field(description="0 = next to run on its rig, for a queued job")
 
 
-class QueueIn(BaseModel):
+class QueueIn(Input):
     order: list[WholeNumber] = Field(description="every queued job of the rig, in the order wanted")
 
 
@@ -205,7 +229,7 @@ class RigOut(BaseModel):
     sample_s: float | None
 
 
-class MoveIn(BaseModel):
+class MoveIn(Input):
     model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
     light: DirectionIn | None = None
     view: DirectionIn | None = None
@@ -264,14 +288,14 @@ class ScanPage(BaseModel):
     offset: int
 
 
-class ScanPatch(BaseModel):
+class ScanPatch(Input):
     model_config = ConfigDict(extra="forbid")
     material: str | None = Field(None, min_length=1, max_length=200)
     notes: str | None = Field(None, max_length=10_000)
     tags: list[TagText] | None = Field(None, max_length=MAX_TAGS)
 
 
-class EvaluationIn(BaseModel):
+class EvaluationIn(Input):
     model_config = ConfigDict(extra="forbid")
     strategies: list[StrategyName] = Field(default_factory=lambda: list(STRATEGY_NAMES), min_length=1, max_length=3)
     ns: list[Annotated[WholeNumber, Field(ge=2, le=MAX_PLAN_POINTS)]] = Field(
@@ -295,7 +319,7 @@ class EvaluationOut(BaseModel):
     created_at: datetime
 
 
-class KeyIn(BaseModel):
+class KeyIn(Input):
     model_config = ConfigDict(extra="forbid")
     name: str = Field(min_length=1, max_length=100)
     role: Role

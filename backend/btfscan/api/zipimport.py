@@ -90,8 +90,8 @@ def extract_member(archive: zipfile.ZipFile, info: zipfile.ZipInfo, root: Path) 
 
 
 def manifest_text(value: object, what: str, most: int) -> str:
-    if not isinstance(value, str) or len(value) > most:
-        raise refuse(422, f"the manifest's {what} must be text of at most {most:,} characters")
+    if not isinstance(value, str) or len(value) > most or "\x00" in value:
+        raise refuse(422, f"the manifest's {what} must be text of at most {most:,} characters, without NUL")
     return value
 
 
