@@ -19,7 +19,6 @@ from typing import Annotated, Any
 from fastapi import APIRouter, Depends, FastAPI, Query, WebSocket, WebSocketDisconnect
 from fastapi.openapi.utils import get_openapi
 from fastapi.responses import FileResponse, HTMLResponse
-from fastapi.routing import APIRoute
 from fastapi.staticfiles import StaticFiles
 from pydantic import Field
 from sqlalchemy import select
@@ -38,6 +37,7 @@ from btfscan.api.deps import (
     Principal,
     ServerState,
     State,
+    api_routes,
     install_error_handlers,
     principal,
     roles,
@@ -163,9 +163,8 @@ def served_schema(app: FastAPI, rigs: list[str] | None, open_reading: bool) -> d
     schema = get_openapi(title=app.title, version=app.version, description=app.description, routes=app.routes)
     readable = {
         (route.path, method.lower())
-        for router in app.state.routers
-        for route in router.routes
-        if isinstance(route, APIRoute) and Role.viewer in roles(route.dependant)
+        for route in api_routes(app)
+        if Role.viewer in roles(route.dependant)
         for method in route.methods or ()
     }
     for path, operations in schema["paths"].items():

@@ -8,7 +8,6 @@ says only that, never a stack trace.
 
 from __future__ import annotations
 
-import logging
 from collections.abc import Iterator, Mapping
 from dataclasses import dataclass, field
 from typing import Annotated, Any
@@ -43,8 +42,6 @@ from btfscan.store.keys import allows, authenticate
 from btfscan.store.models import Role
 from btfscan.store.states import IllegalTransition
 
-log = logging.getLogger("btfscan.api")
-
 
 class IdConvertor(Convertor[int]):
     """`{name:id}` in a route path: a signed whole number, so `/api/jobs/estimate` is not job "estimate" (a
@@ -76,7 +73,7 @@ class ApiError(Exception):
     ) -> None:
         super().__init__(detail)
         self.status, self.detail, self.field = status, detail, field
-        self.headers = headers if headers is not None else (BEARER_CHALLENGE if status == 401 else None)
+        self.headers = headers
 
 
 @dataclass
@@ -211,6 +208,8 @@ PLAN_KINDS = ("in-plane", "directions")
 def error_body(
     status: int, detail: str, field: str | None = None, headers: Mapping[str, str] | None = None
 ) -> JSONResponse:
+    if status == 401:  # every 401, whoever raised it, says how to authenticate
+        headers = {**(headers or {}), **BEARER_CHALLENGE}
     return JSONResponse({"detail": detail, "field": field}, status_code=status, headers=headers)
 
 
@@ -235,8 +234,6 @@ def install_error_handlers(app: FastAPI) -> None:
     @app.exception_handler(StarletteHTTPException)
     async def http_error(request: Request, e: StarletteHTTPException) -> JSONResponse:
         headers = dict(e.headers or {})
-        if e.status_code == 401:
-            headers.update(BEARER_CHALLENGE)
         if e.status_code == 405:  # every method of the path, not only those of the first route that matched it
             headers["Allow"] = ", ".join(allowed_methods(request.app, request.scope))
         if e.status_code == 404 and e.detail == "Not Found":  # no route at all: say which address
@@ -251,12 +248,17 @@ def install_error_handlers(app: FastAPI) -> None:
         app.add_exception_handler(kind, domain)
 
 
+def api_routes(app: FastAPI) -> Iterator[APIRoute]:
+    """Every route of the API's routers (`create_app` keeps them in `app.state.routers`)."""
+    for router in getattr(app.state, "routers", []):
+        yield from (route for route in router.routes if isinstance(route, APIRoute))
+
+
 def allowed_methods(app: FastAPI, scope: Scope) -> list[str]:
     methods: set[str] = set()
-    for router in getattr(app.state, "routers", []):
-        for route in router.routes:
-            if isinstance(route, APIRoute) and route.matches(scope)[0] is not Match.NONE:
-                methods |= route.methods or set()
+    for route in api_routes(app):
+        if route.matches(scope)[0] is not Match.NONE:
+            methods |= route.methods or set()
     return sorted(methods)
 
 

@@ -22,14 +22,15 @@ log = logging.getLogger("btfscan.api")
 JSON_LIMIT = 16 << 20  # the largest JSON body (a directions plan of 10,000 pairs is about 1 MB)
 
 
+def too_large(limit: int) -> str:
+    size = f"{limit >> 20} MB" if limit >= 1 << 20 else f"{limit} bytes"
+    return f"the request body is larger than the limit of {size}"
+
+
 class BodyTooLarge(HTTPException):
     def __init__(self, limit: int) -> None:
-        super().__init__(413, f"the request body is larger than the limit of {_size(limit)}")
+        super().__init__(413, too_large(limit))
         self.field = "body"
-
-
-def _size(limit: int) -> str:
-    return f"{limit >> 20} MB" if limit >= 1 << 20 else f"{limit} bytes"
 
 
 class Guard:
@@ -49,9 +50,7 @@ class Guard:
         limit = self.limits.get(scope["path"], self.default_limit)
         declared = _content_length(scope)
         if declared is not None and declared > limit:
-            await error_body(413, str(BodyTooLarge(limit).detail), "body", {"Connection": "close"})(
-                scope, receive, send
-            )
+            await error_body(413, too_large(limit), "body", {"Connection": "close"})(scope, receive, send)
             return
         received, started = 0, False
 

@@ -280,7 +280,7 @@ def patch_job(job_id: DbId, body: JobPatch, _: Operator, state: State, session: 
     return job_outs(state, session, [job])[0]
 
 
-def _act(state: State, session: Session, job_id: DbId, wanted: JobState) -> JobOut:
+def _act(state: State, session: Session, job_id: int, wanted: JobState) -> JobOut:
     job = _job(session, job_id)
     if wanted is JobState.running:
         row = session.get(RigRow, job.rig)

@@ -35,8 +35,9 @@ from btfscan.api.schemas import (
     ScanPatch,
     ScoreOut,
     build,
+    has_nul,
 )
-from btfscan.api.zipimport import clean_copy, manifest_tags, manifest_text, unpack
+from btfscan.api.zipimport import keep_images, manifest_tags, manifest_text, unpack
 from btfscan.dataset import MANIFEST, DatasetError, load_dataset, manifest
 from btfscan.evaluation.cylinder import render_cylinder
 from btfscan.evaluation.experiment import DenseScan
@@ -307,6 +308,12 @@ def import_scan(
     tags: Annotated[str, Form(description="comma-separated, each at most 100 characters", max_length=5_100)] = "",
 ) -> ScanOut:
     """A dataset folder zip (as `export.zip` makes, or `btfscan simulate` writes) as a new archived scan."""
+    for name, text in (("material", material), ("notes", notes), ("tags", tags)):  # before any unpacking
+        if has_nul(text):
+            raise ApiError(422, f"{name}: text must not contain NUL characters", name)
+    given_tags = [t.strip() for t in tags.split(",") if t.strip()]
+    if len(given_tags) > MAX_TAGS or any(len(t) > 100 for t in given_tags):
+        raise ApiError(422, f"tags: at most {MAX_TAGS} tags of at most 100 characters each", "tags")
     incoming = state.archive.resolve("incoming")
     incoming.mkdir(exist_ok=True)
     with tempfile.TemporaryDirectory(dir=incoming) as tmp:
@@ -324,13 +331,7 @@ def import_scan(
                 path = dataset.in_plane_path()
             except DatasetError:
                 path = None
-        for name, text in (("material", material or ""), ("notes", notes), ("tags", tags)):
-            if "\x00" in text:
-                raise ApiError(422, f"{name}: text must not contain NUL characters", name)
-        given_tags = [t.strip() for t in tags.split(",") if t.strip()]
-        if len(given_tags) > MAX_TAGS or any(len(t) > 100 for t in given_tags):
-            raise ApiError(422, f"tags: at most {MAX_TAGS} tags of at most 100 characters each", "tags")
-        clean = clean_copy(state.archive, dataset, root, Path(tmp) / "clean")  # only what the format defines
+        clean = keep_images(state.archive, dataset, root, Path(tmp) / "clean")  # only what the format defines
         scan = Scan(
             rig=None,
             material=material or manifest_text(dataset.material, "material", 200),

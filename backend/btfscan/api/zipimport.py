@@ -2,7 +2,7 @@
 
 Contract: `unpack` refuses (as `ApiError`, 413 or 422 naming the member) a zip that points outside its folder,
 declares more than the limit or more than `MAX_RATIO` times its packed size, holds more than it declares,
-or has a corrupt member, before or while unpacking, never after; `clean_copy` keeps only the manifest's
+or has a corrupt member, before or while unpacking, never after; `keep_images` keeps only the manifest's
 images and refuses names the archive keeps for itself.
 """
 
@@ -85,8 +85,14 @@ def extract_member(archive: zipfile.ZipFile, info: zipfile.ZipInfo, root: Path) 
                         "bytes its header declares",
                     )
                 out.write(block)
-    except (zipfile.BadZipFile, zlib.error, EOFError, NotImplementedError, RuntimeError, ValueError) as e:
+    except (zipfile.BadZipFile, zlib.error, EOFError) as e:  # a bad CRC, a false size, a truncated stream
         raise refuse(422, f"the zip member {info.filename!r} is corrupt ({e})") from None
+    except NotImplementedError as e:  # a compression method zipfile cannot read (e.g. 99, AES)
+        raise refuse(
+            422, f"the zip member {info.filename!r} uses a compression this server cannot read ({e})"
+        ) from None
+    except RuntimeError as e:  # zipfile's word for an encrypted member: there is no password to give it
+        raise refuse(422, f"the zip member {info.filename!r} is encrypted ({e})") from None
 
 
 def manifest_text(value: object, what: str, most: int) -> str:
@@ -101,16 +107,17 @@ def manifest_tags(value: object) -> list[str]:
     return [manifest_text(t, "tags", 100).strip() for t in value if str(t).strip()]
 
 
-def clean_copy(archive: Archive, dataset: Dataset, root: Path, clean: Path) -> Path:
-    """A folder of just the dataset's images (its manifest is written from the rows later): anything else the
-    zip carried (an evaluation, files the archive uses for itself) stays behind. Names the archive keeps for
-    its own files are refused."""
+def keep_images(archive: Archive, dataset: Dataset, root: Path, clean: Path) -> Path:
+    """A folder of just the dataset's images, moved out of the unpacked `root` (its manifest is written from
+    the rows later): anything else the zip carried (an evaluation, files the archive uses for itself) stays
+    behind. Names the archive keeps for its own files are refused."""
     for i, s in enumerate(dataset.samples):
         try:
             archive.check_sample_name(s.image)
         except ArchiveError as e:
             raise refuse(422, f"sample {i}: {e}") from None
         target = clean / s.image
-        target.parent.mkdir(parents=True, exist_ok=True)
-        shutil.copyfile(root / s.image, target)
+        if not target.exists():  # two samples may share an image; the unpacked copy is discarded anyway
+            target.parent.mkdir(parents=True, exist_ok=True)
+            shutil.move(root / s.image, target)
     return clean

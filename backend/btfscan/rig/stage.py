@@ -52,7 +52,11 @@ def move_time(config: dict[str, AxisConfig], start: Axes, target: Axes) -> float
 
 async def stop_after(stage: Stage, error: BaseException) -> None:
     """Stop `stage` because of `error` (a fault from the first byte of a move on), keeping `error` the cause:
-    a stop that fails too (a controller gone silent) is added to `error` as a note, never raised instead."""
+    a stop that fails too (a controller gone silent) is added to `error` as a note, never raised instead.
+    Once per fault: the driver stops for it and `Rig.move_to` does not stop again for the same error."""
+    if getattr(error, "stage_stopped", False):
+        return
+    error.stage_stopped = True  # type: ignore[attr-defined]
     try:
         await stage.stop()
     except Exception as e:

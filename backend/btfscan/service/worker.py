@@ -214,7 +214,6 @@ async def run_job(
             session.refresh(job)
             if job.state in (JobState.running, JobState.paused):  # not if it failed already, and this is why
                 set_state(session, job, JobState.failed, f"archive: storing sample {order} failed: {e}")
-                session.commit()
             finish_scan(session, scan, "failed", archive)
             return job.state
         finally:

@@ -144,14 +144,9 @@ class Archive:
             known = {s.image for s in scan.samples}
             images = folder / "images"
             if images.is_dir():
-                for path in sorted(images.glob("*.exr")):
-                    rel = f"images/{path.name}"
-                    if rel not in known:
-                        quarantine = folder / "orphans" / path.name
-                        quarantine.parent.mkdir(exist_ok=True)
-                        path.replace(quarantine)
-                        report.orphans.append(f"{scan.folder}/{rel}")
-                for path in sorted(images.glob(".*.tmp")):  # a write that never finished: no row has it
+                # images with no row, then writes that never finished (no row has them either)
+                strays = [p for p in sorted(images.glob("*.exr")) if f"images/{p.name}" not in known]
+                for path in strays + sorted(images.glob(".*.tmp")):
                     quarantine = folder / "orphans" / path.name
                     quarantine.parent.mkdir(exist_ok=True)
                     path.replace(quarantine)
