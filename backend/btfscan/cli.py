@@ -29,7 +29,7 @@ from btfscan.evaluation.report import evaluate
 from btfscan.exr import write_exr
 from btfscan.geometry import InPlanePath
 from btfscan.imaging import luminance, to_srgb8, white_point
-from btfscan.materials import material_names
+from btfscan.materials import check_material, material_names
 from btfscan.rig.errors import RigError
 from btfscan.sampling import DEFAULT, STRATEGIES
 from btfscan.simulation import simulate_scan
@@ -64,6 +64,13 @@ def parse_ns(text: str) -> list[int]:
     if not ns or min(ns) < 1:
         raise argparse.ArgumentTypeError(f"--n {text!r}: sample counts must be at least 1")
     return ns
+
+
+def material_arg(text: str) -> str:
+    try:
+        return check_material(text)
+    except ValueError as e:
+        raise argparse.ArgumentTypeError(str(e)) from None
 
 
 def parse_strategies(text: str) -> list[str]:
@@ -150,7 +157,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub = p.add_subparsers(dest="command", required=True)
 
     s = sub.add_parser("simulate", help="dense scan of a simulated material along the path, as a dataset")
-    s.add_argument("material", choices=material_names())
+    s.add_argument("material", type=material_arg, help=f"{', '.join(material_names())}, or random:SEED")
     s.add_argument("out_dir", type=Path)
     s.add_argument("--size", type=int, default=512, help="image size in pixels (default 512)")
     s.add_argument("--seed", type=int, default=0)
@@ -186,7 +193,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--datasets", type=Path, help="keep the dense scans as dataset folders here (and reuse them)")
     s.add_argument("--size", type=int, default=512)
     s.add_argument("--n", type=parse_ns, default=parse_ns("5:60"))
-    s.add_argument("--materials", type=lambda t: t.split(","), default=material_names())
+    s.add_argument("--materials", type=lambda t: [material_arg(m) for m in t.split(",")], default=material_names())
     s.add_argument("--no-flip", action="store_true")
     s.set_defaults(func=cmd_experiment)
     add_rig_commands(sub)

@@ -9,6 +9,7 @@ from btfscan.dataset import Dataset, write_dataset
 from btfscan.geometry import Direction, InPlanePath
 from btfscan.imaging import Image
 from btfscan.materials import Material
+from btfscan.materials.family import family_seed, recipe
 
 Progress = Callable[[Iterable[float]], Iterable[float]]
 
@@ -35,4 +36,8 @@ def simulate_scan(
     """Render `material` at every grid point of `path` and write the dataset folder `out`."""
     path = path or InPlanePath()
     frames = ((light, view, image) for _, light, view, image in render_scan(material, size, seed, path, progress))
-    return write_dataset(out, material, frames, path, {"simulated": {"size": size, "seed": seed}})
+    simulated: dict[str, object] = {"size": size, "seed": seed}
+    drawn = family_seed(material)
+    if drawn is not None:  # the family's parameters, so a dataset says what it is without the code
+        simulated["recipe"] = recipe(drawn)
+    return write_dataset(out, material, frames, path, {"simulated": simulated})

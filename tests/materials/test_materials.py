@@ -39,7 +39,7 @@ def test_images_are_linear_float32_rgb_deterministic_and_any_size(name: str) -> 
 
 
 def test_unknown_material_and_tiny_images_are_refused() -> None:
-    with pytest.raises(ValueError, match="unknown material 'wood'; known: beige-fleece"):
+    with pytest.raises(ValueError, match=r"unknown material .wood.; known: beige-fleece.*random:SEED"):
         Material("wood")
     with pytest.raises(ValueError, match="at least 8x8"):
         Material("green-resin", 4)

@@ -147,6 +147,10 @@ def toml(
         (toml(top="colour = 1"), r"rig\[0\]: unknown key colour"),
         (toml(top="exposures_ms = [1, -2]"), r"exposures_ms: must be a list of positive milliseconds"),
         (toml(camera="kind = 'virtual'\nmaterial = 'wood'"), r"camera\.material: 'wood' is not one of"),
+        (
+            toml(camera="kind = 'virtual'\nmaterial = 'random:x'"),
+            r"camera\.material: 'random:x' is not one of .*random:SEED",
+        ),
         (toml(camera="kind = 'replay'"), r"camera\.dataset: a replay camera needs"),
         (toml() + toml(), "repeated: a"),
         ("[[rig", "not valid TOML"),
@@ -160,3 +164,8 @@ def test_bad_configurations_name_the_key(text: str, message: str) -> None:
 def test_a_missing_config_file(tmp_path: Path) -> None:
     with pytest.raises(ConfigError, match="cannot read the configuration"):
         load_config(tmp_path / "none.toml")
+
+
+def test_a_virtual_camera_can_show_a_material_of_the_family() -> None:
+    (spec,) = parse_config(toml(camera="kind = 'virtual'\nmaterial = 'random:1042'\nsize = 16"), "lab.toml")
+    assert spec.camera["material"] == "random:1042"

@@ -19,6 +19,32 @@ EPS = np.float32(1e-6)
 
 
 @dataclass(frozen=True)
+class Film:
+    """A thin transparent film (interference coat, mica flake) whose reflectance depends on wavelength and angle.
+
+    Two-beam interference: the reflection at the film's top and the one at its bottom add with the phase
+    4 pi n d cos(theta_t) / lambda, so the colour shifts towards blue as the angle grows (cos theta_t falls).
+    """
+
+    thickness_nm: F32 | float  # optical film thickness d, one value or (h, w)
+    index: float  # the film's refractive index n
+    bottom: float = 0.5  # reflectance of the interface below the film (substrate)
+
+
+@dataclass(frozen=True)
+class Retro:
+    """Retro-reflection (glass beads, cube corners): light returned in a narrow cone around its own direction.
+
+    Brightest where light and view coincide, falling as a Gaussian of the angle between them; the
+    efficiency halves at `acceptance_deg` of incidence, as for beads that stop catching light at an angle.
+    """
+
+    color: F32  # (3,) or (h, w, 3): peak radiance for unit irradiance at normal incidence
+    width_deg: float  # angular spread of the returned cone
+    acceptance_deg: float
+
+
+@dataclass(frozen=True)
 class Specular:
     """Anisotropic GGX lobe with Schlick Fresnel, covering the pixels where `weight` > 0."""
 
@@ -28,6 +54,7 @@ class Specular:
     weight: F32 | float = 1.0
     normal: F32 | None = None  # per-lobe normals (h, w, 3); the surface normal if None
     frame: tuple[F32, F32] | None = field(default=None, compare=False)  # its (tangent, bitangent), by `prepared`
+    film: Film | None = None  # interference reflectance instead of Schlick's
 
 
 @dataclass(frozen=True)
@@ -50,6 +77,7 @@ class Surface:
     coat_f0: float | None = None  # dielectric coat over the diffuse base (resin); None for none
     speculars: tuple[Specular, ...] = ()
     sheen: Sheen | None = None
+    retro: Retro | None = None
     height: F32 | None = None  # (h, w) in pixels, for self-shadowing and masking
     penumbra_deg: float = 4.0
     horizon: F32 | None = field(default=None, compare=False)  # (azimuths, h, w) horizon elevation, rad
@@ -160,9 +188,34 @@ def _specular(lobe: Specular, n: F32, t: F32, b: F32, light: Vec, view: Vec, hal
     front = (nl > 0) & (nv > 0) & (nh > 0)
     # radiance = f * cos(theta_l); the cosine cancels one factor of the microfacet denominator
     scalar = np.where(front, d * g / (4.0 * np.maximum(nv, EPS)), 0.0).astype(np.float32)
-    fresnel = _schlick(lobe.f0, float(np.dot(view, half)))
+    cos_vh = float(np.dot(view, half))
+    fresnel = _schlick(lobe.f0, cos_vh) if lobe.film is None else lobe.f0 * _film(lobe.film, cos_vh)
     out = scalar[..., None] * fresnel * np.asarray(lobe.weight, dtype=np.float32)[..., None]
     return np.asarray(out, dtype=np.float32)
+
+
+WAVELENGTHS_NM = np.array([610.0, 550.0, 465.0], dtype=np.float32)  # dominant R, G, B of Rec. 709 primaries
+
+
+def _film(film: Film, cos_i: float) -> F32:
+    """Two-beam interference reflectance (..., 3) of a thin film lit at incidence cos_i."""
+    n = film.index
+    cos_t = np.sqrt(max(1.0 - (1.0 - cos_i * cos_i) / (n * n), 0.0))
+    top = float(_schlick(((n - 1.0) / (n + 1.0)) ** 2, cos_i))
+    bottom = film.bottom
+    phase = 4.0 * np.pi * n * np.asarray(film.thickness_nm, dtype=np.float32)[..., None] * cos_t / WAVELENGTHS_NM
+    amplitude = 2.0 * np.sqrt(top * bottom * (1.0 - top) ** 2)
+    reflectance = top + (1.0 - top) ** 2 * bottom + amplitude * np.cos(phase)
+    return np.asarray(np.clip(reflectance, 0.0, 1.0), dtype=np.float32)
+
+
+def _retro(retro: Retro, light: Vec, view: Vec, nl: F32) -> F32:
+    gamma = np.degrees(np.arccos(np.clip(float(np.dot(light, view)), -1.0, 1.0)))
+    cone = np.float32(np.exp(-0.5 * (gamma / retro.width_deg) ** 2))
+    incidence = np.degrees(np.arccos(np.clip(nl, 0.0, 1.0)))
+    accept = 1.0 / (1.0 + (incidence / retro.acceptance_deg) ** 4)
+    scale = np.maximum(nl, 0.0) * accept * cone
+    return np.asarray(scale[..., None] * retro.color, dtype=np.float32)
 
 
 def _oren_nayar(light: Vec, view: Vec, nl: F32, nv: F32, sigma: float) -> F32:
@@ -216,6 +269,8 @@ def render(surface: Surface, light: Vec, view: Vec) -> F32:
             out += _specular(lobe, lobe.normal, t, b, light, view, half)
     if surface.sheen is not None:
         out += _sheen(surface.sheen, n, light, view, half, nl, nv)
+    if surface.retro is not None:
+        out += _retro(surface.retro, light, view, nl)
     shadow = _visibility(surface, light)
     mask = _visibility(surface, view)
     if shadow is not None and mask is not None:

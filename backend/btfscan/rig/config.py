@@ -13,7 +13,7 @@ from typing import Any
 
 from btfscan.dataset import load_dataset
 from btfscan.evaluation.experiment import DenseScan
-from btfscan.materials import Material, material_names
+from btfscan.materials import Material, check_material, material_names
 from btfscan.rig.az import AzStage
 from btfscan.rig.camera import ReplayCamera, VirtualCamera
 from btfscan.rig.kinematics import AXIS_NAMES, AxisLimit, Kinematics
@@ -143,9 +143,10 @@ def _rig(r: _Reader, obj: dict[str, Any], where: str) -> RigSpec:
     r.unknown(
         camera, f"{where}.camera", {"kind", "material", "size", "seed", "dataset", "cti", "device", "fetch_timeout"}
     )
-    if ckind == "virtual" and camera.get("material") not in material_names():
+    if ckind == "virtual" and not _is_material(camera.get("material")):
         raise r.fail(
-            f"{where}.camera.material", f"{camera.get('material')!r} is not one of {', '.join(material_names())}"
+            f"{where}.camera.material",
+            f"{camera.get('material')!r} is not one of {', '.join(material_names())}, or random:SEED",
         )
     if ckind == "replay" and not isinstance(camera.get("dataset"), str):
         raise r.fail(f"{where}.camera.dataset", "a replay camera needs the path of a dense dataset folder")
@@ -245,3 +246,10 @@ def build_rig(spec: RigSpec) -> Rig:
 
         camera = GenICamCamera(c.get("cti"), int(c.get("device", 0)), float(c.get("fetch_timeout", 2.0)))
     return Rig(spec.name, stage, camera, spec.kinematics, spec.exposures)
+
+
+def _is_material(name: object) -> bool:
+    try:
+        return isinstance(name, str) and check_material(name) == name
+    except ValueError:
+        return False
