@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 from collections.abc import Callable, Iterable, Sequence
 from pathlib import Path
@@ -21,6 +22,7 @@ from btfscan.cli_server import add_commands as add_server_commands
 from btfscan.cli_worker import add_commands as add_worker_commands
 from btfscan.client import ClientError
 from btfscan.dataset import DatasetError, load_dataset
+from btfscan.evaluation.benchmark import run_benchmark, write_report
 from btfscan.evaluation.cylinder import DEFAULT_WIDTH, render_cylinder
 from btfscan.evaluation.experiment import DenseScan, plan
 from btfscan.evaluation.metrics import flip_available
@@ -148,6 +150,33 @@ def cmd_cylinder(a: argparse.Namespace) -> None:
     print(f"wrote the cylinder from {len(ts)} samples to {a.out}")
 
 
+def parse_seeds(text: str) -> list[int]:
+    """'1000:1199' (inclusive) or '3,17,40': seeds of the random family."""
+    try:
+        if ":" in text:
+            lo, hi = (int(p) for p in text.split(":"))
+            seeds = list(range(lo, hi + 1))
+        else:
+            seeds = [int(p) for p in text.split(",")]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--seeds {text!r}: expected A:B or S,T,...") from None
+    if not seeds or min(seeds) < 0:
+        raise argparse.ArgumentTypeError(f"--seeds {text!r}: seeds are whole numbers from 0")
+    return seeds
+
+
+def cmd_benchmark(a: argparse.Namespace) -> None:
+    materials = a.materials or [f"random:{s}" for s in a.seeds]
+    if min(a.n) < 2 or max(a.n) > InPlanePath().grid.size:
+        raise ValueError(f"--n: sample counts must be in 2..{InPlanePath().grid.size}")
+    if a.size < 8:
+        raise ValueError("--size: images must be at least 8 pixels")
+    cache = None if a.no_cache else (a.cache or a.out / "dense")
+    results = run_benchmark(materials, a.n, a.size, a.jobs, cache, a.width, _bar("materials"))
+    print(write_report(a.out, results), end="")
+    print(f"table, results.json and figures in {a.out}/")
+
+
 def cmd_experiment(a: argparse.Namespace) -> None:
     run_experiment(a.out, a.size, a.n, a.materials, not a.no_flip and flip_available(), _bar, a.datasets)
 
@@ -187,6 +216,20 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("-n", type=int, default=30)
     s.add_argument("--width", type=int, default=DEFAULT_WIDTH)
     s.set_defaults(func=cmd_cylinder)
+
+    s = sub.add_parser(
+        "benchmark-strategies", help="uniform, paper and adaptive against a greedy oracle on many materials"
+    )
+    s.add_argument("--seeds", type=parse_seeds, default=parse_seeds("1000:1199"), help="random:SEED materials")
+    s.add_argument("--materials", type=lambda t: [material_arg(m) for m in t.split(",")], help="instead of --seeds")
+    s.add_argument("--n", type=parse_ns, default=parse_ns("10,20,30"))
+    s.add_argument("--size", type=int, default=64, help="image size in pixels (default 64)")
+    s.add_argument("--width", type=int, default=DEFAULT_WIDTH, help="cylinder columns")
+    s.add_argument("--jobs", type=int, default=os.cpu_count() or 1, help="processes (default: one per core)")
+    s.add_argument("--out", type=Path, default=Path("out/benchmark"))
+    s.add_argument("--cache", type=Path, help="dense scans kept here (default OUT/dense)")
+    s.add_argument("--no-cache", action="store_true", help="render every dense scan afresh, keep none")
+    s.set_defaults(func=cmd_benchmark)
 
     s = sub.add_parser("experiment", help="the paper's experiment on the four simulated materials")
     s.add_argument("--out", type=Path, default=Path("out/experiment"))

@@ -1,0 +1,336 @@
+"""The strategies against each other and against a greedy oracle, over many materials.
+
+For each material: its dense in-plane scan (rendered once, kept as luminance in a cache folder), then the
+cylinder SSIM of uniform, paper and adaptive at every n, and of the oracle: a sampler that knows the dense
+scan and adds, each step, the sample that raises the cylinder's SSIM most (greedy, so one run gives every
+n). Everything a strategy or the score looks at is luminance (the samplers compare luminance, the score is
+SSIM of tone-mapped luminance, and interpolation is linear), so the cache keeps Y alone.
+
+`Cylinder` evaluates the score column by column: SSIM's windows are 7 columns wide, so a sample added
+between two others changes only the windows over the columns it brackets, and the oracle re-scores just
+those. Its SSIM equals scikit-image's `structural_similarity` (7 x 7 uniform windows, sample covariance,
+data_range 1, borders cropped) to rounding; a test holds it to that.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from collections.abc import Callable, Iterable, Sequence
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+from numpy.typing import NDArray
+
+from btfscan.evaluation.cylinder import DEFAULT_WIDTH, column_angles
+from btfscan.evaluation.experiment import DenseScan, plan
+from btfscan.geometry import InPlanePath
+from btfscan.imaging import luminance, tone_map, white_point
+from btfscan.materials import Material
+from btfscan.plots import write_curves
+
+PATH = InPlanePath()
+STRATEGIES = ("uniform", "paper", "adaptive")
+WIN = 7  # scikit-image's default window
+PAD = WIN // 2
+C1, C2 = 0.01**2, 0.03**2
+COV_NORM = WIN * WIN / (WIN * WIN - 1.0)  # sample covariance, as scikit-image
+GAP_FLOOR = 0.001  # materials whose oracle gains less than this over uniform carry no gap share
+LOSS_TOLERANCE = 0.002  # adaptive "loses" where it is below max(uniform, paper) by more than this
+
+Array = NDArray[np.float64]
+
+
+def _box_rows(a: Array) -> Array:
+    """Sums over WIN rows for every window that fits (rows PAD .. h - PAD - 1)."""
+    c = np.concatenate([np.zeros((1, *a.shape[1:])), np.cumsum(a, axis=0)])
+    return c[WIN:] - c[:-WIN]
+
+
+def _box(a: Array) -> Array:
+    """Means over every WIN x WIN window that fits."""
+    rows = _box_rows(a)
+    c = np.concatenate([np.zeros((rows.shape[0], 1)), np.cumsum(rows, axis=1)], axis=1)
+    return (c[:, WIN:] - c[:, :-WIN]) / (WIN * WIN)
+
+
+class Cylinder:
+    """The cylinder of one dense scan and the SSIM of any subset of its samples, by columns.
+
+    Parameters
+    ----------
+    path
+        The dense scan's path; its grid points are the sample indices 0..steps.
+    y
+        Linear luminance of every grid point, (steps + 1, h, w).
+    width
+        Columns of the cylinder.
+    """
+
+    def __init__(self, path: InPlanePath, y: NDArray[np.floating], width: int = DEFAULT_WIDTH) -> None:
+        if y.shape[1] < WIN or width < WIN:
+            raise ValueError(f"the cylinder needs at least {WIN} rows and columns")
+        self.path = path
+        self.ts = np.array([path.axis.value(k) for k in range(path.axis.steps + 1)])
+        self.beta = column_angles(path, width)
+        u = np.round((self.beta - path.start) / (path.stop - path.start) * (y.shape[2] - 1)).astype(int)
+        self.columns = np.asarray(y[:, :, u], dtype=np.float64)  # (samples, h, width): what each column shows
+        reference = self.render(list(range(len(self.ts))))
+        self.white = white_point(reference)
+        self.ref = tone_map(reference, self.white).astype(np.float64)
+        self.ref_mean = _box(self.ref)
+        self.ref_var = COV_NORM * (_box(self.ref * self.ref) - self.ref_mean**2)
+        self.windows = self.ref_mean.size
+
+    def render(self, chosen: Sequence[int], lo: int = 0, hi: int | None = None) -> Array:
+        """Linear luminance of cylinder columns lo..hi-1 from the samples `chosen` (indices, any order)."""
+        hi = len(self.beta) if hi is None else hi
+        ks = np.array(sorted(chosen))
+        tc = self.ts[ks]
+        beta = self.beta[lo:hi]
+        i = np.searchsorted(tc, beta, side="right")  # tc[i - 1] <= beta < tc[i]
+        left, right = ks[np.clip(i - 1, 0, len(ks) - 1)], ks[np.clip(i, 0, len(ks) - 1)]
+        span = tc[np.clip(i, 0, len(ks) - 1)] - tc[np.clip(i - 1, 0, len(ks) - 1)]
+        w = np.where(span > 0, (beta - self.ts[left]) / np.where(span > 0, span, 1.0), 0.0)
+        cols = np.arange(lo, hi)
+        a = self.columns[left, :, cols].T  # (h, columns)
+        b = self.columns[right, :, cols].T
+        return np.asarray((1.0 - w) * a + w * b)
+
+    def window_sums(self, test: Array, lo: int) -> Array:
+        """SSIM summed down each window column, for the windows that fit in test columns lo.. (tone-mapped)."""
+        j0, j1 = lo, lo + test.shape[1] - WIN + 1  # window indices (left edges) covered
+        mx, vx = self.ref_mean[:, j0:j1], self.ref_var[:, j0:j1]
+        ref = self.ref[:, lo : lo + test.shape[1]]
+        my = _box(test)
+        vy = COV_NORM * (_box(test * test) - my * my)
+        vxy = COV_NORM * (_box(ref * test) - mx * my)
+        s = ((2 * mx * my + C1) * (2 * vxy + C2)) / ((mx * mx + my * my + C1) * (vx + vy + C2))
+        return np.asarray(s.sum(axis=0))
+
+    def ssim(self, chosen: Sequence[int]) -> float:
+        """The cylinder SSIM of the samples `chosen` against the dense reference."""
+        test = tone_map(self.render(chosen), self.white).astype(np.float64)
+        return float(self.window_sums(test, 0).sum() / self.windows)
+
+    def oracle(self, n: int) -> list[int]:
+        """The greedy oracle's samples in the order it adds them, up to n: each is the one that raises SSIM
+        most given those before (ties: the smallest index)."""
+        width = len(self.beta)
+        chosen: list[int] = []
+        current = np.zeros((self.ref.shape[0], width))  # tone-mapped test cylinder
+        sums = np.zeros(width - WIN + 1)  # per window column, for `current`
+        gains: dict[tuple[int, int], tuple[float, int]] = {}  # gap (a, b) of chosen indices: best (gain, k)
+        steps = len(self.ts) - 1
+        while len(chosen) < min(n, steps + 1):
+            gaps = self._gaps(chosen, steps)
+            best: tuple[float, int] | None = None
+            for gap in gaps:
+                if gap not in gains:
+                    gains[gap] = self._best_in(gap, chosen, current, sums)
+                g = gains[gap]
+                if g[1] >= 0 and (best is None or g[0] > best[0] or (g[0] == best[0] and g[1] < best[1])):
+                    best = g
+            if best is None:
+                break
+            k = best[1]
+            chosen.append(k)
+            lo, hi = self._affected(self._gap_of(k, chosen[:-1], steps))
+            current[:, lo:hi] = tone_map(self.render(chosen, lo, hi), self.white)
+            w0, w1 = max(lo - WIN + 1, 0), min(hi, width - WIN + 1)
+            sums[w0:w1] = self.window_sums(current[:, w0 : w1 + WIN - 1], w0)
+            # the new gaps, and their neighbours (whose windows reach over the changed columns), re-scored
+            gains = {g: v for g, v in gains.items() if not self._near(g, lo, hi)}
+        return chosen
+
+    @staticmethod
+    def _gaps(chosen: list[int], steps: int) -> list[tuple[int, int]]:
+        """Gaps between chosen samples, as (a, b) with -1 / steps + 1 for the open ends."""
+        edges = [-1, *sorted(chosen), steps + 1]
+        return [(a, b) for a, b in zip(edges, edges[1:], strict=False) if b - a >= 2]
+
+    @staticmethod
+    def _gap_of(k: int, chosen: list[int], steps: int) -> tuple[int, int]:
+        below = [c for c in chosen if c < k]
+        above = [c for c in chosen if c > k]
+        return (max(below) if below else -1, min(above) if above else steps + 1)
+
+    def _affected(self, gap: tuple[int, int]) -> tuple[int, int]:
+        """Columns whose value changes when a sample is added inside the gap."""
+        a, b = gap
+        lo = 0 if a < 0 else int(np.searchsorted(self.beta, self.ts[a], side="left"))
+        # past the outermost sample its column is shown, so an open end changes every column out to the border
+        hi = len(self.beta) if b > len(self.ts) - 1 else int(np.searchsorted(self.beta, self.ts[b], side="left"))
+        return lo, hi
+
+    def _near(self, gap: tuple[int, int], lo: int, hi: int) -> bool:
+        g0, g1 = self._affected(gap)
+        return g0 < hi + WIN and g1 > lo - WIN
+
+    def _best_in(self, gap: tuple[int, int], chosen: list[int], current: Array, sums: Array) -> tuple[float, int]:
+        lo, hi = self._affected(gap)
+        width = len(self.beta)
+        s0, s1 = max(lo - WIN + 1, 0), min(hi + WIN - 1, width)
+        w0, w1 = s0, s1 - WIN + 1
+        before = float(sums[w0:w1].sum())
+        best = (-math.inf, -1)
+        for k in range(gap[0] + 1, gap[1]):
+            slab = current[:, s0:s1].copy()
+            slab[:, lo - s0 : hi - s0] = tone_map(self.render([*chosen, k], lo, hi), self.white)
+            gain = float(self.window_sums(slab, s0).sum()) - before
+            if gain > best[0]:
+                best = (gain, k)
+        return best
+
+
+# --- the benchmark ----------------------------------------------------------------------------------
+
+
+def dense_luminance(material: str, size: int, cache: Path | None) -> NDArray[np.float32]:
+    """Y of every grid point of the paper's path, (159, size, size); cached as .npy under `cache`."""
+    file = None if cache is None else cache / f"{material.replace(':', '-')}-{size}.npy"
+    if file is not None and file.exists():
+        try:
+            y = np.load(file)
+            if y.shape == (PATH.axis.steps + 1, size, size):
+                return np.asarray(y, dtype=np.float32)
+        except (OSError, ValueError):
+            pass  # an unreadable cache entry is rendered again
+    m = Material(material, size)
+    y = np.stack([luminance(m.render(*PATH.directions(PATH.axis.value(k)))) for k in range(PATH.axis.steps + 1)])
+    if file is not None:
+        file.parent.mkdir(parents=True, exist_ok=True)
+        tmp = file.with_suffix(f".{os.getpid()}.tmp")
+        with open(tmp, "wb") as f:
+            np.save(f, y)
+        tmp.replace(file)
+    return np.asarray(y, dtype=np.float32)
+
+
+@dataclass(frozen=True)
+class MaterialResult:
+    material: str
+    ns: tuple[int, ...]
+    scores: dict[str, tuple[float, ...]]  # strategy (and "oracle") -> SSIM per n
+
+    def margin(self) -> NDArray[np.float64]:
+        """adaptive - max(uniform, paper), per n."""
+        s = {k: np.array(v) for k, v in self.scores.items()}
+        return s["adaptive"] - np.maximum(s["uniform"], s["paper"])
+
+    def gap_share(self) -> NDArray[np.float64]:
+        """(adaptive - uniform) / (oracle - uniform) per n; NaN where the oracle gains under GAP_FLOOR."""
+        s = {k: np.array(v) for k, v in self.scores.items()}
+        gap = s["oracle"] - s["uniform"]
+        return np.where(gap >= GAP_FLOOR, (s["adaptive"] - s["uniform"]) / np.maximum(gap, GAP_FLOOR), np.nan)
+
+
+def score_material(material: str, ns: Sequence[int], size: int, cache: Path | None, width: int) -> MaterialResult:
+    """Every strategy and the oracle at every n on one material."""
+    y = dense_luminance(material, size, cache)
+    cylinder = Cylinder(PATH, y, width)
+    grey = {PATH.axis.value(k): np.broadcast_to(y[k][..., None], (*y.shape[1:], 3)) for k in range(len(y))}
+    dense = DenseScan(material, PATH, grey)  # luminance as grey RGB: Y of it is Y again (the weights sum to 1)
+    index = {t: k for k, t in enumerate(cylinder.ts)}
+    scores: dict[str, list[float]] = {s: [] for s in (*STRATEGIES, "oracle")}
+    top = max(ns)
+    paper = [index[t] for t in plan(dense, "paper", top)]  # the paper's rule does not depend on n
+    oracle = cylinder.oracle(top)
+    for n in ns:
+        scores["uniform"].append(cylinder.ssim([index[t] for t in plan(dense, "uniform", n)]))
+        scores["paper"].append(cylinder.ssim(paper[:n]))
+        scores["adaptive"].append(cylinder.ssim([index[t] for t in plan(dense, "adaptive", n)]))
+        scores["oracle"].append(cylinder.ssim(oracle[:n]))
+    return MaterialResult(material, tuple(ns), {k: tuple(v) for k, v in scores.items()})
+
+
+def _score(args: tuple[str, tuple[int, ...], int, Path | None, int]) -> MaterialResult:
+    return score_material(*args)
+
+
+def run_benchmark(
+    materials: Sequence[str],
+    ns: Sequence[int],
+    size: int = 64,
+    jobs: int = 1,
+    cache: Path | None = None,
+    width: int = DEFAULT_WIDTH,
+    progress: Callable[[Iterable[MaterialResult]], Iterable[MaterialResult]] = iter,
+) -> list[MaterialResult]:
+    """Score every material (in `jobs` processes); results in the order of `materials`."""
+    tasks = [(m, tuple(ns), size, cache, width) for m in materials]
+    if jobs <= 1:
+        return list(progress(map(_score, tasks)))
+    with ProcessPoolExecutor(max_workers=jobs) as pool:
+        return list(progress(pool.map(_score, tasks, chunksize=1)))
+
+
+def summary(results: Sequence[MaterialResult]) -> tuple[str, dict[str, object]]:
+    """The table per n (worst margin, mean gap share, losses) as Markdown, and the same as JSON."""
+    ns = results[0].ns
+    margins = np.array([r.margin() for r in results])
+    shares = np.array([r.gap_share() for r in results])
+    scores = {s: np.array([r.scores[s] for r in results]) for s in (*STRATEGIES, "oracle")}
+    lines = [
+        f"{len(results)} materials; SSIM of the cylinder; margin = adaptive - max(uniform, paper); "
+        f"gap share = (adaptive - uniform) / (oracle - uniform), averaged where the oracle gains >= {GAP_FLOOR}.",
+        "",
+        "| n | uniform | paper | adaptive | oracle | worst margin | (material) | mean gap share | losses < -0.002 |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- | --- |",
+    ]
+    rows = []
+    for i, n in enumerate(ns):
+        worst = int(np.argmin(margins[:, i]))
+        valid = shares[:, i][~np.isnan(shares[:, i])]
+        share = float(valid.mean()) if len(valid) else float("nan")
+        losers = [results[j].material for j in np.flatnonzero(margins[:, i] < -LOSS_TOLERANCE)]
+        rows.append(
+            {
+                "n": n,
+                "mean": {s: float(v[:, i].mean()) for s, v in scores.items()},
+                "worst_margin": float(margins[worst, i]),
+                "worst_material": results[worst].material,
+                "mean_gap_share": share,
+                "losses": losers,
+            }
+        )
+        means = " | ".join(f"{scores[s][:, i].mean():.4f}" for s in (*STRATEGIES, "oracle"))
+        lost = ", ".join(losers[:6]) + (f" (+{len(losers) - 6})" if len(losers) > 6 else "") if losers else "none"
+        lines.append(f"| {n} | {means} | {margins[worst, i]:+.4f} | {results[worst].material} | {share:.0%} | {lost} |")
+    overall = shares[~np.isnan(shares)]
+    lines += [
+        "",
+        f"Over all n: worst margin {margins.min():+.4f}, mean gap share "
+        f"{overall.mean() if len(overall) else float('nan'):.0%}, "
+        f"{int((margins < -LOSS_TOLERANCE).sum())} of {margins.size} (material, n) pairs below the baselines.",
+    ]
+    return "\n".join(lines) + "\n", {"rows": rows, "materials": [asdict(r) for r in results]}
+
+
+def write_report(out: Path, results: Sequence[MaterialResult]) -> str:
+    """table.md, results.json and the two figures (margin, gap share against n) under `out`."""
+    out.mkdir(parents=True, exist_ok=True)
+    text, data = summary(results)
+    (out / "table.md").write_text(text, encoding="utf-8")
+    (out / "results.json").write_text(json.dumps(data, indent=1) + "\n", encoding="utf-8")
+    rows = data["rows"]
+    assert isinstance(rows, list)
+    write_curves(
+        out / "margin",
+        "adaptive - max(uniform, paper): worst and mean over materials",
+        {
+            "worst": [(r["n"], r["worst_margin"]) for r in rows],
+            "mean": [(r["n"], float(np.mean([m.margin()[i] for m in results]))) for i, r in enumerate(rows)],
+        },
+        metric="SSIM margin",
+    )
+    write_curves(
+        out / "gap-share",
+        "share of the uniform-to-oracle gap that adaptive closes (mean)",
+        {"adaptive": [(r["n"], r["mean_gap_share"]) for r in rows]},
+        metric="gap share",
+    )
+    return text
