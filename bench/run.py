@@ -52,27 +52,36 @@ def bench_simulator(size: int, repeat: int) -> None:
         print(f"  {name:16s} {ms(xs)}   (maps: {1000 * build:.0f} ms once)")
 
 
-def bench_samplers(size: int) -> None:
-    path = InPlanePath()
+def bench_samplers(size: int, ns: tuple[int, ...] = (30, 159, 1000, 2000)) -> None:
+    """Building a sampler, and each decision (tell + ask) over a whole scan, at n samples.
+
+    n <= 159 runs on the paper's path (1 degree); larger n on the same range at 0.05 degrees (3,161
+    points), each point shown the image of its nearest whole degree (a decision's cost does not depend on
+    what the image shows, only on its size).
+    """
     m = Material("stainless-sus2b", size)
-    images = {k: m.render(*path.directions(path.t((k,)))) for k in range(path.axis.steps + 1)}
-    print(f"sampler decision per sample on {size}x{size} images (tell = keep features, ask = choose):")
-    for n in (30, 159):
+    images = {t: m.render(*InPlanePath().directions(t)) for t in range(-79, 80)}
+    print(f"samplers on {size}x{size} images: build, first decision after the seed, every decision (tell + ask):")
+    for n in ns:
+        path = InPlanePath() if n <= 159 else InPlanePath(resolution=0.05)
         for name in sorted(STRATEGIES):
+            t0 = time.perf_counter()
             sampler = make_sampler(name, path.grid, n)
-            tells, asks = [], []
-            while True:
+            build = time.perf_counter() - t0
+            seed = len(getattr(sampler, "seed", ()))
+            decisions = []
+            point = sampler.ask()
+            while point is not None:
+                image = images[round(path.t(point))]
                 t0 = time.perf_counter()
+                sampler.tell(point, image)
                 point = sampler.ask()
-                asks.append(time.perf_counter() - t0)
-                if point is None:
-                    break
-                t0 = time.perf_counter()
-                sampler.tell(point, images[point[0]])
-                tells.append(time.perf_counter() - t0)
-            total = [a + t for a, t in zip(asks, tells, strict=False)]
-            first = asks.index(max(asks)) + 1
-            print(f"  n={n:3d} {name:8s} tell+ask {ms(total)}   (slowest: ask no. {first})")
+                decisions.append(time.perf_counter() - t0)
+            after_seed = decisions[seed] if seed < len(decisions) else float("nan")
+            print(
+                f"  n={n:4d} {name:8s} build {1000 * build:6.1f} ms   first after seed {1000 * after_seed:6.2f} ms"
+                f"   decision {ms(decisions)}   whole scan {sum(decisions):6.2f} s"
+            )
 
 
 def bench_exr(size: int, repeat: int) -> None:

@@ -14,6 +14,7 @@ data_range 1, borders cropped) to rounding; a test holds it to that.
 
 from __future__ import annotations
 
+import itertools
 import json
 import math
 import os
@@ -47,14 +48,14 @@ Array = NDArray[np.float64]
 def _box_rows(a: Array) -> Array:
     """Sums over WIN rows for every window that fits (rows PAD .. h - PAD - 1)."""
     c = np.concatenate([np.zeros((1, *a.shape[1:])), np.cumsum(a, axis=0)])
-    return c[WIN:] - c[:-WIN]
+    return np.asarray(c[WIN:] - c[:-WIN])
 
 
 def _box(a: Array) -> Array:
     """Means over every WIN x WIN window that fits."""
     rows = _box_rows(a)
     c = np.concatenate([np.zeros((rows.shape[0], 1)), np.cumsum(rows, axis=1)], axis=1)
-    return (c[:, WIN:] - c[:, :-WIN]) / (WIN * WIN)
+    return np.asarray((c[:, WIN:] - c[:, :-WIN]) / (WIN * WIN))
 
 
 class Cylinder:
@@ -150,7 +151,7 @@ class Cylinder:
     def _gaps(chosen: list[int], steps: int) -> list[tuple[int, int]]:
         """Gaps between chosen samples, as (a, b) with -1 / steps + 1 for the open ends."""
         edges = [-1, *sorted(chosen), steps + 1]
-        return [(a, b) for a, b in zip(edges, edges[1:], strict=False) if b - a >= 2]
+        return [(a, b) for a, b in itertools.pairwise(edges) if b - a >= 2]
 
     @staticmethod
     def _gap_of(k: int, chosen: list[int], steps: int) -> tuple[int, int]:
@@ -219,7 +220,7 @@ class MaterialResult:
     def margin(self) -> NDArray[np.float64]:
         """adaptive - max(uniform, paper), per n."""
         s = {k: np.array(v) for k, v in self.scores.items()}
-        return s["adaptive"] - np.maximum(s["uniform"], s["paper"])
+        return np.asarray(s["adaptive"] - np.maximum(s["uniform"], s["paper"]))
 
     def gap_share(self) -> NDArray[np.float64]:
         """(adaptive - uniform) / (oracle - uniform) per n; NaN where the oracle gains under GAP_FLOOR."""
@@ -286,7 +287,7 @@ def summary(results: Sequence[MaterialResult]) -> tuple[str, dict[str, object]]:
         worst = int(np.argmin(margins[:, i]))
         valid = shares[:, i][~np.isnan(shares[:, i])]
         share = float(valid.mean()) if len(valid) else float("nan")
-        losers = [results[j].material for j in np.flatnonzero(margins[:, i] < -LOSS_TOLERANCE)]
+        losers = [results[int(j)].material for j in np.flatnonzero(margins[:, i] < -LOSS_TOLERANCE)]
         rows.append(
             {
                 "n": n,

@@ -1,29 +1,45 @@
-"""The default strategy: start on the uniform lattice, then spend samples where linear interpolation of the
-images is expected to look most wrong.
+"""The default strategy: a small uniform seed, then each sample where linear interpolation of the images is
+estimated to be most wrong, weighted by how much of a rendered picture that stretch of directions covers.
 
-Why each part is there (nothing here is fitted to a particular material):
+Why each part is there (designed on the family's seeds 0-999, never on the report seeds; nothing here is
+fitted to a material, and each constant says where it comes from):
 
-- Appearance, not mean luminance. Each image is kept as a luminance thumbnail, shown as a display would
-  show it (gamma 2.2, exposed for the seed: white at its brightest P99.5), and two images are compared by their
-  structural dissimilarity (1 - SSIM): it compares local contrast patterns relative to their own
-  strength, so glints that move across the picture, or a dark region whose texture changes, count even
-  when the average stays put (the paper's metal and velvet).
-- Interpolation error, not difference. A renderer interpolates linearly between neighbouring samples.
-  How far a measured sample departs from the interpolation of its two neighbours is that error, measured;
-  a quarter of the endpoints' difference is the midpoint error of a change that bends steadily (x^2 on
-  [0, 1]). An interval's estimated error is the largest of these.
-- Width. The error summed over the directions an interval stands for is its width times its error, so no
-  region is starved because its ends happen to look alike (the paper's velvet: two samples for t < 0).
-- The uniform lattice first. Half of the budget goes to the uniform points for this n, coarse to fine, so
-  the whole range is covered early (a scan stopped early is still useful) and no change wider than the
-  lattice spacing can hide. Later splits also land on unused lattice points while an interval has one.
-  Splitting past the lattice must promise KAPPA times the gain of the best lattice point, because a
-  lattice point also insures against what no sample has seen yet; where nothing stands out, the plan is
-  the uniform one.
+- Displayed images. Each image is kept as a luminance thumbnail (THUMBNAIL px) and compared as a display
+  shows it: white at the brightest P99.5 told so far (rounded up to a quarter stop, WHITE_STEPS, so the
+  white moves a bounded number of times in a scan, and every value cached under one white stays valid),
+  gamma 2.2. Distances are RMS differences of those displays: they grow with the interpolation error in
+  proportion (a blend half-way between two images is half as far from each), which the model below needs,
+  and they are cheap enough to keep every decision in milliseconds.
+- Measured interpolation error. For each told sample m with neighbours p < m < q, its departure D(m) is the
+  distance between m and the interpolation of p and q at m (done on linear radiance, as a renderer does):
+  the error a scan without m would have had there, measured.
+- Two ways an interval (a, b) can be wrong inside, and it is as wrong as the worse of them:
+  - it bends: a change that bends steadily has departure (m - p)(q - m) f''/2 at m and midpoint error
+    (b - a)^2 f''/8 over (a, b), so the curvature measured at a and at b is carried over to (a, b)'s width;
+  - it hides a step: the endpoints differ by Delta(a, b), and a change that is step-like here leaves an
+    error of the same order inside. How step-like the material is near (a, b) is itself measured, as
+    D(m) / Delta(p, q) at its endpoints: a smooth change scores near 0 (the blend is right), a glint that
+    jumps across the picture near 1/2. So the estimate corrects itself with every sample: where the
+    measured departures stay small, big differences between neighbours stop attracting samples.
+- Weight by what a picture shows. A direction at angle t from the normal is seen foreshortened by cos t,
+  so an interval stands for |sin t_b - sin t_a| of a rendered surface (and of the paper's cylinder). The
+  interval with the largest weight x error is split at its midpoint.
+- A seed that grows with n. The seed is the uniform lattice of s = n^2 / SEED_SCALE points (at least 3,
+  at most n / 2), coarse to fine. With few samples, coverage cannot buy much and finding the change is
+  everything (n = 10: 3 seed points); with many, a uniform half insures against changes narrower than the
+  seed spacing that no estimate can see (n = 60: 30, the old lattice seed). SEED_SCALE = 100 makes the
+  crossover at the paper's n = 30 (9 of 30 seed points, the lattice spacing then about 20 degrees, the
+  width of a matte highlight).
+
+Decisions are incremental: a told sample changes the estimates of at most four intervals, which sit in a
+heap (stale entries skipped), so each decision costs a few thumbnail comparisons and O(log n) heap work;
+when the white moves, the estimates are rebuilt (at most once per quarter stop of dynamic range).
 """
 
 from __future__ import annotations
 
+import bisect
+import heapq
 import itertools
 import math
 from dataclasses import dataclass
@@ -32,13 +48,14 @@ import numpy as np
 from numpy.typing import NDArray
 
 from btfscan.geometry import Grid
-from btfscan.imaging import Image, Windowed, block_mean, dissimilarity, luminance, tone_map, windowed
+from btfscan.imaging import DISPLAY_GAMMA, Image, block_mean, luminance
 from btfscan.sampling.base import LineSampler
 from btfscan.sampling.uniform import uniform_indices
 
 THUMBNAIL = 128  # pixels on the short side of the thumbnail that decisions are made on
-SEED_FRACTION = 0.5  # share of n placed on the uniform lattice before any adaptive choice
-KAPPA = 3.0  # how much more a split past the lattice must promise than the best lattice point
+SEED_SCALE = 100.0  # seed size s = n^2 / SEED_SCALE (see the module docstring)
+WHITE_STEPS = 4  # the display white is rounded up to 1/WHITE_STEPS of a stop
+TIE = 1e-12  # per grid step: orders intervals without any measured change, far below any that has one
 
 
 @dataclass(frozen=True)
@@ -48,87 +65,159 @@ class Thumb:
 
 
 def coarse_to_fine(points: list[int]) -> list[int]:
-    """Order sorted points so each next one is the farthest from those before (ties: the smallest)."""
+    """Order sorted points so each next one is the farthest from those before (ties: the smallest).
+
+    The ends first; then, repeatedly, from the gap between chosen points whose best point is farthest from
+    both ends of the gap, the point nearest its middle. A heap of gaps makes it O(n log n).
+    """
     if len(points) <= 2:
         return list(points)
     order = [points[0], points[-1]]
-    rest = points[1:-1]
-    while rest:
-        chosen = np.array(order)
-        gaps = [int(np.min(np.abs(chosen - p))) for p in rest]
-        order.append(rest.pop(int(np.argmax(gaps))))
+    heap: list[tuple[int, int, int, int]] = []  # (-distance, point, i, j): best point of the gap (i, j)
+
+    def push(i: int, j: int) -> None:
+        if j - i < 2:
+            return
+        middle = (points[i] + points[j]) / 2
+        k = bisect.bisect_left(points, middle, i + 1, j)  # the candidates nearest the middle: k - 1 and k
+        best = max(
+            (c for c in (k - 1, k) if i < c < j),
+            key=lambda c: (min(points[c] - points[i], points[j] - points[c]), -points[c]),
+        )
+        heapq.heappush(heap, (-min(points[best] - points[i], points[j] - points[best]), points[best], i, j))
+        # the pair (distance, -point) is maximal at `best`; ties go to the smaller point
+
+    push(0, len(points) - 1)
+    index = {p: i for i, p in enumerate(points)}
+    while heap:
+        _, p, i, j = heapq.heappop(heap)
+        order.append(p)
+        push(i, index[p])
+        push(index[p], j)
     return order
 
 
 class AdaptiveSampler(LineSampler[Thumb]):
-    """Uniform lattice seed of ceil(n / 2) points, coarse to fine; then split the interval with the largest
-    width x estimated interpolation error of the displayed luminance."""
+    """Uniform seed of n^2 / 100 points (3..n/2), coarse to fine; then split the interval with the largest
+    projected width x estimated interpolation error of the displayed luminance."""
 
     def __init__(self, grid: Grid, n: int) -> None:
         super().__init__(grid, n)
-        self.lattice = uniform_indices(self.steps, self.n)
-        self.on_lattice = set(self.lattice)
-        self.seed = coarse_to_fine(self.lattice)[: max(min(2, self.n), math.ceil(self.n * SEED_FRACTION))]
+        size = max(min(3, self.n), min(self.n // 2, round(self.n * self.n / SEED_SCALE)))
+        self.seed = coarse_to_fine(uniform_indices(self.steps, size))
+        self._next_seed = 0
+        axis = grid.axes[0]
+        angles = float(axis.start) + np.arange(self.steps + 1) * float(axis.resolution)
+        self._sin = np.sin(np.radians(angles)).tolist()
+        self._sorted: list[int] = []
+        self._brightest = 0.0  # the largest P99.5 told
         self._white = 0.0
-        self._shown: dict[int, Windowed] = {}
-        self._cache: dict[tuple[int, int, int], float] = {}  # (a, a, b): difference; (a, m, b): departure
+        self._shown: dict[int, NDArray[np.float32]] = {}
+        self._delta: dict[tuple[int, int], float] = {}
+        self._curvature: dict[int, float] = {}  # told sample -> departure / ((m - p)(q - m)) x 2
+        self._steplike: dict[int, float] = {}  # told sample -> departure / Delta(p, q)
+        self._loss: dict[tuple[int, int], float] = {}  # current intervals that can be split
+        self._heap: list[tuple[float, int, int]] = []
 
     def feature(self, image: Image) -> Thumb:
         y = luminance(image)
         thumb = block_mean(y, max(1, min(y.shape) // THUMBNAIL))
         return Thumb(thumb, float(np.percentile(thumb, 99.5)))
 
+    def tell(self, point: tuple[int, ...], image: Image) -> None:
+        super().tell(point, image)
+        (m,) = point
+        bisect.insort(self._sorted, m)
+        self._brightest = max(self._brightest, self.features[m].white)
+        white = _rounded_white(self._brightest)
+        if white != self._white:  # every display changes: estimate everything again under the new white
+            self._white = white
+            self._shown.clear()
+            self._delta.clear()
+            self._rebuild()
+            return
+        i = bisect.bisect_left(self._sorted, m)
+        near = self._sorted[max(i - 1, 0) : i + 2]  # m and its neighbours: their triples changed
+        for k in near:
+            self._estimate_at(k)
+        left = self._sorted[max(i - 2, 0) : i + 3]  # the intervals touching them
+        if 0 < i < len(self._sorted) - 1:
+            self._loss.pop((self._sorted[i - 1], self._sorted[i + 1]), None)  # the interval m split
+        for a, b in itertools.pairwise(left):
+            self._update(a, b)
+
     def next_index(self) -> int | None:
-        for k in self.seed:
+        while self._next_seed < len(self.seed):
+            k = self.seed[self._next_seed]
             if k not in self.features:
                 return k
-        told = self.told
-        if self._white == 0.0:
-            # the display is exposed for the seed, as an operator sets exposure from a preview scan: it
-            # stays fixed from here on, so no cached comparison ever goes stale (a later, brighter sample
-            # saturates, as it would on that display)
-            white = max(self.features[k].white for k in self.seed)
-            self._white = white if white > 0 else 1.0
-        departure = [0.0] + [self._departure(*told[j - 1 : j + 2]) for j in range(1, len(told) - 1)] + [0.0]
-        best: tuple[float, int] | None = None
-        for i, (a, b) in enumerate(itertools.pairwise(told)):
-            if b - a < 2:
-                continue
-            difference = self._difference(a, b)
-            error = max(departure[i], departure[i + 1], 0.25 * difference)
-            split = self._split(a, b)
-            loss = (b - a) * error
-            if split not in self.on_lattice:
-                loss /= KAPPA
-            if best is None or loss > best[0]:  # strict: ties go to the smallest a
-                best = (loss, split)
-        return None if best is None else best[1]
+            self._next_seed += 1
+        while self._heap:
+            negative, a, b = self._heap[0]
+            if self._loss.get((a, b)) == -negative:
+                return self._split(a, b)
+            heapq.heappop(self._heap)  # stale: the interval was split or its estimate changed
+        return None
 
     def _split(self, a: int, b: int) -> int:
-        """The unused lattice point nearest the middle of (a, b), else the grid midpoint."""
-        inside = [u for u in self.lattice if a < u < b and u not in self.features]
-        if inside:
-            return min(inside, key=lambda u: (abs(2 * u - (a + b)), u))
         return a + (b - a) // 2
 
-    def _display(self, k: int) -> Windowed:
+    def _rebuild(self) -> None:
+        self._curvature.clear()
+        self._steplike.clear()
+        self._loss.clear()
+        self._heap.clear()
+        for k in self._sorted:
+            self._estimate_at(k)
+        for a, b in itertools.pairwise(self._sorted):
+            self._update(a, b)
+
+    def _estimate_at(self, m: int) -> None:
+        """Departure of m from its neighbours' interpolation, as curvature and as step-likeness."""
+        i = bisect.bisect_left(self._sorted, m)
+        if i == 0 or i == len(self._sorted) - 1:
+            self._curvature.pop(m, None)
+            self._steplike.pop(m, None)
+            return
+        p, q = self._sorted[i - 1], self._sorted[i + 1]
+        w = (m - p) / (q - p)
+        predicted = self._display((1.0 - w) * self.features[p].y + w * self.features[q].y)
+        departure = _rms(self._shown_at(m), predicted)
+        self._curvature[m] = 2.0 * departure / ((m - p) * (q - m))
+        delta = self._difference(p, q)
+        self._steplike[m] = departure / delta if delta > 0 else 0.0
+
+    def _update(self, a: int, b: int) -> None:
+        """The loss of interval (a, b): projected width x the worse of its two error estimates."""
+        if b - a < 2:
+            return
+        bends = (b - a) ** 2 / 8.0 * max(self._curvature.get(a, 0.0), self._curvature.get(b, 0.0))
+        steps = max(self._steplike.get(a, 0.0), self._steplike.get(b, 0.0)) * self._difference(a, b)
+        # where nothing changes at all, the widest interval goes first (as uniform sampling would)
+        loss = abs(self._sin[b] - self._sin[a]) * max(bends, steps) + TIE * (b - a)
+        self._loss[(a, b)] = loss
+        heapq.heappush(self._heap, (-loss, a, b))  # ties: the smallest a first
+
+    def _display(self, y: NDArray[np.float32]) -> NDArray[np.float32]:
+        return np.asarray(np.clip(y / self._white, 0.0, 1.0) ** (1.0 / DISPLAY_GAMMA), dtype=np.float32)
+
+    def _shown_at(self, k: int) -> NDArray[np.float32]:
         if k not in self._shown:
-            self._shown[k] = windowed(tone_map(self.features[k].y, self._white))
+            self._shown[k] = self._display(self.features[k].y)
         return self._shown[k]
 
     def _difference(self, a: int, b: int) -> float:
-        """Perceptual difference between two samples as displayed (memoised for the current white)."""
-        key = (a, a, b)
-        if key not in self._cache:
-            self._cache[key] = dissimilarity(self._display(a), self._display(b))
-        return self._cache[key]
+        if (a, b) not in self._delta:
+            self._delta[(a, b)] = _rms(self._shown_at(a), self._shown_at(b))
+        return self._delta[(a, b)]
 
-    def _departure(self, a: int, m: int, b: int) -> float:
-        """How far sample m, as displayed, departs from the interpolation of its neighbours a and b."""
-        key = (a, m, b)
-        if key not in self._cache:
-            w = (m - a) / (b - a)
-            # interpolation happens on linear radiance, as in rendering; only the result is tone-mapped
-            predicted = (1.0 - w) * self.features[a].y + w * self.features[b].y
-            self._cache[key] = dissimilarity(self._display(m), windowed(tone_map(predicted, self._white)))
-        return self._cache[key]
+
+def _rounded_white(white: float) -> float:
+    """The display white: `white` rounded up to a quarter stop (1.0 for a black image)."""
+    if not white > 0:
+        return 1.0
+    return float(2.0 ** (math.ceil(WHITE_STEPS * math.log2(white)) / WHITE_STEPS))
+
+
+def _rms(x: NDArray[np.float32], y: NDArray[np.float32]) -> float:
+    return float(np.sqrt(np.mean(np.square(x - y, dtype=np.float32), dtype=np.float64)))

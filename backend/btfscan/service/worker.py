@@ -27,12 +27,12 @@ from sqlalchemy import select, update
 from sqlalchemy.orm import Session, sessionmaker
 
 from btfscan.exr import read_exr
-from btfscan.geometry import Direction, plan_from_json
+from btfscan.geometry import Direction, Plan, Point, plan_from_json
 from btfscan.imaging import mean_luminance
 from btfscan.rig.errors import ConnectionLost, RigError, StageTimeout
 from btfscan.rig.kinematics import Axes, Unreachable
 from btfscan.rig.rig import Measurement, Rig
-from btfscan.sampling import make_sampler
+from btfscan.sampling import Sampler, make_sampler
 from btfscan.service.eta import RigModel, estimate
 from btfscan.service.events import publish
 from btfscan.service.jobs import claim, finish_scan, set_state
@@ -148,6 +148,16 @@ async def _landed(pending: asyncio.Task[None] | None) -> None:
         await asyncio.shield(pending)
 
 
+def _resumed_sampler(
+    strategy: str, path: Plan, n: int, archive: Archive, folder: str, stored: list[tuple[Point, str]]
+) -> Sampler:
+    """A fresh sampler told the stored samples (the sampler's whole state is what it was told)."""
+    sampler = make_sampler(strategy, path.grid, n)
+    for point, image in stored:
+        sampler.tell(point, read_exr(archive.resolve(f"{folder}/{image}")))
+    return sampler
+
+
 async def run_job(
     sessions: sessionmaker[Session], rig: Rig, archive: Archive, job_id: int, retries: int = 2
 ) -> JobState:
@@ -157,10 +167,13 @@ async def run_job(
             raise ValueError(f"no job {job_id}")
         scan = _scan_for(session, job, archive)
         path = plan_from_json(job.plan)
-        sampler = make_sampler(job.strategy, path.grid, job.n)
-        for s in scan.samples:  # resume: the stored samples are the sampler's whole state
-            t = path.t_of(Direction(s.theta_l, s.phi_l), Direction(s.theta_v, s.phi_v))
-            sampler.tell(path.point(t), read_exr(archive.resolve(f"{scan.folder}/{s.image}")))
+        stored = [
+            (path.point(path.t_of(Direction(s.theta_l, s.phi_l), Direction(s.theta_v, s.phi_v))), s.image)
+            for s in scan.samples
+        ]
+        # building the sampler reads every stored image and compares them: off the event loop, so heartbeats
+        # and the emergency stop are not kept waiting behind it
+        sampler = await asyncio.to_thread(_resumed_sampler, job.strategy, path, job.n, archive, scan.folder, stored)
         order = len(scan.samples)
         model, stamps = RigModel.of_rig(rig), [s.captured_at for s in scan.samples]
         rig_row = session.get(RigRow, rig.name)
@@ -181,7 +194,7 @@ async def run_job(
                 if scan.status != "running":
                     scan.status = "running"
                     session.commit()
-                point = sampler.ask()
+                point = await asyncio.to_thread(sampler.ask)
                 if point is None:
                     break
                 t = path.t(point)
@@ -207,7 +220,7 @@ async def run_job(
                 pending = asyncio.create_task(_store(sessions, scan, job, taken, written))
                 last = (started, m.move_s)
                 order += 1
-                sampler.tell(point, m.image)
+                await asyncio.to_thread(sampler.tell, point, m.image)
             await _landed(pending)
         except (OSError, ArchiveError) as e:  # the archive cannot take the image (disk full, permissions)
             session.rollback()
