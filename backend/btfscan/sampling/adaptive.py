@@ -1,5 +1,5 @@
 """The default strategy: a small uniform seed, then each sample where linear interpolation of the images is
-estimated to be most wrong, weighted by how much of a rendered picture that stretch of directions covers.
+estimated to be most wrong over the widest stretch of directions.
 
 Why each part is there (designed on the family's seeds 0-999, never on the report seeds; nothing here is
 fitted to a material, and each constant says where it comes from):
@@ -21,9 +21,10 @@ fitted to a material, and each constant says where it comes from):
     D(m) / Delta(p, q) at its endpoints: a smooth change scores near 0 (the blend is right), a glint that
     jumps across the picture near 1/2. So the estimate corrects itself with every sample: where the
     measured departures stay small, big differences between neighbours stop attracting samples.
-- Weight by what a picture shows. A direction at angle t from the normal is seen foreshortened by cos t,
-  so an interval stands for |sin t_b - sin t_a| of a rendered surface (and of the paper's cylinder). The
-  interval with the largest weight x error is split at its midpoint.
+- Width. An interval stands for its width of directions, so its loss is width x error, and the interval
+  with the largest loss is split at its midpoint. (Weighting by the projected width |sin t_b - sin t_a|,
+  as foreshortening would suggest, was tried and is worse on the design seeds: it starves the grazing
+  ends, where appearance changes fastest, by shadowing, Fresnel and sheen, more than foreshortening saves.)
 - A seed that grows with n. The seed is the uniform lattice of s = n^2 / SEED_SCALE points (at least 3,
   at most n / 2), coarse to fine. With few samples, coverage cannot buy much and finding the change is
   everything (n = 10: 3 seed points); with many, a uniform half insures against changes narrower than the
@@ -55,7 +56,7 @@ from btfscan.sampling.uniform import uniform_indices
 THUMBNAIL = 128  # pixels on the short side of the thumbnail that decisions are made on
 SEED_SCALE = 100.0  # seed size s = n^2 / SEED_SCALE (see the module docstring)
 WHITE_STEPS = 4  # the display white is rounded up to 1/WHITE_STEPS of a stop
-TIE = 1e-12  # per grid step: orders intervals without any measured change, far below any that has one
+TIE = 1e-12  # an error floor that orders intervals without any measured change, far below any that has one
 
 
 @dataclass(frozen=True)
@@ -99,16 +100,13 @@ def coarse_to_fine(points: list[int]) -> list[int]:
 
 class AdaptiveSampler(LineSampler[Thumb]):
     """Uniform seed of n^2 / 100 points (3..n/2), coarse to fine; then split the interval with the largest
-    projected width x estimated interpolation error of the displayed luminance."""
+    width x estimated interpolation error of the displayed luminance."""
 
     def __init__(self, grid: Grid, n: int) -> None:
         super().__init__(grid, n)
         size = max(min(3, self.n), min(self.n // 2, round(self.n * self.n / SEED_SCALE)))
         self.seed = coarse_to_fine(uniform_indices(self.steps, size))
         self._next_seed = 0
-        axis = grid.axes[0]
-        angles = float(axis.start) + np.arange(self.steps + 1) * float(axis.resolution)
-        self._sin = np.sin(np.radians(angles)).tolist()
         self._sorted: list[int] = []
         self._brightest = 0.0  # the largest P99.5 told
         self._white = 0.0
@@ -194,7 +192,7 @@ class AdaptiveSampler(LineSampler[Thumb]):
         bends = (b - a) ** 2 / 8.0 * max(self._curvature.get(a, 0.0), self._curvature.get(b, 0.0))
         steps = max(self._steplike.get(a, 0.0), self._steplike.get(b, 0.0)) * self._difference(a, b)
         # where nothing changes at all, the widest interval goes first (as uniform sampling would)
-        loss = abs(self._sin[b] - self._sin[a]) * max(bends, steps) + TIE * (b - a)
+        loss = (b - a) * (max(bends, steps) + TIE)
         self._loss[(a, b)] = loss
         heapq.heappush(self._heap, (-loss, a, b))  # ties: the smallest a first
 

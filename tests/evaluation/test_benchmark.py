@@ -1,0 +1,95 @@
+"""The benchmark's scorer and oracle, and the command that runs them.
+
+The column-wise SSIM must be the README's score (scikit-image on the rendered cylinder), and the oracle
+must be greedy in that score: each sample it adds is the best single addition there is.
+"""
+
+from __future__ import annotations
+
+import json
+from functools import cache
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from btfscan.cli import main
+from btfscan.evaluation.benchmark import PATH, Cylinder, dense_luminance
+from btfscan.evaluation.cylinder import render_cylinder
+from btfscan.evaluation.metrics import ssim
+
+
+@cache
+def cylinder(material: str, width: int = 96) -> Cylinder:
+    return Cylinder(PATH, dense_luminance(material, 24, None), width)
+
+
+@pytest.mark.parametrize("material", ["green-resin", "random:1003"])
+def test_the_column_wise_ssim_is_scikit_images(material: str) -> None:
+    y = dense_luminance(material, 24, None)
+    c = cylinder(material)
+    rng = np.random.default_rng(4)
+    for n in (1, 2, 7, 30, 159):
+        chosen = sorted(rng.choice(159, size=n, replace=False).tolist())
+        grey = {PATH.axis.value(k): np.repeat(y[k][..., None], 3, axis=2) for k in chosen}
+        everything = {PATH.axis.value(k): np.repeat(y[k][..., None], 3, axis=2) for k in range(159)}
+        expected = ssim(render_cylinder(PATH, everything, 96), render_cylinder(PATH, grey, 96))
+        assert c.ssim(chosen) == pytest.approx(expected, abs=1e-5)  # float32 rendering against float64
+
+
+def test_the_oracle_adds_the_best_single_sample_each_step() -> None:
+    c = cylinder("random:1003")
+    order = c.oracle(4)
+    for step in range(4):
+        before = order[:step]
+        best = max(
+            (k for k in range(159) if k not in before), key=lambda k: (c.ssim([*before, k]), -k)
+        )
+        assert c.ssim([*before, order[step]]) == pytest.approx(c.ssim([*before, best]), abs=1e-9)
+
+
+def test_the_oracle_beats_uniform_sampling_where_it_is_scored() -> None:
+    c = cylinder("stainless-sus2b")
+    uniform = [round(i * 158 / 9) for i in range(10)]
+    assert c.ssim(c.oracle(10)) > c.ssim(uniform)
+
+
+def test_benchmark_strategies_prints_and_writes_its_table(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    out = tmp_path / "bench"
+    args = ["benchmark-strategies", "--seeds", "1000,1001", "--n", "10,12", "--size", "16", "--jobs", "1"]
+    assert main([*args, "--width", "64", "--out", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert "| 10 |" in text
+    assert "| 12 |" in text
+    assert "mean gap share" in text
+    assert (out / "table.md").read_text(encoding="utf-8") in text
+    data = json.loads((out / "results.json").read_text(encoding="utf-8"))
+    assert [m["material"] for m in data["materials"]] == ["random:1000", "random:1001"]
+    assert {"uniform", "paper", "adaptive", "oracle"} == set(data["materials"][0]["scores"])
+    assert (out / "margin.png").exists()
+    assert (out / "gap-share.html").exists()
+    cached = sorted(p.name for p in (out / "dense").iterdir())
+    assert cached == ["random-1000-16.npy", "random-1001-16.npy"]
+    (out / "dense" / "random-1000-16.npy").write_bytes(b"not a numpy file")  # a damaged cache is rendered again
+    assert main([*args, "--width", "64", "--out", str(out)]) == 0
+    assert capsys.readouterr().out.splitlines()[4] == text.splitlines()[4]
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["--n", "1"], "sample counts must be in 2..159"),
+        (["--size", "4"], "images must be at least 8 pixels"),
+    ],
+)
+def test_benchmark_strategies_refuses_bad_arguments(
+    args: list[str], message: str, capsys: pytest.CaptureFixture[str], tmp_path: Path
+) -> None:
+    assert main(["benchmark-strategies", "--seeds", "3", "--out", str(tmp_path), *args]) == 2
+    assert message in capsys.readouterr().err
+
+
+def test_benchmark_strategies_names_a_bad_seed_list(capsys: pytest.CaptureFixture[str]) -> None:
+    with pytest.raises(SystemExit):
+        main(["benchmark-strategies", "--seeds", "a:b"])
+    assert "--seeds 'a:b': expected A:B or S,T" in capsys.readouterr().err
