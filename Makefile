@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.setup-done
 
-.PHONY: setup run experiment test check lint typecheck unit bench soak fuzz repeat clean postgres frontend-check e2e browser api
+.PHONY: setup run experiment benchmark test check lint typecheck unit bench soak fuzz repeat clean postgres frontend-check e2e browser api
 
 FRONT := frontend
 FRONT_STAMP := $(FRONT)/node_modules/.install-done
@@ -37,6 +37,10 @@ run: setup
 # the paper's experiment on the four simulated materials (about 5 minutes)
 experiment: setup
 	$(BIN)/btfscan experiment --out out/experiment
+
+# the strategies against the greedy oracle on the random family's report seeds (about 4 minutes)
+benchmark: setup
+	$(BIN)/btfscan benchmark-strategies --n 10:60 --out out/benchmark
 
 lint: setup
 	$(BIN)/ruff check backend tests bench migrations

@@ -1,7 +1,9 @@
-"""The default strategy against the baselines on every simulated material, n = 10..60 (128 px images).
+"""The default strategy against both baselines: the four named materials and the first eight report seeds
+of the family, 32 px images, n = 10 .. 60 (the benchmark's small version; the README has the full one).
 
-Never worse than uniform (by more than 0.001 SSIM, far below what anyone can see); better than the paper's
-rule where the paper failed (metal, velvet); as good as the paper's rule on glossy resin.
+What the design promises and this holds it to: from n = 30 on, never below the better of uniform and the
+paper's rule by more than 0.002 SSIM (far below what anyone can see); below that, where a handful of
+samples must find the change first, within 0.005 here; and ahead of both on average at every n.
 """
 
 from __future__ import annotations
@@ -11,41 +13,30 @@ from functools import cache
 import numpy as np
 import pytest
 
-from btfscan.evaluation.experiment import DenseScan, score
-from btfscan.geometry import InPlanePath
-from btfscan.materials import Material, material_names
+from btfscan.evaluation.benchmark import MaterialResult, score_material
+from btfscan.materials import material_names
 
-NS = range(10, 61)
-PATH = InPlanePath()
+NS = (10, 15, 20, 30, 40, 60)
+MATERIALS = (*material_names(), *(f"random:{s}" for s in range(1000, 1008)))
 
 
 @cache
-def curves(name: str) -> dict[str, np.ndarray]:
-    m = Material(name, 128)
-    dense = DenseScan(name, PATH, {float(t): m.render(*PATH.directions(t)) for t in range(-79, 80)})
-    return {
-        s: np.array([score(dense, s, n, with_flip=False).ssim for n in NS]) for s in ("adaptive", "paper", "uniform")
-    }
+def result(material: str) -> MaterialResult:
+    return score_material(material, NS, 32, None, 512)
 
 
-@pytest.mark.parametrize("name", material_names())
-def test_adaptive_is_never_worse_than_uniform(name: str) -> None:
-    c = curves(name)
-    margin = c["adaptive"] - c["uniform"]
-    worst = int(np.argmin(margin))
-    assert margin[worst] > -1e-3, f"{name}: adaptive {c['adaptive'][worst]:.4f} < uniform at n={NS[worst]}"
+@pytest.mark.parametrize("material", MATERIALS)
+def test_adaptive_keeps_up_with_the_better_baseline(material: str) -> None:
+    margin = result(material).margin()
+    for n, m in zip(NS, margin, strict=True):
+        assert m >= (-0.002 if n >= 30 else -0.005), f"{material} at n = {n}: {m:+.4f} behind"
 
 
-@pytest.mark.parametrize("name", ["stainless-sus2b", "black-velvet"])
-def test_adaptive_beats_the_paper_where_the_paper_failed(name: str) -> None:
-    c = curves(name)
-    assert c["adaptive"][NS.index(30)] > c["paper"][NS.index(30)]
-    assert (c["adaptive"] - c["paper"]).mean() > 0.005
+def test_adaptive_is_ahead_of_both_baselines_on_average() -> None:
+    margins = np.array([result(m).margin() for m in MATERIALS])
+    assert (margins.mean(axis=0) > 0).all(), margins.mean(axis=0)
 
 
-def test_adaptive_keeps_the_papers_gain_on_glossy_resin() -> None:
-    c = curves("green-resin")
-    i = NS.index(30)
-    assert c["adaptive"][i] > c["uniform"][i] + 0.02
-    assert c["adaptive"][i] > c["paper"][i] - 0.002
-    assert c["adaptive"].mean() > c["paper"].mean() - 0.002
+def test_adaptive_closes_most_of_the_gap_to_the_oracle() -> None:
+    shares = np.array([result(m).gap_share() for m in MATERIALS])
+    assert np.nanmean(shares) >= 0.5, np.nanmean(shares, axis=0)

@@ -42,9 +42,7 @@ def test_the_oracle_adds_the_best_single_sample_each_step() -> None:
     order = c.oracle(4)
     for step in range(4):
         before = order[:step]
-        best = max(
-            (k for k in range(159) if k not in before), key=lambda k: (c.ssim([*before, k]), -k)
-        )
+        best = max((k for k in range(159) if k not in before), key=lambda k: (c.ssim([*before, k]), -k))
         assert c.ssim([*before, order[step]]) == pytest.approx(c.ssim([*before, best]), abs=1e-9)
 
 

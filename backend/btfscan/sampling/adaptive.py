@@ -1,8 +1,8 @@
 """The default strategy: a small uniform seed, then each sample where linear interpolation of the images is
 estimated to be most wrong over the widest stretch of directions.
 
-Why each part is there (designed on the family's seeds 0-999, never on the report seeds; nothing here is
-fitted to a material, and each constant says where it comes from):
+Why each part is there (designed on the family's seeds 0-399 of the design range 0-999, never on the
+report seeds 1000-1199; nothing here is fitted to a material, and each constant says where it comes from):
 
 - Displayed images. Each image is kept as a luminance thumbnail (THUMBNAIL px) and compared as a display
   shows it: white at the brightest P99.5 told so far (rounded up to a quarter stop, WHITE_STEPS, so the
@@ -186,7 +186,7 @@ class AdaptiveSampler(LineSampler[Thumb]):
         self._steplike[m] = departure / delta if delta > 0 else 0.0
 
     def _update(self, a: int, b: int) -> None:
-        """The loss of interval (a, b): projected width x the worse of its two error estimates."""
+        """The loss of interval (a, b): width x the worse of its two error estimates."""
         if b - a < 2:
             return
         bends = (b - a) ** 2 / 8.0 * max(self._curvature.get(a, 0.0), self._curvature.get(b, 0.0))
