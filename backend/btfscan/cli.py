@@ -171,6 +171,8 @@ def cmd_benchmark(a: argparse.Namespace) -> None:
         raise ValueError(f"--n: sample counts must be in 2..{InPlanePath().grid.size}")
     if a.size < 8:
         raise ValueError("--size: images must be at least 8 pixels")
+    if a.jobs < 1:
+        raise ValueError("--jobs: at least one process")
     cache = None if a.no_cache else (a.cache or a.out / "dense")
     results = run_benchmark(materials, a.n, a.size, a.jobs, cache, a.width, _bar("materials"))
     print(write_report(a.out, results), end="")

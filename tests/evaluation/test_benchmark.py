@@ -78,6 +78,8 @@ def test_benchmark_strategies_prints_and_writes_its_table(tmp_path: Path, capsys
     [
         (["--n", "1"], "sample counts must be in 2..159"),
         (["--size", "4"], "images must be at least 8 pixels"),
+        (["--jobs", "0"], "--jobs: at least one process"),
+        (["--width", "5", "--size", "16"], "the cylinder needs at least 7 rows and columns"),
     ],
 )
 def test_benchmark_strategies_refuses_bad_arguments(

@@ -78,3 +78,10 @@ def test_a_travelling_glint_is_sampled_though_the_mean_stays_put() -> None:
         images[k] = im
     inside = {s: sum(-40 <= k - 79 <= -20 for k in plan(images, s, 20)) for s in ("adaptive", "paper")}
     assert inside["adaptive"] >= inside["paper"] + 3, inside
+
+
+def test_a_black_scan_still_spreads_its_samples() -> None:
+    """Nothing to see (a closed shutter, a black sample): no division by a zero white, and even coverage."""
+    taken = plan({k: np.zeros((16, 16, 3), np.float32) for k in range(159)}, "adaptive", 20)
+    assert len(taken) == 20
+    assert max(np.diff(taken)) <= 2 * 158 / 19
