@@ -22,6 +22,7 @@ from btfscan.cli_server import add_commands as add_server_commands
 from btfscan.cli_worker import add_commands as add_worker_commands
 from btfscan.client import ClientError
 from btfscan.dataset import DatasetError, load_dataset
+from btfscan.evaluation.benchmark import PATH as BENCH_PATH
 from btfscan.evaluation.benchmark import run_benchmark, write_report
 from btfscan.evaluation.cylinder import DEFAULT_WIDTH, render_cylinder
 from btfscan.evaluation.experiment import DenseScan, plan
@@ -50,17 +51,20 @@ def _bar(desc: str) -> Callable[[Iterable[T]], Iterable[T]]:
     return wrap
 
 
+def _whole_numbers(text: str) -> list[int]:
+    """'30', '10,20,30', '5:60' (inclusive) or '5:60:5'; ValueError for anything else."""
+    if ":" not in text:
+        return [int(p) for p in text.split(",")]
+    parts = [int(p) for p in text.split(":")]
+    if len(parts) not in (2, 3):
+        raise ValueError(text)
+    return list(range(parts[0], parts[1] + 1, parts[2] if len(parts) == 3 else 1))
+
+
 def parse_ns(text: str) -> list[int]:
     """'30', '10,20,30', '5:60' (inclusive) or '5:60:5'."""
     try:
-        if ":" in text:
-            parts = [int(p) for p in text.split(":")]
-            if len(parts) not in (2, 3):
-                raise ValueError
-            step = parts[2] if len(parts) == 3 else 1
-            ns = list(range(parts[0], parts[1] + 1, step))
-        else:
-            ns = [int(p) for p in text.split(",")]
+        ns = _whole_numbers(text)
     except ValueError:
         raise argparse.ArgumentTypeError(f"--n {text!r}: expected N, N,M,... or A:B[:STEP]") from None
     if not ns or min(ns) < 1:
@@ -73,6 +77,10 @@ def material_arg(text: str) -> str:
         return check_material(text)
     except ValueError as e:
         raise argparse.ArgumentTypeError(str(e)) from None
+
+
+def material_list(text: str) -> list[str]:
+    return [material_arg(m) for m in text.split(",")]
 
 
 def parse_strategies(text: str) -> list[str]:
@@ -153,11 +161,7 @@ def cmd_cylinder(a: argparse.Namespace) -> None:
 def parse_seeds(text: str) -> list[int]:
     """'1000:1199' (inclusive) or '3,17,40': seeds of the random family."""
     try:
-        if ":" in text:
-            lo, hi = (int(p) for p in text.split(":"))
-            seeds = list(range(lo, hi + 1))
-        else:
-            seeds = [int(p) for p in text.split(",")]
+        seeds = _whole_numbers(text)
     except ValueError:
         raise argparse.ArgumentTypeError(f"--seeds {text!r}: expected A:B or S,T,...") from None
     if not seeds or min(seeds) < 0:
@@ -167,8 +171,8 @@ def parse_seeds(text: str) -> list[int]:
 
 def cmd_benchmark(a: argparse.Namespace) -> None:
     materials = a.materials or [f"random:{s}" for s in a.seeds]
-    if min(a.n) < 2 or max(a.n) > InPlanePath().grid.size:
-        raise ValueError(f"--n: sample counts must be in 2..{InPlanePath().grid.size}")
+    if min(a.n) < 2 or max(a.n) > BENCH_PATH.grid.size:
+        raise ValueError(f"--n: sample counts must be in 2..{BENCH_PATH.grid.size}")
     if a.size < 8:
         raise ValueError("--size: images must be at least 8 pixels")
     if a.jobs < 1:
@@ -223,7 +227,7 @@ def build_parser() -> argparse.ArgumentParser:
         "benchmark-strategies", help="uniform, paper and adaptive against a greedy oracle on many materials"
     )
     s.add_argument("--seeds", type=parse_seeds, default=parse_seeds("1000:1199"), help="random:SEED materials")
-    s.add_argument("--materials", type=lambda t: [material_arg(m) for m in t.split(",")], help="instead of --seeds")
+    s.add_argument("--materials", type=material_list, help="instead of --seeds")
     s.add_argument("--n", type=parse_ns, default=parse_ns("10,20,30"))
     s.add_argument("--size", type=int, default=64, help="image size in pixels (default 64)")
     s.add_argument("--width", type=int, default=DEFAULT_WIDTH, help="cylinder columns")
@@ -238,7 +242,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--datasets", type=Path, help="keep the dense scans as dataset folders here (and reuse them)")
     s.add_argument("--size", type=int, default=512)
     s.add_argument("--n", type=parse_ns, default=parse_ns("5:60"))
-    s.add_argument("--materials", type=lambda t: [material_arg(m) for m in t.split(",")], default=material_names())
+    s.add_argument("--materials", type=material_list, default=material_names())
     s.add_argument("--no-flip", action="store_true")
     s.set_defaults(func=cmd_experiment)
     add_rig_commands(sub)

@@ -195,12 +195,18 @@ def test_pause_and_cancel_act_at_the_next_sample_boundary(env: Any) -> None:
         assert claim(s, "sim") is None
 
 
-def test_a_rig_fault_fails_the_job_with_the_rigs_error(env: Any) -> None:
-    sessions, archive = env
+def run_failing(sessions: Any, archive: Archive, fail_after: int) -> int:
+    """A claimed job run on a rig whose move after `fail_after` samples times out; the job's id."""
     job_id = new_job(sessions)
     with sessions() as s:
         claim(s, "sim")
-    assert asyncio.run(run_job(sessions, make_rig(fail_after=2), archive, job_id)) is JobState.failed
+    assert asyncio.run(run_job(sessions, make_rig(fail_after=fail_after), archive, job_id)) is JobState.failed
+    return job_id
+
+
+def test_a_rig_fault_fails_the_job_with_the_rigs_error(env: Any) -> None:
+    sessions, archive = env
+    job_id = run_failing(sessions, archive, 2)
     with sessions() as s:
         job = s.get(Job, job_id)
         assert job is not None
@@ -210,12 +216,9 @@ def test_a_rig_fault_fails_the_job_with_the_rigs_error(env: Any) -> None:
 
 def test_a_fault_at_the_first_sample_fails_the_job_once_and_the_scan_is_a_dataset(env: Any) -> None:
     sessions, archive = env
-    job_id = new_job(sessions)
-    with sessions() as s:
-        claim(s, "sim")
     # before: the empty scan had no folder, its manifest failed with an OSError, and the worker crashed
     # failing the failed job a second time
-    assert asyncio.run(run_job(sessions, make_rig(fail_after=0), archive, job_id)) is JobState.failed
+    job_id = run_failing(sessions, archive, 0)
     with sessions() as s:
         job = s.get(Job, job_id)
         assert job is not None

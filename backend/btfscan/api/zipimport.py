@@ -87,7 +87,7 @@ def extract_member(archive: zipfile.ZipFile, info: zipfile.ZipInfo, root: Path) 
                 out.write(block)
     except (zipfile.BadZipFile, zlib.error, EOFError) as e:  # a bad CRC, a false size, a truncated stream
         raise refuse(422, f"the zip member {info.filename!r} is corrupt ({e})") from None
-    except NotImplementedError as e:  # a compression method zipfile cannot read (e.g. 99, AES)
+    except NotImplementedError as e:  # zipfile's error for a compression method it has no decoder for (99, AES)
         raise refuse(
             422, f"the zip member {info.filename!r} uses a compression this server cannot read ({e})"
         ) from None

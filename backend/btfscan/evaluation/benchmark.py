@@ -36,7 +36,6 @@ from btfscan.plots import write_curves
 PATH = InPlanePath()
 STRATEGIES = ("uniform", "paper", "adaptive")
 WIN = 7  # scikit-image's default window
-PAD = WIN // 2
 C1, C2 = 0.01**2, 0.03**2
 COV_NORM = WIN * WIN / (WIN * WIN - 1.0)  # sample covariance, as scikit-image
 GAP_FLOOR = 0.001  # materials whose oracle gains less than this over uniform carry no gap share
@@ -46,7 +45,7 @@ Array = NDArray[np.float64]
 
 
 def _box_rows(a: Array) -> Array:
-    """Sums over WIN rows for every window that fits (rows PAD .. h - PAD - 1)."""
+    """Sums over WIN rows for every window that fits (centred on rows WIN // 2 .. h - WIN // 2 - 1)."""
     c = np.concatenate([np.zeros((1, *a.shape[1:])), np.cumsum(a, axis=0)])
     return np.asarray(c[WIN:] - c[:-WIN])
 
@@ -319,12 +318,13 @@ def write_report(out: Path, results: Sequence[MaterialResult]) -> str:
     (out / "results.json").write_text(json.dumps(data, indent=1) + "\n", encoding="utf-8")
     rows = data["rows"]
     assert isinstance(rows, list)
+    mean_margin = np.mean([m.margin() for m in results], axis=0)
     write_curves(
         out / "margin",
         "adaptive - max(uniform, paper): worst and mean over materials",
         {
             "worst": [(r["n"], r["worst_margin"]) for r in rows],
-            "mean": [(r["n"], float(np.mean([m.margin()[i] for m in results]))) for i, r in enumerate(rows)],
+            "mean": [(r["n"], float(mean_margin[i])) for i, r in enumerate(rows)],
         },
         metric="SSIM margin",
     )

@@ -36,6 +36,7 @@ from typing import Any
 
 import numpy as np
 
+from btfscan.materials.library import X_AXIS, tilted
 from btfscan.materials.noise import fibres, gaussian_noise, smoothstep
 from btfscan.materials.shading import (
     F32,
@@ -52,7 +53,6 @@ from btfscan.materials.shading import (
 PREFIX = "random:"
 MAX_SEED = 2**32 - 1
 KINDS = {"coat": 18, "metal": 18, "fabric": 12, "velvet": 10, "retro": 8, "pearl": 12, "mixture": 22}
-X_AXIS = np.array([1.0, 0.0, 0.0], dtype=np.float32)
 Recipe = dict[str, Any]
 
 
@@ -151,9 +151,7 @@ def _draw(rng: np.random.Generator, kind: str) -> Recipe:
             "coat_alpha": _log_uniform(rng, 0.01, 0.05) if rng.uniform() < 2 / 3 else 0.0,
             **_highlight(rng),
         }
-    simple = [k for k in KINDS if k != "mixture"]
-    weights = np.array([KINDS[k] for k in simple], dtype=float)
-    a, b = (str(k) for k in rng.choice(simple, size=2, p=weights / weights.sum()))
+    a, b = _kinds(rng, [k for k in KINDS if k != "mixture"], 2)
     return {
         "kind": "mixture",
         "parts": [_draw(rng, a), _draw(rng, b)],
@@ -167,9 +165,14 @@ def _draw(rng: np.random.Generator, kind: str) -> Recipe:
 def recipe(seed: int) -> Recipe:
     """The parameters of `random:SEED`, drawn from the distribution in this module's docstring."""
     rng = np.random.default_rng([seed, 0x6274_6673])  # the family's own stream: recipes never shift with maps
-    kinds = list(KINDS)
+    (kind,) = _kinds(rng, list(KINDS), 1)
+    return _draw(rng, kind)
+
+
+def _kinds(rng: np.random.Generator, kinds: list[str], count: int) -> list[str]:
+    """`count` kinds drawn (with repetition) by their weights in KINDS."""
     weights = np.array([KINDS[k] for k in kinds], dtype=float)
-    return _draw(rng, str(rng.choice(kinds, p=weights / weights.sum())))
+    return [str(k) for k in rng.choice(kinds, size=count, p=weights / weights.sum())]
 
 
 # --- maps --------------------------------------------------------------------------------------------
@@ -184,7 +187,7 @@ class _Layer:
         self.sheen_colour = np.zeros((*shape, 3), np.float32)
         self.sheen_normal: F32 | None = None
         self.sheen_roughness = 0.5
-        self.retro: tuple[F32, float, float] | None = None
+        self.retro: Retro | None = None
         self.height = np.zeros(shape, np.float32)
         self.sigma = 0.0
         self.coat_f0: float | None = None
@@ -195,22 +198,17 @@ def _rgb(c: list[float]) -> F32:
     return np.array(c, dtype=np.float32)
 
 
-def _tilted(normal: F32, towards: F32, tilt_deg: F32 | float) -> F32:
-    tilt = np.radians(np.asarray(tilt_deg, dtype=np.float32))[..., None]
-    return normalise(normal * np.cos(tilt) + towards * np.sin(tilt))
-
-
 def _facets(rng: np.random.Generator, normal: F32, r: Recipe) -> tuple[F32, F32, F32]:
     """(first facets' normals, second facets' normals, second facets' share per pixel) for the highlight shape."""
     towards = tangent_frame(normal, X_AXIS)
-    first = _tilted(normal, towards, r["tilt"]) if r["tilt"] else normal
+    first = tilted(normal, towards, r["tilt"]) if r["tilt"] else normal
     if not r["second_share"]:
         return first, first, np.zeros(normal.shape[:2], np.float32)
     # ribs across x: stripes of the second facet population, their width a few percent of the sample
     stripes = gaussian_noise(rng, normal.shape[:2], 0.01, 0.2, np.pi / 2)
     cut = float(np.quantile(stripes, 1.0 - r["second_share"]))
     share = smoothstep(cut - 0.1, cut + 0.1, stripes)
-    return first, _tilted(normal, towards, r["second_tilt"]), share
+    return first, tilted(normal, towards, r["second_tilt"]), share
 
 
 def _lobes(
@@ -259,15 +257,12 @@ def _part(rng: np.random.Generator, r: Recipe, shape: tuple[int, int]) -> _Layer
     w = shape[1]
     layer = _Layer(shape)
     kind = r["kind"]
-    flat = np.broadcast_to(np.array([0, 0, 1], np.float32), (*shape, 3)).astype(np.float32)
-    if kind == "coat":
-        layer.height = (gaussian_noise(rng, shape, r["wave_scale"]) * r["wave"] * w).astype(np.float32)
-        normal = normals_from_height(layer.height)
+    if kind == "coat":  # its waviness is too shallow to cast shadows: normals only, no height
+        normal = normals_from_height((gaussian_noise(rng, shape, r["wave_scale"]) * r["wave"] * w).astype(np.float32))
         layer.albedo[:] = _rgb(r["base"]) * np.clip(1 + 0.1 * gaussian_noise(rng, shape, 0.03), 0.5, 1.5)[..., None]
         layer.coat_f0 = r["f0"]
         f0 = np.full(3, r["f0"], np.float32)
         layer.speculars = _lobes(rng, normal, r, f0, (r["alpha"], r["alpha"]), 1.0)
-        layer.height = np.zeros(shape, np.float32)  # waviness this shallow casts no shadows
     elif kind == "metal":
         angle = np.radians(r["brush_angle"])
         grain = gaussian_noise(rng, shape, 0.03, 0.002, angle) * 0.0003 * w * (r["anisotropy"] > 1)
@@ -286,7 +281,7 @@ def _part(rng: np.random.Generator, r: Recipe, shape: tuple[int, int]) -> _Layer
                     alpha_t=0.04,
                     alpha_b=0.08,
                     weight=cover,
-                    normal=_tilted(normal, hint, tilt),
+                    normal=tilted(normal, hint, tilt),
                 )
             )
         layer.speculars += _lobes(rng, normal, r, tint.astype(np.float32), (at, ab), 1.0 - 0.7 * cover)
@@ -312,14 +307,14 @@ def _part(rng: np.random.Generator, r: Recipe, shape: tuple[int, int]) -> _Layer
         normal = normals_from_height(layer.height)
         layer.albedo[:] = _rgb(r["base"]) * shade[..., None]
         lean = r["lean"] * (1 - crushed) - r["lean"] * 1.3 * crushed
-        layer.sheen_normal = _tilted(normal, tangent_frame(normal, -X_AXIS), lean.astype(np.float32))
+        layer.sheen_normal = tilted(normal, tangent_frame(normal, -X_AXIS), lean.astype(np.float32))
         layer.sheen_colour[:] = colour * (shade * (1 - 0.35 * crushed))[..., None]
         layer.sheen_roughness = r["sheen_roughness"]
     elif kind == "retro":
         bumps = gaussian_noise(rng, shape, 0.004)
         layer.albedo[:] = _rgb(r["base"]) * np.clip(1 + 0.15 * bumps, 0.5, 1.5)[..., None]
         beads = np.clip(1 + 0.3 * bumps, 0.2, 2.0)[..., None] * _rgb(r["retro_colour"])
-        layer.retro = (beads.astype(np.float32), r["width"], r["acceptance"])
+        layer.retro = Retro(color=beads.astype(np.float32), width_deg=r["width"], acceptance_deg=r["acceptance"])
         if r["coat_alpha"]:
             layer.coat_f0 = 0.04
             layer.speculars = [
@@ -337,8 +332,9 @@ def _part(rng: np.random.Generator, r: Recipe, shape: tuple[int, int]) -> _Layer
         thickness = r["thickness"] * (1 + r["thickness_spread"] * gaussian_noise(rng, shape, 0.05))
         film = Film(thickness_nm=thickness.astype(np.float32), index=r["index"])
         layer.speculars = _lobes(rng, flakes, r, np.ones(3, np.float32), (r["alpha"], r["alpha"]), 1.0, film)
-        if r["coat_alpha"]:
+        if r["coat_alpha"]:  # a clear coat over the flakes, on the sample's own plane
             layer.coat_f0 = 0.04
+            flat = np.broadcast_to(np.array([0, 0, 1], np.float32), (*shape, 3)).astype(np.float32)
             layer.speculars.append(
                 Specular(f0=np.full(3, 0.04, np.float32), alpha_t=r["coat_alpha"], alpha_b=r["coat_alpha"], normal=flat)
             )
@@ -385,8 +381,7 @@ def build(r: Recipe, rng: np.random.Generator, shape: tuple[int, int]) -> Surfac
     retro = None
     for m, lay in zip(masks, layers, strict=True):
         if lay.retro is not None:
-            colour, width, accept = lay.retro
-            retro = Retro(color=(colour * m[..., None]).astype(np.float32), width_deg=width, acceptance_deg=accept)
+            retro = Retro(**{**lay.retro.__dict__, "color": (lay.retro.color * m[..., None]).astype(np.float32)})
     tangent_hint = next((lay.tangent for lay in layers if lay.tangent is not None), X_AXIS)
     coats = [lay.coat_f0 for lay in layers if lay.coat_f0 is not None]
     return Surface(

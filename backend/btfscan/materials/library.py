@@ -31,7 +31,7 @@ def _rgb(*c: float) -> F32:
     return np.array(c, dtype=np.float32)
 
 
-def _tilted(normal: F32, towards: F32, tilt_deg: F32 | float) -> F32:
+def tilted(normal: F32, towards: F32, tilt_deg: F32 | float) -> F32:
     """Normals leaned by tilt_deg towards the unit tangent vectors `towards`."""
     tilt = np.radians(np.asarray(tilt_deg, dtype=np.float32))[..., None]
     return normalise(normal * np.cos(tilt) + towards * np.sin(tilt))
@@ -95,7 +95,7 @@ def stainless_sus2b(rng: np.random.Generator, shape: tuple[int, int]) -> Surface
     grain += gaussian_noise(rng, shape, 0.02) * 0.002 * w
     normal = normals_from_height(grain)
     cover, tilt, across = _scratches(rng, shape, count=50)
-    scratch_normal = _tilted(normal, tangent_frame(normal, across + (cover == 0)[..., None] * X_AXIS), tilt)
+    scratch_normal = tilted(normal, tangent_frame(normal, across + (cover == 0)[..., None] * X_AXIS), tilt)
     tone = 1.0 + 0.06 * gaussian_noise(rng, shape, 0.01)
     steel = _rgb(0.56, 0.56, 0.53)
     rough = Specular(
@@ -150,7 +150,7 @@ def black_velvet(rng: np.random.Generator, shape: tuple[int, int]) -> Surface:
     crushed = smoothstep(0.25, 0.55, gaussian_noise(rng, shape, 0.06))
     lean = 22.0 - 50.0 * crushed  # degrees towards -x; crushed patches lean 28 deg towards +x
     minus_x = tangent_frame(normal, -X_AXIS)
-    pile = _tilted(normal, minus_x, lean.astype(np.float32))
+    pile = tilted(normal, minus_x, lean.astype(np.float32))
     strength = np.clip(1.0 + 0.25 * fuzz, 0.3, 2.0) * (1.0 - 0.35 * crushed)
     color = _rgb(0.30, 0.28, 0.31) * strength[..., None]
     return Surface(

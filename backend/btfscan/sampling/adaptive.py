@@ -153,12 +153,9 @@ class AdaptiveSampler(LineSampler[Thumb]):
         while self._heap:
             negative, a, b = self._heap[0]
             if self._loss.get((a, b)) == -negative:
-                return self._split(a, b)
+                return a + (b - a) // 2
             heapq.heappop(self._heap)  # stale: the interval was split or its estimate changed
         return None
-
-    def _split(self, a: int, b: int) -> int:
-        return a + (b - a) // 2
 
     def _rebuild(self) -> None:
         self._curvature.clear()
