@@ -135,19 +135,24 @@ def _corrupt_member(data: bytes, member: str) -> bytes:
     return bytes(raw)
 
 
-def _false_size(data: bytes, member: str, size: int) -> bytes:
-    """`data` with `member`'s uncompressed size in both its headers replaced by `size`."""
+def _header_field(data: bytes, member: str, local: int, central: int, fmt: str, value: int) -> bytes:
+    """`data` with one field of `member`'s headers (at these offsets in its local and central header) set."""
     raw = bytearray(data)
     name = member.encode()
-    local = raw.index(b"PK\x03\x04")
-    while raw[local + 30 : local + 30 + len(name)] != name:
-        local = raw.index(b"PK\x03\x04", local + 4)
-    struct.pack_into("<I", raw, local + 22, size)
-    central = raw.index(b"PK\x01\x02")
-    while raw[central + 46 : central + 46 + len(name)] != name:
-        central = raw.index(b"PK\x01\x02", central + 4)
-    struct.pack_into("<I", raw, central + 24, size)
+    at = raw.index(b"PK\x03\x04")
+    while raw[at + 30 : at + 30 + len(name)] != name:
+        at = raw.index(b"PK\x03\x04", at + 4)
+    struct.pack_into(fmt, raw, at + local, value)
+    at = raw.index(b"PK\x01\x02")
+    while raw[at + 46 : at + 46 + len(name)] != name:
+        at = raw.index(b"PK\x01\x02", at + 4)
+    struct.pack_into(fmt, raw, at + central, value)
     return bytes(raw)
+
+
+def _false_size(data: bytes, member: str, size: int) -> bytes:
+    """`data` with `member`'s uncompressed size in both its headers replaced by `size`."""
+    return _header_field(data, member, 22, 24, "<I", size)
 
 
 def test_a_zip_with_a_corrupt_member_is_a_422_naming_it(api: Api, tmp_path: Path) -> None:
@@ -159,6 +164,24 @@ def test_a_zip_with_a_corrupt_member_is_a_422_naming_it(api: Api, tmp_path: Path
     assert r.status_code == 422, r.text
     assert "ds/images/00001.exr" in r.json()["detail"]
     assert api.client.get("/api/scans", headers=api.auth("viewer")).json()["total"] == 0  # nothing half-stored
+
+
+@pytest.mark.parametrize(
+    ("offsets", "value", "says"),
+    [
+        ((8, 10), 99, "uses a compression this server cannot read"),  # the method field: 99 is AES
+        ((6, 8), 1, "is encrypted"),  # the flags' encryption bit
+    ],
+)
+def test_a_member_zipfile_cannot_read_is_a_422_naming_it(
+    api: Api, tmp_path: Path, offsets: tuple[int, int], value: int, says: str
+) -> None:
+    data = _header_field(_dataset_zip(tmp_path), "ds/images/00003.exr", *offsets, "<H", value)
+    r = _upload(api, data)
+    assert r.status_code == 422, r.text
+    assert "ds/images/00003.exr" in r.json()["detail"]
+    assert says in r.json()["detail"]
+    assert api.client.get("/api/scans", headers=api.auth("viewer")).json()["total"] == 0
 
 
 def test_a_zip_bomb_is_refused_before_it_is_unpacked(api: Api, tmp_path: Path) -> None:
