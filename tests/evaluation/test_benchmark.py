@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from btfscan.cli import main
-from btfscan.evaluation.benchmark import PATH, Cylinder, dense_luminance
+from btfscan.evaluation.benchmark import PATH, Cylinder, MaterialResult, dense_luminance, summary
 from btfscan.evaluation.cylinder import render_cylinder
 from btfscan.evaluation.metrics import ssim
 
@@ -50,6 +50,23 @@ def test_the_oracle_beats_uniform_sampling_where_it_is_scored() -> None:
     c = cylinder("stainless-sus2b")
     uniform = [round(i * 158 / 9) for i in range(10)]
     assert c.ssim(c.oracle(10)) > c.ssim(uniform)
+
+
+def test_the_summary_counts_who_falls_behind_the_better_baseline() -> None:
+    # margins against max(uniform, paper) at n = 10 and 20: a: -0.003 / +0.01, b: +0.02 / -0.0019 (within)
+    a = MaterialResult("a", (10, 20), {"uniform": (0.90, 0.95), "paper": (0.92, 0.94), "adaptive": (0.917, 0.96),
+                                       "oracle": (0.95, 0.9469)})  # fmt: skip
+    b = MaterialResult("b", (10, 20), {"uniform": (0.80, 0.97), "paper": (0.70, 0.99), "adaptive": (0.82, 0.9881),
+                                       "oracle": (0.85, 0.99)})  # fmt: skip
+    text, data = summary([a, b])
+    rows = data["rows"]
+    assert isinstance(rows, list)
+    assert [r["losses"] for r in rows] == [["a"], []]
+    assert [r["oracle_losses"] for r in rows] == [0, 1]  # a's oracle at n = 20: 0.9469 < 0.95 - 0.002
+    assert rows[0]["worst_margin"] == pytest.approx(-0.003)
+    assert rows[0]["mean_gap_share"] == pytest.approx(((0.917 - 0.90) / 0.05 + (0.82 - 0.80) / 0.05) / 2)
+    assert "1 of 4 (material, n) pairs below the baselines" in text
+    assert "(the greedy oracle, which knows the dense scan: 1)" in text
 
 
 def test_benchmark_strategies_prints_and_writes_its_table(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:

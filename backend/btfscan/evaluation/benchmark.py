@@ -216,10 +216,10 @@ class MaterialResult:
     ns: tuple[int, ...]
     scores: dict[str, tuple[float, ...]]  # strategy (and "oracle") -> SSIM per n
 
-    def margin(self) -> NDArray[np.float64]:
-        """adaptive - max(uniform, paper), per n."""
+    def margin(self, strategy: str = "adaptive") -> NDArray[np.float64]:
+        """`strategy` (adaptive, or the oracle) - max(uniform, paper), per n."""
         s = {k: np.array(v) for k, v in self.scores.items()}
-        return np.asarray(s["adaptive"] - np.maximum(s["uniform"], s["paper"]))
+        return np.asarray(s[strategy] - np.maximum(s["uniform"], s["paper"]))
 
     def gap_share(self) -> NDArray[np.float64]:
         """(adaptive - uniform) / (oracle - uniform) per n; NaN where the oracle gains under GAP_FLOOR."""
@@ -272,6 +272,7 @@ def summary(results: Sequence[MaterialResult]) -> tuple[str, dict[str, object]]:
     """The table per n (worst margin, mean gap share, losses) as Markdown, and the same as JSON."""
     ns = results[0].ns
     margins = np.array([r.margin() for r in results])
+    oracle_margins = np.array([r.margin("oracle") for r in results])
     shares = np.array([r.gap_share() for r in results])
     scores = {s: np.array([r.scores[s] for r in results]) for s in (*STRATEGIES, "oracle")}
     lines = [
@@ -295,6 +296,7 @@ def summary(results: Sequence[MaterialResult]) -> tuple[str, dict[str, object]]:
                 "worst_material": results[worst].material,
                 "mean_gap_share": share,
                 "losses": losers,
+                "oracle_losses": int((oracle_margins[:, i] < -LOSS_TOLERANCE).sum()),
             }
         )
         means = " | ".join(f"{scores[s][:, i].mean():.4f}" for s in (*STRATEGIES, "oracle"))
@@ -305,7 +307,9 @@ def summary(results: Sequence[MaterialResult]) -> tuple[str, dict[str, object]]:
         "",
         f"Over all n: worst margin {margins.min():+.4f}, mean gap share "
         f"{overall.mean() if len(overall) else float('nan'):.0%}, "
-        f"{int((margins < -LOSS_TOLERANCE).sum())} of {margins.size} (material, n) pairs below the baselines.",
+        f"{int((margins < -LOSS_TOLERANCE).sum())} of {margins.size} (material, n) pairs below the baselines "
+        f"by more than {LOSS_TOLERANCE} (the greedy oracle, which knows the dense scan: "
+        f"{int((oracle_margins < -LOSS_TOLERANCE).sum())}).",
     ]
     return "\n".join(lines) + "\n", {"rows": rows, "materials": [asdict(r) for r in results]}
 
