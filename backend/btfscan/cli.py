@@ -31,6 +31,7 @@ from btfscan.evaluation.paper import run_experiment
 from btfscan.evaluation.report import evaluate
 from btfscan.exr import write_exr
 from btfscan.geometry import InPlanePath
+from btfscan.hemisphere import HemispherePlan
 from btfscan.imaging import luminance, to_srgb8, white_point
 from btfscan.materials import check_material, material_names
 from btfscan.rig.errors import RigError
@@ -102,7 +103,12 @@ def _path_args(p: argparse.ArgumentParser) -> None:
 
 
 def cmd_simulate(a: argparse.Namespace) -> None:
-    path = InPlanePath(a.start, a.stop, a.resolution, a.light_offset)
+    path: InPlanePath | HemispherePlan
+    if a.plan or a.lights or a.views:
+        lights = a.lights or a.plan or a.views
+        path = HemispherePlan.of(lights, a.views or a.plan or lights)
+    else:
+        path = InPlanePath(a.start, a.stop, a.resolution, a.light_offset)
     simulate_scan(a.material, a.out_dir, a.size, a.seed, path, _bar(f"simulate {a.material}"))
     print(f"wrote {path.axis.steps + 1} images of {a.material} to {a.out_dir}")
 
@@ -197,6 +203,10 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--size", type=int, default=512, help="image size in pixels (default 512)")
     s.add_argument("--seed", type=int, default=0)
     _path_args(s)
+    sets = "ubo81 or rings:THETA_STEP,THETA_MAX"
+    s.add_argument("--plan", help=f"a hemisphere scan instead of the path: every pair of the set ({sets})")
+    s.add_argument("--lights", help="the hemisphere plan's light directions (default: --plan's set)")
+    s.add_argument("--views", help="the hemisphere plan's view directions (default: --plan's set)")
     s.set_defaults(func=cmd_simulate)
 
     s = sub.add_parser("plan", help="the samples a strategy chooses on a dense dataset, in order")

@@ -19,6 +19,7 @@ from typing import Any
 
 from btfscan.exr import ExrError, read_exr, write_exr
 from btfscan.geometry import Direction, InPlanePath, exact
+from btfscan.hemisphere import HemispherePlan
 from btfscan.imaging import Image
 
 FORMAT = "btf-scan"
@@ -51,7 +52,7 @@ class Dataset:
     root: Path
     material: str
     samples: list[Sample]
-    path: InPlanePath | None = None
+    path: InPlanePath | HemispherePlan | None = None
     extra: dict[str, Any] = field(default_factory=dict)
 
     def image(self, index: int) -> Image:
@@ -66,6 +67,10 @@ class Dataset:
 
     def in_plane_path(self) -> InPlanePath:
         """The manifest's path, or the in-plane path its samples lie on."""
+        if isinstance(self.path, HemispherePlan):
+            raise DatasetError(
+                f"{self.root / MANIFEST}: a hemisphere scan ({len(self.samples)} samples); this needs an in-plane one"
+            )
         return self.path if self.path is not None else infer_path(self.samples, self.root / MANIFEST)
 
 
@@ -127,7 +132,8 @@ def load_dataset(root: Path) -> Dataset:
     path = None
     if obj.get("path") is not None:
         try:
-            path = InPlanePath.from_json(obj["path"])
+            kind = obj["path"].get("kind") if isinstance(obj["path"], dict) else None
+            path = HemispherePlan.from_json(obj["path"]) if kind == "hemisphere" else InPlanePath.from_json(obj["path"])
         except ValueError as e:
             raise DatasetError(f"{manifest}: path: {e}") from e
     extra = {k: v for k, v in obj.items() if k not in ("format", "version", "material", "samples", "path")}
@@ -138,7 +144,7 @@ def write_dataset(
     root: Path,
     material: str,
     samples: Iterable[tuple[Direction, Direction, Image]],
-    path: InPlanePath | None = None,
+    path: InPlanePath | HemispherePlan | None = None,
     extra: dict[str, Any] | None = None,
 ) -> Dataset:
     """Write images and then the manifest (last, atomically), so a half-written folder never loads."""
