@@ -127,7 +127,11 @@ def test_simulate_writes_a_dense_hemisphere_dataset(tmp_path: Path, capsys: pyte
     assert not np.array_equal(first, other)
     with pytest.raises(DatasetError, match="a hemisphere scan"):
         ds.in_plane_path()
-    assert main(["evaluate", str(out), "--no-flip", "--out", str(tmp_path / "eval")]) == 2
-    assert "a hemisphere scan (49 samples)" in capsys.readouterr().err
+    assert main(["cylinder", str(out), str(tmp_path / "c.png")]) == 2
+    assert "a hemisphere scan (49 samples); this needs an in-plane one" in capsys.readouterr().err
+    assert main(["plan", str(out), "--strategy", "adaptive", "-n", "12", "--json"]) == 0
+    planned = json.loads(capsys.readouterr().out)["samples"]
+    assert len(planned) == 12
+    assert len({tuple(p.values()) for p in planned}) == 12
     assert main(["simulate", "green-resin", str(tmp_path / "x"), "--lights", "ubo81", "--views", "rings:7"]) == 2
     assert "views: 'rings:7' is not rings:THETA_STEP,THETA_MAX" in capsys.readouterr().err

@@ -29,6 +29,14 @@ from btfscan.evaluation.experiment import DenseScan, plan
 from btfscan.evaluation.metrics import flip_available
 from btfscan.evaluation.paper import run_experiment
 from btfscan.evaluation.report import evaluate
+from btfscan.evaluation.sphere import (
+    DenseHemisphere,
+    budgets,
+    evaluate_hemisphere,
+    hemisphere_table,
+    parse_light,
+    render_sphere,
+)
 from btfscan.exr import write_exr
 from btfscan.geometry import InPlanePath
 from btfscan.hemisphere import HemispherePlan
@@ -119,6 +127,17 @@ def _dense(dataset: Path) -> DenseScan:
 
 
 def cmd_plan(a: argparse.Namespace) -> None:
+    hemisphere = _hemisphere(a.dataset)
+    if hemisphere is not None:
+        pairs = [hemisphere.plan.pairs[k] for k in hemisphere.replay(a.strategy, a.n)]
+        if a.json:
+            samples = [{"theta_l": lt.theta, "phi_l": lt.phi, "theta_v": v.theta, "phi_v": v.phi} for lt, v in pairs]
+            print(json.dumps({"strategy": a.strategy, "samples": samples}, indent=1))
+        else:
+            print(f"{a.strategy}, n = {len(pairs)}: order, theta_l, phi_l, theta_v, phi_v")
+            for i, (lt, v) in enumerate(pairs, 1):
+                print(f"{i:4d} {lt.theta:8g} {lt.phi:6g} {v.theta:8g} {v.phi:6g}")
+        return
     dense = _dense(a.dataset)
     order = plan(dense, a.strategy, a.n)
     if a.json:
@@ -134,11 +153,32 @@ def cmd_plan(a: argparse.Namespace) -> None:
             print(f"{i:4d} {t:+8g} {light.theta:8g} {light.phi:6g} {view.theta:8g} {view.phi:6g}")
 
 
+def _hemisphere(dataset: Path) -> DenseHemisphere | None:
+    """The dense hemisphere scan in `dataset`, or None if it holds an in-plane one."""
+    ds = load_dataset(dataset)
+    if not isinstance(ds.path, HemispherePlan):
+        return None
+    return DenseHemisphere.from_dataset(ds, _bar(f"load {dataset.name}"))
+
+
 def cmd_evaluate(a: argparse.Namespace) -> None:
-    dense = _dense(a.dataset)
     out = a.out or Path("out") / "evaluate" / a.dataset.name
+    hemisphere = _hemisphere(a.dataset)
+    if hemisphere is not None:
+        ns = a.n or budgets(hemisphere.plan)
+        if max(ns) > len(hemisphere.plan.pairs):
+            raise ValueError(f"--n: at most the plan's {len(hemisphere.plan.pairs)} pairs")
+        data = evaluate_hemisphere(hemisphere, a.strategies, ns, not a.no_unsampled, _bar("evaluate"))
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "scores.json").write_text(json.dumps(data, indent=1) + "\n", encoding="utf-8")
+        table = hemisphere_table(data)
+        (out / "table.md").write_text(table + "\n", encoding="utf-8")
+        print(table)
+        print(f"\nwrote scores.json and table.md to {out}")
+        return
+    dense = _dense(a.dataset)
     with_flip = not a.no_flip and flip_available()
-    result = evaluate(dense, a.strategies, a.n, out, with_flip, a.placement_n, _bar("evaluate"))
+    result = evaluate(dense, a.strategies, a.n or parse_ns("5:60"), out, with_flip, a.placement_n, _bar("evaluate"))
     print(result.table())
     print(f"\nwrote scores.json, table.md, ssim.png/.html, placement.png/.html to {out}")
     if not with_flip and not a.no_flip:
@@ -162,6 +202,36 @@ def cmd_cylinder(a: argparse.Namespace) -> None:
         white = white_point(luminance(dense.reference(a.width)))
         PILImage.fromarray(to_srgb8(cylinder, white)).save(a.out)
     print(f"wrote the cylinder from {len(ts)} samples to {a.out}")
+
+
+def _light_arg(text: str) -> tuple[float, float]:
+    try:
+        return parse_light(text)
+    except ValueError as e:
+        raise argparse.ArgumentTypeError(str(e)) from None
+
+
+def cmd_render(a: argparse.Namespace) -> None:
+    kind = a.out.suffix.lower()
+    if kind not in (".png", ".exr"):
+        raise ValueError(f"{a.out}: the output must end in .png or .exr")
+    hemisphere = _hemisphere(a.dataset)
+    if hemisphere is None:
+        raise ValueError(f"{a.dataset}: an in-plane scan; `btfscan cylinder` renders those")
+    full = hemisphere.interpolator()
+    if a.strategy:
+        n = a.n or budgets(hemisphere.plan, (0.05,))[0]
+        chosen = hemisphere.replay(a.strategy, n)
+        image = render_sphere(hemisphere.interpolator(chosen), a.light, a.size)
+    else:
+        chosen, image = list(range(len(hemisphere.plan.pairs))), render_sphere(full, a.light, a.size)
+    if kind == ".exr":
+        write_exr(a.out, image)
+    else:
+        a.out.parent.mkdir(parents=True, exist_ok=True)
+        y = luminance(render_sphere(full, a.light, a.size))
+        PILImage.fromarray(to_srgb8(image, white_point(y[y > 0]) if (y > 0).any() else 1.0)).save(a.out)
+    print(f"wrote the sphere lit from {a.light[0]:g},{a.light[1]:g} from {len(chosen)} samples to {a.out}")
 
 
 def parse_seeds(text: str) -> list[int]:
@@ -219,11 +289,21 @@ def build_parser() -> argparse.ArgumentParser:
     s = sub.add_parser("evaluate", help="SSIM (and FLIP) against n per strategy, with plots")
     s.add_argument("dataset", type=Path)
     s.add_argument("--strategies", type=parse_strategies, default=sorted(STRATEGIES))
-    s.add_argument("--n", type=parse_ns, default=parse_ns("5:60"))
+    s.add_argument("--n", type=parse_ns, help="sample counts (default 5:60; on a hemisphere scan 2, 5, 10 %%)")
     s.add_argument("--out", type=Path, help="output folder (default out/evaluate/DATASET)")
     s.add_argument("--placement-n", type=int, default=30, help="n of the sample-placement plot")
     s.add_argument("--no-flip", action="store_true", help="skip the FLIP second opinion")
+    s.add_argument("--no-unsampled", action="store_true", help="hemisphere: skip the unsampled images' error")
     s.set_defaults(func=cmd_evaluate)
+
+    s = sub.add_parser("render", help="the sphere of a hemisphere scan, lit from one direction")
+    s.add_argument("dataset", type=Path)
+    s.add_argument("out", type=Path, help="OUT.png (tone-mapped) or OUT.exr (linear)")
+    s.add_argument("--light", type=_light_arg, default=(45.0, 0.0), help="THETA,PHI from the view (default 45,0)")
+    s.add_argument("--strategy", choices=sorted(STRATEGIES), help="from this strategy's samples, not all")
+    s.add_argument("-n", type=int, help="samples of --strategy (default 5 %% of the plan)")
+    s.add_argument("--size", type=int, help="pixels across (default: the images' size)")
+    s.set_defaults(func=cmd_render)
 
     s = sub.add_parser("cylinder", help="the cylinder image from all or a strategy's samples")
     s.add_argument("dataset", type=Path)
