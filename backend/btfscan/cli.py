@@ -23,7 +23,12 @@ from btfscan.cli_worker import add_commands as add_worker_commands
 from btfscan.client import ClientError
 from btfscan.dataset import DatasetError, load_dataset
 from btfscan.evaluation.benchmark import PATH as BENCH_PATH
-from btfscan.evaluation.benchmark import run_benchmark, write_report
+from btfscan.evaluation.benchmark import (
+    run_benchmark,
+    run_hemisphere_benchmark,
+    write_hemisphere_report,
+    write_report,
+)
 from btfscan.evaluation.cylinder import DEFAULT_WIDTH, render_cylinder
 from btfscan.evaluation.experiment import DenseScan, plan
 from btfscan.evaluation.metrics import flip_available
@@ -247,6 +252,20 @@ def parse_seeds(text: str) -> list[int]:
 
 def cmd_benchmark(a: argparse.Namespace) -> None:
     materials = a.materials or [f"random:{s}" for s in a.seeds]
+    if a.plan:
+        hemisphere = HemispherePlan.of(a.plan)
+        ns = a.n or budgets(hemisphere)
+        if min(ns) < 3 or max(ns) > len(hemisphere.pairs):
+            raise ValueError(f"--n: sample counts must be in 3..{len(hemisphere.pairs)} on {a.plan} x {a.plan}")
+        if a.size < 8:
+            raise ValueError("--size: images must be at least 8 pixels")
+        if a.jobs < 1:
+            raise ValueError("--jobs: at least one process")
+        found = run_hemisphere_benchmark(materials, a.plan, ns, a.size, a.jobs, _bar("materials"))
+        print(write_hemisphere_report(a.out, found, a.plan, len(hemisphere.pairs)), end="")
+        print(f"table and results.json in {a.out}/")
+        return
+    a.n = a.n or parse_ns("10,20,30")
     if min(a.n) < 2 or max(a.n) > BENCH_PATH.grid.size:
         raise ValueError(f"--n: sample counts must be in 2..{BENCH_PATH.grid.size}")
     if a.size < 8:
@@ -318,7 +337,8 @@ def build_parser() -> argparse.ArgumentParser:
     )
     s.add_argument("--seeds", type=parse_seeds, default=parse_seeds("1000:1199"), help="random:SEED materials")
     s.add_argument("--materials", type=material_list, help="instead of --seeds")
-    s.add_argument("--n", type=parse_ns, default=parse_ns("10,20,30"))
+    s.add_argument("--n", type=parse_ns, help="sample counts (default 10,20,30; with --plan 2, 5 and 10 %% of it)")
+    s.add_argument("--plan", help="hemisphere scans of this direction set (ubo81, rings:S,M), scored on the sphere")
     s.add_argument("--size", type=int, default=64, help="image size in pixels (default 64)")
     s.add_argument("--width", type=int, default=DEFAULT_WIDTH, help="cylinder columns")
     s.add_argument("--jobs", type=int, default=os.cpu_count() or 1, help="processes (default: one per core)")

@@ -110,3 +110,23 @@ def test_benchmark_strategies_names_a_bad_seed_list(capsys: pytest.CaptureFixtur
     with pytest.raises(SystemExit):
         main(["benchmark-strategies", "--seeds", "a:b"])
     assert "--seeds 'a:b': expected A:B or S,T" in capsys.readouterr().err
+
+
+def test_benchmark_strategies_on_a_hemisphere_plan(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    out = tmp_path / "hemi"
+    args = ["benchmark-strategies", "--plan", "rings:40,80", "--seeds", "1000,1001", "--size", "16", "--jobs", "1"]
+    assert main([*args, "--n", "10,40", "--out", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert "plan rings:40,80 x rings:40,80 (256 pairs)" in text
+    assert "| 10 | 3.9% |" in text
+    assert "| 40 | 15.6% |" in text
+    data = json.loads((out / "results.json").read_text(encoding="utf-8"))
+    assert [m["material"] for m in data["materials"]] == ["random:1000", "random:1001"]
+    for m in data["materials"]:
+        assert set(m["scores"]) == {"uniform", "paper", "adaptive"}
+        assert all(-1.0 <= v <= 1.0 for v in m["scores"]["adaptive"])
+        assert m["peak_width"] > 0
+    assert main([*args, "--n", "2"]) == 2
+    assert "sample counts must be in 3..256 on rings:40,80" in capsys.readouterr().err
+    assert main(["benchmark-strategies", "--plan", "rings:40", "--seeds", "1000"]) == 2
+    assert "'rings:40' is not rings:THETA_STEP,THETA_MAX" in capsys.readouterr().err

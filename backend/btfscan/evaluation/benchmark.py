@@ -28,9 +28,12 @@ from numpy.typing import NDArray
 
 from btfscan.evaluation.cylinder import DEFAULT_WIDTH, column_angles
 from btfscan.evaluation.experiment import DenseScan, plan
+from btfscan.evaluation.sphere import DenseHemisphere, score_samples
 from btfscan.geometry import InPlanePath
+from btfscan.hemisphere import HemispherePlan
 from btfscan.imaging import luminance, tone_map, white_point
 from btfscan.materials import Material
+from btfscan.materials.family import peak_width
 from btfscan.plots import write_curves
 
 PATH = InPlanePath()
@@ -338,4 +341,108 @@ def write_report(out: Path, results: Sequence[MaterialResult]) -> str:
         {"adaptive": [(r["n"], r["mean_gap_share"]) for r in rows]},
         metric="gap share",
     )
+    return text
+
+
+# --- hemisphere plans: the sphere score ---------------------------------------------------------------
+
+
+HEMISPHERE_STRATEGIES = ("uniform", "paper", "adaptive")
+NEAR_DENSE = 0.01  # "within 0.01 of the dense scan's own score" (which is 1: the dense scan is the reference)
+
+
+@dataclass(frozen=True)
+class HemisphereResult:
+    material: str
+    ns: tuple[int, ...]
+    scores: dict[str, tuple[float, ...]]  # strategy -> sphere score per n
+    peak_width: float  # of the in-plane mean luminance (degrees): the narrower half of the family is the glossy one
+
+    def margin(self) -> NDArray[np.float64]:
+        s = {k: np.array(v) for k, v in self.scores.items()}
+        return np.asarray(s["adaptive"] - np.maximum(s["uniform"], s["paper"]))
+
+
+def score_hemisphere(material: str, plan: str, ns: Sequence[int], size: int) -> HemisphereResult:
+    """Every strategy's sphere score at every n on the dense hemisphere scan of `material` (rendered here)."""
+    hemisphere = HemispherePlan.of(plan)
+    m = Material(material, size)
+    y = np.stack([luminance(m.render(light, view)) for light, view in hemisphere.pairs])
+    dense = DenseHemisphere(material, hemisphere, np.repeat(y[..., None], 3, axis=-1))
+    del y
+    reference = dense.interpolator()
+    scores = {
+        s: tuple(score_samples(dense, dense.replay(s, n), reference=reference, unsampled=False).sphere for n in ns)
+        for s in HEMISPHERE_STRATEGIES
+    }
+    line = dense_luminance(material, size, None).mean(axis=(1, 2))
+    ts = np.array([PATH.axis.value(k) for k in range(PATH.axis.steps + 1)])
+    return HemisphereResult(material, tuple(ns), scores, peak_width(ts, line))
+
+
+def _score_hemisphere(args: tuple[str, str, tuple[int, ...], int]) -> HemisphereResult:
+    return score_hemisphere(*args)
+
+
+def run_hemisphere_benchmark(
+    materials: Sequence[str],
+    plan: str,
+    ns: Sequence[int],
+    size: int = 64,
+    jobs: int = 1,
+    progress: Callable[[Iterable[HemisphereResult]], Iterable[HemisphereResult]] = iter,
+) -> list[HemisphereResult]:
+    tasks = [(m, plan, tuple(ns), size) for m in materials]
+    if jobs <= 1:
+        return list(progress(map(_score_hemisphere, tasks)))
+    with ProcessPoolExecutor(max_workers=jobs) as pool:
+        return list(progress(pool.map(_score_hemisphere, tasks, chunksize=1)))
+
+
+def hemisphere_summary(results: Sequence[HemisphereResult], plan: str, pairs: int) -> tuple[str, dict[str, object]]:
+    """Per n: the mean sphere score of each strategy, adaptive's worst margin against max(uniform, paper), the
+    materials behind by more than LOSS_TOLERANCE, and how many of the non-glossy half are within NEAR_DENSE of 1."""
+    ns = results[0].ns
+    margins = np.array([r.margin() for r in results])
+    widths = np.array([r.peak_width for r in results])
+    matte = widths >= np.median(widths)
+    scores = {s: np.array([r.scores[s] for r in results]) for s in HEMISPHERE_STRATEGIES}
+    lines = [
+        f"{len(results)} materials; plan {plan} x {plan} ({pairs} pairs); sphere score (SSIM against the dense "
+        f"scan's renders); margin = adaptive - max(uniform, paper); non-glossy: the {int(matte.sum())} with the "
+        f"wider in-plane peak.",
+        "",
+        "| n | share | uniform | paper | adaptive | worst margin | (material) | behind by > 0.002 "
+        "| non-glossy >= 0.99 |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- | --- |",
+    ]
+    rows = []
+    for i, n in enumerate(ns):
+        worst = int(np.argmin(margins[:, i]))
+        losers = [results[int(j)].material for j in np.flatnonzero(margins[:, i] < -LOSS_TOLERANCE)]
+        near = int((scores["adaptive"][matte, i] >= 1.0 - NEAR_DENSE).sum())
+        rows.append(
+            {
+                "n": n,
+                "mean": {s: float(v[:, i].mean()) for s, v in scores.items()},
+                "worst_margin": float(margins[worst, i]),
+                "worst_material": results[worst].material,
+                "losses": losers,
+                "non_glossy_near_dense": near,
+            }
+        )
+        means = " | ".join(f"{scores[s][:, i].mean():.4f}" for s in HEMISPHERE_STRATEGIES)
+        lines.append(
+            f"| {n} | {n / pairs:.1%} | {means} | {margins[worst, i]:+.4f} | {results[worst].material} | "
+            f"{len(losers)} | {near} of {int(matte.sum())} |"
+        )
+    data = {"plan": plan, "pairs": pairs, "rows": rows, "materials": [asdict(r) for r in results]}
+    return "\n".join(lines) + "\n", data
+
+
+def write_hemisphere_report(out: Path, results: Sequence[HemisphereResult], plan: str, pairs: int) -> str:
+    out.mkdir(parents=True, exist_ok=True)
+    text, data = hemisphere_summary(results, plan, pairs)
+    (out / "table.md").write_text(text, encoding="utf-8")
+    (out / "results.json").write_text(json.dumps(data, indent=1) + "\n", encoding="utf-8")
     return text

@@ -90,6 +90,7 @@ class HemisphereSampler:
         self.layout = self._layout()
         self.told: dict[int, float] = {}  # plan position -> mean luminance
         self.reserved: set[int] = set()  # while a batch is chosen: its points so far, taken as told without news
+        self._fps: dict[int, list[int]] = {}  # view -> its plan positions, lights farthest-first
 
     def _layout(self) -> Layout:
         vv = np.array([v.vector() for v in self.view_dirs])
@@ -167,11 +168,10 @@ class HemisphereSampler:
         return None
 
     def _stratified(self, view: int) -> list[int]:
-        points = self.view_points[view]
-        cache = self.__dict__.setdefault("_fps", {})
-        if view not in cache:
-            cache[view] = [int(points[i]) for i in farthest_first(self.light_vectors[points])]
-        return list(cache[view])
+        if view not in self._fps:
+            points = self.view_points[view]
+            self._fps[view] = [int(points[i]) for i in farthest_first(self.light_vectors[points])]
+        return self._fps[view]
 
     def room(self) -> dict[int, int]:
         """Chosen view -> lights it may still take."""
@@ -190,6 +190,10 @@ class UniformHemisphere(HemisphereSampler):
 
 class PaperHemisphere(HemisphereSampler):
     """The paper's rule on each chosen view's light sphere (module docstring)."""
+
+    def __init__(self, plan: HemispherePlan, n: int) -> None:
+        super().__init__(plan, n)
+        self._cache: dict[tuple[int, int, int], tuple[float, int, int] | None] = {}  # per view and state
 
     def next_point(self) -> int | None:
         seed = self.seed_point(SEED_LIGHTS)
@@ -211,11 +215,6 @@ class PaperHemisphere(HemisphereSampler):
         if key not in self._cache:
             self._cache[key] = self._best_split(told, view)
         return self._cache[key]
-
-    @property
-    def _cache(self) -> dict[tuple[int, int, int], tuple[float, int, int] | None]:
-        cache: dict[tuple[int, int, int], tuple[float, int, int] | None] = self.__dict__.setdefault("_splits", {})
-        return cache
 
     def _best_split(self, told: list[int], view: int) -> tuple[float, int, int] | None:
         free = self.free_in(view)
