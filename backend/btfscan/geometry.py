@@ -9,6 +9,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from fractions import Fraction
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import NDArray
@@ -192,19 +193,14 @@ class InPlanePath:
         return InPlanePath(**values)
 
 
-@dataclass(frozen=True)
-class DirectionList:
-    """A plan of explicit (light, view) pairs, visited as a path in the order given: the samplers see the
-    positions 0..m-1 of the list as a one-axis grid, so `uniform` spreads n over the list and `adaptive`
-    places them where neighbouring pairs look most different. t is the position in the list."""
+class PairSequence:
+    """A plan that is a sequence of (light, view) pairs, seen by the samplers as positions 0..m-1 of one axis
+    (t is the position). Subclasses provide `pairs`."""
 
-    pairs: tuple[tuple[Direction, Direction], ...]
+    if TYPE_CHECKING:
 
-    def __post_init__(self) -> None:
-        if len(self.pairs) < 2:
-            raise ValueError(f"a list of directions needs at least 2 (light, view) pairs, got {len(self.pairs)}")
-        if len(set(self.pairs)) != len(self.pairs):
-            raise ValueError("the list of directions holds the same (light, view) pair twice")
+        @property
+        def pairs(self) -> tuple[tuple[Direction, Direction], ...]: ...
 
     @property
     def start(self) -> float:
@@ -231,6 +227,21 @@ class DirectionList:
 
     def directions(self, t: float) -> tuple[Direction, Direction]:
         return self.pairs[min(max(round(t), 0), len(self.pairs) - 1)]
+
+
+@dataclass(frozen=True)
+class DirectionList(PairSequence):
+    """A plan of explicit (light, view) pairs, visited as a path in the order given: the samplers see the
+    positions 0..m-1 of the list as a one-axis grid, so `uniform` spreads n over the list and `adaptive`
+    places them where neighbouring pairs look most different. t is the position in the list."""
+
+    pairs: tuple[tuple[Direction, Direction], ...]
+
+    def __post_init__(self) -> None:
+        if len(self.pairs) < 2:
+            raise ValueError(f"a list of directions needs at least 2 (light, view) pairs, got {len(self.pairs)}")
+        if len(set(self.pairs)) != len(self.pairs):
+            raise ValueError("the list of directions holds the same (light, view) pair twice")
 
     def t_of(self, light: Direction, view: Direction) -> float:
         wanted = _angles(light, view)

@@ -25,7 +25,7 @@ from functools import cached_property
 import numpy as np
 from numpy.typing import NDArray
 
-from btfscan.geometry import Axis, Direction, Grid, Point
+from btfscan.geometry import Direction, PairSequence
 from btfscan.rig.kinematics import Kinematics, Unreachable
 
 UBO81_RINGS = ((0.0, 1), (15.0, 6), (30.0, 12), (45.0, 18), (60.0, 20), (75.0, 24))
@@ -98,8 +98,9 @@ class Excluded:
 
 
 @dataclass(frozen=True)
-class HemispherePlan:
-    """Every (light, view) pair of two direction sets, minus those `excluded` on the rig it is bound to."""
+class HemispherePlan(PairSequence):
+    """Every (light, view) pair of two direction sets, minus those `excluded` on the rig it is bound to (the
+    samplers see positions 0..m-1 of its pairs, as of an explicit list)."""
 
     lights: DirectionSet
     views: DirectionSet
@@ -137,33 +138,6 @@ class HemispherePlan:
     def size(self) -> int:
         """Pairs of the full product."""
         return len(self.lights.directions) * len(self.views.directions)
-
-    # the one-axis view the samplers and the dataset code share with the other plans
-    @property
-    def start(self) -> float:
-        return 0.0
-
-    @property
-    def stop(self) -> float:
-        return float(len(self.pairs) - 1)
-
-    @property
-    def axis(self) -> Axis:
-        return Axis(0.0, self.stop, 1.0)
-
-    @property
-    def grid(self) -> Grid:
-        return Grid((self.axis,))
-
-    def t(self, point: Point) -> float:
-        (k,) = point
-        return float(k)
-
-    def point(self, t: float) -> Point:
-        return (self.axis.index(t),)
-
-    def directions(self, t: float) -> tuple[Direction, Direction]:
-        return self.pairs[min(max(round(t), 0), len(self.pairs) - 1)]
 
     def t_of(self, light: Direction, view: Direction) -> float:
         k = self._index.get((light, view))
