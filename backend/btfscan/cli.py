@@ -131,49 +131,42 @@ def _dense(dataset: Path) -> DenseScan:
     return DenseScan.from_dataset(ds, _bar(f"load {dataset.name}"))
 
 
-def cmd_plan(a: argparse.Namespace) -> None:
-    hemisphere = _hemisphere(a.dataset)
-    if hemisphere is not None:
-        pairs = [hemisphere.plan.pairs[k] for k in hemisphere.replay(a.strategy, a.n)]
-        if a.json:
-            samples = [{"theta_l": lt.theta, "phi_l": lt.phi, "theta_v": v.theta, "phi_v": v.phi} for lt, v in pairs]
-            print(json.dumps({"strategy": a.strategy, "samples": samples}, indent=1))
-        else:
-            print(f"{a.strategy}, n = {len(pairs)}: order, theta_l, phi_l, theta_v, phi_v")
-            for i, (lt, v) in enumerate(pairs, 1):
-                print(f"{i:4d} {lt.theta:8g} {lt.phi:6g} {v.theta:8g} {v.phi:6g}")
-        return
-    dense = _dense(a.dataset)
-    order = plan(dense, a.strategy, a.n)
-    if a.json:
-        samples = []
-        for t in order:
-            light, view = dense.path.directions(t)
-            samples.append({"theta_l": light.theta, "phi_l": light.phi, "theta_v": view.theta, "phi_v": view.phi})
-        print(json.dumps({"strategy": a.strategy, "samples": samples}, indent=1))
-    else:
-        print(f"{a.strategy}, n = {len(order)}: order, t, theta_l, phi_l, theta_v, phi_v")
-        for i, t in enumerate(order, 1):
-            light, view = dense.path.directions(t)
-            print(f"{i:4d} {t:+8g} {light.theta:8g} {light.phi:6g} {view.theta:8g} {view.phi:6g}")
-
-
-def _hemisphere(dataset: Path) -> DenseHemisphere | None:
-    """The dense hemisphere scan in `dataset`, or None if it holds an in-plane one."""
+def _scan(dataset: Path) -> DenseScan | DenseHemisphere:
+    """The dense scan in the dataset folder: a hemisphere one if its manifest holds a hemisphere plan."""
     ds = load_dataset(dataset)
-    if not isinstance(ds.path, HemispherePlan):
-        return None
-    return DenseHemisphere.from_dataset(ds, _bar(f"load {dataset.name}"))
+    if isinstance(ds.path, HemispherePlan):
+        return DenseHemisphere.from_dataset(ds, _bar(f"load {dataset.name}"))
+    return DenseScan.from_dataset(ds, _bar(f"load {dataset.name}"))
+
+
+def cmd_plan(a: argparse.Namespace) -> None:
+    scan = _scan(a.dataset)
+    if isinstance(scan, DenseHemisphere):
+        pairs = [scan.plan.pairs[k] for k in scan.replay(a.strategy, a.n)]
+        ts: list[float | None] = [None] * len(pairs)
+    else:
+        angles = plan(scan, a.strategy, a.n)
+        pairs = [scan.path.directions(t) for t in angles]
+        ts = list(angles)
+    if a.json:
+        samples = [{"theta_l": lt.theta, "phi_l": lt.phi, "theta_v": v.theta, "phi_v": v.phi} for lt, v in pairs]
+        print(json.dumps({"strategy": a.strategy, "samples": samples}, indent=1))
+        return
+    columns = "t, theta_l, phi_l, theta_v, phi_v" if isinstance(scan, DenseScan) else "theta_l, phi_l, theta_v, phi_v"
+    print(f"{a.strategy}, n = {len(pairs)}: order, {columns}")
+    for i, (t, (lt, v)) in enumerate(zip(ts, pairs, strict=True), 1):
+        where = "" if t is None else f" {t:+8g}"
+        print(f"{i:4d}{where} {lt.theta:8g} {lt.phi:6g} {v.theta:8g} {v.phi:6g}")
 
 
 def cmd_evaluate(a: argparse.Namespace) -> None:
     out = a.out or Path("out") / "evaluate" / a.dataset.name
-    hemisphere = _hemisphere(a.dataset)
-    if hemisphere is not None:
-        ns = a.n or budgets(hemisphere.plan)
-        if max(ns) > len(hemisphere.plan.pairs):
-            raise ValueError(f"--n: at most the plan's {len(hemisphere.plan.pairs)} pairs")
-        data = evaluate_hemisphere(hemisphere, a.strategies, ns, not a.no_unsampled, _bar("evaluate"))
+    dense = _scan(a.dataset)
+    if isinstance(dense, DenseHemisphere):
+        ns = a.n or budgets(dense.plan)
+        if max(ns) > len(dense.plan.pairs):
+            raise ValueError(f"--n: at most the plan's {len(dense.plan.pairs)} pairs")
+        data = evaluate_hemisphere(dense, a.strategies, ns, not a.no_unsampled, _bar("evaluate"))
         out.mkdir(parents=True, exist_ok=True)
         (out / "scores.json").write_text(json.dumps(data, indent=1) + "\n", encoding="utf-8")
         table = hemisphere_table(data)
@@ -181,7 +174,6 @@ def cmd_evaluate(a: argparse.Namespace) -> None:
         print(table)
         print(f"\nwrote scores.json and table.md to {out}")
         return
-    dense = _dense(a.dataset)
     with_flip = not a.no_flip and flip_available()
     result = evaluate(dense, a.strategies, a.n or parse_ns("5:60"), out, with_flip, a.placement_n, _bar("evaluate"))
     print(result.table())
@@ -220,21 +212,20 @@ def cmd_render(a: argparse.Namespace) -> None:
     kind = a.out.suffix.lower()
     if kind not in (".png", ".exr"):
         raise ValueError(f"{a.out}: the output must end in .png or .exr")
-    hemisphere = _hemisphere(a.dataset)
-    if hemisphere is None:
+    scan = _scan(a.dataset)
+    if not isinstance(scan, DenseHemisphere):
         raise ValueError(f"{a.dataset}: an in-plane scan; `btfscan cylinder` renders those")
-    full = hemisphere.interpolator()
+    dense = render_sphere(scan.interpolator(), a.light, a.size)
+    chosen = list(range(len(scan.plan.pairs)))
+    image = dense
     if a.strategy:
-        n = a.n or budgets(hemisphere.plan, (0.05,))[0]
-        chosen = hemisphere.replay(a.strategy, n)
-        image = render_sphere(hemisphere.interpolator(chosen), a.light, a.size)
-    else:
-        chosen, image = list(range(len(hemisphere.plan.pairs))), render_sphere(full, a.light, a.size)
+        chosen = scan.replay(a.strategy, a.n or budgets(scan.plan, (0.05,))[0])
+        image = render_sphere(scan.interpolator(chosen), a.light, a.size)
     if kind == ".exr":
         write_exr(a.out, image)
     else:
         a.out.parent.mkdir(parents=True, exist_ok=True)
-        y = luminance(render_sphere(full, a.light, a.size))
+        y = luminance(dense)  # the white of the dense render, so a strategy's render is comparable
         PILImage.fromarray(to_srgb8(image, white_point(y[y > 0]) if (y > 0).any() else 1.0)).save(a.out)
     print(f"wrote the sphere lit from {a.light[0]:g},{a.light[1]:g} from {len(chosen)} samples to {a.out}")
 
@@ -252,26 +243,24 @@ def parse_seeds(text: str) -> list[int]:
 
 def cmd_benchmark(a: argparse.Namespace) -> None:
     materials = a.materials or [f"random:{s}" for s in a.seeds]
-    if a.plan:
-        hemisphere = HemispherePlan.of(a.plan)
+    hemisphere = HemispherePlan.of(a.plan) if a.plan else None
+    if hemisphere is not None:
         ns = a.n or budgets(hemisphere)
         if min(ns) < 3 or max(ns) > len(hemisphere.pairs):
             raise ValueError(f"--n: sample counts must be in 3..{len(hemisphere.pairs)} on {a.plan} x {a.plan}")
-        if a.size < 8:
-            raise ValueError("--size: images must be at least 8 pixels")
-        if a.jobs < 1:
-            raise ValueError("--jobs: at least one process")
-        found = run_hemisphere_benchmark(materials, a.plan, ns, a.size, a.jobs, _bar("materials"))
-        print(write_hemisphere_report(a.out, found, a.plan, len(hemisphere.pairs)), end="")
-        print(f"table and results.json in {a.out}/")
-        return
-    a.n = a.n or parse_ns("10,20,30")
-    if min(a.n) < 2 or max(a.n) > BENCH_PATH.grid.size:
-        raise ValueError(f"--n: sample counts must be in 2..{BENCH_PATH.grid.size}")
+    else:
+        a.n = a.n or parse_ns("10,20,30")
+        if min(a.n) < 2 or max(a.n) > BENCH_PATH.grid.size:
+            raise ValueError(f"--n: sample counts must be in 2..{BENCH_PATH.grid.size}")
     if a.size < 8:
         raise ValueError("--size: images must be at least 8 pixels")
     if a.jobs < 1:
         raise ValueError("--jobs: at least one process")
+    if hemisphere is not None:
+        found = run_hemisphere_benchmark(materials, a.plan, ns, a.size, a.jobs, _bar("materials"))
+        print(write_hemisphere_report(a.out, found, a.plan, len(hemisphere.pairs)), end="")
+        print(f"table and results.json in {a.out}/")
+        return
     cache = None if a.no_cache else (a.cache or a.out / "dense")
     results = run_benchmark(materials, a.n, a.size, a.jobs, cache, a.width, _bar("materials"))
     print(write_report(a.out, results), end="")

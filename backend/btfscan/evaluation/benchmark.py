@@ -28,7 +28,7 @@ from numpy.typing import NDArray
 
 from btfscan.evaluation.cylinder import DEFAULT_WIDTH, column_angles
 from btfscan.evaluation.experiment import DenseScan, plan
-from btfscan.evaluation.sphere import DenseHemisphere, score_samples
+from btfscan.evaluation.sphere import DenseHemisphere, SphereReference, score_samples
 from btfscan.geometry import InPlanePath
 from btfscan.hemisphere import HemispherePlan
 from btfscan.imaging import luminance, tone_map, white_point
@@ -368,9 +368,8 @@ def score_hemisphere(material: str, plan: str, ns: Sequence[int], size: int) -> 
     hemisphere = HemispherePlan.of(plan)
     m = Material(material, size)
     y = np.stack([luminance(m.render(light, view)) for light, view in hemisphere.pairs])
-    dense = DenseHemisphere(material, hemisphere, np.repeat(y[..., None], 3, axis=-1))
-    del y
-    reference = dense.interpolator()
+    dense = DenseHemisphere(material, hemisphere, np.broadcast_to(y[..., None], (*y.shape, 3)))  # grey, no copy
+    reference = SphereReference.of(dense)
     scores = {
         s: tuple(score_samples(dense, dense.replay(s, n), reference=reference, unsampled=False).sphere for n in ns)
         for s in HEMISPHERE_STRATEGIES

@@ -152,16 +152,21 @@ class BTFInterpolator:
     pairs
         The sampled (light, view) directions; views are grouped when their angles agree to 1e-6 deg.
     images
-        Their images, all of one shape.
+        Their images, all of one shape (a list, or one array of them, which is then shared, not copied).
     """
 
-    def __init__(self, pairs: Sequence[tuple[Direction, Direction]], images: Sequence[Image]) -> None:
-        if len(pairs) != len(images) or not pairs:
+    def __init__(
+        self, pairs: Sequence[tuple[Direction, Direction]], images: Sequence[Image] | NDArray[np.float32]
+    ) -> None:
+        if len(pairs) != len(images) or not len(pairs):
             raise ValueError(f"{len(pairs)} pairs and {len(images)} images: need one image per pair, at least one")
-        shapes = {im.shape for im in images}
-        if len(shapes) != 1:
-            raise ValueError(f"the images differ in size: {sorted(shapes)}")
-        self.images = np.stack([np.asarray(im, dtype=np.float32) for im in images])
+        if isinstance(images, np.ndarray):  # already one array (a dense scan's): used as it is, not copied
+            self.images = np.asarray(images, dtype=np.float32)
+        else:
+            shapes = {im.shape for im in images}
+            if len(shapes) != 1:
+                raise ValueError(f"the images differ in size: {sorted(shapes)}")
+            self.images = np.stack([np.asarray(im, dtype=np.float32) for im in images])
         groups: dict[tuple[float, float], list[int]] = {}
         for k, (_, view) in enumerate(pairs):
             groups.setdefault((round(view.theta, 6), round(view.phi, 6)), []).append(k)

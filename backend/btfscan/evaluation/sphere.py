@@ -89,8 +89,9 @@ class DenseHemisphere:
         return order
 
     def interpolator(self, chosen: Sequence[int] | None = None) -> BTFInterpolator:
-        ks = range(len(self.plan.pairs)) if chosen is None else chosen
-        return BTFInterpolator([self.plan.pairs[k] for k in ks], [self.images[k] for k in ks])
+        if chosen is None:
+            return BTFInterpolator(self.plan.pairs, self.images)
+        return BTFInterpolator([self.plan.pairs[k] for k in chosen], self.images[list(chosen)])
 
 
 @dataclass(frozen=True)
@@ -133,10 +134,13 @@ def sphere_pixels(size: int, light: tuple[float, float], texture: tuple[int, int
     return SpherePixels(rows, cols, local(world_light), local(np.array([0.0, 0.0, 1.0])), texel_rows, texel_cols, disk)
 
 
-def render_sphere(btf: BTFInterpolator, light: tuple[float, float], size: int | None = None) -> Image:
-    """The sphere (size x size x 3, linear) lit from `light` (theta, phi from the view), from `btf`'s samples."""
+def render_sphere(
+    btf: BTFInterpolator, light: tuple[float, float], size: int | None = None, pixels: SpherePixels | None = None
+) -> Image:
+    """The sphere (size x size x 3, linear) lit from `light` (theta, phi from the view), from `btf`'s samples
+    (`pixels`: that light's `sphere_pixels`, if already made)."""
     texture = btf.images.shape[1:3]
-    px = sphere_pixels(size or texture[0], light, texture)
+    px = pixels or sphere_pixels(size or texture[0], light, texture)
     index, weight = btf.weights(px.lights, px.views)
     texels = btf.images[index, px.texel_rows[:, None], px.texel_cols[:, None]]  # (p, 9, 3)
     out = np.zeros((px.disk.shape[0], px.disk.shape[1], 3), dtype=np.float32)
@@ -161,25 +165,46 @@ class SphereScore:
     unsampled: float  # mean 1 - SSIM of the dense images not sampled, interpolated from the samples
 
 
+@dataclass(frozen=True)
+class SphereReference:
+    """The dense scan's renders for SCORE_LIGHTS, with their pixels and lit masks: made once, then every set
+    of samples is scored against them."""
+
+    pixels: tuple[SpherePixels, ...]
+    renders: tuple[Image, ...]
+    lit: tuple[NDArray[np.bool_], ...]
+
+    @staticmethod
+    def of(dense: DenseHemisphere, size: int | None = None) -> SphereReference:
+        full = dense.interpolator()
+        texture = dense.images.shape[1:3]
+        pixels = tuple(sphere_pixels(size or texture[0], light, texture) for light in SCORE_LIGHTS)
+        renders = tuple(render_sphere(full, light, pixels=px) for light, px in zip(SCORE_LIGHTS, pixels, strict=True))
+        lit = []
+        for px in pixels:
+            mask = np.zeros(px.disk.shape, dtype=bool)
+            mask[px.rows, px.cols] = True
+            lit.append(mask)
+        return SphereReference(pixels, renders, tuple(lit))
+
+
 def score_samples(
     dense: DenseHemisphere,
     chosen: Sequence[int],
     size: int | None = None,
-    reference: BTFInterpolator | None = None,
+    reference: SphereReference | None = None,
     unsampled: bool = True,
 ) -> SphereScore:
-    """The sphere score of the samples `chosen` (plan positions) against the dense scan."""
+    """The sphere score of the samples `chosen` (plan positions) against the dense scan (`reference`: its
+    renders, if already made; `size` only matters without them)."""
     if not chosen:
         raise ValueError("no samples to score")
     btf = dense.interpolator(chosen)
-    full = reference or dense.interpolator()
-    texture = dense.images.shape[1:3]
-    per_light = []
-    for light in SCORE_LIGHTS:
-        px = sphere_pixels(size or texture[0], light, texture)
-        lit = np.zeros(px.disk.shape, dtype=bool)
-        lit[px.rows, px.cols] = True
-        per_light.append(masked_ssim(render_sphere(full, light, size), render_sphere(btf, light, size), lit))
+    ref = reference or SphereReference.of(dense, size)
+    per_light = [
+        masked_ssim(render, render_sphere(btf, light, pixels=px), lit)
+        for light, px, render, lit in zip(SCORE_LIGHTS, ref.pixels, ref.renders, ref.lit, strict=True)
+    ]
     error = float("nan")
     if unsampled:
         told = set(chosen)
@@ -215,7 +240,7 @@ def evaluate_hemisphere(
     progress: Callable[[Iterable[tuple[str, int]]], Iterable[tuple[str, int]]] = iter,
 ) -> dict[str, object]:
     """Every strategy at every n: the sphere score, per light, the unsampled error, and the samples."""
-    reference = dense.interpolator()
+    reference = SphereReference.of(dense)
     rows = []
     for strategy, n in progress([(s, n) for s in strategies for n in ns]):
         chosen = dense.replay(strategy, n)

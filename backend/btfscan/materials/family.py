@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import colorsys
 import math
+from dataclasses import replace
 from typing import Any
 
 import numpy as np
@@ -381,7 +382,7 @@ def build(r: Recipe, rng: np.random.Generator, shape: tuple[int, int]) -> Surfac
     retro = None
     for m, lay in zip(masks, layers, strict=True):
         if lay.retro is not None:
-            retro = Retro(**{**lay.retro.__dict__, "color": (lay.retro.color * m[..., None]).astype(np.float32)})
+            retro = replace(lay.retro, color=(lay.retro.color * m[..., None]).astype(np.float32))
     tangent_hint = next((lay.tangent for lay in layers if lay.tangent is not None), X_AXIS)
     coats = [lay.coat_f0 for lay in layers if lay.coat_f0 is not None]
     return Surface(

@@ -44,9 +44,14 @@ def move_times(config: dict[str, AxisConfig], start: NDArray[np.float64], target
     return out
 
 
+def _pose(axes: Axes | None) -> NDArray[np.float64]:
+    """A pose as the row `poses_of` gives (the rest pose for None)."""
+    return np.array([getattr(axes or Axes(), n) for n in AXIS_NAMES])
+
+
 def path_time(config: dict[str, AxisConfig], poses: Poses, order: Sequence[int], start: Axes | None = None) -> float:
     """Seconds of motion visiting `poses` in `order`, from `start` (the rest pose by default)."""
-    here = np.array([getattr(start or Axes(), n) for n in AXIS_NAMES])
+    here = _pose(start)
     total = 0.0
     for k in order:
         total += float(move_times(config, here, poses[k : k + 1])[0])
@@ -62,7 +67,7 @@ def travel_order(
     k = len(poses)
     if k <= 1:
         return list(range(k))
-    here = np.array([getattr(start or Axes(), n) for n in AXIS_NAMES])
+    here = _pose(start)
     left = np.ones(k, dtype=bool)
     order = []
     for _ in range(k):
@@ -72,7 +77,7 @@ def travel_order(
         order.append(j)
         left[j] = False
         here = poses[j]
-    nodes = np.concatenate([np.array([getattr(start or Axes(), n) for n in AXIS_NAMES])[None], poses[order]])
+    nodes = np.concatenate([_pose(start)[None], poses[order]])
     for _ in range(max_passes):  # nodes[0] is the start and stays first; the path's far end is open
         improved = False
         step = move_times(config, nodes[:-1], nodes[1:])  # step[m]: nodes[m] -> nodes[m + 1]

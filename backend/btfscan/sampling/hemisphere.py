@@ -29,6 +29,8 @@ with n, not with the image size.
 from __future__ import annotations
 
 import math
+from abc import ABC, abstractmethod
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -72,7 +74,7 @@ class Layout:
     budget: tuple[int, ...]  # lights per chosen view, same order
 
 
-class HemisphereSampler:
+class HemisphereSampler(ABC):
     """What the three strategies share: the plan's views and lights, the layout, and the told set."""
 
     def __init__(self, plan: HemispherePlan, n: int) -> None:
@@ -142,13 +144,10 @@ class HemisphereSampler:
         if k in self.told:
             raise ValueError(f"point {point} was already told")
         self.told[k] = mean_luminance(image)
-        self.told_feature(k, image)
 
-    def told_feature(self, k: int, image: Image) -> None:
-        """Keep what the strategy needs of the image of plan position k."""
-
+    @abstractmethod
     def next_point(self) -> int | None:
-        raise NotImplementedError
+        """The next plan position (not told or reserved), or None if the strategy has nothing left to take."""
 
     def told_in(self, view: int) -> list[int]:
         return [int(k) for k in self.view_points[view] if int(k) in self.told]
@@ -199,11 +198,8 @@ class PaperHemisphere(HemisphereSampler):
         seed = self.seed_point(SEED_LIGHTS)
         if seed is not None:
             return seed
-        best = max(
-            (self.best_in(v) for v, room in self.room().items() if room > 0),
-            default=None,
-            key=lambda c: (-1.0, 0) if c is None else c[:2],
-        )
+        splits = [c for v, room in self.room().items() if room > 0 and (c := self.best_in(v)) is not None]
+        best = max(splits, key=lambda c: c[:2], default=None)
         if best is not None:
             return best[2]
         return self.seed_point(len(self.light_vectors))  # nothing left to split: fill the budget stratified
@@ -246,7 +242,9 @@ class AdaptiveHemisphere(HemisphereSampler):
         self._brightest = 0.0
         self._scores: dict[tuple[int, int, int, float], tuple[float, int] | None] = {}  # per view and state
 
-    def told_feature(self, k: int, image: Image) -> None:
+    def tell(self, point: Point, image: Image) -> None:
+        super().tell(point, image)
+        (k,) = point
         y = luminance(image)
         thumb = block_mean(y, max(1, min(y.shape) // THUMBNAIL))
         self._thumbs[k] = thumb
@@ -326,4 +324,8 @@ def _rounded_white(white: float) -> float:
     return float(2.0 ** (math.ceil(WHITE_STEPS * math.log2(white)) / WHITE_STEPS))
 
 
-HEMISPHERE_STRATEGIES = {"adaptive": AdaptiveHemisphere, "paper": PaperHemisphere, "uniform": UniformHemisphere}
+HEMISPHERE_STRATEGIES: dict[str, Callable[[HemispherePlan, int], HemisphereSampler]] = {
+    "adaptive": AdaptiveHemisphere,
+    "paper": PaperHemisphere,
+    "uniform": UniformHemisphere,
+}
