@@ -97,3 +97,47 @@ def test_limits_of_the_stage_are_named() -> None:
         K.check(Axes(pan=95, light=20))
     with pytest.raises(Unreachable, match="below the sample's horizon"):
         K.forward(Axes(light=170))
+
+
+KINEMATICS = (
+    Kinematics(),
+    Kinematics(pan=AxisLimit(-30.0, 30.0, 0.002)),
+    Kinematics(roll=AxisLimit(-100.0, 100.0, 0.002), light=AxisLimit(-170.0, 170.0, 0.002), min_light_to_camera=12.0),
+)
+
+
+@pytest.mark.parametrize("kinematics", KINEMATICS, ids=["paper", "pan 30", "roll and light limited"])
+def test_inverse_many_is_inverse_pair_by_pair(kinematics: Kinematics) -> None:
+    rng = np.random.default_rng(7)
+    pairs = [(Direction(0.0, 0.0), Direction(0.0, 0.0)), (Direction(0.0, 0.0), Direction(90.0, 0.0))]
+    pairs += [
+        (Direction(float(a), float(b)), Direction(float(c), float(d)))
+        for a, b, c, d in zip(
+            rng.uniform(0, 90, 400),
+            rng.uniform(0, 360, 400),
+            rng.uniform(0, 90, 400),
+            rng.uniform(0, 360, 400),
+            strict=True,
+        )
+    ]
+    pairs += [(Direction(45.0, 180.0), Direction(45.0, 0.0)), (Direction(0.0, 0.0), Direction(3.0, 0.0))]
+    for current in (None, Axes(pan=10.0, roll=80.0, light=-150.0)):
+        poses, errors = kinematics.inverse_many(pairs, current)
+        for (light, view), pose, error in zip(pairs, poses, errors, strict=True):
+            try:
+                want = kinematics.inverse(light, view, current)
+            except Unreachable as e:
+                expected: Unreachable | None = e
+            else:
+                expected = None
+                np.testing.assert_allclose(pose, [want.pan, want.tilt, want.roll, want.light], atol=1e-9)
+            assert (str(error), getattr(error, "axis", None)) == (str(expected), getattr(expected, "axis", None))
+            assert np.isnan(pose).all() == (expected is not None)
+    assert any(e is not None for e in errors)
+    assert any(e is None for e in errors)
+
+
+def test_inverse_many_of_nothing_is_empty() -> None:
+    poses, errors = Kinematics().inverse_many([])
+    assert poses.shape == (0, 4)
+    assert errors == []

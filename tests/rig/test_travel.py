@@ -11,7 +11,7 @@ import pytest
 from btfscan.hemisphere import HemispherePlan
 from btfscan.rig.kinematics import AXIS_NAMES, Axes, Kinematics
 from btfscan.rig.stage import default_axes, move_time
-from btfscan.rig.travel import move_times, path_time, poses_of, travel_order
+from btfscan.rig.travel import _Times, move_times, path_time, poses_of, travel_order
 
 CONFIG = default_axes()
 
@@ -67,3 +67,13 @@ def test_a_large_batch_travels_far_less_than_in_the_order_asked() -> None:
     assert travel_order(CONFIG, poses[:1], start) == [0]
     assert travel_order(CONFIG, poses[:0]) == []
     assert len(AXIS_NAMES) == poses.shape[1]
+
+
+def test_the_order_is_the_same_with_the_table_or_without(monkeypatch: pytest.MonkeyPatch) -> None:
+    rng = np.random.default_rng(11)
+    poses = np.c_[rng.uniform(-90, 90, 60), rng.uniform(0, 90, 60), rng.uniform(-360, 360, 60), rng.uniform(5, 175, 60)]
+    config = default_axes()
+    tabled = travel_order(config, poses, Axes(pan=20.0))
+    monkeypatch.setattr(_Times, "TABLE_MAX", 0)  # as for a whole dense scan: times computed on demand
+    assert travel_order(config, poses, Axes(pan=20.0)) == tabled
+    assert sorted(tabled) == list(range(60))

@@ -13,6 +13,7 @@ in-plane path.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, fields
 
 import numpy as np
@@ -93,28 +94,35 @@ class Kinematics:
 
     def check(self, axes: Axes) -> None:
         """Raise `Unreachable` if a position is outside an axis' travel or the light arm blocks the camera."""
-        for name in AXIS_NAMES:
-            lim, value = self.limit(name), getattr(axes, name)
+        problem = self._violation(tuple(float(getattr(axes, n)) for n in AXIS_NAMES))
+        if problem is not None:
+            raise problem
+
+    def _violation(self, values: Sequence[float]) -> Unreachable | None:
+        """What `check` raises for a position given as (pan, tilt, roll, light), or None."""
+        for name, value in zip(AXIS_NAMES, values, strict=True):
+            lim = self.limit(name)
             if lim.low is not None and value < lim.low - 1e-9:
-                raise Unreachable(
+                return Unreachable(
                     name,
                     f"{name} {value:.3f} deg is below its limit {lim.low:g} by {lim.low - value:.3f} deg",
                     lim.low - value,
                 )
             if lim.high is not None and value > lim.high + 1e-9:
-                raise Unreachable(
+                return Unreachable(
                     name,
                     f"{name} {value:.3f} deg is beyond its limit {lim.high:g} by {value - lim.high:.3f} deg",
                     value - lim.high,
                 )
-        gap = abs(_wrap(axes.light))
+        gap = abs(_wrap(values[3]))
         if gap < self.min_light_to_camera - 1e-9:
-            raise Unreachable(
+            return Unreachable(
                 "light",
                 f"the light arm would be {gap:.3f} deg from the camera; it must stay {self.min_light_to_camera:g} deg "
                 f"away (short by {self.min_light_to_camera - gap:.3f} deg)",
                 self.min_light_to_camera - gap,
             )
+        return None
 
     def inverse(self, light: Direction, view: Direction, current: Axes | None = None) -> Axes:
         """Stage positions that produce (light, view), within limits and with the least travel from `current`.
@@ -155,6 +163,69 @@ class Kinematics:
             raise min(failures, key=lambda e: e.excess_deg)
         return min(candidates, key=lambda a: _travel(a, current))
 
+    def inverse_many(
+        self, pairs: Sequence[tuple[Direction, Direction]], current: Axes | None = None
+    ) -> tuple[Mat, list[Unreachable | None]]:
+        """`inverse` for many pairs at once, vectorised: (poses, errors). Row i of poses (pan, tilt, roll, light)
+        is what `inverse(*pairs[i], current)` gives, and errors[i] is None; for a pair it cannot reach the row is
+        NaN and errors[i] the `Unreachable` it would raise, with the same message (6,561 pairs: ~20 ms)."""
+        current = current or Axes()
+        m = len(pairs)
+        poses = np.full((m, 4), np.nan)
+        errors: list[Unreachable | None] = [None] * m
+        if m == 0:
+            return poses, errors
+        v = np.array([view.vector() for _, view in pairs])
+        lv = np.array([light.vector() for light, _ in pairs])
+        gap = np.degrees(np.arccos(np.clip(np.einsum("ij,ij->i", v, lv), -1.0, 1.0)))
+        e2 = lv - np.einsum("ij,ij->i", lv, v)[:, None] * v
+        norm = np.linalg.norm(e2, axis=1)
+        degenerate = (gap < self.min_light_to_camera) | (norm < 1e-12)
+        e2 = e2 / np.where(norm < 1e-12, 1.0, norm)[:, None]
+        sample = np.stack([v, e2, np.cross(v, e2)], axis=2)  # frame(v, lv): columns e1, e2, e3
+        here = np.array([getattr(current, n) for n in AXIS_NAMES])
+        solutions: list[Mat] = []
+        for sign in (1.0, -1.0):
+            world = np.diag([1.0, sign, sign])  # frame(camera, light at sign * gap): gap is in (0, 180)
+            mm = np.einsum("ab,ncb,cd->nad", world, sample, R0.T)  # frame(world) frame(sample)^T R0^T
+            tilt = np.degrees(np.arcsin(np.clip(mm[:, 2, 0], -1.0, 1.0)))
+            pan = np.degrees(np.arctan2(mm[:, 1, 0], mm[:, 0, 0]))
+            roll = np.degrees(np.arctan2(mm[:, 2, 1], mm[:, 2, 2]))
+            degenerate |= np.abs(mm[:, 2, 0]) > 1.0 - 1e-12  # gimbal: the scalar rule keeps pan
+            columns = [pan, tilt, here[2] + _wrap_many(roll - here[2]), here[3] + _wrap_many(sign * gap - here[3])]
+            solutions.append(np.stack([self._quantise_many(n, c) for n, c in zip(AXIS_NAMES, columns, strict=True)], 1))
+        ok = [self._within(s) for s in solutions]
+        travel = [np.abs(s - here).sum(axis=1) for s in solutions]
+        second = ok[1] & (~ok[0] | (travel[1] < travel[0]))  # min() keeps the first of equals
+        poses = np.where(second[:, None], solutions[1], np.where(ok[0][:, None], solutions[0], np.nan))
+        for i in np.flatnonzero(~degenerate & ~(ok[0] | ok[1])):  # both solutions fail: the nearer miss, as `inverse`
+            misses = [self._violation([float(x) for x in s[i]]) for s in solutions]
+            errors[i] = min((e for e in misses if e is not None), key=lambda e: e.excess_deg)
+        for i in np.flatnonzero(degenerate):  # the light at the camera, or the rare gimbal: the scalar rule
+            poses[i] = np.nan
+            try:
+                a = self.inverse(*pairs[int(i)], current)
+            except Unreachable as e:
+                errors[i] = e
+            else:
+                poses[i] = [getattr(a, n) for n in AXIS_NAMES]
+        return poses, errors
+
+    def _within(self, poses: Mat) -> NDArray[np.bool_]:
+        """Rows that `check` accepts."""
+        ok = np.ones(len(poses), dtype=bool)
+        for i, name in enumerate(AXIS_NAMES):
+            lim = self.limit(name)
+            if lim.low is not None:
+                ok &= poses[:, i] >= lim.low - 1e-9
+            if lim.high is not None:
+                ok &= poses[:, i] <= lim.high + 1e-9
+        return ok & (np.abs(_wrap_many(poses[:, 3])) >= self.min_light_to_camera - 1e-9)
+
+    def _quantise_many(self, axis: str, values: Mat) -> Mat:
+        step = self.limit(axis).resolution
+        return np.asarray(np.round(np.round(values / step) * step, 9))
+
     def _solve(self, v: Mat, lv: Mat, light_angle: float, current: Axes) -> Axes:
         """The orientation that sends v to the camera and lv to the light at `light_angle`, as stage angles."""
         world = np.stack([CAMERA, _light_vector(light_angle)])
@@ -187,6 +258,12 @@ def _gimbal_roll(m: Mat, pan: float) -> float:
 
 def _travel(a: Axes, b: Axes) -> float:
     return sum(abs(float(getattr(a, n)) - float(getattr(b, n))) for n in AXIS_NAMES)
+
+
+def _wrap_many(deg: Mat) -> Mat:
+    """`_wrap`, elementwise."""
+    w = np.fmod(deg + 180.0, 360.0)
+    return np.asarray(np.where(w <= 0, w + 360.0, w) - 180.0)
 
 
 def _wrap(deg: float) -> float:

@@ -20,11 +20,16 @@ from btfscan.rig.kinematics import AXIS_NAMES, Axes, Kinematics
 from btfscan.rig.stage import AxisConfig
 
 Poses = NDArray[np.float64]  # (k, 4): pan, tilt, roll, light
+BATCH = 16  # points a hemisphere scan asks its sampler for at a time, each batch visited in travel order
 
 
 def poses_of(kinematics: Kinematics, pairs: Sequence[tuple[Direction, Direction]]) -> Poses:
     """The stage pose of each (light, view) pair (raises `Unreachable` for one the rig cannot reach)."""
-    return np.array([[getattr(kinematics.inverse(light, view), n) for n in AXIS_NAMES] for light, view in pairs])
+    poses, errors = kinematics.inverse_many(pairs)
+    for e in errors:
+        if e is not None:
+            raise e
+    return poses
 
 
 def move_times(config: dict[str, AxisConfig], start: NDArray[np.float64], targets: Poses) -> NDArray[np.float64]:
@@ -63,38 +68,59 @@ def travel_order(
     config: dict[str, AxisConfig], poses: Poses, start: Axes | None = None, max_passes: int = 8
 ) -> list[int]:
     """An order of `poses` (indices) from `start` with little travel: nearest neighbour, improved by 2-opt
-    (segment reversals that shorten the open path) until a pass finds none or `max_passes` are done."""
+    (segment reversals that shorten the open path) until a pass finds none or `max_passes` are done. The move
+    times between every two of them are computed once, as one table."""
     k = len(poses)
     if k <= 1:
         return list(range(k))
-    here = _pose(start)
-    left = np.ones(k, dtype=bool)
-    order = []
+    nodes = np.concatenate([_pose(start)[None], poses])  # node 0 is the start, node m + 1 is pose m
+    table = _Times(config, nodes)
+    path = [0]
+    left = np.ones(len(nodes), dtype=bool)
+    left[0] = False
+    everyone = np.arange(len(nodes))
     for _ in range(k):
-        t = move_times(config, here, poses)
-        t[~left] = np.inf
+        t = np.where(left, table[path[-1], everyone], np.inf)
         j = int(np.argmin(t))
-        order.append(j)
+        path.append(j)
         left[j] = False
-        here = poses[j]
-    nodes = np.concatenate([_pose(start)[None], poses[order]])
-    for _ in range(max_passes):  # nodes[0] is the start and stays first; the path's far end is open
+    p = np.array(path)
+    for _ in range(max_passes):  # p[0] is the start and stays first; the path's far end is open
         improved = False
-        step = move_times(config, nodes[:-1], nodes[1:])  # step[m]: nodes[m] -> nodes[m + 1]
         for i in range(k - 1):
-            js = np.arange(
-                i + 2, k + 1
-            )  # reverse nodes[i + 1 .. j]: edges (i, i+1), (j, j+1) become (i, j), (i+1, j+1)
-            gain = step[i] - move_times(config, nodes[i], nodes[js])
+            js = np.arange(i + 2, k + 1)  # reverse p[i + 1 .. j]: edges (i, i+1), (j, j+1) become (i, j), (i+1, j+1)
+            gain = table[p[i], p[i + 1]] - table[p[i], p[js]]
             inner = js < k
-            gain[inner] += step[js[inner]] - move_times(config, nodes[i + 1], nodes[js[inner] + 1])
+            gain[inner] += table[p[js[inner]], p[js[inner] + 1]] - table[p[i + 1], p[js[inner] + 1]]
             best = int(np.argmax(gain))
             if gain[best] > 1e-9:
                 j = int(js[best])
-                nodes[i + 1 : j + 1] = nodes[i + 1 : j + 1][::-1].copy()
-                order[i:j] = order[i:j][::-1]
-                step = move_times(config, nodes[:-1], nodes[1:])
+                p[i + 1 : j + 1] = p[i + 1 : j + 1][::-1].copy()
                 improved = True
         if not improved:
             break
-    return order
+    return [int(m) - 1 for m in p[1:]]
+
+
+class _Times:
+    """Move times between nodes, `times[a, b]` for indices (or index arrays) a and b: a table made at once for a
+    batch, computed on demand for thousands of poses (a whole dense scan's table would take gigabytes)."""
+
+    TABLE_MAX = 1024
+
+    def __init__(self, config: dict[str, AxisConfig], nodes: Poses) -> None:
+        self.config, self.nodes = config, nodes
+        m = len(nodes)
+        self.table = (
+            move_times(config, np.repeat(nodes, m, axis=0), np.tile(nodes, (m, 1))).reshape(m, m)
+            if m <= self.TABLE_MAX
+            else None
+        )
+
+    def __getitem__(self, ab: tuple[object, object]) -> NDArray[np.float64]:
+        a, b = ab
+        if self.table is not None:
+            return np.asarray(self.table[a, b])  # type: ignore[index]
+        a_idx, b_idx = np.broadcast_arrays(np.asarray(a), np.asarray(b))
+        times = move_times(self.config, self.nodes[a_idx.ravel()], self.nodes[b_idx.ravel()])
+        return times.reshape(a_idx.shape)
