@@ -5,6 +5,8 @@
 - pipeline: software overhead per sample of the worker (HDR merge, sampler, EXR write, DB commit, event) on the
   simulated rig at time_scale 0, 512x512; the simulator's rendering is the camera's time, not overhead.
 - archive: listing and filtering 10,000 scans / 300,000 samples through the REST API, SQLite and PostgreSQL.
+- plans: long plans (a 6,561-pair hemisphere, explicit lists of 5,000 and 6,561 pairs): submit, estimate, job GET,
+  and the worker's per-sample read of its job.
 - watchers: 100 WebSocket clients watching one running job on a real server; delivery and delay.
 """
 
@@ -227,6 +229,70 @@ def bench_archive(kinds: list[str], repeat: int = 40) -> None:
                     print(line(f"{label} ({r.json()['total']} match)", xs))
 
 
+def bench_plans(kinds: list[str], repeat: int = 10) -> None:
+    """Long plans through the REST API: submitting, estimating and reading a job, and the worker's per-sample
+    read of its job (the state only, not the plan)."""
+    from fastapi.testclient import TestClient
+    from sqlalchemy import select
+
+    from btfscan.api.app import create_app
+    from btfscan.api.settings import Settings
+    from btfscan.store.models import Job
+
+    rng = random.Random(3)
+    directions = [
+        {
+            "light": {"theta": rng.uniform(20, 80), "phi": rng.uniform(0, 360)},
+            "view": {"theta": rng.uniform(0, 15), "phi": rng.uniform(0, 360)},
+        }
+        for _ in range(6_561)
+    ]
+    plans = {
+        "hemisphere ubo81 x ubo81 (6,561 pairs)": {"kind": "hemisphere", "lights": "ubo81", "views": "ubo81"},
+        "explicit list, 5,000 pairs": {"kind": "directions", "directions": directions[:5_000]},
+        "explicit list, 6,561 pairs": {"kind": "directions", "directions": directions},
+    }
+    print(f"long plans through the REST API (median and max of {repeat}):")
+    for kind in kinds:
+        with tempfile.TemporaryDirectory() as tmp, database(kind, Path(tmp)) as url:
+            upgrade(url)
+            engine = make_engine(url)
+            with Session(engine) as s:
+                key = create_key(s, "bench", Role.operator)[1]
+            settings = Settings(database_url=url, archive=Path(tmp) / "archive", workers=False)
+            print(f" {kind}:")
+            with TestClient(create_app(settings)) as client:
+                headers = {"Authorization": f"Bearer {key}"}
+                for label, plan in plans.items():
+                    body = {"rig": "sim", "plan": plan, "strategy": "adaptive", "n": 300, "material": "m"}
+                    timings: dict[str, list[float]] = {"estimate": [], "submit": [], "job GET": [], "worker": []}
+                    for _ in range(repeat):
+                        t0 = time.perf_counter()
+                        r = client.post("/api/jobs/estimate", json=body, headers=headers)
+                        timings["estimate"].append(time.perf_counter() - t0)
+                        assert r.status_code == 200, r.text
+                        t0 = time.perf_counter()
+                        r = client.post("/api/jobs", json=body, headers=headers)
+                        timings["submit"].append(time.perf_counter() - t0)
+                        assert r.status_code == 201, r.text
+                        job_id = r.json()["id"]
+                        t0 = time.perf_counter()
+                        r = client.get(f"/api/jobs/{job_id}", headers=headers)
+                        timings["job GET"].append(time.perf_counter() - t0)
+                        assert r.status_code == 200, r.text
+                        with Session(engine) as s:  # what the worker does before each sample
+                            job = s.scalars(select(Job).where(Job.id == job_id)).one()
+                            t0 = time.perf_counter()
+                            s.refresh(job, ["state"])
+                            timings["worker"].append(time.perf_counter() - t0)
+                    print(f"  {label}:")
+                    for what, xs in timings.items():
+                        name = "worker's per-sample job read" if what == "worker" else what
+                        median, top = statistics.median(xs) * 1e3, max(xs) * 1e3
+                        print(f"    {name:30} median {median:7.1f} ms   max {top:7.1f} ms")
+            engine.dispose()
+
+
 def free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
@@ -317,13 +383,14 @@ async def _watch(
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__)
-    p.add_argument("--only", choices=["pipeline", "archive", "watchers"])
+    p.add_argument("--only", choices=["pipeline", "archive", "plans", "watchers"])
     p.add_argument("--sqlite-only", action="store_true")
     a = p.parse_args()
     kinds = ["sqlite"] if a.sqlite_only else ["sqlite", "postgresql"]
     benches: dict[str, Callable[[list[str]], None]] = {
         "pipeline": bench_pipeline,
         "archive": bench_archive,
+        "plans": bench_plans,
         "watchers": bench_watchers,
     }
     for name, bench in benches.items():

@@ -7,7 +7,8 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from btfscan.geometry import Axis, Direction, DirectionList, Grid, InPlanePath, plan_from_json
+from btfscan.geometry import Axis, Direction, DirectionList, Grid, InPlanePath
+from btfscan.plans import plan_from_json
 
 
 def test_direction_vector_follows_the_sample_frame() -> None:

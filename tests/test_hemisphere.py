@@ -54,12 +54,25 @@ def test_rings_space_neighbours_along_a_ring_like_the_rings() -> None:
         ({"theta_step": "15", "theta_max": 75}, "theta_step must be a number"),
         ({"theta_step": 15, "theta_max": 75, "phi": 3}, "unknown key 'phi'"),
         ({"theta_step": 0.1, "theta_max": 90}, "at most 10000 are allowed"),
+        ({"theta_step": 5e-324, "theta_max": 89}, "more than 10000 directions"),
+        ({"list": []}, "list must be a list of 1 to 10000"),
+        ({"list": [[10, 0], [10, 0]]}, "the same direction twice"),
+        ({"list": [[10, 0], [95, 0]]}, "list[1]: theta must be in [0, 90]"),
+        ({"list": [[10, True]]}, "list[0] must be [theta, phi]"),
+        ({"list": [[10, 0]], "theta_step": 3}, "unknown key 'theta_step'"),
     ],
 )
 def test_a_bad_direction_set_is_named(spec: object, message: str) -> None:
     with pytest.raises(ValueError, match=r"plan\.lights") as e:
         DirectionSet.from_spec(spec, "plan.lights")
     assert message in str(e.value)
+
+
+def test_a_listed_set_is_its_directions_in_order() -> None:
+    listed = DirectionSet.from_spec({"list": [[0, 0], [40, 90.5], [40, 270]]})
+    assert listed.directions == (Direction(0, 0), Direction(40, 90.5), Direction(40, 270))
+    assert DirectionSet.from_spec(listed.to_json()) == listed
+    assert hash(DirectionSet.from_spec(listed.to_json())) == hash(listed)
 
 
 def test_a_plan_is_every_pair_views_outer() -> None:

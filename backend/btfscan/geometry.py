@@ -9,6 +9,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from fractions import Fraction
+from functools import cached_property
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -210,11 +211,11 @@ class PairSequence:
     def stop(self) -> float:
         return float(len(self.pairs) - 1)
 
-    @property
-    def axis(self) -> Axis:
+    @cached_property
+    def axis(self) -> Axis:  # made once: a sampler and the worker ask for it per point
         return Axis(0.0, self.stop, 1.0)
 
-    @property
+    @cached_property
     def grid(self) -> Grid:
         return Grid((self.axis,))
 
@@ -276,15 +277,3 @@ class DirectionList(PairSequence):
 
 def _angles(light: Direction, view: Direction) -> tuple[float, float, float, float]:
     return light.theta, light.phi, view.theta, view.phi
-
-
-Plan = InPlanePath | DirectionList
-
-
-def plan_from_json(obj: object) -> Plan:
-    """A job's plan: the in-plane path (`kind: in-plane`) or an explicit list (`kind: directions`)."""
-    if isinstance(obj, dict) and obj.get("kind") == "directions":
-        return DirectionList.from_json(obj)
-    if isinstance(obj, dict) and obj.get("kind") not in ("in-plane", None):
-        raise ValueError(f"plan kind {obj.get('kind')!r} is not supported ('in-plane' or 'directions')")
-    return InPlanePath.from_json(obj)

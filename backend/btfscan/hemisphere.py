@@ -8,6 +8,7 @@ Direction sets (a JSON spec is the string or the object):
   the ring at theta has round(360 sin(theta) / S) azimuths (at least 1) equally spaced from phi = 0, so
   neighbours along a ring are about S apart, as neighbouring rings are. `rings:15,75` has 1, 6, 12, 17, 21,
   23 = 80 directions, close to ubo81.
+- `{"list": [[theta, phi], ...]}`: the directions given, in that order (an imported Bonn zip with another set).
 
 A hemisphere plan `{"kind": "hemisphere", "lights": SET, "views": SET}` is the product of the two sets,
 views outer and lights inner (a fixed camera turns the sample for a new view, the light arm alone for a new
@@ -18,15 +19,17 @@ as positions 0..m-1 of a one-axis grid, as for an explicit list; 4-D samplers re
 
 from __future__ import annotations
 
+import json
 import math
 from dataclasses import dataclass, field
 from functools import cached_property
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
 from btfscan.geometry import Direction, PairSequence
-from btfscan.rig.kinematics import Kinematics, Unreachable
+from btfscan.rig.kinematics import Kinematics
 
 UBO81_RINGS = ((0.0, 1), (15.0, 6), (30.0, 12), (45.0, 18), (60.0, 20), (75.0, 24))
 MAX_DIRECTIONS = 10_000  # a direction set larger than this is a typo, not a scan (ubo81 has 81)
@@ -40,7 +43,7 @@ def _ring(theta: float, count: int) -> list[Direction]:
 class DirectionSet:
     """Named directions over the hemisphere; `spec` is what the JSON plan says."""
 
-    spec: str | dict[str, float]
+    spec: str | dict[str, Any]
     directions: tuple[Direction, ...] = field(compare=False)
 
     @staticmethod
@@ -55,6 +58,8 @@ class DirectionSet:
             except ValueError:
                 raise ValueError(f"{where}: {spec!r} is not rings:THETA_STEP,THETA_MAX (e.g. rings:15,75)") from None
             return DirectionSet.from_spec({"theta_step": step, "theta_max": top}, where)
+        if isinstance(spec, dict) and "list" in spec:
+            return DirectionSet._listed(spec, where)
         if isinstance(spec, dict):
             unknown = sorted(set(spec) - {"theta_step", "theta_max"})
             if unknown:
@@ -70,6 +75,10 @@ class DirectionSet:
                 raise ValueError(f"{where}.theta_step must be in (0, 90] degrees, got {step:g}")
             if not 0.0 <= top <= 90.0:
                 raise ValueError(f"{where}.theta_max must be in [0, 90] degrees, got {top:g}")
+            if top / step > MAX_DIRECTIONS:  # before counting them: a tiny step would be rings without end
+                raise ValueError(
+                    f"{where}: rings of {step:g} deg up to {top:g} deg are more than {MAX_DIRECTIONS} directions"
+                )
             thetas = [round(k * step, 9) for k in range(int(top / step + 1e-9) + 1)]
             counts = [max(1, round(360.0 * math.sin(math.radians(t)) / step)) for t in thetas]
             if sum(counts) > MAX_DIRECTIONS:
@@ -79,9 +88,37 @@ class DirectionSet:
                 )
             directions = tuple(d for t, c in zip(thetas, counts, strict=True) for d in _ring(t, c))
             return DirectionSet({"theta_step": step, "theta_max": top}, directions)
-        raise ValueError(f"{where} must be 'ubo81', 'rings:STEP,MAX' or {{theta_step, theta_max}}, got {spec!r}")
+        raise ValueError(
+            f"{where} must be 'ubo81', 'rings:STEP,MAX', {{theta_step, theta_max}} or {{list: [[theta, phi], ...]}}, "
+            f"got {spec!r}"
+        )
 
-    def to_json(self) -> str | dict[str, float]:
+    @staticmethod
+    def _listed(spec: dict[str, object], where: str) -> DirectionSet:
+        unknown = sorted(set(spec) - {"list"})
+        if unknown:
+            raise ValueError(f"{where}: unknown key {unknown[0]!r} (a listed set has only 'list')")
+        items = spec["list"]
+        if not isinstance(items, list) or not 1 <= len(items) <= MAX_DIRECTIONS:
+            raise ValueError(f"{where}.list must be a list of 1 to {MAX_DIRECTIONS} [theta, phi] pairs")
+        directions = []
+        for i, item in enumerate(items):
+            ok = isinstance(item, list | tuple) and len(item) == 2
+            ok = ok and all(not isinstance(v, bool) and isinstance(v, int | float) for v in item)
+            if not ok:
+                raise ValueError(f"{where}.list[{i}] must be [theta, phi] in degrees, got {item!r}")
+            try:
+                directions.append(Direction(float(item[0]), float(item[1])))
+            except ValueError as e:
+                raise ValueError(f"{where}.list[{i}]: {e}") from None
+        if len(set(directions)) != len(directions):
+            raise ValueError(f"{where}.list holds the same direction twice")
+        return DirectionSet({"list": [[d.theta, d.phi] for d in directions]}, tuple(directions))
+
+    def __hash__(self) -> int:  # the spec may be a dict: hashed by its items (plans are cache keys)
+        return hash(json.dumps(self.spec, sort_keys=True))
+
+    def to_json(self) -> str | dict[str, Any]:
         return self.spec
 
     def vectors(self) -> NDArray[np.float64]:
@@ -122,13 +159,9 @@ class HemispherePlan(PairSequence):
 
     def on_rig(self, kinematics: Kinematics) -> HemispherePlan:
         """The plan without the pairs `kinematics` cannot reach, each kept in `excluded` with its reason."""
-        excluded = []
-        for view in self.views.directions:
-            for light in self.lights.directions:
-                try:
-                    kinematics.inverse(light, view)
-                except Unreachable as e:
-                    excluded.append(Excluded(light, view, str(e)))
+        product = [(light, view) for view in self.views.directions for light in self.lights.directions]
+        _, errors = kinematics.inverse_many(product)  # vectorised: 6,561 pairs in a few ms
+        excluded = [Excluded(light, view, str(e)) for (light, view), e in zip(product, errors, strict=True) if e]
         plan = HemispherePlan(self.lights, self.views, tuple(excluded))
         if len(plan.pairs) < 2:
             raise ValueError(f"the rig reaches only {len(plan.pairs)} of the plan's {self.size} (light, view) pairs")

@@ -77,7 +77,7 @@ def test_a_number_json_cannot_hold_is_refused(idle_api: Api) -> None:
         (
             {"plan": {**PLAN, "kind": "sphere"}},
             "plan",
-            "plan: the plan's kind must be 'in-plane' (the default) or 'directions'",
+            "plan: the plan's kind must be 'in-plane' (the default), 'directions' or 'hemisphere'",
         ),
         ({"plan": {**PLAN, "resolution": 7}}, "plan", "whole number"),
         ({"plan": {**PLAN, "resolution": -1}}, "plan.resolution", "greater than or equal to 0.001"),

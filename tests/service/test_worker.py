@@ -5,9 +5,8 @@ from __future__ import annotations
 
 import asyncio
 import socket
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from datetime import timedelta
-from pathlib import Path
 from typing import Any
 
 import pytest
@@ -26,7 +25,6 @@ from btfscan.service.jobs import JobInvalid, JobRequest, claim, submit, transiti
 from btfscan.service.rigs import RigTaken, take_rig
 from btfscan.service.worker import RigWorker, run_job
 from btfscan.store.archive import Archive, sha256_file
-from btfscan.store.db import make_engine, upgrade
 from btfscan.store.models import Event, Job, JobState, RigRow, Sample, utcnow
 
 PLAN = InPlanePath(-30, 30, 2, -10).to_json()
@@ -65,18 +63,6 @@ def make_rig(
 
     rig.measure = measure  # type: ignore[method-assign]
     return rig
-
-
-@pytest.fixture
-def env(db_url: str, tmp_path: Path) -> Iterator[tuple[sessionmaker[Session], Archive]]:
-    upgrade(db_url)
-    engine = make_engine(db_url)
-    sessions = sessionmaker(engine, expire_on_commit=False)
-    with sessions() as s:
-        s.add(RigRow(name="sim", config={}))
-        s.commit()
-    yield sessions, Archive(tmp_path / "archive")
-    engine.dispose()
 
 
 def new_job(sessions: sessionmaker[Session], n: int = 8, priority: int = 0, strategy: str = "adaptive") -> int:

@@ -8,6 +8,8 @@ says only that, never a stack trace.
 
 from __future__ import annotations
 
+import threading
+from collections import OrderedDict
 from collections.abc import Iterator, Mapping
 from dataclasses import dataclass, field
 from typing import Annotated, Any
@@ -30,6 +32,7 @@ from btfscan.api.schemas import ErrorOut
 from btfscan.api.settings import Settings
 from btfscan.dataset import DatasetError
 from btfscan.exr import ExrError
+from btfscan.plans import Plan, bind, plan_from_json
 from btfscan.rig.config import RigSpec
 from btfscan.rig.errors import RigError
 from btfscan.rig.kinematics import Unreachable
@@ -39,7 +42,7 @@ from btfscan.service.jobs import JobInvalid
 from btfscan.service.rigs import RigBusy
 from btfscan.store.archive import Archive, ArchiveError
 from btfscan.store.keys import allows, authenticate
-from btfscan.store.models import Role
+from btfscan.store.models import Job, Role
 from btfscan.store.states import IllegalTransition
 
 
@@ -86,9 +89,48 @@ class ServerState:
     hub: EventHub
     workers: list[str] = field(default_factory=list)
     models: dict[str, RigModel] = field(init=False)  # one per rig, so its plans' travel is computed once
+    plans: OrderedDict[int, JobPlan] = field(default_factory=OrderedDict)  # job id -> its plan, most recent last
+    plans_lock: threading.Lock = field(default_factory=threading.Lock)
 
     def __post_init__(self) -> None:
         self.models = {name: RigModel.of_spec(spec) for name, spec in self.specs.items()}
+
+    def job_plan(self, job: Job) -> JobPlan:
+        """The job's plan, parsed and bound to its rig once per process (a job's plan never changes), so listing
+        a job does not read or parse thousands of pairs again."""
+        with self.plans_lock:  # request threads share it
+            known = self.plans.get(job.id)
+            if known is not None:
+                self.plans.move_to_end(job.id)
+                return known
+        made = JobPlan.of(job.plan, self.specs.get(job.rig))  # outside the lock: a long plan takes a while
+        with self.plans_lock:
+            self.plans[job.id] = made
+            while len(self.plans) > PLANS_KEPT:
+                self.plans.popitem(last=False)
+        return made
+
+
+PLANS_KEPT = 1024
+
+
+@dataclass(frozen=True)
+class JobPlan:
+    """A job's plan as the API shows it (`summary`: an explicit list as its count) and as its rig runs it."""
+
+    summary: dict[str, Any]
+    plan: Plan | None  # None if it no longer parses (kept as stored; not shown an estimate)
+
+    @staticmethod
+    def of(raw: dict[str, Any], spec: RigSpec | None) -> JobPlan:
+        summary = raw
+        if raw.get("kind") == "directions":
+            summary = {"kind": "directions", "count": len(raw.get("directions") or [])}
+        try:
+            plan = plan_from_json(raw)
+            return JobPlan(summary, bind(plan, spec.kinematics) if spec is not None else plan)
+        except ValueError:
+            return JobPlan(summary, None)
 
 
 def server(request: Request) -> ServerState:

@@ -10,18 +10,23 @@ from sqlalchemy.orm import Session, selectinload
 
 from btfscan.api.deps import ApiError, Db, DbId, Operator, State, Viewer
 from btfscan.api.schemas import (
+    MAX_EXCLUDED_SHOWN,
     AxisOut,
     CommandOut,
+    DirectionIn,
     EstimateOut,
+    ExcludedOut,
     JobIn,
     JobOut,
     JobPatch,
+    JobPlanOut,
     MoveIn,
     QueueIn,
     RigOut,
     build,
 )
-from btfscan.geometry import Direction, plan_from_json
+from btfscan.geometry import Direction
+from btfscan.hemisphere import Excluded, HemispherePlan
 from btfscan.rig.config import RigSpec
 from btfscan.rig.kinematics import Axes
 from btfscan.service.eta import estimate
@@ -184,7 +189,12 @@ def job_outs(state: State, session: Session, jobs: list[Job]) -> list[JobOut]:
         scan = scan_of[j.id]
         stored = done.get(scan.id, 0) if scan is not None else 0
         eta = None
-        if j.state in (JobState.queued, JobState.running, JobState.paused) and j.rig in state.specs:
+        plan = state.job_plan(j)
+        if (
+            j.state in (JobState.queued, JobState.running, JobState.paused)
+            and j.rig in state.specs
+            and plan.plan is not None
+        ):
             if scan is not None and scan.id not in stamps:
                 recent = session.scalars(
                     select(Sample.captured_at).where(Sample.scan_id == scan.id).order_by(Sample.order.desc()).limit(11)
@@ -193,7 +203,7 @@ def job_outs(state: State, session: Session, jobs: list[Job]) -> list[JobOut]:
             rig_row = session.get(RigRow, j.rig)
             eta = estimate(
                 state.models[j.rig],
-                plan_from_json(j.plan),
+                plan.plan,
                 j.n,
                 j.n - stored,
                 stamps.get(scan.id, []) if scan is not None else [],
@@ -209,6 +219,7 @@ def job_outs(state: State, session: Session, jobs: list[Job]) -> list[JobOut]:
                 JobOut,
                 j,
                 tags=list(j.tags),
+                plan=plan.summary,
                 scan_id=scan.id if scan is not None else None,
                 done=stored,
                 eta_s=eta,
@@ -232,6 +243,28 @@ def submit_job(body: JobIn, who: Operator, state: State, session: Db) -> JobOut:
     return job_outs(state, session, [job])[0]
 
 
+@router.get("/jobs/{job_id:id}/plan", response_model=JobPlanOut, tags=["jobs"])
+def get_job_plan(job_id: DbId, _: Viewer, state: State, session: Db) -> JobPlanOut:
+    """The job's whole plan as submitted (a job lists an explicit plan by its count), the points its rig runs,
+    and for a hemisphere the pairs the rig cannot reach, each with its reason."""
+    job = _job(session, job_id)
+    plan = state.job_plan(job).plan
+    excluded = plan.excluded if isinstance(plan, HemispherePlan) else ()
+    return JobPlanOut(
+        plan=job.plan,
+        points=(len(plan.pairs) if isinstance(plan, HemispherePlan) else plan.grid.size) if plan is not None else 0,
+        excluded=[_excluded(e) for e in excluded],
+    )
+
+
+def _excluded(e: Excluded) -> ExcludedOut:
+    return ExcludedOut(
+        light=DirectionIn(theta=e.light.theta, phi=e.light.phi),
+        view=DirectionIn(theta=e.view.theta, phi=e.view.phi),
+        reason=e.reason,
+    )
+
+
 @router.post("/jobs/estimate", response_model=EstimateOut, tags=["jobs"])
 def estimate_job(body: JobIn, _: Viewer, state: State, session: Db) -> EstimateOut:
     """How long the job would take on its rig (checked as a submission would be; nothing is queued)."""
@@ -240,7 +273,15 @@ def estimate_job(body: JobIn, _: Viewer, state: State, session: Db) -> EstimateO
     row = session.get(RigRow, body.rig)
     measured = row.sample_s if row is not None else None
     seconds = estimate(state.models[body.rig], path, body.n, body.n, (), measured)
-    return EstimateOut(seconds=seconds, samples=body.n, basis="measured" if measured is not None else "motion model")
+    excluded = path.excluded if isinstance(path, HemispherePlan) else ()
+    return EstimateOut(
+        seconds=seconds,
+        samples=body.n,
+        basis="measured" if measured is not None else "motion model",
+        points=len(path.pairs) if isinstance(path, HemispherePlan) else path.grid.size,
+        excluded_count=len(excluded),
+        excluded=[_excluded(e) for e in excluded[:MAX_EXCLUDED_SHOWN]],
+    )
 
 
 @router.get("/jobs", response_model=list[JobOut], tags=["jobs"])

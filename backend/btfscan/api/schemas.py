@@ -111,6 +111,9 @@ class MeOut(BaseModel):
     can: dict[str, bool] = Field(description="read, submit, control (pause/cancel/move), admin")
 
 
+MAX_EXCLUDED_SHOWN = 100
+
+
 class PlanIn(Input):
     model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
     kind: Literal["in-plane"] = "in-plane"
@@ -142,6 +145,30 @@ class DirectionsPlanIn(Input):
     directions: list[PairIn] = Field(min_length=2, max_length=MAX_PLAN_POINTS)
 
 
+class RingsIn(Input):
+    """Rings every theta_step degrees up to theta_max, round(360 sin(theta) / theta_step) azimuths each."""
+
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
+    theta_step: StrictFloat = Field(gt=0, le=90, description="degrees between rings (and along each ring)")
+    theta_max: StrictFloat = Field(ge=0, le=90, description="the outermost ring's theta, degrees")
+
+
+DirectionSetIn = Annotated[
+    Literal["ubo81"] | RingsIn,
+    Field(description="'ubo81' (the Bonn UBO2003 set, 81 directions) or rings {theta_step, theta_max}"),
+]
+
+
+class HemispherePlanIn(Input):
+    """Every (light, view) pair of two direction sets, views outer and lights inner; the pairs the rig cannot
+    reach are left out (the estimate names them)."""
+
+    model_config = ConfigDict(extra="forbid")
+    kind: Literal["hemisphere"]
+    lights: DirectionSetIn = "ubo81"
+    views: DirectionSetIn = "ubo81"
+
+
 def _plan_kind(value: Any) -> str | None:
     """The plan's kind; a plan without one is the in-plane path."""
     kind = value.get("kind", "in-plane") if isinstance(value, dict) else getattr(value, "kind", None)
@@ -152,11 +179,13 @@ class JobIn(Input):
     model_config = ConfigDict(extra="forbid")
     rig: str = Field(min_length=1, max_length=100)
     plan: Annotated[
-        Annotated[PlanIn, Tag("in-plane")] | Annotated[DirectionsPlanIn, Tag("directions")],
+        Annotated[PlanIn, Tag("in-plane")]
+        | Annotated[DirectionsPlanIn, Tag("directions")]
+        | Annotated[HemispherePlanIn, Tag("hemisphere")],
         Discriminator(
             _plan_kind,
             custom_error_type="plan_kind",
-            custom_error_message="the plan's kind must be 'in-plane' (the default) or 'directions'",
+            custom_error_message="the plan's kind must be 'in-plane' (the default), 'directions' or 'hemisphere'",
         ),
     ] = Field(default_factory=lambda: PlanIn())
     strategy: StrategyName = "adaptive"
@@ -173,10 +202,27 @@ class JobPatch(Input):
     notes: str | None = Field(None, max_length=10_000)
 
 
+class ExcludedOut(BaseModel):
+    light: DirectionIn
+    view: DirectionIn
+    reason: str = Field(description="why the rig cannot reach the pair, from its kinematics")
+
+
 class EstimateOut(BaseModel):
     seconds: float
     samples: int
     basis: Literal["measured", "motion model"]
+    points: int = Field(description="the points of the plan the rig runs (a hemisphere: the pairs it reaches)")
+    excluded_count: int = Field(0, description="pairs of a hemisphere plan the rig cannot reach")
+    excluded: list[ExcludedOut] = Field(
+        default_factory=list, description=f"the first {MAX_EXCLUDED_SHOWN} of those, each with its reason"
+    )
+
+
+class JobPlanOut(BaseModel):
+    plan: dict[str, Any] = Field(description="the plan as submitted")
+    points: int = Field(description="the points the rig runs (a hemisphere: the pairs it reaches)")
+    excluded: list[ExcludedOut] = Field(description="a hemisphere's pairs the rig cannot reach, with the reasons")
 
 
 class JobOut(BaseModel):
@@ -184,7 +230,9 @@ class JobOut(BaseModel):
     rig: str
     state: JobState
     priority: int
-    plan: dict[str, Any]
+    plan: dict[str, Any] = Field(
+        description="the plan as submitted; an explicit list as {kind, count} (the list: GET /api/jobs/{id}/plan)"
+    )
     strategy: str
     n: int
     material: str

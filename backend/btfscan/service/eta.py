@@ -15,11 +15,14 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from datetime import datetime
 
-from btfscan.geometry import Plan
+from btfscan.hemisphere import HemispherePlan
+from btfscan.plans import Plan
 from btfscan.rig.config import RigSpec
-from btfscan.rig.kinematics import Axes, Kinematics, Unreachable
+from btfscan.rig.kinematics import AXIS_NAMES, Axes, Kinematics, Unreachable
 from btfscan.rig.rig import Rig
 from btfscan.rig.stage import AxisConfig, move_time
+from btfscan.rig.travel import BATCH, path_time, travel_order
+from btfscan.sampling.hemisphere import UniformHemisphere
 from btfscan.store.models import aware
 
 READOUT_S = 0.3  # per sample when nothing is measured yet: readout of the exposures, merge, EXR write
@@ -51,6 +54,8 @@ def travel_s(model: RigModel, path: Plan, n: int) -> float:
     inverse kinematics per sample: 60 ms at n = 159, so cached: a queue is listed again on every event)."""
     if n < 2:
         return 0.0
+    if isinstance(path, HemispherePlan):
+        return _hemisphere_travel_s(model, path, n)
     ts = [path.start + (path.stop - path.start) * i / (n - 1) for i in range(n)]
     current = Axes()
     try:
@@ -61,6 +66,23 @@ def travel_s(model: RigModel, path: Plan, n: int) -> float:
     except Unreachable:
         return 0.0  # validation refuses such plans; an estimate is not the place to fail
     total = sum(move_time(model.axes, a, b) for a, b in itertools.pairwise(poses))
+    return total * model.time_scale
+
+
+def _hemisphere_travel_s(model: RigModel, plan: HemispherePlan, n: int) -> float:
+    """Motion for n samples of a hemisphere plan as the worker visits them: BATCH at a time, each batch in travel
+    order from where the last one ended. Which pairs a strategy takes is known only as it runs; the uniform
+    strategy's n (it needs no images) stand in for them."""
+    chosen = [k for (k,) in UniformHemisphere(plan, n).ask_batch(n)]
+    poses, errors = model.kinematics.inverse_many([plan.pairs[k] for k in chosen])
+    if any(errors):
+        return 0.0  # a bound plan has only reachable pairs
+    here, total = Axes(), 0.0
+    for first in range(0, len(chosen), BATCH):
+        batch = poses[first : first + BATCH]
+        order = travel_order(model.axes, batch, here)
+        total += path_time(model.axes, batch, order, here)
+        here = Axes(**dict(zip(AXIS_NAMES, (float(x) for x in batch[order[-1]]), strict=True)))
     return total * model.time_scale
 
 

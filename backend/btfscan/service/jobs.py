@@ -14,8 +14,10 @@ from typing import Any
 from sqlalchemy import select
 from sqlalchemy.orm import Session, selectinload
 
-from btfscan.geometry import InPlanePath, Plan, plan_from_json
-from btfscan.rig.kinematics import AXIS_NAMES, Kinematics, Unreachable
+from btfscan.geometry import DirectionList, InPlanePath
+from btfscan.hemisphere import HemispherePlan
+from btfscan.plans import Plan, bind, plan_from_json
+from btfscan.rig.kinematics import AXIS_NAMES, Kinematics
 from btfscan.sampling import STRATEGIES
 from btfscan.service.events import publish
 from btfscan.store.archive import Archive
@@ -49,7 +51,8 @@ class JobRequest:
 
 
 def validate(request: JobRequest, kinematics: Kinematics) -> Plan:
-    """The job's path, if the rig can run the job; else `JobInvalid` for the first field that is wrong."""
+    """The job's plan as the rig runs it (a hemisphere without the pairs it cannot reach), if the rig can run the
+    job; else `JobInvalid` for the first field that is wrong."""
     if request.strategy not in STRATEGIES:
         raise JobInvalid("strategy", request.strategy, f"one of {', '.join(sorted(STRATEGIES))}")
     try:
@@ -64,17 +67,32 @@ def validate(request: JobRequest, kinematics: Kinematics) -> Plan:
                 path.resolution,
                 f"no finer than {step:g} deg, the coarsest step of the axes of rig {request.rig}",
             )
-    size = path.grid.size  # O(1): from the plan's range and step, before anything is done per point
+    # O(1): from the plan's range and step or its sets' sizes, before anything is done per point
+    size = path.size if isinstance(path, HemispherePlan) else path.grid.size
     if size > MAX_PLAN_POINTS:
         raise JobInvalid("plan", request.plan, f"a plan of at most {MAX_PLAN_POINTS:,} points; this one has {size:,}")
-    if not 1 <= request.n <= size:
-        raise JobInvalid("n", request.n, f"between 1 and {size} (the points of this plan)")
-    for k in range(path.axis.steps + 1):
-        t = path.axis.value(k)
+    if isinstance(path, HemispherePlan):
         try:
-            kinematics.inverse(*path.directions(t))
-        except Unreachable as e:
-            raise JobInvalid("plan", request.plan, f"t = {t:g} is unreachable on rig {request.rig}: {e}") from None
+            bound = bind(path, kinematics)  # the pairs it cannot reach are dropped, each with its reason
+        except ValueError as e:
+            raise JobInvalid("plan", request.plan, f"{e} on rig {request.rig}") from None
+        assert isinstance(bound, HemispherePlan)
+        path, size = bound, len(bound.pairs)
+    else:
+        if isinstance(path, DirectionList):  # t is the position in the list
+            ts, pairs = [float(k) for k in range(len(path.pairs))], list(path.pairs)
+        else:
+            ts = [path.axis.value(k) for k in range(path.axis.steps + 1)]
+            pairs = [path.directions(t) for t in ts]
+        _, errors = kinematics.inverse_many(pairs)  # vectorised
+        for t, problem in zip(ts, errors, strict=True):
+            if problem is not None:
+                raise JobInvalid("plan", request.plan, f"t = {t:g} is unreachable on rig {request.rig}: {problem}")
+    if not 1 <= request.n <= size:
+        what = (
+            "the pairs of this plan the rig reaches" if isinstance(path, HemispherePlan) else "the points of this plan"
+        )
+        raise JobInvalid("n", request.n, f"between 1 and {size} ({what})")
     for name, value in (("rig", request.rig), ("material", request.material)):
         if not value.strip():
             raise JobInvalid(name, value, "a non-empty name")

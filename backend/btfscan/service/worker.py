@@ -27,12 +27,16 @@ from sqlalchemy import select, update
 from sqlalchemy.orm import Session, sessionmaker
 
 from btfscan.exr import read_exr
-from btfscan.geometry import Direction, Plan, Point, plan_from_json
-from btfscan.imaging import mean_luminance
+from btfscan.geometry import Direction, Point
+from btfscan.imaging import Image, mean_luminance
+from btfscan.plans import Plan, bind, plan_from_json
 from btfscan.rig.errors import ConnectionLost, RigError, StageTimeout
-from btfscan.rig.kinematics import Axes, Unreachable
+from btfscan.rig.kinematics import Axes, Kinematics, Unreachable
 from btfscan.rig.rig import Measurement, Rig
-from btfscan.sampling import Sampler, make_sampler
+from btfscan.rig.stage import AxisConfig
+from btfscan.rig.travel import BATCH, travel_order
+from btfscan.sampling import sampler_for
+from btfscan.sampling.hemisphere import HemisphereSampler
 from btfscan.service.eta import RigModel, estimate
 from btfscan.service.events import publish
 from btfscan.service.jobs import claim, finish_scan, set_state
@@ -148,14 +152,59 @@ async def _landed(pending: asyncio.Task[None] | None) -> None:
         await asyncio.shield(pending)
 
 
-def _resumed_sampler(
+class Visits:
+    """The points to measure next. A 1-D sampler is asked one at a time. A 4-D one (a hemisphere plan) is asked
+    BATCH at a time, batches starting every BATCH samples from the first, and each batch is visited in the
+    order that travels least from where the stage is (`rig.travel`): the order changes how long the stage
+    moves, never which points are taken. Built from the stored samples (a sampler's whole state is what it was
+    told), so a job resumed after a crash takes the same points as one never stopped: the batch in flight is
+    asked again of a sampler told only what came before it, and its stored points are not visited again."""
+
+    def __init__(
+        self, strategy: str, path: Plan, n: int, stored: list[tuple[Point, Image]] | None = None, batch: int = BATCH
+    ) -> None:
+        self.path, self.sampler = path, sampler_for(strategy, path, n)
+        self.batched = self.sampler if isinstance(self.sampler, HemisphereSampler) and batch > 1 else None
+        self.batch = batch if self.batched is not None else 1
+        self.pending: list[Point] = []  # the rest of the batch in flight
+        self.ordered = True  # whether `pending` is in travel order already
+        stored = stored or []
+        whole = len(stored) - len(stored) % self.batch
+        for point, image in stored[:whole]:
+            self.sampler.tell(point, image)
+        if self.batched is not None and whole < len(stored):
+            self.pending = self.batched.ask_batch(self.batch)
+            for point, image in stored[whole:]:
+                self.sampler.tell(point, image)
+            taken = {p for p, _ in stored[whole:]}
+            self.pending = [p for p in self.pending if p not in taken]
+            self.ordered = False
+
+    def next(self, kinematics: Kinematics, config: dict[str, AxisConfig], here: Axes) -> Point | None:
+        """The next point to measure, the stage being at `here` (a batch is ordered from there)."""
+        if self.batched is None:
+            return self.sampler.ask()
+        if not self.pending:
+            self.pending, self.ordered = self.batched.ask_batch(self.batch), False
+            if not self.pending:
+                return None
+        if not self.ordered:
+            poses, errors = kinematics.inverse_many([self.path.directions(self.path.t(p)) for p in self.pending], here)
+            if not any(errors):  # a bound plan has only reachable pairs; if not, the move will say why
+                order = travel_order(config, poses, here)
+                self.pending = [self.pending[k] for k in order]
+            self.ordered = True
+        return self.pending.pop(0)
+
+    def tell(self, point: Point, image: Image) -> None:
+        self.sampler.tell(point, image)
+
+
+def _resumed(
     strategy: str, path: Plan, n: int, archive: Archive, folder: str, stored: list[tuple[Point, str]]
-) -> Sampler:
-    """A fresh sampler told the stored samples (the sampler's whole state is what it was told)."""
-    sampler = make_sampler(strategy, path.grid, n)
-    for point, image in stored:
-        sampler.tell(point, read_exr(archive.resolve(f"{folder}/{image}")))
-    return sampler
+) -> Visits:
+    """What to visit next, from the stored samples (their images read back from the archive)."""
+    return Visits(strategy, path, n, [(p, read_exr(archive.resolve(f"{folder}/{image}"))) for p, image in stored])
 
 
 async def run_job(
@@ -166,23 +215,26 @@ async def run_job(
         if job is None:
             raise ValueError(f"no job {job_id}")
         scan = _scan_for(session, job, archive)
-        path = plan_from_json(job.plan)
-        stored = [
-            (path.point(path.t_of(Direction(s.theta_l, s.phi_l), Direction(s.theta_v, s.phi_v))), s.image)
-            for s in scan.samples
-        ]
+        path = bind(plan_from_json(job.plan), rig.kinematics)
+        try:
+            stored = [(path.point(path.t_of(*_directions(s))), s.image) for s in scan.samples]
+        except ValueError as e:  # the rig's limits changed since the samples were taken
+            set_state(session, job, JobState.failed, f"stored sample not on the plan as rig {rig.name} runs it: {e}")
+            finish_scan(session, scan, "failed", archive)
+            return job.state
         # building the sampler reads every stored image and compares them: off the event loop, so heartbeats
         # and the emergency stop are not kept waiting behind it
-        sampler = await asyncio.to_thread(_resumed_sampler, job.strategy, path, job.n, archive, scan.folder, stored)
+        visits = await asyncio.to_thread(_resumed, job.strategy, path, job.n, archive, scan.folder, stored)
         order = len(scan.samples)
         model, stamps = RigModel.of_rig(rig), [s.captured_at for s in scan.samples]
         rig_row = session.get(RigRow, rig.name)
         capture_s = rig_row.sample_s if rig_row is not None else None
+        here = Axes(**rig_row.position) if rig_row is not None and rig_row.position else Axes()  # the heartbeat's
         pending: asyncio.Task[None] | None = None
         last: tuple[float, float] | None = None  # (start, move seconds) of the previous sample
         try:
             while True:
-                session.refresh(job)
+                session.refresh(job, ["state"])  # not the plan: the per-sample path is independent of its length
                 if job.state is not JobState.running:  # paused or cancelled: stop at this sample boundary
                     await _landed(pending)
                     if job.state is JobState.cancelled:
@@ -194,7 +246,7 @@ async def run_job(
                 if scan.status != "running":
                     scan.status = "running"
                     session.commit()
-                point = await asyncio.to_thread(sampler.ask)
+                point = await asyncio.to_thread(visits.next, rig.kinematics, rig.stage.config, here)
                 if point is None:
                     break
                 t = path.t(point)
@@ -218,9 +270,9 @@ async def run_job(
                     None, archive.write_image, scan.folder, order, m.image
                 )
                 pending = asyncio.create_task(_store(sessions, scan, job, taken, written))
-                last = (started, m.move_s)
+                last, here = (started, m.move_s), m.axes
                 order += 1
-                await asyncio.to_thread(sampler.tell, point, m.image)
+                await asyncio.to_thread(visits.tell, point, m.image)
             await _landed(pending)
         except (OSError, ArchiveError) as e:  # the archive cannot take the image (disk full, permissions)
             session.rollback()
@@ -235,6 +287,10 @@ async def run_job(
         set_state(session, job, JobState.completed)
         finish_scan(session, scan, "completed", archive)
         return job.state
+
+
+def _directions(s: Sample) -> tuple[Direction, Direction]:
+    return Direction(s.theta_l, s.phi_l), Direction(s.theta_v, s.phi_v)
 
 
 def _hold(session: Session, rig: str, state: str, message: str) -> None:

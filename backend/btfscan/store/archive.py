@@ -20,8 +20,10 @@ from sqlalchemy.orm import Session, selectinload
 from btfscan.dataset import Dataset, save_manifest
 from btfscan.dataset import Sample as DatasetSample
 from btfscan.exr import write_exr
-from btfscan.geometry import Direction, DirectionList, InPlanePath, plan_from_json
+from btfscan.geometry import Direction, DirectionList, InPlanePath
+from btfscan.hemisphere import HemispherePlan
 from btfscan.imaging import Image
+from btfscan.plans import plan_from_json
 from btfscan.store.models import RigRow, Scan
 
 
@@ -126,7 +128,8 @@ class Archive:
         plan = plan_from_json(scan.plan) if scan.plan else None
         if isinstance(plan, DirectionList):
             extra["plan"] = plan.to_json()
-        path = plan if isinstance(plan, InPlanePath) else None  # the path the scan samples, not one inferred
+        # the path the scan samples, not one inferred; a hemisphere as planned (its manifest names every pair)
+        path = plan if isinstance(plan, InPlanePath | HemispherePlan) else None
         return Dataset(folder, scan.material, samples, path, extra)
 
     def reconcile(self, session: Session, rig: str | None = None, unowned: bool = False) -> Reconciliation:

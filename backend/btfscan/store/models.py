@@ -105,7 +105,7 @@ class Job(Base):
     rank: Mapped[int] = mapped_column(default=0)  # order among queued jobs of equal priority (set to the id)
     operator: Mapped[str] = mapped_column(String(100), default="")
     tags: Mapped[list[Any]] = mapped_column(default=list)
-    plan: Mapped[dict[str, Any]]
+    plan: Mapped[dict[str, Any]] = mapped_column(deferred=True)  # thousands of pairs: loaded only when read
     strategy: Mapped[str] = mapped_column(String(40))
     n: Mapped[int]
     material: Mapped[str] = mapped_column(String(200))

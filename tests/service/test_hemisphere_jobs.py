@@ -1,0 +1,182 @@
+"""Hemisphere jobs: validation against the rig (unreachable pairs named), the worker's batches in travel order,
+resuming mid-batch with the same points as a scan never stopped, and the estimate from the motion model."""
+
+from __future__ import annotations
+
+import asyncio
+from typing import Any
+
+import numpy as np
+import pytest
+from sqlalchemy import select
+from sqlalchemy.orm import Session
+
+from btfscan.dataset import load_dataset
+from btfscan.geometry import Point
+from btfscan.hemisphere import HemispherePlan
+from btfscan.materials import Material
+from btfscan.plans import bind, plan_from_json
+from btfscan.rig.kinematics import AXIS_NAMES, Axes, AxisLimit, Kinematics
+from btfscan.rig.stage import default_axes
+from btfscan.rig.travel import path_time, travel_order
+from btfscan.service.eta import RigModel, estimate
+from btfscan.service.jobs import JobInvalid, JobRequest, claim, submit, validate
+from btfscan.service.worker import Visits, run_job
+from btfscan.store.models import Job, JobState, Sample
+from tests.service.test_worker import Crash, make_rig
+
+RINGS = {"theta_step": 30.0, "theta_max": 60.0}  # 1 + 6 + 10 = 17 directions
+PLAN = {"kind": "hemisphere", "lights": RINGS, "views": RINGS}
+KIN = Kinematics()
+
+
+def request(**change: Any) -> JobRequest:
+    return JobRequest(**{"rig": "sim", "plan": PLAN, "strategy": "adaptive", "n": 40, "material": "m", **change})
+
+
+def test_a_hemisphere_plan_leaves_out_what_the_rig_cannot_reach_and_says_why(env: Any) -> None:
+    sessions, _ = env
+    bound = bind(plan_from_json(PLAN), KIN)
+    assert isinstance(bound, HemispherePlan)
+    assert len(bound.pairs) == 17 * 17 - 17  # light on the view: the arm would block the camera
+    assert all("5 deg from the camera" in e.reason for e in bound.excluded)
+    narrow = bind(plan_from_json(PLAN), Kinematics(pan=AxisLimit(-20.0, 20.0, 0.002)))
+    assert any("pan" in e.reason and "limit" in e.reason for e in narrow.excluded)
+    assert len(narrow.pairs) < len(bound.pairs)
+    with sessions() as s:
+        job = submit(s, request(), KIN)
+        assert job.plan == PLAN  # stored as asked; the rig's binding is made again where it is needed
+
+
+@pytest.mark.parametrize(
+    ("change", "message"),
+    [
+        ({"n": 273}, r"between 1 and 272 \(the pairs of this plan the rig reaches\)"),
+        ({"plan": {**PLAN, "views": "ubo82"}}, "plan.views must be 'ubo81'"),
+        ({"plan": {**PLAN, "lights": {"theta_step": 0, "theta_max": 60}}}, "plan.lights.theta_step must be in"),
+        ({"plan": {**PLAN, "lights": "ubo81", "views": {"theta_step": 10, "theta_max": 80}}}, "at most 10,000 points"),
+        ({"plan": {**PLAN, "sets": 2}}, "unknown key 'sets'"),
+    ],
+)
+def test_impossible_hemisphere_jobs_are_refused_naming_the_field(
+    env: Any, change: dict[str, Any], message: str
+) -> None:
+    sessions, _ = env
+    with sessions() as s, pytest.raises(JobInvalid, match=message):
+        submit(s, request(**change), KIN)
+    with sessions() as s:
+        assert s.scalars(select(Job)).all() == []
+
+
+def test_a_plan_the_rig_hardly_reaches_is_refused() -> None:
+    pole = {"theta_step": 30, "theta_max": 0}  # one direction: light and view coincide
+    with pytest.raises(JobInvalid, match="reaches only 0 of the plan's 1"):
+        validate(request(plan={"kind": "hemisphere", "lights": pole, "views": pole}, n=1), KIN)
+
+
+def _images(plan: HemispherePlan) -> dict[int, np.ndarray]:
+    m = Material("green-resin", 8)
+    return {k: m.render(*pair) for k, pair in enumerate(plan.pairs)}
+
+
+def _run(visits: Visits, plan: HemispherePlan, images: dict[int, np.ndarray], stop: int | None = None) -> list[int]:
+    config, here, taken = default_axes(), Axes(), []
+    while stop is None or len(taken) < stop:
+        point = visits.next(KIN, config, here)
+        if point is None:
+            break
+        taken.append(point[0])
+        here = KIN.inverse(*plan.pairs[point[0]], here)
+        visits.tell(point, images[point[0]])
+    return taken
+
+
+@pytest.mark.parametrize("strategy", ["adaptive", "paper", "uniform"])
+def test_resumed_anywhere_a_scan_takes_the_points_of_one_never_stopped(strategy: str) -> None:
+    plan = bind(plan_from_json(PLAN), KIN)
+    assert isinstance(plan, HemispherePlan)
+    images = _images(plan)
+    whole = _run(Visits(strategy, plan, 40), plan, images)
+    assert len(whole) == len(set(whole)) == 40
+    for cut in (1, 15, 16, 17, 31, 39):  # mid-batch and at batch boundaries (batches of 16)
+        first = _run(Visits(strategy, plan, 40), plan, images, stop=cut)
+        assert first == whole[:cut]
+        stored: list[tuple[Point, np.ndarray]] = [((k,), images[k]) for k in first]
+        rest = _run(Visits(strategy, plan, 40, stored), plan, images)
+        assert len(first) + len(rest) == 40
+        for b in range(
+            0, 40, 16
+        ):  # batch by batch the same points (the rest of a batch may be visited in another order)
+            assert set((first + rest)[b : b + 16]) == set(whole[b : b + 16])
+
+
+def test_each_batch_is_visited_in_travel_order() -> None:
+    plan = bind(plan_from_json(PLAN), KIN)
+    assert isinstance(plan, HemispherePlan)
+    config = default_axes()
+    visited = _run(Visits("uniform", plan, 48), plan, _images(plan))
+    asked = Visits("uniform", plan, 48).sampler.ask_batch(48)  # uniform needs no images: the same points, its order
+    assert [sorted(visited[b : b + 16]) for b in range(0, 48, 16)] == [
+        sorted(k for (k,) in asked[b : b + 16]) for b in range(0, 48, 16)
+    ]
+    here = Axes()
+    for b in range(0, 48, 16):
+        poses, _ = KIN.inverse_many([plan.pairs[k] for k in visited[b : b + 16]], here)
+        as_asked, _ = KIN.inverse_many([plan.pairs[k] for (k,) in asked[b : b + 16]], here)
+        ordered = path_time(config, poses, range(16), here)
+        assert ordered == pytest.approx(path_time(config, poses, travel_order(config, poses, here), here))
+        assert ordered < path_time(config, as_asked, range(16), here)
+        here = Axes(**dict(zip(AXIS_NAMES, (float(x) for x in poses[-1]), strict=True)))
+
+
+def test_the_estimate_of_a_hemisphere_job_is_its_batches_motion() -> None:
+    plan = bind(plan_from_json(PLAN), KIN)
+    model = RigModel(KIN, default_axes(), (0.001,))
+    seconds = [estimate(model, plan, n, n, (), 0.5) for n in (16, 64, 200)]
+    assert seconds[0] < seconds[1] < seconds[2]
+    assert seconds[2] > 200 * 0.5  # motion on top of the capture time
+    assert estimate(model, plan, 64, 0, (), 0.5) == 0.0
+
+
+def test_a_hemisphere_scan_crashes_mid_batch_and_completes_with_every_point_once(env: Any) -> None:
+    sessions, archive = env
+    with sessions() as s:
+        job_id = submit(s, request(n=40), KIN).id
+        claim(s, "sim")
+    with pytest.raises(Crash):
+        asyncio.run(run_job(sessions, make_rig(crash_after=21), archive, job_id))
+    with sessions() as s:
+        assert len(s.scalars(select(Sample)).all()) == 21
+    assert asyncio.run(run_job(sessions, make_rig(), archive, job_id)) is JobState.completed
+    plan = bind(plan_from_json(PLAN), KIN)
+    with sessions() as s:
+        samples = s.scalars(select(Sample).order_by(Sample.order)).all()
+        assert [x.order for x in samples] == list(range(40))
+        pairs = {(x.theta_l, x.phi_l, x.theta_v, x.phi_v) for x in samples}
+        assert len(pairs) == 40
+        on_plan = {(light.theta, light.phi, view.theta, view.phi) for light, view in plan.pairs}
+        assert pairs <= on_plan
+        job = s.get(Job, job_id)
+        assert job is not None
+        assert job.scan is not None
+        dataset = load_dataset(archive.resolve(job.scan.folder))
+    assert isinstance(dataset.path, HemispherePlan)
+    assert len(dataset.samples) == 40
+
+
+def test_the_worker_reads_a_jobs_state_not_its_plan_each_sample(env: Any, monkeypatch: pytest.MonkeyPatch) -> None:
+    sessions, archive = env
+    with sessions() as s:
+        job_id = submit(s, request(n=6), KIN).id
+        claim(s, "sim")
+    refreshed: list[Any] = []
+    real = Session.refresh
+
+    def spy(self: Session, instance: object, attribute_names: Any = None, **kw: Any) -> None:
+        refreshed.append(attribute_names)
+        real(self, instance, attribute_names, **kw)
+
+    monkeypatch.setattr(Session, "refresh", spy)
+    assert asyncio.run(run_job(sessions, make_rig(), archive, job_id)) is JobState.completed
+    assert refreshed.count(["state"]) == 7  # before each of the 6 samples, and before learning there is no 7th
+    assert refreshed.count(None) <= 1  # a whole job (its plan) once at most, not per sample
