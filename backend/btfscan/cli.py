@@ -8,10 +8,12 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import shutil
 import sys
+import zipfile
 from collections.abc import Callable, Iterable, Sequence
 from pathlib import Path
-from typing import TypeVar
+from typing import IO, TypeVar
 
 from PIL import Image as PILImage
 from tqdm import tqdm
@@ -21,7 +23,7 @@ from btfscan.cli_rig import add_commands as add_rig_commands
 from btfscan.cli_server import add_commands as add_server_commands
 from btfscan.cli_worker import add_commands as add_worker_commands
 from btfscan.client import ClientError
-from btfscan.dataset import DatasetError, load_dataset
+from btfscan.dataset import MANIFEST, Dataset, DatasetError, load_dataset
 from btfscan.evaluation.benchmark import PATH as BENCH_PATH
 from btfscan.evaluation.benchmark import (
     run_benchmark,
@@ -51,6 +53,7 @@ from btfscan.rig.errors import RigError
 from btfscan.sampling import DEFAULT, STRATEGIES
 from btfscan.simulation import simulate_scan
 from btfscan.store.db import PlaceholderSecret, SchemaOutdated
+from btfscan.ubo import UboError, export_ubo, import_ubo, zip_entries
 
 T = TypeVar("T")
 
@@ -267,6 +270,52 @@ def cmd_benchmark(a: argparse.Namespace) -> None:
     print(f"table, results.json and figures in {a.out}/")
 
 
+def cmd_import_ubo(a: argparse.Namespace) -> None:
+    if a.out_dir.exists() and any(a.out_dir.iterdir()):
+        raise ValueError(f"{a.out_dir} exists and is not empty; name a new folder")
+    try:
+        archive = zipfile.ZipFile(a.zip)
+    except (OSError, zipfile.BadZipFile) as e:
+        raise ValueError(f"{a.zip}: not a zip archive ({e})") from None
+    made = not a.out_dir.exists()
+    try:
+        with archive:
+            dataset = import_ubo(zip_entries(archive), a.out_dir, a.material or a.zip.stem, a.zip.name, _bar("import"))
+    except (UboError, zipfile.BadZipFile, OSError) as e:
+        if made:
+            shutil.rmtree(a.out_dir, ignore_errors=True)  # ours, half written: nothing of the user's is lost
+        raise ValueError(f"{a.zip}: {e}") from None
+    plan = dataset.path
+    assert isinstance(plan, HemispherePlan)
+    print(
+        f"wrote {len(dataset.samples)} images ({len(plan.lights.directions)} lights x {len(plan.views.directions)} "
+        f"views) of {dataset.material} to {a.out_dir}: {dataset.extra['source']['images']}"
+    )
+
+
+def cmd_export(a: argparse.Namespace) -> None:
+    dataset = load_dataset(a.dataset)
+    tmp = a.out.with_name(f".{a.out.name}.tmp")
+    try:
+        with open(tmp, "wb") as out:
+            if a.format == "ubo2003":
+                count = export_ubo(dataset, out, a.images, folder=a.dataset.name)
+            else:
+                count = _zip_folder(dataset, out)
+        tmp.replace(a.out)  # complete or not at all
+    finally:
+        tmp.unlink(missing_ok=True)
+    print(f"wrote {count} images of {dataset.material} to {a.out} ({a.format})")
+
+
+def _zip_folder(dataset: Dataset, out: IO[bytes]) -> int:
+    with zipfile.ZipFile(out, "w", zipfile.ZIP_STORED) as z:
+        z.write(dataset.root / MANIFEST, f"{dataset.root.name}/{MANIFEST}")
+        for s in dataset.samples:
+            z.write(dataset.root / s.image, f"{dataset.root.name}/{s.image}")
+    return len(dataset.samples)
+
+
 def cmd_experiment(a: argparse.Namespace) -> None:
     run_experiment(a.out, a.size, a.n, a.materials, not a.no_flip and flip_available(), _bar, a.datasets)
 
@@ -335,6 +384,19 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--cache", type=Path, help="dense scans kept here (default OUT/dense)")
     s.add_argument("--no-cache", action="store_true", help="render every dense scan afresh, keep none")
     s.set_defaults(func=cmd_benchmark)
+
+    s = sub.add_parser("import-ubo", help="a Bonn BTF database zip (UBO2003, ATRIUM) as a dense hemisphere dataset")
+    s.add_argument("zip", type=Path)
+    s.add_argument("out_dir", type=Path)
+    s.add_argument("--material", help="the material's name (default: the zip's name)")
+    s.set_defaults(func=cmd_import_ubo)
+
+    s = sub.add_parser("export", help="a dataset folder as a zip: the Bonn database layout or the dataset format")
+    s.add_argument("dataset", type=Path)
+    s.add_argument("out", type=Path, help="OUT.zip")
+    s.add_argument("--format", choices=["ubo2003", "dataset"], default="ubo2003")
+    s.add_argument("--images", choices=["exr", "jpeg"], default="exr", help="ubo2003: linear EXR or 8-bit sRGB JPEG")
+    s.set_defaults(func=cmd_export)
 
     s = sub.add_parser("experiment", help="the paper's experiment on the four simulated materials")
     s.add_argument("--out", type=Path, default=Path("out/experiment"))

@@ -17,10 +17,12 @@ from sqlalchemy.orm import Session
 
 from btfscan.exr import read_exr
 from btfscan.geometry import InPlanePath
+from btfscan.hemisphere import HemispherePlan
 from btfscan.simulation import simulate_scan
 from btfscan.store.archive import sha256_file
 from btfscan.store.db import make_engine
 from btfscan.store.models import Sample
+from btfscan.ubo import export_ubo
 from tests.api.conftest import Api, make_api
 
 
@@ -159,6 +161,9 @@ def test_a_plan_of_explicit_directions(api: Api) -> None:
     cylinder = api.client.get(f"/api/scans/{done['scan_id']}/cylinder.png", headers=api.auth("viewer"))
     assert cylinder.status_code == 409
     assert "not on an in-plane path" in cylinder.json()["detail"]
+    sphere = api.client.get(f"/api/scans/{done['scan_id']}/sphere.png", headers=api.auth("viewer"))
+    assert sphere.status_code == 409
+    assert "not a hemisphere scan" in sphere.json()["detail"]
 
     same = {
         "kind": "directions",
@@ -171,6 +176,99 @@ def test_a_plan_of_explicit_directions(api: Api) -> None:
     low = {"kind": "directions", "directions": [{"light": {"theta": 95, "phi": 0}, "view": {"theta": 0, "phi": 0}}] * 2}
     r = api.submit(plan=low, n=2)
     assert (r.status_code, r.json()["field"]) == (422, "plan.directions.0.light.theta")
+
+
+def test_a_hemisphere_scan(api: Api) -> None:
+    rings = {"theta_step": 30.0, "theta_max": 60.0}  # 17 directions: 289 pairs, 17 with the light on the view
+    plan = {"kind": "hemisphere", "lights": rings, "views": rings}
+    body = {"rig": "sim", "plan": plan, "strategy": "adaptive", "n": 20, "material": "green-resin"}
+    estimate = api.client.post("/api/jobs/estimate", json=body, headers=api.auth("viewer")).json()
+    assert (estimate["points"], estimate["excluded_count"], len(estimate["excluded"])) == (272, 17, 17)
+    first = estimate["excluded"][0]
+    assert first["light"] == first["view"]
+    assert "5 deg from the camera" in first["reason"]
+    assert estimate["seconds"] > 0
+    job = api.submit(plan=plan, n=20).json()
+    assert job["plan"] == plan
+    done = api.wait(job["id"], "completed")
+    samples = api.client.get(f"/api/scans/{done['scan_id']}/samples", headers=api.auth("viewer")).json()
+    pairs = {(s["theta_l"], s["phi_l"], s["theta_v"], s["phi_v"]) for s in samples}
+    assert len(pairs) == 20
+    assert all(s["theta_l"] in (0, 30, 60) and s["theta_v"] in (0, 30, 60) for s in samples)
+    assert all((s["theta_l"], s["phi_l"]) != (s["theta_v"], s["phi_v"]) for s in samples)  # none left out is taken
+    plan_out = api.client.get(f"/api/jobs/{job['id']}/plan", headers=api.auth("viewer")).json()
+    assert (plan_out["plan"], plan_out["points"], len(plan_out["excluded"])) == (plan, 272, 17)
+
+    viewer = api.auth("viewer")
+    sphere = api.client.get(f"/api/scans/{done['scan_id']}/sphere.png?light=45,90&size=96", headers=viewer)
+    assert (sphere.status_code, sphere.headers["content-type"]) == (200, "image/png")
+    picture = np.asarray(Image.open(io.BytesIO(sphere.content)))
+    assert picture.shape[:2] == (96, 96)
+    assert picture[48, 48].any()  # the lit centre
+    assert not picture[0, 0].any()  # outside the sphere
+    exr = api.client.get(f"/api/scans/{done['scan_id']}/sphere.exr?light=0,0&size=32", headers=viewer)
+    assert exr.status_code == 200
+    bad = api.client.get(f"/api/scans/{done['scan_id']}/sphere.png?light=95,0", headers=viewer)
+    assert (bad.status_code, bad.json()["field"]) == (422, "light")
+
+    for bad, field in (
+        ({**plan, "views": "ubo80"}, "plan.hemisphere.views"),
+        ({**plan, "lights": {"theta_step": -1, "theta_max": 60}}, "plan.hemisphere.lights"),
+        ({**plan, "views": {"theta_step": 10, "theta_max": 90}, "lights": "ubo81"}, "plan"),
+    ):
+        r = api.submit(plan=bad, n=2)
+        assert r.status_code == 422, bad
+        assert r.json()["field"].startswith(field), r.json()
+    r = api.submit(plan=plan, n=273)
+    assert (r.status_code, r.json()["field"]) == (422, "n")
+    assert "between 1 and 272" in r.json()["detail"]
+
+
+def test_a_bonn_database_zip_is_imported_and_exported_in_its_layout(api: Api, tmp_path: Path) -> None:
+    dense = simulate_scan("random:3", tmp_path / "dense", 8, path=HemispherePlan.of("rings:30,60"))
+    buffer = io.BytesIO()
+    export_ubo(dense, buffer, "jpeg", folder="random3")
+    op = api.auth("operator")
+    files = {"file": ("random3.zip", buffer.getvalue(), "application/zip")}
+    r = api.client.post("/api/scans/import", files=files, headers=op)
+    assert r.status_code == 201, r.text
+    scan = r.json()
+    assert scan["material"] == "random3"
+    assert scan["n"] == 289
+    assert scan["plan"]["kind"] == "hemisphere"
+    stored = api.client.get(f"/api/scans/{scan['id']}/samples", headers=op).json()
+    assert {(s["theta_l"], s["phi_l"], s["theta_v"], s["phi_v"]) for s in stored} == {
+        (s.light.theta, s.light.phi, s.view.theta, s.view.phi) for s in dense.samples
+    }
+
+    out = api.client.get(f"/api/scans/{scan['id']}/export?format=ubo2003", headers=op)
+    assert out.status_code == 200
+    with zipfile.ZipFile(io.BytesIO(out.content)) as z:
+        names = z.namelist()
+        assert f"scan{scan['id']:06d}/tl030 pl060 tv060 pv036.exr" in names
+        assert len([n for n in names if n.endswith(".exr")]) == 289
+    again = api.client.post(
+        "/api/scans/import", files={"file": ("again.zip", out.content, "application/zip")}, headers=op
+    )
+    assert again.status_code == 201, again.text
+    assert again.json()["n"] == 289
+    dataset = api.client.get(f"/api/scans/{scan['id']}/export?format=dataset", headers=op)
+    assert dataset.status_code == 200
+    assert "manifest.json" in " ".join(zipfile.ZipFile(io.BytesIO(dataset.content)).namelist())
+
+    broken = io.BytesIO()
+    with zipfile.ZipFile(broken, "w") as z:
+        z.writestr("m/tl000 pl000 tv000 pv000.jpg", b"not a jpeg")
+        z.writestr("m/tl000 pl000 tv000 pv000 copy.jpg", b"")
+    r = api.client.post(
+        "/api/scans/import", files={"file": ("m.zip", broken.getvalue(), "application/zip")}, headers=op
+    )
+    assert (r.status_code, r.json()["field"]) == (422, "file")
+    assert "'m/tl000 pl000 tv000 pv000 copy.jpg': an image not named" in r.json()["detail"]
+    listed = api.client.get("/api/scans", headers=op).json()
+    assert listed["total"] == 2  # nothing of the refused zip was stored
+    bad = api.client.get(f"/api/scans/{scan['id']}/export?format=bonn", headers=op)
+    assert bad.status_code == 422
 
 
 def zipped(folder: Path) -> bytes:

@@ -14,7 +14,7 @@ import zipfile
 from collections import OrderedDict
 from pathlib import Path
 from threading import Lock
-from typing import Annotated, Any
+from typing import Annotated, Any, Literal
 
 from fastapi import APIRouter, BackgroundTasks, Form, Query, UploadFile
 from fastapi.responses import FileResponse, Response
@@ -41,13 +41,18 @@ from btfscan.api.zipimport import keep_images, manifest_tags, manifest_text, unp
 from btfscan.dataset import MANIFEST, DatasetError, load_dataset, manifest
 from btfscan.evaluation.cylinder import render_cylinder
 from btfscan.evaluation.experiment import DenseScan
+from btfscan.evaluation.interpolate import BTFInterpolator
 from btfscan.evaluation.report import evaluate
+from btfscan.evaluation.sphere import parse_light, render_sphere
 from btfscan.exr import read_exr, write_exr
-from btfscan.geometry import Direction, InPlanePath, Plan, plan_from_json
-from btfscan.imaging import Image, mean_luminance, to_srgb8
+from btfscan.geometry import Direction, InPlanePath
+from btfscan.hemisphere import HemispherePlan
+from btfscan.imaging import Image, block_mean, mean_luminance, to_srgb8
+from btfscan.plans import Plan, plan_from_json
 from btfscan.sampling import STRATEGIES
 from btfscan.store.archive import sha256_file
 from btfscan.store.models import Sample, Scan, utcnow
+from btfscan.ubo import UboError, export_ubo
 
 router = APIRouter(prefix="/api", tags=["scans"])
 
@@ -281,6 +286,90 @@ def cylinder_exr(
     return Response(data, media_type="image/x-exr", headers=headers)
 
 
+class SphereCache:
+    """A hemisphere scan's sphere previews. The samples' images are kept per scan at the preview's texture
+    size (each read once, a live scan's new ones as they arrive; the few most recent scans), and the last
+    renders keyed by samples stored, light and size."""
+
+    TEXTURE = 128  # the texture the preview samples: the sphere shows each texel about once at 128 px
+    SCANS = 2
+
+    def __init__(self) -> None:
+        self.images: OrderedDict[int, dict[int, Image]] = OrderedDict()  # scan -> sample order -> image
+        self.renders: OrderedDict[tuple[int, int, float, float, int], Image] = OrderedDict()
+        self.lock = Lock()
+
+    def get(self, state: State, scan: Scan, light: tuple[float, float], size: int) -> Image:
+        key = (scan.id, len(scan.samples), *light, size)
+        with self.lock:
+            if key in self.renders:
+                self.renders.move_to_end(key)
+                return self.renders[key]
+        plan = _plan(scan)
+        if not isinstance(plan, HemispherePlan):
+            raise ApiError(409, f"scan {scan.id} is not a hemisphere scan; it has no sphere preview")
+        if not scan.samples:
+            raise ApiError(409, f"scan {scan.id} has no samples yet")
+        with self.lock:
+            known = dict(self.images.get(scan.id, {}))
+        for s in scan.samples:
+            if s.order not in known:
+                image = read_exr(state.archive.resolve(f"{scan.folder}/{s.image}"))
+                known[s.order] = block_mean(image, max(1, min(image.shape[:2]) // self.TEXTURE))
+        samples = sorted(scan.samples, key=lambda s: s.order)
+        btf = BTFInterpolator([_directions(s) for s in samples], [known[s.order] for s in samples])
+        sphere = render_sphere(btf, light, size)
+        with self.lock:
+            self.images[scan.id] = known
+            self.images.move_to_end(scan.id)
+            while len(self.images) > self.SCANS:
+                self.images.popitem(last=False)
+            self.renders[key] = sphere
+            while len(self.renders) > 16:
+                self.renders.popitem(last=False)
+        return sphere
+
+
+spheres = SphereCache()
+
+
+def _directions(s: Sample) -> tuple[Direction, Direction]:
+    return Direction(s.theta_l, s.phi_l), Direction(s.theta_v, s.phi_v)
+
+
+def _light(text: str) -> tuple[float, float]:
+    try:
+        return parse_light(text)
+    except ValueError as e:
+        raise ApiError(422, f"light: {e}", "light") from None
+
+
+LightQuery = Annotated[str, Query(max_length=40, description="THETA,PHI in degrees, from the view")]
+SphereSize = Annotated[int, Query(ge=16, le=1024, description="pixels across")]
+
+
+@router.get("/scans/{scan_id:id}/sphere.png", response_class=Response, responses=PNG)
+def sphere_png(
+    scan_id: DbId, _: Viewer, state: State, session: Db, light: LightQuery = "45,0", size: SphereSize = 256
+) -> Response:
+    """A hemisphere scan's sphere, lit from `light`, rendered from the samples stored so far, tone-mapped."""
+    image = spheres.get(state, _scan(session, scan_id), _light(light), size)
+    return Response(png(image), media_type="image/png")
+
+
+@router.get("/scans/{scan_id:id}/sphere.exr", response_class=Response, responses=EXR)
+def sphere_exr(
+    scan_id: DbId, _: Viewer, state: State, session: Db, light: LightQuery = "45,0", size: SphereSize = 256
+) -> Response:
+    """The sphere as linear radiance."""
+    image = spheres.get(state, _scan(session, scan_id), _light(light), size)
+    with tempfile.TemporaryDirectory() as tmp:
+        write_exr(Path(tmp) / "s.exr", image)
+        data = (Path(tmp) / "s.exr").read_bytes()
+    headers = {"Content-Disposition": f'attachment; filename="scan{scan_id:06d}-sphere.exr"'}
+    return Response(data, media_type="image/x-exr", headers=headers)
+
+
 @router.get("/scans/{scan_id:id}/export.zip", response_class=Response, responses=ZIP)
 def export_zip(scan_id: DbId, _: Viewer, state: State, session: Db, background: BackgroundTasks) -> FileResponse:
     """The scan folder as a zip in the dataset format (the manifest made from the rows, so a scan still
@@ -297,6 +386,34 @@ def export_zip(scan_id: DbId, _: Viewer, state: State, session: Db, background: 
     return FileResponse(handle.name, media_type="application/zip", filename=f"{root}.zip")
 
 
+@router.get("/scans/{scan_id:id}/export", response_class=Response, responses=ZIP)
+def export(
+    scan_id: DbId,
+    _: Viewer,
+    state: State,
+    session: Db,
+    background: BackgroundTasks,
+    layout: Annotated[
+        Literal["ubo2003", "dataset"], Query(alias="format", description="the Bonn database layout or ours")
+    ],
+    images: Annotated[Literal["exr", "jpeg"], Query(description="ubo2003: linear EXR or 8-bit sRGB JPEG")] = "exr",
+) -> FileResponse:
+    """The scan as a zip: `format=ubo2003` names each image by its four angles in whole degrees as the Bonn BTF
+    database does (two samples that round to one name: 409); `format=dataset` is `export.zip`."""
+    if layout == "dataset":
+        return export_zip(scan_id, _, state, session, background)
+    scan = _scan(session, scan_id)
+    root = f"scan{scan.id:06d}"
+    handle = tempfile.NamedTemporaryFile(suffix=".zip", delete=False)  # noqa: SIM115 - removed after sending
+    background.add_task(Path(handle.name).unlink, missing_ok=True)
+    try:
+        with handle:
+            export_ubo(state.archive.dataset(scan), handle, images, folder=root)
+    except UboError as e:
+        raise ApiError(409, f"scan {scan.id} cannot be named in the Bonn layout: {e}") from None
+    return FileResponse(handle.name, media_type="application/zip", filename=f"{root}-ubo2003.zip")
+
+
 @router.post("/scans/import", response_model=ScanOut, status_code=201)
 def import_scan(
     file: UploadFile,
@@ -307,7 +424,8 @@ def import_scan(
     notes: Annotated[str, Form(max_length=10_000)] = "",
     tags: Annotated[str, Form(description="comma-separated, each at most 100 characters", max_length=5_100)] = "",
 ) -> ScanOut:
-    """A dataset folder zip (as `export.zip` makes, or `btfscan simulate` writes) as a new archived scan."""
+    """A dataset folder zip (as `export.zip` makes, or `btfscan simulate` writes) as a new archived scan; or a
+    Bonn BTF database zip (UBO2003, ATRIUM: images named by their angles), as a dense hemisphere scan."""
     for name, text in (("material", material), ("notes", notes), ("tags", tags)):  # before any unpacking
         if has_nul(text):
             raise ApiError(422, f"{name}: text must not contain NUL characters", name)
@@ -317,7 +435,7 @@ def import_scan(
     incoming = state.archive.resolve("incoming")
     incoming.mkdir(exist_ok=True)
     with tempfile.TemporaryDirectory(dir=incoming) as tmp:
-        root = unpack(file, Path(tmp), state.settings.max_upload_mb << 20)
+        root = unpack(file, Path(tmp), state.settings.max_upload_mb << 20, material)  # a Bonn zip: converted
         try:
             dataset = load_dataset(root)
             if not dataset.samples:

@@ -19,6 +19,7 @@ from btfscan.api.deps import ApiError
 from btfscan.api.schemas import MAX_TAGS
 from btfscan.dataset import MANIFEST, Dataset
 from btfscan.store.archive import Archive, ArchiveError
+from btfscan.ubo import NAME, UboError, folder_entries, import_ubo
 
 MAX_RATIO = 100  # unpacked / packed, per member and in all: EXR is compressed already, so a dataset is ~1
 
@@ -27,7 +28,7 @@ def refuse(status: int, detail: str) -> ApiError:
     return ApiError(status, f"file: {detail}", "file")
 
 
-def unpack(upload: UploadFile, into: Path, limit: int) -> Path:
+def unpack(upload: UploadFile, into: Path, limit: int, material: str | None = None) -> Path:
     """Extract a dataset zip safely; returns the dataset root. No absolute paths or '..'; the sizes the zip
     declares are checked before anything is unpacked (in all at most `limit`, and at most `MAX_RATIO` times
     the packed size, per member and in all), and the bytes are counted while unpacking, so a member that holds
@@ -62,9 +63,19 @@ def unpack(upload: UploadFile, into: Path, limit: int) -> Path:
         for info in infos:
             extract_member(archive, info, root)
     manifests = sorted(root.rglob(MANIFEST), key=lambda p: len(p.parts))
-    if not manifests:
-        raise refuse(422, f"the zip holds no {MANIFEST} (a dataset folder has one at its top)")
-    return manifests[0].parent
+    if manifests:
+        return manifests[0].parent
+    if any(NAME.fullmatch(p.name) for p in root.rglob("*")):  # a Bonn database zip: images named by angles
+        zip_name = upload.filename or "upload.zip"
+        try:
+            return import_ubo(folder_entries(root), into / "bonn", material or Path(zip_name).stem, zip_name).root
+        except UboError as e:
+            raise refuse(422, str(e)) from None
+    raise refuse(
+        422,
+        f"the zip holds no {MANIFEST} (a dataset folder has one at its top) and no Bonn database images "
+        "(named tlTTT plPPP tvTTT pvPPP.jpg)",
+    )
 
 
 def extract_member(archive: zipfile.ZipFile, info: zipfile.ZipInfo, root: Path) -> None:

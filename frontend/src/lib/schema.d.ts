@@ -123,6 +123,27 @@ export interface paths {
         patch?: never;
         trace?: never;
     };
+    "/api/jobs/{job_id}/plan": {
+        parameters: {
+            query?: never;
+            header?: never;
+            path?: never;
+            cookie?: never;
+        };
+        /**
+         * Get Job Plan
+         * @description The job's whole plan as submitted (a job lists an explicit plan by its count), the points its rig runs,
+         *     and for a hemisphere the pairs the rig cannot reach, each with its reason.
+         */
+        get: operations["get_job_plan_api_jobs__job_id__plan_get"];
+        put?: never;
+        post?: never;
+        delete?: never;
+        options?: never;
+        head?: never;
+        patch?: never;
+        trace?: never;
+    };
     "/api/jobs/{job_id}/resume": {
         parameters: {
             query?: never;
@@ -369,7 +390,8 @@ export interface paths {
         put?: never;
         /**
          * Import Scan
-         * @description A dataset folder zip (as `export.zip` makes, or `btfscan simulate` writes) as a new archived scan.
+         * @description A dataset folder zip (as `export.zip` makes, or `btfscan simulate` writes) as a new archived scan; or a
+         *     Bonn BTF database zip (UBO2003, ATRIUM: images named by their angles), as a dense hemisphere scan.
          */
         post: operations["import_scan_api_scans_import_post"];
         delete?: never;
@@ -457,6 +479,27 @@ export interface paths {
         patch?: never;
         trace?: never;
     };
+    "/api/scans/{scan_id}/export": {
+        parameters: {
+            query?: never;
+            header?: never;
+            path?: never;
+            cookie?: never;
+        };
+        /**
+         * Export
+         * @description The scan as a zip: `format=ubo2003` names each image by its four angles in whole degrees as the Bonn BTF
+         *     database does (two samples that round to one name: 409); `format=dataset` is `export.zip`.
+         */
+        get: operations["export_api_scans__scan_id__export_get"];
+        put?: never;
+        post?: never;
+        delete?: never;
+        options?: never;
+        head?: never;
+        patch?: never;
+        trace?: never;
+    };
     "/api/scans/{scan_id}/export.zip": {
         parameters: {
             query?: never;
@@ -524,6 +567,46 @@ export interface paths {
          * @description The sample tone-mapped for display (its own white point, sRGB).
          */
         get: operations["sample_png_api_scans__scan_id__samples__order__thumbnail_png_get"];
+        put?: never;
+        post?: never;
+        delete?: never;
+        options?: never;
+        head?: never;
+        patch?: never;
+        trace?: never;
+    };
+    "/api/scans/{scan_id}/sphere.exr": {
+        parameters: {
+            query?: never;
+            header?: never;
+            path?: never;
+            cookie?: never;
+        };
+        /**
+         * Sphere Exr
+         * @description The sphere as linear radiance.
+         */
+        get: operations["sphere_exr_api_scans__scan_id__sphere_exr_get"];
+        put?: never;
+        post?: never;
+        delete?: never;
+        options?: never;
+        head?: never;
+        patch?: never;
+        trace?: never;
+    };
+    "/api/scans/{scan_id}/sphere.png": {
+        parameters: {
+            query?: never;
+            header?: never;
+            path?: never;
+            cookie?: never;
+        };
+        /**
+         * Sphere Png
+         * @description A hemisphere scan's sphere, lit from `light`, rendered from the samples stored so far, tone-mapped.
+         */
+        get: operations["sphere_png_api_scans__scan_id__sphere_png_get"];
         put?: never;
         post?: never;
         delete?: never;
@@ -630,6 +713,22 @@ export interface components {
              * @enum {string}
              */
             basis: "measured" | "motion model";
+            /**
+             * Excluded
+             * @description the first 100 of those, each with its reason
+             */
+            excluded?: components["schemas"]["ExcludedOut"][];
+            /**
+             * Excluded Count
+             * @description pairs of a hemisphere plan the rig cannot reach
+             * @default 0
+             */
+            excluded_count: number;
+            /**
+             * Points
+             * @description the points of the plan the rig runs (a hemisphere: the pairs it reaches)
+             */
+            points: number;
             /** Samples */
             samples: number;
             /** Seconds */
@@ -661,6 +760,16 @@ export interface components {
             /** Scores */
             scores: components["schemas"]["ScoreOut"][];
         };
+        /** ExcludedOut */
+        ExcludedOut: {
+            light: components["schemas"]["DirectionIn"];
+            /**
+             * Reason
+             * @description why the rig cannot reach the pair, from its kinematics
+             */
+            reason: string;
+            view: components["schemas"]["DirectionIn"];
+        };
         /** HealthOut */
         HealthOut: {
             /** Database */
@@ -677,6 +786,30 @@ export interface components {
             /** Workers */
             workers: string[];
         };
+        /**
+         * HemispherePlanIn
+         * @description Every (light, view) pair of two direction sets, views outer and lights inner; the pairs the rig cannot
+         *     reach are left out (the estimate names them).
+         */
+        HemispherePlanIn: {
+            /**
+             * Kind
+             * @constant
+             */
+            kind: "hemisphere";
+            /**
+             * Lights
+             * @description 'ubo81' (the Bonn UBO2003 set, 81 directions) or rings {theta_step, theta_max}
+             * @default ubo81
+             */
+            lights: "ubo81" | components["schemas"]["RingsIn"];
+            /**
+             * Views
+             * @description 'ubo81' (the Bonn UBO2003 set, 81 directions) or rings {theta_step, theta_max}
+             * @default ubo81
+             */
+            views: "ubo81" | components["schemas"]["RingsIn"];
+        };
         /** JobIn */
         JobIn: {
             /** Material */
@@ -692,7 +825,7 @@ export interface components {
              */
             notes: string;
             /** Plan */
-            plan?: components["schemas"]["PlanIn"] | components["schemas"]["DirectionsPlanIn"];
+            plan?: components["schemas"]["PlanIn"] | components["schemas"]["DirectionsPlanIn"] | components["schemas"]["HemispherePlanIn"];
             /**
              * Priority
              * @default 0
@@ -740,7 +873,10 @@ export interface components {
             notes: string;
             /** Operator */
             operator: string;
-            /** Plan */
+            /**
+             * Plan
+             * @description the plan as submitted; an explicit list as {kind, count} (the list: GET /api/jobs/{id}/plan)
+             */
             plan: {
                 [key: string]: unknown;
             };
@@ -769,6 +905,26 @@ export interface components {
             notes?: string | null;
             /** Priority */
             priority?: number | null;
+        };
+        /** JobPlanOut */
+        JobPlanOut: {
+            /**
+             * Excluded
+             * @description a hemisphere's pairs the rig cannot reach, with the reasons
+             */
+            excluded: components["schemas"]["ExcludedOut"][];
+            /**
+             * Plan
+             * @description the plan as submitted
+             */
+            plan: {
+                [key: string]: unknown;
+            };
+            /**
+             * Points
+             * @description the points the rig runs (a hemisphere: the pairs it reaches)
+             */
+            points: number;
         };
         /**
          * JobState
@@ -925,6 +1081,22 @@ export interface components {
             state: "offline" | "idle" | "running" | "paused" | "error" | "stopped";
             /** Worker */
             worker: string | null;
+        };
+        /**
+         * RingsIn
+         * @description Rings every theta_step degrees up to theta_max, round(360 sin(theta) / theta_step) azimuths each.
+         */
+        RingsIn: {
+            /**
+             * Theta Max
+             * @description the outermost ring's theta, degrees
+             */
+            theta_max: number;
+            /**
+             * Theta Step
+             * @description degrees between rings (and along each ring)
+             */
+            theta_step: number;
         };
         /**
          * Role
@@ -1739,6 +1911,101 @@ export interface operations {
                 };
                 content: {
                     "application/json": components["schemas"]["JobOut"];
+                };
+            };
+            /** @description bad request */
+            400: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorOut"];
+                };
+            };
+            /** @description no key, or a key that is not valid */
+            401: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorOut"];
+                };
+            };
+            /** @description the key's role does not allow this */
+            403: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorOut"];
+                };
+            };
+            /** @description no such object */
+            404: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorOut"];
+                };
+            };
+            /** @description not possible in the object's current state */
+            409: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorOut"];
+                };
+            };
+            /** @description the request body is larger than the server takes */
+            413: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorOut"];
+                };
+            };
+            /** @description the request is invalid; `field` names what */
+            422: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorOut"];
+                };
+            };
+            /** @description the rig reported a fault */
+            503: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorOut"];
+                };
+            };
+        };
+    };
+    get_job_plan_api_jobs__job_id__plan_get: {
+        parameters: {
+            query?: never;
+            header?: never;
+            path: {
+                /** @description an id of the archive (1 .. 2^31 - 1) */
+                job_id: number;
+            };
+            cookie?: never;
+        };
+        requestBody?: never;
+        responses: {
+            /** @description Successful Response */
+            200: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["JobPlanOut"];
                 };
             };
             /** @description bad request */
@@ -3923,6 +4190,106 @@ export interface operations {
             };
         };
     };
+    export_api_scans__scan_id__export_get: {
+        parameters: {
+            query: {
+                /** @description the Bonn database layout or ours */
+                format: "ubo2003" | "dataset";
+                /** @description ubo2003: linear EXR or 8-bit sRGB JPEG */
+                images?: "exr" | "jpeg";
+            };
+            header?: never;
+            path: {
+                /** @description an id of the archive (1 .. 2^31 - 1) */
+                scan_id: number;
+            };
+            cookie?: never;
+        };
+        requestBody?: never;
+        responses: {
+            /** @description the scan folder in the dataset format */
+            200: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/zip": string;
+                };
+            };
+            /** @description bad request */
+            400: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorOut"];
+                };
+            };
+            /** @description no key, or a key that is not valid */
+            401: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorOut"];
+                };
+            };
+            /** @description the key's role does not allow this */
+            403: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorOut"];
+                };
+            };
+            /** @description no such object */
+            404: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorOut"];
+                };
+            };
+            /** @description not possible in the object's current state */
+            409: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorOut"];
+                };
+            };
+            /** @description the request body is larger than the server takes */
+            413: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorOut"];
+                };
+            };
+            /** @description the request is invalid; `field` names what */
+            422: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorOut"];
+                };
+            };
+            /** @description the rig reported a fault */
+            503: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorOut"];
+                };
+            };
+        };
+    };
     export_zip_api_scans__scan_id__export_zip_get: {
         parameters: {
             query?: never;
@@ -4221,6 +4588,206 @@ export interface operations {
                 scan_id: number;
                 /** @description a sample's position in its scan, from 0 */
                 order: number;
+            };
+            cookie?: never;
+        };
+        requestBody?: never;
+        responses: {
+            /** @description PNG, tone-mapped sRGB */
+            200: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "image/png": string;
+                };
+            };
+            /** @description bad request */
+            400: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorOut"];
+                };
+            };
+            /** @description no key, or a key that is not valid */
+            401: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorOut"];
+                };
+            };
+            /** @description the key's role does not allow this */
+            403: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorOut"];
+                };
+            };
+            /** @description no such object */
+            404: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorOut"];
+                };
+            };
+            /** @description not possible in the object's current state */
+            409: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorOut"];
+                };
+            };
+            /** @description the request body is larger than the server takes */
+            413: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorOut"];
+                };
+            };
+            /** @description the request is invalid; `field` names what */
+            422: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorOut"];
+                };
+            };
+            /** @description the rig reported a fault */
+            503: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorOut"];
+                };
+            };
+        };
+    };
+    sphere_exr_api_scans__scan_id__sphere_exr_get: {
+        parameters: {
+            query?: {
+                /** @description THETA,PHI in degrees, from the view */
+                light?: string;
+                /** @description pixels across */
+                size?: number;
+            };
+            header?: never;
+            path: {
+                /** @description an id of the archive (1 .. 2^31 - 1) */
+                scan_id: number;
+            };
+            cookie?: never;
+        };
+        requestBody?: never;
+        responses: {
+            /** @description OpenEXR, linear float32 RGB */
+            200: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "image/x-exr": string;
+                };
+            };
+            /** @description bad request */
+            400: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorOut"];
+                };
+            };
+            /** @description no key, or a key that is not valid */
+            401: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorOut"];
+                };
+            };
+            /** @description the key's role does not allow this */
+            403: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorOut"];
+                };
+            };
+            /** @description no such object */
+            404: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorOut"];
+                };
+            };
+            /** @description not possible in the object's current state */
+            409: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorOut"];
+                };
+            };
+            /** @description the request body is larger than the server takes */
+            413: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorOut"];
+                };
+            };
+            /** @description the request is invalid; `field` names what */
+            422: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorOut"];
+                };
+            };
+            /** @description the rig reported a fault */
+            503: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorOut"];
+                };
+            };
+        };
+    };
+    sphere_png_api_scans__scan_id__sphere_png_get: {
+        parameters: {
+            query?: {
+                /** @description THETA,PHI in degrees, from the view */
+                light?: string;
+                /** @description pixels across */
+                size?: number;
+            };
+            header?: never;
+            path: {
+                /** @description an id of the archive (1 .. 2^31 - 1) */
+                scan_id: number;
             };
             cookie?: never;
         };

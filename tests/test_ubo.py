@@ -1,0 +1,160 @@
+"""The Bonn BTF database layout: import of UBO2003-style zips made here (no downloads), export, the round trip,
+and every rejection naming its entry."""
+
+from __future__ import annotations
+
+import io
+import json
+import zipfile
+from pathlib import Path
+
+import numpy as np
+import pytest
+from PIL import Image as PILImage
+
+from btfscan.cli import main
+from btfscan.dataset import Dataset, Sample, load_dataset, write_dataset
+from btfscan.evaluation.sphere import DenseHemisphere
+from btfscan.geometry import Direction
+from btfscan.hemisphere import DirectionSet, HemispherePlan
+from btfscan.ubo import (
+    UboError,
+    entry_name,
+    export_ubo,
+    import_ubo,
+    linear_to_srgb,
+    srgb_to_linear,
+    zip_entries,
+)
+
+RINGS = "rings:30,60"  # 17 directions with whole-degree azimuths: 289 pairs
+
+
+def jpeg(value: int, size: int = 4) -> bytes:
+    buffer = io.BytesIO()
+    PILImage.fromarray(np.full((size, size, 3), value, dtype=np.uint8)).save(buffer, "JPEG", quality=100)
+    return buffer.getvalue()
+
+
+def bonn_zip(path: Path, names: dict[str, bytes]) -> Path:
+    with zipfile.ZipFile(path, "w") as z:
+        for name, data in names.items():
+            z.writestr(name, data)
+    return path
+
+
+def ubo81_names() -> dict[str, bytes]:
+    """A UBO2003-like zip: every ubo81 x ubo81 pair, each image a flat grey that depends on the angles."""
+    ubo = DirectionSet.from_spec("ubo81").directions
+    names = {}
+    for k, (view, light) in enumerate((v, li) for v in ubo for li in ubo):
+        names[f"grey/{k:05d} {entry_name(light, view, 'jpg')}"] = jpeg(int(40 + light.theta + view.theta))
+    names["grey/README.txt"] = b"a test material"
+    return names
+
+
+@pytest.fixture(scope="module")
+def dense(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    out = tmp_path_factory.mktemp("dense") / "dense"
+    assert main(["simulate", "random:7", str(out), "--plan", RINGS, "--size", "8"]) == 0
+    return out
+
+
+def test_srgb_is_inverted_exactly_at_every_code_value() -> None:
+    codes = np.arange(256, dtype=np.uint8)
+    assert (linear_to_srgb(srgb_to_linear(codes)) == codes).all()
+    assert srgb_to_linear(np.array([0, 255], dtype=np.uint8)).tolist() == [0.0, 1.0]
+
+
+def test_a_ubo2003_zip_is_a_dense_ubo81_dataset_that_strategies_replay_on(tmp_path: Path) -> None:
+    zipped = bonn_zip(tmp_path / "grey.zip", ubo81_names())
+    with zipfile.ZipFile(zipped) as z:
+        dataset = import_ubo(zip_entries(z), tmp_path / "out", "grey", "grey.zip")
+    assert isinstance(dataset.path, HemispherePlan)
+    assert dataset.path.lights.spec == dataset.path.views.spec == "ubo81"
+    assert len(dataset.samples) == 6561
+    loaded = load_dataset(tmp_path / "out")
+    assert "linearised on import" in loaded.extra["source"]["images"]
+    assert loaded.extra["source"]["left_out"] == ["grey/README.txt"]
+    k = int(dataset.path.t_of(Direction(45, 20), Direction(30, 90)))
+    value = srgb_to_linear(np.array([40 + 45 + 30], dtype=np.uint8))[0]
+    assert loaded.image(k) == pytest.approx(np.full((4, 4, 3), value), abs=2e-3)  # JPEG of a flat grey
+    scan = DenseHemisphere.from_dataset(loaded)
+    chosen = scan.replay("adaptive", 131)
+    assert len(set(chosen)) == 131
+
+
+def test_export_then_import_gives_the_same_angles_and_images(dense: Path, tmp_path: Path) -> None:
+    original = load_dataset(dense)
+    for images, suffix in (("exr", "exr"), ("jpeg", "jpg")):
+        out = tmp_path / f"{images}.zip"
+        with open(out, "wb") as fh:
+            assert export_ubo(original, fh, images, folder="m") == 289
+        with zipfile.ZipFile(out) as z:
+            assert f"m/{entry_name(Direction(30, 60), Direction(60, 36), suffix)}" in z.namelist()
+            scale = json.loads(z.read("m/ubo2003.json"))["scale"]
+            back = import_ubo(zip_entries(z), tmp_path / images, "m", out.name)
+        index = {angles(s): i for i, s in enumerate(back.samples)}
+        assert sorted(index) == sorted(angles(s) for s in original.samples)
+        worst = 0
+        for i, s in enumerate(original.samples):
+            a, b = original.image(i), back.image(index[angles(s)])
+            if images == "exr":
+                assert np.array_equal(a, b)
+            else:  # 8 bits of sRGB after the export's scale, and JPEG's own loss
+                worst = max(worst, int(np.abs(linear_to_srgb(a / scale).astype(int) - linear_to_srgb(b / scale)).max()))
+        assert worst <= 12  # of 255: JPEG at quality 95, 4:4:4, on an 8 x 8 px random texture (11 measured)
+
+
+def angles(s: Sample) -> tuple[float, ...]:
+    return (s.light.theta, s.light.phi, s.view.theta, s.view.phi)
+
+
+@pytest.mark.parametrize(
+    ("change", "message"),
+    [
+        ({"grey/picture.jpg": jpeg(9)}, "'grey/picture.jpg': an image not named tlTTT plPPP tvTTT pvPPP.jpg"),
+        ({"grey/tl000 pl000 tv000 pv000.jpg": jpeg(9)}, "the same angles as 'grey/00000 tl000 pl000 tv000 pv000.jpg'"),
+        ({"grey/tl095 pl000 tv000 pv000.jpg": jpeg(9)}, "tl = 95 deg is out of range"),
+        ({"../tl015 pl000 tv000 pv000.jpg": jpeg(9)}, "points outside the zip"),
+        ({"grey/00001 tl015 pl000 tv000 pv000.jpg": b"not a jpeg"}, "not a readable JPEG image"),
+        ({"grey/00001 tl015 pl000 tv000 pv000.jpg": jpeg(9, size=6)}, "6 x 6 px, the others are 4 x 4"),
+        ({"grey/00001 tl015 pl000 tv000 pv000.jpg": None}, "not a dense scan: 1 of the 81 x 81"),
+        ({"grey/ubo2003.json": b"{}"}, "not a btfscan export's sidecar"),
+    ],
+)
+def test_a_bad_zip_is_refused_naming_the_entry(tmp_path: Path, change: dict[str, bytes | None], message: str) -> None:
+    names = ubo81_names()
+    for name, data in change.items():
+        if data is None:
+            del names[name]
+        else:
+            names[name] = data
+    zipped = bonn_zip(tmp_path / "bad.zip", names)
+    with zipfile.ZipFile(zipped) as z, pytest.raises(UboError, match=None) as e:
+        import_ubo(zip_entries(z), tmp_path / "out", "bad", "bad.zip")
+    assert message in str(e.value)
+    assert not (tmp_path / "out" / "manifest.json").exists()  # never a dataset folder that looks complete
+
+
+def test_the_command_line_import_and_export(dense: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["export", str(dense), str(tmp_path / "m.zip"), "--images", "jpeg"]) == 0
+    assert "wrote 289 images" in capsys.readouterr().out
+    assert main(["import-ubo", str(tmp_path / "m.zip"), str(tmp_path / "back")]) == 0
+    assert "17 lights x 17 views" in capsys.readouterr().out
+    assert load_dataset(tmp_path / "back").material == "m"
+    assert main(["import-ubo", str(tmp_path / "m.zip"), str(tmp_path / "back")]) == 2  # not over a folder in use
+    assert "is not empty" in capsys.readouterr().err
+    bonn_zip(tmp_path / "bad.zip", {"tl000 pl000 tv000 pv000.jpg": b"broken"})
+    assert main(["import-ubo", str(tmp_path / "bad.zip"), str(tmp_path / "new")]) == 2
+    assert "not a readable JPEG image" in capsys.readouterr().err
+    assert not (tmp_path / "new").exists()  # what it began is removed; nothing else was there
+
+
+def test_an_export_whose_angles_round_to_one_name_is_refused(tmp_path: Path) -> None:
+    image = np.zeros((2, 2, 3), dtype=np.float32)
+    frames = [(Direction(10.2, 0), Direction(0, 0), image), (Direction(10.4, 0), Direction(0, 0), image)]
+    dataset: Dataset = write_dataset(tmp_path / "d", "m", frames)
+    assert isinstance(dataset.samples[0], Sample)
+    with pytest.raises(UboError, match=r"samples 0 and 1 are both 'tl010 pl000 tv000 pv000.exr'"):
+        export_ubo(dataset, io.BytesIO())
