@@ -10,6 +10,7 @@ import sys
 import time
 from pathlib import Path
 
+import pytest
 from sqlalchemy import func, select
 from sqlalchemy.orm import Session
 
@@ -34,16 +35,23 @@ size = 32
 """
 
 
-def test_sigkill_mid_scan_then_restart(db_url: str, tmp_path: Path) -> None:
+RINGS = {"theta_step": 30.0, "theta_max": 60.0}
+PLANS = {
+    "in-plane": (InPlanePath(-40, 40, 2, -10).to_json(), 14),
+    "hemisphere": ({"kind": "hemisphere", "lights": RINGS, "views": RINGS}, 20),  # killed inside its first batch
+}
+
+
+@pytest.mark.parametrize("kind", PLANS)
+def test_sigkill_mid_scan_then_restart(db_url: str, tmp_path: Path, kind: str) -> None:
+    plan, n = PLANS[kind]
     upgrade(db_url)
     engine = make_engine(db_url)
     (tmp_path / "rig.toml").write_text(CONFIG)
     with Session(engine) as s:
         s.add(RigRow(name="slow", config={}))
         s.commit()
-        job_id = submit(
-            s, JobRequest("slow", InPlanePath(-40, 40, 2, -10).to_json(), "adaptive", 14, "velvet"), Kinematics()
-        ).id
+        job_id = submit(s, JobRequest("slow", plan, "adaptive", n, "velvet"), Kinematics()).id
     cmd = [
         EXE,
         "worker",
@@ -70,7 +78,7 @@ def test_sigkill_mid_scan_then_restart(db_url: str, tmp_path: Path) -> None:
     worker.send_signal(signal.SIGKILL)
     worker.wait(10)
     killed_at = stored()
-    assert 4 <= killed_at < 14
+    assert 4 <= killed_at < n
 
     result = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=120, check=False)
     assert result.returncode == 0, result.stderr
@@ -80,8 +88,8 @@ def test_sigkill_mid_scan_then_restart(db_url: str, tmp_path: Path) -> None:
         assert job is not None
         assert job.state is JobState.completed
         samples = s.scalars(select(Sample).order_by(Sample.order)).all()
-        assert [x.order for x in samples] == list(range(14))
-        assert len({(x.theta_l, x.phi_l, x.theta_v, x.phi_v) for x in samples}) == 14
+        assert [x.order for x in samples] == list(range(n))
+        assert len({(x.theta_l, x.phi_l, x.theta_v, x.phi_v) for x in samples}) == n
         folder = tmp_path / "archive" / job.scan.folder  # type: ignore[union-attr]
         assert all((folder / x.image).is_file() for x in samples)
     engine.dispose()
