@@ -4,6 +4,7 @@ resuming mid-batch with the same points as a scan never stopped, and the estimat
 from __future__ import annotations
 
 import asyncio
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
@@ -12,13 +13,13 @@ from sqlalchemy import select
 from sqlalchemy.orm import Session
 
 from btfscan.dataset import load_dataset
-from btfscan.geometry import Point
 from btfscan.hemisphere import HemispherePlan
 from btfscan.materials import Material
 from btfscan.plans import bind, plan_from_json
-from btfscan.rig.kinematics import AXIS_NAMES, Axes, AxisLimit, Kinematics
+from btfscan.rig.kinematics import Axes, AxisLimit, Kinematics
 from btfscan.rig.stage import default_axes
 from btfscan.rig.travel import path_time, travel_order
+from btfscan.sampling.hemisphere import UniformHemisphere
 from btfscan.service.eta import RigModel, estimate
 from btfscan.service.jobs import JobInvalid, JobRequest, claim, submit, validate
 from btfscan.service.worker import Visits, run_job
@@ -79,16 +80,27 @@ def _images(plan: HemispherePlan) -> dict[int, np.ndarray]:
     return {k: m.render(*pair) for k, pair in enumerate(plan.pairs)}
 
 
-def _run(visits: Visits, plan: HemispherePlan, images: dict[int, np.ndarray], stop: int | None = None) -> list[int]:
-    config, here, taken = default_axes(), Axes(), []
+def _run(
+    strategy: str,
+    plan: HemispherePlan,
+    images: dict[int, np.ndarray],
+    stored: Sequence[int] = (),
+    stop: int | None = None,
+) -> tuple[list[int], list[Axes]]:
+    """The points a worker visits, and the axes after each, on a rig that reaches every pose exactly (stored: the
+    points measured before a crash, told again as a resumed worker does)."""
+    poses = {k: KIN.inverse(*plan.pairs[k]) for k in images}
+    visits = Visits(strategy, plan, 40, KIN, default_axes(), [((k,), images[k], poses[k]) for k in stored])
+    taken: list[int] = []
     while stop is None or len(taken) < stop:
-        point = visits.next(KIN, config, here)
+        point = visits.next()
         if point is None:
             break
         taken.append(point[0])
-        here = KIN.inverse(*plan.pairs[point[0]], here)
-        visits.tell(point, images[point[0]])
-    return taken
+        if visits.ends_batch():  # as the worker does, while the point is measured
+            visits.decide_next(point)
+        visits.tell(point, images[point[0]], poses[point[0]])
+    return taken, [poses[k] for k in taken]
 
 
 @pytest.mark.parametrize("strategy", ["adaptive", "paper", "uniform"])
@@ -96,37 +108,32 @@ def test_resumed_anywhere_a_scan_takes_the_points_of_one_never_stopped(strategy:
     plan = bind(plan_from_json(PLAN), KIN)
     assert isinstance(plan, HemispherePlan)
     images = _images(plan)
-    whole = _run(Visits(strategy, plan, 40), plan, images)
+    whole, _ = _run(strategy, plan, images)
     assert len(whole) == len(set(whole)) == 40
-    for cut in (1, 15, 16, 17, 31, 39):  # mid-batch and at batch boundaries (batches of 16)
-        first = _run(Visits(strategy, plan, 40), plan, images, stop=cut)
+    for cut in (1, 15, 16, 17, 31, 32, 39):  # inside batches and at their ends (batches of 16)
+        first, _ = _run(strategy, plan, images, stop=cut)
         assert first == whole[:cut]
-        stored: list[tuple[Point, np.ndarray]] = [((k,), images[k]) for k in first]
-        rest = _run(Visits(strategy, plan, 40, stored), plan, images)
-        assert len(first) + len(rest) == 40
-        for b in range(
-            0, 40, 16
-        ):  # batch by batch the same points (the rest of a batch may be visited in another order)
-            assert set((first + rest)[b : b + 16]) == set(whole[b : b + 16])
+        rest, _ = _run(strategy, plan, images, stored=first)
+        assert first + rest == whole  # the same points in the same order
 
 
 def test_each_batch_is_visited_in_travel_order() -> None:
     plan = bind(plan_from_json(PLAN), KIN)
     assert isinstance(plan, HemispherePlan)
     config = default_axes()
-    visited = _run(Visits("uniform", plan, 48), plan, _images(plan))
-    asked = Visits("uniform", plan, 48).sampler.ask_batch(48)  # uniform needs no images: the same points, its order
-    assert [sorted(visited[b : b + 16]) for b in range(0, 48, 16)] == [
-        sorted(k for (k,) in asked[b : b + 16]) for b in range(0, 48, 16)
-    ]
+    visited, poses = _run("uniform", plan, _images(plan))
+    asked = UniformHemisphere(plan, 40).ask_batch(40)  # uniform needs no images: the same points, its own order
+    for b in range(0, 40, 16):
+        assert sorted(visited[b : b + 16]) == sorted(k for (k,) in asked[b : b + 16])
     here = Axes()
-    for b in range(0, 48, 16):
-        poses, _ = KIN.inverse_many([plan.pairs[k] for k in visited[b : b + 16]], here)
+    for b in range(0, 40, 16):
+        chunk = [plan.pairs[k] for k in visited[b : b + 16]]
+        ordered, _ = KIN.inverse_many(chunk, here)
         as_asked, _ = KIN.inverse_many([plan.pairs[k] for (k,) in asked[b : b + 16]], here)
-        ordered = path_time(config, poses, range(16), here)
-        assert ordered == pytest.approx(path_time(config, poses, travel_order(config, poses, here), here))
-        assert ordered < path_time(config, as_asked, range(16), here)
-        here = Axes(**dict(zip(AXIS_NAMES, (float(x) for x in poses[-1]), strict=True)))
+        time = path_time(config, ordered, range(len(chunk)), here)
+        assert time == pytest.approx(path_time(config, ordered, travel_order(config, ordered, here), here))
+        assert time < path_time(config, as_asked, range(len(chunk)), here)
+        here = poses[b + len(chunk) - 1]
 
 
 def test_the_estimate_of_a_hemisphere_job_is_its_batches_motion() -> None:

@@ -30,7 +30,7 @@ from __future__ import annotations
 
 import math
 from abc import ABC, abstractmethod
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -120,13 +120,16 @@ class HemisphereSampler(ABC):
         batch = self.ask_batch(1)
         return batch[0] if batch else None
 
-    def ask_batch(self, k: int) -> list[Point]:
+    def ask_batch(self, k: int, pending: Sequence[Point] = ()) -> list[Point]:
         """The next k points (fewer at the end): each chosen as if the ones before it had been told and had
-        brought no news. The caller may visit them in any order (`rig.travel`); the set does not depend on it."""
+        brought no news. `pending`: points asked but not told yet (being measured), taken as told likewise.
+        The caller may visit them in any order (`rig.travel`); the set does not depend on it."""
         out: list[Point] = []
-        self.reserved = set()
+        self.reserved = {q for (q,) in pending}
+        if self.reserved & set(self.told):
+            raise ValueError(f"pending points {sorted(self.reserved & set(self.told))} were told already")
         try:
-            while len(out) < k and len(self.told) + len(out) < self.n:
+            while len(out) < k and len(self.told) + len(self.reserved) < self.n:
                 p = self.next_point()
                 if p is None:
                     break

@@ -18,7 +18,7 @@ import logging
 import os
 import socket
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from datetime import datetime
 from typing import Any
@@ -154,57 +154,89 @@ async def _landed(pending: asyncio.Task[None] | None) -> None:
 
 class Visits:
     """The points to measure next. A 1-D sampler is asked one at a time. A 4-D one (a hemisphere plan) is asked
-    BATCH at a time, batches starting every BATCH samples from the first, and each batch is visited in the
-    order that travels least from where the stage is (`rig.travel`): the order changes how long the stage
-    moves, never which points are taken. Built from the stored samples (a sampler's whole state is what it was
-    told), so a job resumed after a crash takes the same points as one never stopped: the batch in flight is
-    asked again of a sampler told only what came before it, and its stored points are not visited again."""
+    BATCH at a time and each batch is visited in the order that travels least (`rig.travel`) from where the
+    stage was when the batch began (the previous sample's axes; the rest pose for the first): the order changes
+    how long the stage moves, never which points are taken. Batch b + 1 is decided while the last point of
+    batch b is measured (`decide_next`), off the critical path of the next move: from the samples before that
+    point, with that point taken as told without news.
+
+    Built from the stored samples (a sampler's whole state is what it was told) by the same rules, so a job
+    resumed after a crash takes the same points in the same order as one never stopped: the batch in flight is
+    asked again of a sampler told only what its decision knew, ordered again from where it began, and its
+    stored points are not visited again."""
 
     def __init__(
-        self, strategy: str, path: Plan, n: int, stored: list[tuple[Point, Image]] | None = None, batch: int = BATCH
+        self,
+        strategy: str,
+        path: Plan,
+        n: int,
+        kinematics: Kinematics,
+        config: dict[str, AxisConfig],
+        stored: Sequence[tuple[Point, Image, Axes]] = (),
+        batch: int = BATCH,
     ) -> None:
         self.path, self.sampler = path, sampler_for(strategy, path, n)
+        self.kinematics, self.config = kinematics, config
         self.batched = self.sampler if isinstance(self.sampler, HemisphereSampler) and batch > 1 else None
-        self.batch = batch if self.batched is not None else 1
-        self.pending: list[Point] = []  # the rest of the batch in flight
-        self.ordered = True  # whether `pending` is in travel order already
-        stored = stored or []
-        whole = len(stored) - len(stored) % self.batch
-        for point, image in stored[:whole]:
-            self.sampler.tell(point, image)
-        if self.batched is not None and whole < len(stored):
-            self.pending = self.batched.ask_batch(self.batch)
-            for point, image in stored[whole:]:
-                self.sampler.tell(point, image)
-            taken = {p for p, _ in stored[whole:]}
-            self.pending = [p for p in self.pending if p not in taken]
-            self.ordered = False
+        self.batch = batch
+        self.pending: list[Point] = []  # the rest of the batch in flight, in visiting order
+        self.upcoming: list[Point] | None = None  # the next batch, once decided
+        self.here = Axes()  # the axes of the last sample told
+        if self.batched is None:
+            for point, image, axes in stored:
+                self.tell(point, image, axes)
+            return
+        current = len(stored) // batch  # the batch in flight (or about to start)
+        cut = max(current * batch - 1, 0)  # what its decision knew: the samples before its predecessor's last
+        for point, image, axes in stored[:cut]:
+            self.tell(point, image, axes)
+        if stored:
+            self.upcoming = self.batched.ask_batch(batch, [p for p, _, _ in stored[cut : cut + 1]] if current else [])
+        for point, image, axes in stored[cut:]:
+            self.tell(point, image, axes)
+        taken = {p for p, _, _ in stored[current * batch :]}
+        if taken and self.upcoming is not None:  # stopped inside the batch: the rest of it, in its order
+            began = stored[current * batch - 1][2] if current else Axes()
+            self.pending = [p for p in self._ordered(self.upcoming, began) if p not in taken]
+            self.upcoming = None
 
-    def next(self, kinematics: Kinematics, config: dict[str, AxisConfig], here: Axes) -> Point | None:
-        """The next point to measure, the stage being at `here` (a batch is ordered from there)."""
+    def next(self) -> Point | None:
+        """The next point to measure."""
         if self.batched is None:
             return self.sampler.ask()
         if not self.pending:
-            self.pending, self.ordered = self.batched.ask_batch(self.batch), False
+            batch = self.upcoming if self.upcoming is not None else self.batched.ask_batch(self.batch)
+            self.pending, self.upcoming = self._ordered(batch, self.here), None
             if not self.pending:
                 return None
-        if not self.ordered:
-            poses, errors = kinematics.inverse_many([self.path.directions(self.path.t(p)) for p in self.pending], here)
-            if not any(errors):  # a bound plan has only reachable pairs; if not, the move will say why
-                order = travel_order(config, poses, here)
-                self.pending = [self.pending[k] for k in order]
-            self.ordered = True
         return self.pending.pop(0)
 
-    def tell(self, point: Point, image: Image) -> None:
+    def _ordered(self, batch: list[Point], began: Axes) -> list[Point]:
+        poses, errors = self.kinematics.inverse_many([self.path.directions(self.path.t(p)) for p in batch], began)
+        if any(errors):  # a bound plan has only reachable pairs; if not, the move will say why
+            return list(batch)
+        return [batch[k] for k in travel_order(self.config, poses, began)]
+
+    def ends_batch(self) -> bool:
+        """Whether the point just given was its batch's last (so the next batch may be decided now)."""
+        return self.batched is not None and not self.pending
+
+    def decide_next(self, in_flight: Point) -> None:
+        """The next batch, while `in_flight` (the batch's last point) is measured: the sampler is idle then."""
+        if self.batched is not None:
+            self.upcoming = self.batched.ask_batch(self.batch, [in_flight])
+
+    def tell(self, point: Point, image: Image, axes: Axes) -> None:
         self.sampler.tell(point, image)
+        self.here = axes
 
 
 def _resumed(
-    strategy: str, path: Plan, n: int, archive: Archive, folder: str, stored: list[tuple[Point, str]]
+    strategy: str, path: Plan, n: int, rig: Rig, archive: Archive, folder: str, stored: list[tuple[Point, Sample]]
 ) -> Visits:
     """What to visit next, from the stored samples (their images read back from the archive)."""
-    return Visits(strategy, path, n, [(p, read_exr(archive.resolve(f"{folder}/{image}"))) for p, image in stored])
+    told = [(p, read_exr(archive.resolve(f"{folder}/{s.image}")), Axes(**s.axes)) for p, s in stored]
+    return Visits(strategy, path, n, rig.kinematics, rig.stage.config, told)
 
 
 async def run_job(
@@ -217,19 +249,18 @@ async def run_job(
         scan = _scan_for(session, job, archive)
         path = bind(plan_from_json(job.plan), rig.kinematics)
         try:
-            stored = [(path.point(path.t_of(*_directions(s))), s.image) for s in scan.samples]
+            stored = [(path.point(path.t_of(*_directions(s))), s) for s in scan.samples]
         except ValueError as e:  # the rig's limits changed since the samples were taken
             set_state(session, job, JobState.failed, f"stored sample not on the plan as rig {rig.name} runs it: {e}")
             finish_scan(session, scan, "failed", archive)
             return job.state
         # building the sampler reads every stored image and compares them: off the event loop, so heartbeats
         # and the emergency stop are not kept waiting behind it
-        visits = await asyncio.to_thread(_resumed, job.strategy, path, job.n, archive, scan.folder, stored)
+        visits = await asyncio.to_thread(_resumed, job.strategy, path, job.n, rig, archive, scan.folder, stored)
         order = len(scan.samples)
         model, stamps = RigModel.of_rig(rig), [s.captured_at for s in scan.samples]
         rig_row = session.get(RigRow, rig.name)
         capture_s = rig_row.sample_s if rig_row is not None else None
-        here = Axes(**rig_row.position) if rig_row is not None and rig_row.position else Axes()  # the heartbeat's
         pending: asyncio.Task[None] | None = None
         last: tuple[float, float] | None = None  # (start, move seconds) of the previous sample
         try:
@@ -246,9 +277,11 @@ async def run_job(
                 if scan.status != "running":
                     scan.status = "running"
                     session.commit()
-                point = await asyncio.to_thread(visits.next, rig.kinematics, rig.stage.config, here)
+                point = await asyncio.to_thread(visits.next)
                 if point is None:
                     break
+                deciding = asyncio.to_thread(visits.decide_next, point) if visits.ends_batch() else None
+                next_batch = asyncio.ensure_future(deciding) if deciding is not None else None  # while it is measured
                 t = path.t(point)
                 light, view = path.directions(t)
                 started = time.perf_counter()
@@ -270,9 +303,11 @@ async def run_job(
                     None, archive.write_image, scan.folder, order, m.image
                 )
                 pending = asyncio.create_task(_store(sessions, scan, job, taken, written))
-                last, here = (started, m.move_s), m.axes
+                last = (started, m.move_s)
                 order += 1
-                await asyncio.to_thread(visits.tell, point, m.image)
+                if next_batch is not None:
+                    await next_batch  # the sampler is not to be told while it decides
+                await asyncio.to_thread(visits.tell, point, m.image, m.axes)
             await _landed(pending)
         except (OSError, ArchiveError) as e:  # the archive cannot take the image (disk full, permissions)
             session.rollback()
