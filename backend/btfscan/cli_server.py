@@ -17,6 +17,7 @@ from sqlalchemy.orm import Session
 
 from btfscan.cli_db import database_url
 from btfscan.client import Client
+from btfscan.hemisphere import DirectionSet
 from btfscan.store.db import check_schema, check_secrets, make_engine
 from btfscan.store.keys import authenticate, create_key, revoke
 from btfscan.store.models import ApiKey, Role
@@ -122,8 +123,16 @@ def _client(a: argparse.Namespace) -> Client:
 
 
 def cmd_submit(a: argparse.Namespace) -> None:
-    plan = {"kind": "in-plane", "start": a.start, "stop": a.stop, "resolution": a.resolution}
+    plan: dict[str, object] = {"kind": "in-plane", "start": a.start, "stop": a.stop, "resolution": a.resolution}
     plan["light_offset"] = a.light_offset
+    if a.plan or a.lights or a.views:  # a hemisphere: the sets as the API spells them (rings as an object)
+        lights = a.lights or a.plan or a.views
+        views = a.views or a.plan or lights
+        plan = {
+            "kind": "hemisphere",
+            "lights": DirectionSet.from_spec(lights, "--lights").to_json(),
+            "views": DirectionSet.from_spec(views, "--views").to_json(),
+        }
     body = {"rig": a.rig, "material": a.material, "n": a.n, "strategy": a.strategy, "plan": plan}
     body |= {"notes": a.notes, "tags": a.tag, "priority": a.priority}
     with _client(a) as c:
@@ -216,6 +225,10 @@ def add_commands(sub: Any) -> None:
     s.add_argument("--stop", type=float, default=79.0)
     s.add_argument("--resolution", type=float, default=1.0)
     s.add_argument("--light-offset", type=float, default=-10.0)
+    sets = "ubo81 or rings:THETA_STEP,THETA_MAX"
+    s.add_argument("--plan", help=f"a hemisphere scan instead of the path: every pair of the set ({sets})")
+    s.add_argument("--lights", help="the hemisphere's light directions (default: --plan's set)")
+    s.add_argument("--views", help="the hemisphere's view directions (default: --plan's set)")
     s.add_argument("--notes", default="")
     s.add_argument("--tag", action="append", default=[])
     s.add_argument("--priority", type=int, default=0)

@@ -72,12 +72,20 @@ def test_the_server_and_the_command_line_client(db_url: str, tmp_path: Path) -> 
         bad = run("submit", "--material", "x", "-n", "99", *path, env=env)
         assert bad.returncode == 2
         assert "n: 99 is not allowed; between 1 and 31" in bad.stderr
+        hemisphere = ["--plan", "rings:30,60"]
+        done = run("submit", "--material", "green-resin", "-n", "5", *hemisphere, "--wait", env=env)
+        assert done.returncode == 0, done.stderr
+        assert "job 2 completed" in done.stdout
+        bad = run("submit", "--material", "x", "-n", "5", "--plan", "rings:30", env=env)
+        assert bad.returncode == 2
+        assert "--lights: 'rings:30' is not rings:THETA_STEP,THETA_MAX" in bad.stderr
         refused = run("submit", "--material", "x", *path, "--key", viewer, env=env)
         assert refused.returncode == 2
         assert "needs the operator role" in refused.stderr
         listed = run("jobs", env=env)
         assert "completed" in listed.stdout
         assert "4/4" in listed.stdout
+        assert "5/5" in listed.stdout
         got = run("download", "1", "--out", str(tmp_path / "down"), env=env)
         assert got.returncode == 0, got.stderr
         dataset = load_dataset(tmp_path / "down" / "scan000001")
