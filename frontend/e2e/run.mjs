@@ -175,6 +175,27 @@ await step("a dense scan imported into the archive shows the strategy comparison
   await shot("dense-scan-comparison");
 });
 
+await step("a Bonn database zip imported into the archive shows its sphere and the strategy comparison", async () => {
+  const dense = join(work, "hemisphere");
+  execFileSync(btfscan, ["simulate", "random:5", dense, "--plan", "rings:30,60", "--size", "16"]);
+  execFileSync(btfscan, ["export", dense, join(work, "bonn.zip"), "--format", "ubo2003", "--images", "jpeg"]);
+  const form = new FormData();
+  form.append("file", new Blob([readFileSync(join(work, "bonn.zip"))]), "bonn.zip");
+  const r = await fetch(`${base}/api/scans/import`, { method: "POST", body: form, headers: { Authorization: `Bearer ${keys.operator}` } });
+  const text = await r.text();
+  assert.equal(r.status, 201, text);
+  await page.goto(`${base}/#/scan/${JSON.parse(text).id}`);
+  const sphere = page.getByTestId("sphere");
+  await sphere.waitFor();
+  await page.waitForFunction(() => document.querySelector('[data-testid="sphere"]')?.naturalWidth === 256);
+  await page.getByTestId("sphere-light").selectOption("70,0");
+  await page.waitForFunction(() => document.querySelector('[data-testid="sphere"]')?.getAttribute("src")?.includes("light=70%2C0"));
+  await page.getByRole("button", { name: "evaluate the strategies" }).click();
+  await page.waitForFunction(() => document.querySelectorAll('[data-testid="comparison"] .scatterlayer .trace').length === 3, null, { timeout: 120000 });
+  assert.equal(await page.getByText("sphere score (SSIM of the renders)").count(), 1);
+  await shot("hemisphere-scan-sphere-and-comparison");
+});
+
 await step("an invalid scan shows the API's message", async () => {
   await fillScan(500);
   expected = /status of 422/;

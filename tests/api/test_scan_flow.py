@@ -6,8 +6,10 @@ from __future__ import annotations
 import hashlib
 import io
 import json
+import time
 import zipfile
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -252,6 +254,7 @@ def test_a_bonn_database_zip_is_imported_and_exported_in_its_layout(api: Api, tm
     )
     assert again.status_code == 201, again.text
     assert again.json()["n"] == 289
+    second = again.json()["id"]
     dataset = api.client.get(f"/api/scans/{scan['id']}/export?format=dataset", headers=op)
     assert dataset.status_code == 200
     assert "manifest.json" in " ".join(zipfile.ZipFile(io.BytesIO(dataset.content)).namelist())
@@ -270,6 +273,24 @@ def test_a_bonn_database_zip_is_imported_and_exported_in_its_layout(api: Api, tm
     bad = api.client.get(f"/api/scans/{scan['id']}/export?format=bonn", headers=op)
     assert bad.status_code == 422
 
+    started = api.client.post(f"/api/scans/{scan['id']}/evaluation", json={}, headers=op)
+    assert started.status_code == 202, started.text
+    twice = api.client.post(f"/api/scans/{scan['id']}/evaluation", json={}, headers=op)
+    assert twice.status_code in (202, 409)  # 409 while the first runs, else a new one
+    ev = evaluated(api, scan["id"])
+    assert (ev["state"], ev["score"]) == ("done", "sphere"), ev
+    assert sorted({s["n"] for s in ev["scores"]}) == [6, 14, 29]  # 2, 5 and 10 % of the 289 pairs
+    assert all(0 < s["ssim"] <= 1 and 0 <= s["unsampled"] <= 1 and len(s["per_light"]) == 3 for s in ev["scores"])
+
+    image = next((api.settings.archive / f"scans/{second:06d}" / "images").glob("*.exr"))
+    image.write_bytes(b"not an EXR any more")  # found only when the images are read, on the evaluation's thread
+    started = api.client.post(f"/api/scans/{second}/evaluation", json={}, headers=op)
+    assert started.status_code == 202, started.text
+    failed = evaluated(api, second)
+    assert failed["state"] == "failed"
+    assert f"the scan/images/{image.name}" in failed["error"]
+    assert str(api.settings.archive) not in failed["error"]  # no server path reaches a client
+
 
 def zipped(folder: Path) -> bytes:
     buffer = io.BytesIO()
@@ -278,6 +299,17 @@ def zipped(folder: Path) -> bytes:
             if f.is_file():
                 z.write(f, f"dense/{f.relative_to(folder)}")
     return buffer.getvalue()
+
+
+def evaluated(api: Api, scan_id: int, timeout: float = 120.0) -> dict[str, Any]:
+    """The scan's evaluation once it has ended (polled, as the dashboard does)."""
+    deadline = time.monotonic() + timeout
+    while True:
+        ev: dict[str, Any] = api.client.get(f"/api/scans/{scan_id}/evaluation", headers=api.auth("viewer")).json()
+        if ev["state"] != "running":
+            return ev
+        assert time.monotonic() < deadline, f"the evaluation of scan {scan_id} is still running: {ev}"
+        time.sleep(0.05)
 
 
 def test_an_imported_dense_scan_is_evaluated(api: Api, tmp_path: Path) -> None:
@@ -291,13 +323,16 @@ def test_an_imported_dense_scan_is_evaluated(api: Api, tmp_path: Path) -> None:
     assert (scan["material"], scan["samples"], scan["plan"]["start"]) == ("stainless-sus2b", 31, -30.0)
     assert api.client.get(f"/api/scans/{scan['id']}/evaluation", headers=viewer).status_code == 404
     body = {"strategies": ["adaptive", "uniform"], "ns": [5, 10]}
-    ev = api.client.post(f"/api/scans/{scan['id']}/evaluation", json=body, headers=operator)
-    assert ev.status_code == 200, ev.text
-    scores = {(s["strategy"], s["n"]): s for s in ev.json()["scores"]}
+    started = api.client.post(f"/api/scans/{scan['id']}/evaluation", json=body, headers=operator)
+    assert started.status_code == 202, started.text  # at once; the work is on a thread of its own
+    assert (started.json()["state"], started.json()["of"], started.json()["score"]) == ("running", 4, "cylinder")
+    ev = evaluated(api, scan["id"])
+    scores = {(s["strategy"], s["n"]): s for s in ev["scores"]}
     assert set(scores) == {("adaptive", 5), ("adaptive", 10), ("uniform", 5), ("uniform", 10)}
     assert all(0 < s["ssim"] <= 1 and len(s["samples"]) == s["n"] for s in scores.values())
     assert scores[("uniform", 10)]["ssim"] > scores[("uniform", 5)]["ssim"]
-    assert api.client.get(f"/api/scans/{scan['id']}/evaluation", headers=viewer).json() == ev.json()
+    assert (ev["done"], ev["of"]) == (4, 4)
+    assert api.client.get(f"/api/scans/{scan['id']}/evaluation", headers=viewer).json() == ev
     assert api.client.post(f"/api/scans/{scan['id']}/evaluation", json=body, headers=viewer).status_code == 403
     bad = api.client.post(f"/api/scans/{scan['id']}/evaluation", json={"ns": [99]}, headers=operator)
     assert (bad.status_code, bad.json()["field"]) == (422, "ns")

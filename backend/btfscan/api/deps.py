@@ -28,7 +28,7 @@ from starlette.exceptions import HTTPException as StarletteHTTPException
 from starlette.routing import Match
 from starlette.types import Scope
 
-from btfscan.api.schemas import ErrorOut
+from btfscan.api.schemas import ErrorOut, EvaluationOut
 from btfscan.api.settings import Settings
 from btfscan.dataset import DatasetError
 from btfscan.exr import ExrError
@@ -91,6 +91,8 @@ class ServerState:
     models: dict[str, RigModel] = field(init=False)  # one per rig, so its plans' travel is computed once
     plans: OrderedDict[int, JobPlan] = field(default_factory=OrderedDict)  # job id -> its plan, most recent last
     plans_lock: threading.Lock = field(default_factory=threading.Lock)
+    evaluations: dict[int, EvaluationOut] = field(default_factory=dict)  # scan id -> running or failed
+    evaluations_lock: threading.Lock = field(default_factory=threading.Lock)
 
     def __post_init__(self) -> None:
         self.models = {name: RigModel.of_spec(spec) for name, spec in self.specs.items()}

@@ -8,10 +8,13 @@ from __future__ import annotations
 
 import io
 import json
+import logging
 import shutil
 import tempfile
+import threading
 import zipfile
 from collections import OrderedDict
+from collections.abc import Iterable, Iterator
 from pathlib import Path
 from threading import Lock
 from typing import Annotated, Any, Literal
@@ -38,12 +41,12 @@ from btfscan.api.schemas import (
     has_nul,
 )
 from btfscan.api.zipimport import keep_images, manifest_tags, manifest_text, unpack
-from btfscan.dataset import MANIFEST, DatasetError, load_dataset, manifest
+from btfscan.dataset import MANIFEST, Dataset, DatasetError, load_dataset, manifest
 from btfscan.evaluation.cylinder import render_cylinder
 from btfscan.evaluation.experiment import DenseScan
 from btfscan.evaluation.interpolate import BTFInterpolator
 from btfscan.evaluation.report import evaluate
-from btfscan.evaluation.sphere import parse_light, render_sphere
+from btfscan.evaluation.sphere import DenseHemisphere, budgets, evaluate_hemisphere, parse_light, render_sphere
 from btfscan.exr import read_exr, write_exr
 from btfscan.geometry import Direction, InPlanePath
 from btfscan.hemisphere import HemispherePlan
@@ -54,6 +57,7 @@ from btfscan.store.archive import sha256_file
 from btfscan.store.models import Sample, Scan, utcnow
 from btfscan.ubo import UboError, export_ubo
 
+log = logging.getLogger(__name__)
 router = APIRouter(prefix="/api", tags=["scans"])
 
 SORTS = {
@@ -502,45 +506,131 @@ def _evaluation_file(state: State, scan: Scan) -> Path:
     return state.archive.resolve(f"{scan.folder}/evaluation.json")
 
 
-@router.post("/scans/{scan_id:id}/evaluation", response_model=EvaluationOut)
+MAX_EVALUATIONS = 2  # running at once on one server: each keeps a core busy for seconds to minutes
+
+
+@router.post("/scans/{scan_id:id}/evaluation", response_model=EvaluationOut, status_code=202)
 def run_evaluation(scan_id: DbId, body: EvaluationIn, _: Operator, state: State, session: Db) -> EvaluationOut:
-    """`btfscan evaluate` on an archived dense scan: each strategy at each n, scored on the cylinder."""
+    """Start `btfscan evaluate` on an archived dense scan, in the background: each strategy at each n, scored on
+    the cylinder (in-plane) or the sphere (hemisphere). Answers at once (202) with the evaluation running;
+    GET this address for its progress and, once done, its scores."""
     scan = _scan(session, scan_id)
     if scan.status in ("running", "paused"):
         raise ApiError(409, f"scan {scan_id} is {scan.status}; evaluate it once it is complete")
     for st in body.strategies:
         if st not in STRATEGIES:
             raise ApiError(422, f"strategies: {st!r} is not one of {', '.join(sorted(STRATEGIES))}", "strategies")
-    dense = DenseScan.from_dataset(load_dataset(state.archive.resolve(scan.folder)))
-    size = dense.path.grid.size
-    if len(dense.images) != size:
-        raise ApiError(
-            409,
-            f"scan {scan_id} is not dense: it has {len(dense.images)} of the {size} points of its path",
-        )
-    for n in body.ns:
+    dataset = load_dataset(state.archive.resolve(scan.folder))  # the manifest: the images are read in the background
+    plan = dataset.path
+    if not isinstance(plan, HemispherePlan):
+        try:
+            plan = dataset.in_plane_path()
+        except DatasetError as e:
+            raise ApiError(409, f"scan {scan_id} cannot be evaluated: {e}") from None
+    size = len(plan.pairs) if isinstance(plan, HemispherePlan) else plan.grid.size
+    if len(dataset.samples) != size:
+        what = "pairs of its hemisphere plan" if isinstance(plan, HemispherePlan) else "points of its path"
+        raise ApiError(409, f"scan {scan_id} is not dense: it has {len(dataset.samples)} of the {size} {what}")
+    ns = sorted(set(body.ns if body.ns is not None else (budgets(plan) if isinstance(plan, HemispherePlan) else NS)))
+    for n in ns:
         if not 2 <= n <= size:
             raise ApiError(422, f"ns: {n} is not between 2 and {size} (the points of the scan)", "ns")
-    result = evaluate(dense, body.strategies, sorted(set(body.ns)), None, with_flip=body.flip)
-    out = EvaluationOut(
+    kind: Literal["cylinder", "sphere"] = "sphere" if isinstance(plan, HemispherePlan) else "cylinder"
+    started = EvaluationOut(
         scan_id=scan.id,
-        material=result.material,
-        scores=[
-            ScoreOut(strategy=s.strategy, n=s.n, ssim=s.ssim, flip=s.flip, samples=list(s.samples))
-            for s in result.scores
-        ],
+        material=scan.material,
+        state="running",
+        score=kind,
+        done=0,
+        of=len(body.strategies) * len(ns),
+        scores=[],
         created_at=utcnow(),
     )
-    file = _evaluation_file(state, scan)
-    tmp = file.with_name(".evaluation.json.tmp")
-    tmp.write_text(out.model_dump_json(indent=1), encoding="utf-8")
-    tmp.replace(file)
-    return out
+    with state.evaluations_lock:
+        running = {e.scan_id: e for e in state.evaluations.values() if e.state == "running"}
+        if scan.id in running:
+            raise ApiError(409, f"scan {scan_id} is being evaluated ({running[scan.id].done} of {started.of} done)")
+        if len(running) >= MAX_EVALUATIONS:
+            busy = ", ".join(str(k) for k in sorted(running))
+            raise ApiError(409, f"{len(running)} evaluations are running (scans {busy}); start this one after them")
+        state.evaluations[scan.id] = started
+    threading.Thread(
+        target=_evaluate, args=(state, scan.id, dataset, body.strategies, ns, body.flip, kind), daemon=True
+    ).start()
+    return started
+
+
+NS = (10, 20, 30, 40)  # an in-plane evaluation's default sample counts
+
+
+def _evaluate(
+    state: State,
+    scan_id: int,
+    dataset: Dataset,
+    strategies: list[str],
+    ns: list[int],
+    flip: bool,
+    kind: Literal["cylinder", "sphere"],
+) -> None:
+    """The evaluation's work, on its own thread: progress in `state.evaluations`, the result in the scan
+    folder's evaluation.json (written whole), a failure kept with its message until the next POST."""
+
+    def counted(jobs: Iterable[tuple[str, int]]) -> Iterator[tuple[str, int]]:
+        for k, job in enumerate(jobs):
+            with state.evaluations_lock:
+                state.evaluations[scan_id] = state.evaluations[scan_id].model_copy(update={"done": k})
+            yield job
+
+    try:
+        if kind == "sphere":
+            result = evaluate_hemisphere(DenseHemisphere.from_dataset(dataset), strategies, ns, progress=counted)
+            rows = result["scores"]
+            assert isinstance(rows, list)
+            scores = [
+                ScoreOut(
+                    strategy=str(r["strategy"]),
+                    n=int(r["n"]),
+                    ssim=float(r["sphere"]),
+                    flip=None,
+                    unsampled=float(r["unsampled"]),
+                    per_light=[float(x) for x in r["per_light"]],
+                    samples=[float(k) for k in r["samples"]],
+                )
+                for r in rows
+            ]
+        else:
+            evaluation = evaluate(
+                DenseScan.from_dataset(dataset), strategies, ns, None, with_flip=flip, progress=counted
+            )
+            scores = [
+                ScoreOut(strategy=s.strategy, n=s.n, ssim=s.ssim, flip=s.flip, samples=list(s.samples))
+                for s in evaluation.scores
+            ]
+        with state.evaluations_lock:
+            out = state.evaluations[scan_id].model_copy(update={"state": "done", "done": len(scores), "scores": scores})
+        file = dataset.root / "evaluation.json"
+        tmp = file.with_name(".evaluation.json.tmp")
+        tmp.write_text(out.model_dump_json(indent=1), encoding="utf-8")
+        tmp.replace(file)
+        with state.evaluations_lock:
+            del state.evaluations[scan_id]
+    except Exception as e:  # reported on the evaluation, not lost on a thread: GET shows it
+        log.exception("evaluation of scan %s failed", scan_id)
+        with state.evaluations_lock:
+            state.evaluations[scan_id] = state.evaluations[scan_id].model_copy(
+                update={"state": "failed", "error": f"{type(e).__name__}: {e}".replace(str(dataset.root), "the scan")}
+            )
 
 
 @router.get("/scans/{scan_id:id}/evaluation", response_model=EvaluationOut)
 def get_evaluation(scan_id: DbId, _: Viewer, state: State, session: Db) -> EvaluationOut:
-    file = _evaluation_file(state, _scan(session, scan_id))
+    """The scan's evaluation: running (with its progress), failed (with the error), or done (its scores)."""
+    scan = _scan(session, scan_id)
+    with state.evaluations_lock:
+        current = state.evaluations.get(scan.id)
+    if current is not None:
+        return current
+    file = _evaluation_file(state, scan)
     if not file.is_file():
         raise ApiError(404, f"scan {scan_id} has not been evaluated (POST to this address to run it)")
     try:

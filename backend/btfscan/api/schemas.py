@@ -346,23 +346,33 @@ class ScanPatch(Input):
 class EvaluationIn(Input):
     model_config = ConfigDict(extra="forbid")
     strategies: list[StrategyName] = Field(default_factory=lambda: list(STRATEGY_NAMES), min_length=1, max_length=3)
-    ns: list[Annotated[WholeNumber, Field(ge=2, le=MAX_PLAN_POINTS)]] = Field(
-        default_factory=lambda: [10, 20, 30, 40], min_length=1, max_length=40
+    ns: list[Annotated[WholeNumber, Field(ge=2, le=MAX_PLAN_POINTS)]] | None = Field(
+        None,
+        min_length=1,
+        max_length=40,
+        description="sample counts (default: 10, 20, 30, 40 in-plane; 2, 5 and 10 % of a hemisphere plan)",
     )
-    flip: StrictBool = False
+    flip: StrictBool = Field(False, description="in-plane: FLIP beside SSIM")
 
 
 class ScoreOut(BaseModel):
     strategy: str
     n: int
-    ssim: float
+    ssim: float = Field(description="the cylinder's SSIM (in-plane) or the sphere score (hemisphere)")
     flip: float | None
-    samples: list[float]
+    unsampled: float | None = Field(None, description="hemisphere: mean 1 - SSIM of the dense images not sampled")
+    per_light: list[float] | None = Field(None, description="hemisphere: the sphere score per light (0, 45, 70 deg)")
+    samples: list[float] = Field(description="t of each sample (in-plane) or its position in the hemisphere plan")
 
 
 class EvaluationOut(BaseModel):
     scan_id: int
     material: str
+    state: Literal["running", "done", "failed"] = "done"
+    score: Literal["cylinder", "sphere"] = "cylinder"
+    done: int = Field(0, description="(strategy, n) pairs scored so far")
+    of: int = Field(0, description="(strategy, n) pairs to score")
+    error: str | None = None
     scores: list[ScoreOut]
     created_at: datetime
 

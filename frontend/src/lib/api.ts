@@ -91,6 +91,7 @@ export const api = {
   scan: (id: number) => call<Scan>("GET", `/api/scans/${id}`),
   samples: (id: number) => call<Sample[]>("GET", `/api/scans/${id}/samples`),
   evaluation: (id: number) => call<Evaluation>("GET", `/api/scans/${id}/evaluation`),
-  evaluate: (id: number, ns: number[]) =>
-    call<Evaluation>("POST", `/api/scans/${id}/evaluation`, { strategies: ["adaptive", "paper", "uniform"], ns }),
+  /** Starts an evaluation in the background (ns: the server's defaults when not given); poll `evaluation`. */
+  evaluate: (id: number, ns?: number[]) =>
+    call<Evaluation>("POST", `/api/scans/${id}/evaluation`, { strategies: ["adaptive", "paper", "uniform"], ...(ns ? { ns } : {}) }),
 };

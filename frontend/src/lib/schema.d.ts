@@ -465,12 +465,17 @@ export interface paths {
             path?: never;
             cookie?: never;
         };
-        /** Get Evaluation */
+        /**
+         * Get Evaluation
+         * @description The scan's evaluation: running (with its progress), failed (with the error), or done (its scores).
+         */
         get: operations["get_evaluation_api_scans__scan_id__evaluation_get"];
         put?: never;
         /**
          * Run Evaluation
-         * @description `btfscan evaluate` on an archived dense scan: each strategy at each n, scored on the cylinder.
+         * @description Start `btfscan evaluate` on an archived dense scan, in the background: each strategy at each n, scored on
+         *     the cylinder (in-plane) or the sphere (hemisphere). Answers at once (202) with the evaluation running;
+         *     GET this address for its progress and, once done, its scores.
          */
         post: operations["run_evaluation_api_scans__scan_id__evaluation_post"];
         delete?: never;
@@ -738,11 +743,15 @@ export interface components {
         EvaluationIn: {
             /**
              * Flip
+             * @description in-plane: FLIP beside SSIM
              * @default false
              */
             flip: boolean;
-            /** Ns */
-            ns?: number[];
+            /**
+             * Ns
+             * @description sample counts (default: 10, 20, 30, 40 in-plane; 2, 5 and 10 % of a hemisphere plan)
+             */
+            ns?: number[] | null;
             /** Strategies */
             strategies?: ("adaptive" | "paper" | "uniform")[];
         };
@@ -753,12 +762,38 @@ export interface components {
              * Format: date-time
              */
             created_at: string;
+            /**
+             * Done
+             * @description (strategy, n) pairs scored so far
+             * @default 0
+             */
+            done: number;
+            /** Error */
+            error?: string | null;
             /** Material */
             material: string;
+            /**
+             * Of
+             * @description (strategy, n) pairs to score
+             * @default 0
+             */
+            of: number;
             /** Scan Id */
             scan_id: number;
+            /**
+             * Score
+             * @default cylinder
+             * @enum {string}
+             */
+            score: "cylinder" | "sphere";
             /** Scores */
             scores: components["schemas"]["ScoreOut"][];
+            /**
+             * State
+             * @default done
+             * @enum {string}
+             */
+            state: "running" | "done" | "failed";
         };
         /** ExcludedOut */
         ExcludedOut: {
@@ -1207,12 +1242,28 @@ export interface components {
             flip: number | null;
             /** N */
             n: number;
-            /** Samples */
+            /**
+             * Per Light
+             * @description hemisphere: the sphere score per light (0, 45, 70 deg)
+             */
+            per_light?: number[] | null;
+            /**
+             * Samples
+             * @description t of each sample (in-plane) or its position in the hemisphere plan
+             */
             samples: number[];
-            /** Ssim */
+            /**
+             * Ssim
+             * @description the cylinder's SSIM (in-plane) or the sphere score (hemisphere)
+             */
             ssim: number;
             /** Strategy */
             strategy: string;
+            /**
+             * Unsampled
+             * @description hemisphere: mean 1 - SSIM of the dense images not sampled
+             */
+            unsampled?: number | null;
         };
     };
     responses: never;
@@ -4108,7 +4159,7 @@ export interface operations {
         };
         responses: {
             /** @description Successful Response */
-            200: {
+            202: {
                 headers: {
                     [name: string]: unknown;
                 };

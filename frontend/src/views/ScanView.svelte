@@ -9,6 +9,7 @@
   let evaluation = $state<Evaluation | null>(null);
   let error = $state<string | null>(null);
   let evaluating = $state(false);
+  let progress = $state<Evaluation | null>(null);
 
   async function load(): Promise<void> {
     try {
@@ -24,13 +25,20 @@
     load();
   });
 
-  const inPlane = $derived(scan?.plan?.kind !== "directions");
+  const kind = $derived((scan?.plan?.kind as string | undefined) ?? "in-plane");
+  const inPlane = $derived(kind === "in-plane");
+  const hemisphere = $derived(kind === "hemisphere");
+  let sphereLight = $state("45,0");
   const points = $derived.by(() => {
     const p = scan?.plan as { start?: number; stop?: number; resolution?: number } | undefined;
     if (!p?.resolution || p.start === undefined || p.stop === undefined) return 0;
     return Math.round((p.stop - p.start) / p.resolution) + 1;
   });
-  const dense = $derived(inPlane && points > 0 && samples.length === points);
+  // in-plane: every point of the path; a hemisphere: the server says whether it is dense when asked
+  const dense = $derived(
+    (inPlane && points > 0 && samples.length === points) ||
+      (hemisphere && (scan?.status === "completed" || scan?.status === "imported")),
+  );
   const byT = $derived([...samples].sort((a, b) => (a.t ?? 0) - (b.t ?? 0)));
   const newest = $derived(samples.length ? samples[samples.length - 1] : null);
   const placement = $derived([
@@ -54,12 +62,22 @@
   async function evaluate(): Promise<void> {
     evaluating = true;
     try {
-      const ns = [5, 10, 15, 20, 30, 40, 60].filter((n) => n <= points);
-      evaluation = await api.evaluate(scanId, ns);
+      const ns = inPlane ? [5, 10, 15, 20, 30, 40, 60].filter((n) => n <= points) : undefined; // hemisphere: 2, 5, 10 %
+      let current = await api.evaluate(scanId, ns);
+      progress = current;
+      while (current.state === "running") {
+        // the server evaluates in the background: follow its progress
+        await new Promise((r) => setTimeout(r, 500));
+        current = await api.evaluation(scanId);
+        progress = current;
+      }
+      if (current.state === "failed") error = `the evaluation failed: ${current.error}`;
+      else evaluation = current;
     } catch (e) {
       error = (e as Error).message;
     } finally {
       evaluating = false;
+      progress = null;
     }
   }
 
@@ -97,23 +115,36 @@
     </section>
     <section class="card">
       {#if newest}
-        <h3>Newest sample ({newest.order + 1}: t = {newest.t ?? "–"}°)</h3>
+        <h3>Newest sample ({newest.order + 1}: {inPlane
+            ? `t = ${newest.t ?? "–"}°`
+            : `light ${newest.theta_l}°/${newest.phi_l}°, view ${newest.theta_v}°/${newest.phi_v}°`})</h3>
         <img class="preview" alt="newest sample" data-testid="newest" src={fileUrl(`/api/scans/${scan.id}/samples/${newest.order}/thumbnail.png`, { size: 512 })} />
       {/if}
       {#if inPlane && samples.length}
         <h3>Cylinder from the samples so far</h3>
         <img class="preview" alt="cylinder preview" data-testid="cylinder" src={fileUrl(`/api/scans/${scan.id}/cylinder.png`, { n: samples.length })} />
       {/if}
+      {#if hemisphere && samples.length}
+        <h3>Sphere from the samples so far</h3>
+        <label>light (theta, phi from the view)
+          <select bind:value={sphereLight} data-testid="sphere-light">
+            <option value="0,0">frontal (0°)</option>
+            <option value="45,0">45°</option>
+            <option value="70,0">grazing (70°)</option>
+          </select></label>
+        <img class="preview" alt="sphere preview" data-testid="sphere" src={fileUrl(`/api/scans/${scan.id}/sphere.png`, { light: sphereLight, n: samples.length })} />
+      {/if}
     </section>
   </div>
   {#if dense}
     <section class="card">
-      <h3>Strategy comparison on this dense scan (the paper's Figure 6)</h3>
+      <h3>Strategy comparison on this dense scan {inPlane ? "(the paper's Figure 6)" : "(the sphere score)"}</h3>
       {#if evaluation}
-        <Plot testid="comparison" data={curves} layout={{ xaxis: { title: { text: "n" } }, yaxis: { title: { text: "SSIM of the cylinder" } } }} />
+        <Plot testid="comparison" data={curves} layout={{ xaxis: { title: { text: "n" } }, yaxis: { title: { text: evaluation.score === "sphere" ? "sphere score (SSIM of the renders)" : "SSIM of the cylinder" } } }} />
       {/if}
       <button disabled={evaluating || !!denied("submit")} title={denied("submit") ?? "score every strategy at several n"} onclick={evaluate}>
         {evaluating ? "evaluating…" : evaluation ? "evaluate again" : "evaluate the strategies"}</button>
+      {#if progress}<span class="muted" data-testid="evaluation-progress">{progress.done} of {progress.of} scored</span>{/if}
     </section>
   {/if}
   <section class="card">
