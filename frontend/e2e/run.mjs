@@ -175,6 +175,32 @@ await step("a dense scan imported into the archive shows the strategy comparison
   await shot("dense-scan-comparison");
 });
 
+await step("submit a hemisphere scan through the form and watch both polar plots and the sphere fill in", async () => {
+  await page.goto(`${base}/#/new`);
+  await page.getByTestId("material").fill("wool");
+  await page.getByTestId("plan-kind").selectOption("hemisphere");
+  for (const which of ["light", "view"]) {
+    await page.getByTestId(`${which}-set`).selectOption("rings");
+    await page.getByTestId(`${which}-step`).fill("30");
+    await page.getByTestId(`${which}-top`).fill("60");
+  }
+  await page.getByTestId("n").fill("20");
+  await page.getByTestId("reachable").filter({ hasText: "reaches 272 of the pairs; 17 are left out" }).waitFor();
+  await page.getByTestId("estimate").waitFor();
+  await shot("new-hemisphere-scan");
+  await page.getByTestId("submit").click();
+  await page.waitForURL(/#\/job\/\d+/);
+  await page.getByTestId("job-state").filter({ hasText: "completed" }).waitFor({ timeout: 60000 });
+  await page.getByTestId("job-done").filter({ hasText: "20 / 20 samples (100 %)" }).waitFor();
+  for (const plot of ["polar-lights", "polar-views"]) {
+    await page.waitForFunction((id) => document.querySelectorAll(`[data-testid="${id}"] .scatterlayer .trace:nth-of-type(3) .points path`).length === 20, plot);
+    // the pairs the rig cannot reach are drawn (grey x), one per left-out pair
+    await page.waitForFunction((id) => document.querySelectorAll(`[data-testid="${id}"] .scatterlayer .trace:nth-of-type(2) .points path`).length === 17, plot);
+  }
+  await page.waitForFunction(() => document.querySelector('[data-testid="sphere"]')?.naturalWidth === 256);
+  await shot("live-hemisphere-scan");
+});
+
 await step("a Bonn database zip imported into the archive shows its sphere and the strategy comparison", async () => {
   const dense = join(work, "hemisphere");
   execFileSync(btfscan, ["simulate", "random:5", dense, "--plan", "rings:30,60", "--size", "16"]);

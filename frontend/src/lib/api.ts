@@ -14,6 +14,7 @@ export type Estimate = S["EstimateOut"];
 export type Command = S["CommandOut"];
 export type Evaluation = S["EvaluationOut"];
 export type Plan = S["PlanIn"];
+export type JobPlan = S["JobPlanOut"];
 
 const KEY = "btfscan-key";
 
@@ -84,6 +85,7 @@ export const api = {
   reorder: (rig: string, order: number[]) => call<Job[]>("PUT", `/api/rigs/${rig}/queue`, { order }),
   jobs: (params: { rig?: string; limit?: number } = {}) => call<Job[]>("GET", `/api/jobs${query(params)}`),
   job: (id: number) => call<Job>("GET", `/api/jobs/${id}`),
+  jobPlan: (id: number) => call<JobPlan>("GET", `/api/jobs/${id}/plan`),
   submit: (job: JobIn) => call<Job>("POST", "/api/jobs", job),
   estimate: (job: JobIn) => call<Estimate>("POST", "/api/jobs/estimate", job),
   act: (id: number, action: "cancel" | "pause" | "resume") => call<Job>("POST", `/api/jobs/${id}/${action}`),

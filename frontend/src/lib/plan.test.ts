@@ -1,5 +1,5 @@
 import { describe, expect, it } from "vitest";
-import { checkN, duration, moved, PAPER, planPoints } from "./plan";
+import { checkN, duration, moved, PAPER, planPoints, setDirections } from "./plan";
 
 describe("plan limits (as the API checks them)", () => {
   it("counts the paper's 159 points", () => {
@@ -31,5 +31,21 @@ describe("helpers", () => {
     expect(moved([1, 2, 3], 3, -1)).toEqual([1, 3, 2]);
     expect(moved([1, 2, 3], 1, -1)).toEqual([1, 2, 3]);
     expect(moved([1, 2, 3], 1, 1)).toEqual([2, 1, 3]);
+  });
+});
+
+describe("hemisphere direction sets", () => {
+  it("makes the server's sets", () => {
+    const ubo = setDirections("ubo81");
+    expect(Array.isArray(ubo) && ubo.length).toBe(81);
+    const rings = setDirections({ theta_step: 15, theta_max: 75 });
+    expect(Array.isArray(rings) && rings.length).toBe(80); // 1, 6, 12, 17, 21, 23 as the README says
+    const small = setDirections({ theta_step: 30, theta_max: 60 });
+    expect(small).toContainEqual([60, 36]);
+    expect(Array.isArray(small) && small.length).toBe(17);
+  });
+  it("names a bad set", () => {
+    expect(setDirections({ theta_step: 0, theta_max: 60 })).toEqual({ message: "the ring step must be in (0, 90] degrees" });
+    expect(setDirections({ theta_step: 0.1, theta_max: 90 })).toHaveProperty("message");
   });
 });

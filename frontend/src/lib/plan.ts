@@ -51,3 +51,34 @@ export function moved(order: number[], id: number, by: -1 | 1): number[] {
   [out[i], out[j]] = [out[j], out[i]];
   return out;
 }
+
+/** A hemisphere plan's direction set as the API spells it: "ubo81", rings, or a list of [theta, phi]. */
+export type DirectionSpec = "ubo81" | { theta_step: number; theta_max: number } | { list: number[][] };
+
+const UBO81_RINGS: [number, number][] = [[0, 1], [15, 6], [30, 12], [45, 18], [60, 20], [75, 24]];
+
+/** Python's round(): halves to even, so a ring has the count the server gives it. */
+function roundEven(x: number): number {
+  const r = Math.round(x);
+  return Math.abs(x % 1) === 0.5 && r % 2 !== 0 ? r - 1 : r;
+}
+
+function ring(theta: number, count: number): [number, number][] {
+  return Array.from({ length: count }, (_, k) => [theta, theta === 0 ? 0 : (360 * k) / count] as [number, number]);
+}
+
+/** The [theta, phi] directions of a set, as the server makes them (btfscan.hemisphere), or an error. */
+export function setDirections(spec: DirectionSpec): [number, number][] | { message: string } {
+  if (spec === "ubo81") return UBO81_RINGS.flatMap(([t, c]) => ring(t, c));
+  if ("list" in spec) return spec.list.map(([t, p]) => [t, p] as [number, number]);
+  const { theta_step: step, theta_max: top } = spec;
+  if (!(step > 0 && step <= 90)) return { message: "the ring step must be in (0, 90] degrees" };
+  if (!(top >= 0 && top <= 90)) return { message: "the outermost ring must be in [0, 90] degrees" };
+  if (top / step > 10000) return { message: "too many rings" };
+  const out: [number, number][] = [];
+  for (let k = 0; k <= Math.floor(top / step + 1e-9); k++) {
+    const theta = Math.round(k * step * 1e9) / 1e9;
+    out.push(...ring(theta, Math.max(1, roundEven((360 * Math.sin((theta * Math.PI) / 180)) / step))));
+  }
+  return out.length > 10000 ? { message: `${out.length} directions; at most 10000 are allowed` } : out;
+}

@@ -1,7 +1,7 @@
 <script lang="ts">
   import { onMount } from "svelte";
   import { api, type JobIn, type Rig } from "../lib/api";
-  import { checkN, duration, PAPER, planPoints } from "../lib/plan";
+  import { checkN, duration, PAPER, planPoints, setDirections, type DirectionSpec } from "../lib/plan";
   import { denied } from "../lib/session.svelte";
 
   let rigs = $state<Rig[]>([]);
@@ -15,6 +15,15 @@
   let stop = $state(PAPER.stop ?? 79);
   let resolution = $state(PAPER.resolution ?? 1);
   let lightOffset = $state(PAPER.light_offset ?? -10);
+  let kind = $state<"in-plane" | "hemisphere">("in-plane");
+  // a hemisphere's light and view sets: ubo81, or rings every `step` degrees up to `top`
+  let lightSet = $state<"ubo81" | "rings">("ubo81");
+  let lightStep = $state(15);
+  let lightTop = $state(75);
+  let viewSet = $state<"ubo81" | "rings">("ubo81");
+  let viewStep = $state(15);
+  let viewTop = $state(75);
+  let reachable = $state<string | null>(null);
   let estimate = $state<string | null>(null);
   let apiError = $state<string | null>(null);
   let busy = $state(false);
@@ -24,8 +33,25 @@
     if (!rig && rigs.length) rig = rigs[0].name;
   });
 
-  const plan = $derived({ kind: "in-plane" as const, start, stop, resolution, light_offset: lightOffset });
-  const points = $derived(planPoints(plan));
+  const spec = (set: "ubo81" | "rings", step: number, top: number): DirectionSpec =>
+    set === "ubo81" ? "ubo81" : { theta_step: step, theta_max: top };
+  const lights = $derived(spec(lightSet, lightStep, lightTop));
+  const views = $derived(spec(viewSet, viewStep, viewTop));
+  const plan = $derived<JobIn["plan"]>(
+    kind === "hemisphere"
+      ? ({ kind: "hemisphere", lights, views } as JobIn["plan"])
+      : { kind: "in-plane" as const, start, stop, resolution, light_offset: lightOffset },
+  );
+  // the pairs a hemisphere has before the rig drops what it cannot reach (the estimate says how many remain)
+  const points = $derived.by((): { points: number } | { field: string; message: string } => {
+    if (kind !== "hemisphere") return planPoints({ kind: "in-plane", start, stop, resolution, light_offset: lightOffset });
+    const l = setDirections(lights);
+    const v = setDirections(views);
+    if (!Array.isArray(l)) return { field: "plan.lights", message: l.message };
+    if (!Array.isArray(v)) return { field: "plan.views", message: v.message };
+    if (l.length * v.length > 10000) return { field: "plan", message: `${l.length} x ${v.length} pairs; at most 10,000 are allowed` };
+    return { points: l.length * v.length };
+  });
   const localError = $derived(
     "message" in points ? `${points.field}: ${points.message}` : (checkN(n, points.points) ?? (material.trim() ? null : "material: give the material's name")),
   );
@@ -51,6 +77,9 @@
       try {
         const e = await api.estimate(job);
         estimate = `about ${duration(e.seconds)} for ${e.samples} samples (${e.basis})`;
+        reachable = e.excluded_count
+          ? `the rig reaches ${e.points} of the pairs; ${e.excluded_count} are left out (e.g. ${e.excluded?.[0]?.reason})`
+          : null;
         apiError = null;
       } catch (e) {
         apiError = (e as Error).message;
@@ -89,13 +118,44 @@
     <label>Tags (comma-separated) <input bind:value={tags} /></label>
   </div>
   <label>Notes <textarea rows="2" bind:value={notes}></textarea></label>
-  <h3>Plan: the in-plane path <button onclick={paper} title="-79..79 deg in 1 deg steps, light 10 deg off, n = 30">the paper's setup</button></h3>
-  <div class="row">
-    <label>Start t (deg) <input type="number" data-testid="start" bind:value={start} /></label>
-    <label>Stop t (deg) <input type="number" data-testid="stop" bind:value={stop} /></label>
-    <label>Resolution (deg) <input type="number" step="any" data-testid="resolution" bind:value={resolution} /></label>
-    <label>Light offset (deg) <input type="number" data-testid="offset" bind:value={lightOffset} /></label>
-  </div>
+  <label>Plan
+    <select data-testid="plan-kind" bind:value={kind}>
+      <option value="in-plane">the in-plane path (the paper's)</option>
+      <option value="hemisphere">a hemisphere: every light x view pair of two direction sets</option>
+    </select>
+  </label>
+  {#if kind === "in-plane"}
+    <h3>Plan: the in-plane path <button onclick={paper} title="-79..79 deg in 1 deg steps, light 10 deg off, n = 30">the paper's setup</button></h3>
+    <div class="row">
+      <label>Start t (deg) <input type="number" data-testid="start" bind:value={start} /></label>
+      <label>Stop t (deg) <input type="number" data-testid="stop" bind:value={stop} /></label>
+      <label>Resolution (deg) <input type="number" step="any" data-testid="resolution" bind:value={resolution} /></label>
+      <label>Light offset (deg) <input type="number" data-testid="offset" bind:value={lightOffset} /></label>
+    </div>
+  {:else}
+    <h3>Plan: a hemisphere</h3>
+    <div class="row">
+      <label>Lights
+        <select data-testid="light-set" bind:value={lightSet}>
+          <option value="ubo81">ubo81 (the Bonn set, 81)</option><option value="rings">rings</option>
+        </select></label>
+      {#if lightSet === "rings"}
+        <label>every (deg) <input type="number" step="any" data-testid="light-step" bind:value={lightStep} /></label>
+        <label>up to theta (deg) <input type="number" step="any" data-testid="light-top" bind:value={lightTop} /></label>
+      {/if}
+    </div>
+    <div class="row">
+      <label>Views
+        <select data-testid="view-set" bind:value={viewSet}>
+          <option value="ubo81">ubo81 (the Bonn set, 81)</option><option value="rings">rings</option>
+        </select></label>
+      {#if viewSet === "rings"}
+        <label>every (deg) <input type="number" step="any" data-testid="view-step" bind:value={viewStep} /></label>
+        <label>up to theta (deg) <input type="number" step="any" data-testid="view-top" bind:value={viewTop} /></label>
+      {/if}
+    </div>
+    {#if reachable}<p class="muted" data-testid="reachable">{reachable}</p>{/if}
+  {/if}
   <div class="row">
     <label>Strategy
       <select data-testid="strategy" bind:value={strategy}>
@@ -103,7 +163,7 @@
       </select>
     </label>
     <label>n (samples) <input type="number" data-testid="n" bind:value={n} /></label>
-    <span class="muted">{"points" in points ? `${points.points} points on the path` : ""}</span>
+    <span class="muted">{"points" in points ? `${points.points} ${kind === "hemisphere" ? "pairs in the plan" : "points on the path"}` : ""}</span>
   </div>
   {#if localError}<p class="error" data-testid="local-error">{localError}</p>{/if}
   {#if estimate}<p data-testid="estimate">Expected duration: {estimate}</p>{/if}

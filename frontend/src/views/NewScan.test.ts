@@ -47,4 +47,40 @@ describe("the new-scan form", () => {
     expect(calls).toContain("POST /api/jobs");
     unmount(app);
   });
+
+  it("offers a hemisphere plan, checks its sets and says what the rig leaves out", async () => {
+    const bodies: unknown[] = [];
+    vi.stubGlobal("fetch", vi.fn(async (url: string, init?: RequestInit) => {
+      if (url === "/api/rigs") return respond([{ name: "sim", state: "idle" }]);
+      if (url === "/api/jobs/estimate") {
+        bodies.push(JSON.parse(String(init?.body)));
+        const excluded = [{ light: { theta: 0, phi: 0 }, view: { theta: 0, phi: 0 }, reason: "the light arm must stay 5 deg from the camera" }];
+        return respond({ seconds: 60, samples: 20, basis: "motion model", points: 272, excluded_count: 17, excluded });
+      }
+      return respond({}, 404);
+    }));
+    session.me = { role: "operator", key_name: "o", anonymous_read: false, can: { read: true, submit: true, control: true, admin: false } };
+    const target = document.createElement("div");
+    const app = mount(NewScan, { target });
+    await vi.waitFor(() => expect(target.querySelector("select[data-testid=rig] option")).not.toBeNull());
+    const set = (id: string, value: string, event = "input") => {
+      const el = target.querySelector(`[data-testid=${id}]`) as HTMLInputElement | HTMLSelectElement;
+      el.value = value;
+      el.dispatchEvent(new Event(event));
+      flushSync();
+    };
+    set("material", "wool");
+    set("n", "20");
+    set("plan-kind", "hemisphere", "change");
+    set("light-set", "rings", "change");
+    set("view-set", "rings", "change");
+    set("light-step", "0");
+    expect(target.querySelector("[data-testid=local-error]")?.textContent).toBe("plan.lights: the ring step must be in (0, 90] degrees");
+    for (const [id, value] of [["light-step", "30"], ["light-top", "60"], ["view-step", "30"], ["view-top", "60"]]) set(id, value);
+    expect(target.querySelector("[data-testid=local-error]")).toBeNull();
+    expect(target.textContent).toContain("289 pairs in the plan");
+    await vi.waitFor(() => expect(target.querySelector("[data-testid=reachable]")?.textContent).toContain("reaches 272 of the pairs; 17 are left out"), { timeout: 2000 });
+    expect(bodies.at(-1)).toMatchObject({ plan: { kind: "hemisphere", lights: { theta_step: 30, theta_max: 60 }, views: { theta_step: 30, theta_max: 60 } } });
+    unmount(app);
+  });
 });

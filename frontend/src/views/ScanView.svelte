@@ -1,6 +1,7 @@
 <script lang="ts">
-  import { api, fileUrl, type Evaluation, type Sample, type Scan } from "../lib/api";
+  import { api, fileUrl, type Evaluation, type JobPlan, type Sample, type Scan } from "../lib/api";
   import Plot from "../lib/Plot.svelte";
+  import { setDirections, type DirectionSpec } from "../lib/plan";
   import { denied } from "../lib/session.svelte";
 
   let { scanId, version = 0 }: { scanId: number; version?: number } = $props();
@@ -29,15 +30,46 @@
   const inPlane = $derived(kind === "in-plane");
   const hemisphere = $derived(kind === "hemisphere");
   let sphereLight = $state("45,0");
+  let jobPlan = $state<JobPlan | null>(null);
+  $effect(() => {
+    if (hemisphere && scan?.job_id) api.jobPlan(scan.job_id).then((p) => (jobPlan = p), () => (jobPlan = null));
+  });
+
+  // a hemisphere scan: its light and view directions on two polar plots (radius theta, angle phi)
+  function polar(which: "lights" | "views"): object[] {
+    const spec = (scan?.plan as Record<string, unknown> | undefined)?.[which] as DirectionSpec | undefined;
+    const planned = spec ? setDirections(spec) : [];
+    const dirs = Array.isArray(planned) ? planned : [];
+    const light = which === "lights";
+    const excluded = (jobPlan?.excluded ?? []).map((e) => (light ? e.light : e.view));
+    return [
+      { type: "scatterpolar", mode: "markers", name: "planned", r: dirs.map((d) => d[0]), theta: dirs.map((d) => d[1]),
+        marker: { size: 5, color: "#bbb" }, hoverinfo: "skip" },
+      { type: "scatterpolar", mode: "markers", name: "unreachable", r: excluded.map((d) => d.theta), theta: excluded.map((d) => d.phi),
+        marker: { size: 7, color: "#999", symbol: "x" }, text: (jobPlan?.excluded ?? []).map((e) => e.reason), hoverinfo: "text" },
+      { type: "scatterpolar", mode: "markers+text", name: "samples",
+        r: samples.map((s) => (light ? s.theta_l : s.theta_v)), theta: samples.map((s) => (light ? s.phi_l : s.phi_v)),
+        text: samples.map((s) => String(s.order + 1)), textposition: "top center",
+        marker: { size: 8, color: samples.map((s) => s.order), colorscale: "Viridis" },
+        hovertemplate: "theta %{r}°, phi %{theta}°<br>sample %{text}<extra></extra>" },
+    ];
+  }
+  const polarLayout = { polar: { radialaxis: { range: [0, 90], ticksuffix: "°" }, angularaxis: { ticksuffix: "°" } }, showlegend: false };
   const points = $derived.by(() => {
     const p = scan?.plan as { start?: number; stop?: number; resolution?: number } | undefined;
     if (!p?.resolution || p.start === undefined || p.stop === undefined) return 0;
     return Math.round((p.stop - p.start) / p.resolution) + 1;
   });
-  // in-plane: every point of the path; a hemisphere: the server says whether it is dense when asked
+  // in-plane: every point of the path; a hemisphere: every pair its rig reaches (all of them, if imported)
+  const pairs = $derived.by(() => {
+    if (!hemisphere) return 0;
+    if (jobPlan) return jobPlan.points;
+    const p = scan?.plan as Record<string, DirectionSpec> | undefined;
+    const [l, v] = p ? [setDirections(p.lights), setDirections(p.views)] : [[], []];
+    return Array.isArray(l) && Array.isArray(v) ? l.length * v.length : 0;
+  });
   const dense = $derived(
-    (inPlane && points > 0 && samples.length === points) ||
-      (hemisphere && (scan?.status === "completed" || scan?.status === "imported")),
+    (inPlane && points > 0 && samples.length === points) || (hemisphere && pairs > 0 && samples.length === pairs),
   );
   const byT = $derived([...samples].sort((a, b) => (a.t ?? 0) - (b.t ?? 0)));
   const newest = $derived(samples.length ? samples[samples.length - 1] : null);
@@ -109,10 +141,19 @@
     </div>
   </section>
   <div class="grid">
-    <section class="card">
-      <h3>Sample placement (numbers: acquisition order)</h3>
-      <Plot testid="placement" data={placement} layout={{ xaxis: { title: { text: "t (deg)" } }, yaxis: { title: { text: "mean luminance" } }, showlegend: false }} />
-    </section>
+    {#if hemisphere}
+      <section class="card">
+        <h3>Lights (radius theta, angle phi; numbers: acquisition order{jobPlan?.excluded.length ? `; x: ${jobPlan.excluded.length} pairs the rig cannot reach` : ""})</h3>
+        <Plot testid="polar-lights" data={polar("lights")} layout={polarLayout} />
+        <h3>Views</h3>
+        <Plot testid="polar-views" data={polar("views")} layout={polarLayout} />
+      </section>
+    {:else}
+      <section class="card">
+        <h3>Sample placement (numbers: acquisition order)</h3>
+        <Plot testid="placement" data={placement} layout={{ xaxis: { title: { text: "t (deg)" } }, yaxis: { title: { text: "mean luminance" } }, showlegend: false }} />
+      </section>
+    {/if}
     <section class="card">
       {#if newest}
         <h3>Newest sample ({newest.order + 1}: {inPlane
