@@ -103,6 +103,12 @@ async function step(name, fn) {
   }
 }
 
+/** The scan id a job page shows (its heading "Scan N: ..."). */
+async function scanIdOf(page) {
+  const heading = await page.getByRole("heading", { name: /^Scan \d+:/ }).textContent();
+  return Number(heading.match(/^Scan (\d+):/)[1]);
+}
+
 async function useKey(key) {
   await page.goto(`${base}/#/keys`);
   await page.getByTestId("key").fill(key);
@@ -198,6 +204,16 @@ await step("submit a hemisphere scan through the form and watch both polar plots
     await page.waitForFunction((id) => document.querySelectorAll(`[data-testid="${id}"] .scatterlayer .trace:nth-of-type(2) .points path`).length === 17, plot);
   }
   await page.waitForFunction(() => document.querySelector('[data-testid="sphere"]')?.naturalWidth === 256);
+  // the direction picker: a typed direction finds the nearest measured sample and shows it
+  // through the browser's context, not node's fetch: a pooled keep-alive socket left here would be reused by
+  // the next step's upload seconds later, just as the server closes it
+  const samples = await (await page.request.get(`${base}/api/scans/${await scanIdOf(page)}/samples`, { headers: { Authorization: `Bearer ${keys.operator}` } })).json();
+  const target = samples[7];
+  for (const [id, value] of [["pick-theta-l", target.theta_l], ["pick-phi-l", target.phi_l], ["pick-theta-v", target.theta_v], ["pick-phi-v", target.phi_v]]) {
+    await page.getByTestId(id).fill(String(value));
+  }
+  await page.getByTestId("picked").filter({ hasText: `sample 8: light ${target.theta_l}°/${target.phi_l}°, view ${target.theta_v}°/${target.phi_v}° (0.0° away)` }).waitFor();
+  await page.waitForFunction(() => document.querySelector('[data-testid="picked-image"]')?.naturalWidth > 0);
   await shot("live-hemisphere-scan");
 });
 

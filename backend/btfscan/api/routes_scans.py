@@ -235,15 +235,15 @@ def sample_png(
 
 
 class CylinderCache:
-    """The last few cylinders, keyed by scan, samples stored and width: a live scan's preview is rebuilt only
-    when a sample arrives."""
+    """The last few cylinders, keyed by archive, scan, samples stored and width: a live scan's preview is rebuilt
+    only when a sample arrives (the archive: scan ids are an archive's own)."""
 
     def __init__(self, size: int = 8) -> None:
-        self.items: OrderedDict[tuple[int, int, int], Image] = OrderedDict()
+        self.items: OrderedDict[tuple[str, int, int, int], Image] = OrderedDict()
         self.size, self.lock = size, Lock()
 
     def get(self, state: State, scan: Scan, width: int) -> Image:
-        key = (scan.id, len(scan.samples), width)
+        key = (str(state.archive.root), scan.id, len(scan.samples), width)
         with self.lock:
             if key in self.items:
                 self.items.move_to_end(key)
@@ -299,12 +299,13 @@ class SphereCache:
     SCANS = 2
 
     def __init__(self) -> None:
-        self.images: OrderedDict[int, dict[int, Image]] = OrderedDict()  # scan -> sample order -> image
-        self.renders: OrderedDict[tuple[int, int, float, float, int], Image] = OrderedDict()
+        self.images: OrderedDict[tuple[str, int], dict[int, Image]] = OrderedDict()  # (archive, scan) -> order -> image
+        self.renders: OrderedDict[tuple[str, int, int, float, float, int], Image] = OrderedDict()
         self.lock = Lock()
 
     def get(self, state: State, scan: Scan, light: tuple[float, float], size: int) -> Image:
-        key = (scan.id, len(scan.samples), *light, size)
+        which = (str(state.archive.root), scan.id)  # scan ids are an archive's own
+        key = (*which, len(scan.samples), *light, size)
         with self.lock:
             if key in self.renders:
                 self.renders.move_to_end(key)
@@ -315,7 +316,7 @@ class SphereCache:
         if not scan.samples:
             raise ApiError(409, f"scan {scan.id} has no samples yet")
         with self.lock:
-            known = dict(self.images.get(scan.id, {}))
+            known = dict(self.images.get(which, {}))
         for s in scan.samples:
             if s.order not in known:
                 image = read_exr(state.archive.resolve(f"{scan.folder}/{s.image}"))
@@ -324,8 +325,8 @@ class SphereCache:
         btf = BTFInterpolator([_directions(s) for s in samples], [known[s.order] for s in samples])
         sphere = render_sphere(btf, light, size)
         with self.lock:
-            self.images[scan.id] = known
-            self.images.move_to_end(scan.id)
+            self.images[which] = known
+            self.images.move_to_end(which)
             while len(self.images) > self.SCANS:
                 self.images.popitem(last=False)
             self.renders[key] = sphere

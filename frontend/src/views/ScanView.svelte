@@ -54,6 +54,28 @@
         hovertemplate: "theta %{r}°, phi %{theta}°<br>sample %{text}<extra></extra>" },
     ];
   }
+  // the direction picker: a light and a view (typed, or clicked on the polar plots) and the nearest sample
+  let pick = $state({ theta_l: 45, phi_l: 0, theta_v: 0, phi_v: 0 });
+  function unit(theta: number, phi: number): [number, number, number] {
+    const [t, p] = [(theta * Math.PI) / 180, (phi * Math.PI) / 180];
+    return [Math.sin(t) * Math.cos(p), Math.sin(t) * Math.sin(p), Math.cos(t)];
+  }
+  function angle(a: [number, number, number], b: [number, number, number]): number {
+    return (Math.acos(Math.min(1, Math.max(-1, a[0] * b[0] + a[1] * b[1] + a[2] * b[2]))) * 180) / Math.PI;
+  }
+  const nearest = $derived.by(() => {
+    const [l, v] = [unit(pick.theta_l, pick.phi_l), unit(pick.theta_v, pick.phi_v)];
+    let best: { sample: Sample; off: number } | null = null;
+    for (const s of samples) {
+      const off = angle(l, unit(s.theta_l, s.phi_l)) + angle(v, unit(s.theta_v, s.phi_v));
+      if (!best || off < best.off) best = { sample: s, off };
+    }
+    return best;
+  });
+  const picked = (which: "l" | "v") => (p: { r?: number; theta?: number }) => {
+    if (p.r === undefined || p.theta === undefined) return;
+    pick = which === "l" ? { ...pick, theta_l: p.r, phi_l: p.theta } : { ...pick, theta_v: p.r, phi_v: p.theta };
+  };
   const polarLayout = { polar: { radialaxis: { range: [0, 90], ticksuffix: "°" }, angularaxis: { ticksuffix: "°" } }, showlegend: false };
   const points = $derived.by(() => {
     const p = scan?.plan as { start?: number; stop?: number; resolution?: number } | undefined;
@@ -144,9 +166,23 @@
     {#if hemisphere}
       <section class="card">
         <h3>Lights (radius theta, angle phi; numbers: acquisition order{jobPlan?.excluded.length ? `; x: ${jobPlan.excluded.length} pairs the rig cannot reach` : ""})</h3>
-        <Plot testid="polar-lights" data={polar("lights")} layout={polarLayout} />
+        <Plot testid="polar-lights" data={polar("lights")} layout={polarLayout} onpoint={picked("l")} />
         <h3>Views</h3>
-        <Plot testid="polar-views" data={polar("views")} layout={polarLayout} />
+        <Plot testid="polar-views" data={polar("views")} layout={polarLayout} onpoint={picked("v")} />
+        <h3>Nearest measured image (click a direction above, or type one)</h3>
+        <div class="row">
+          <label>light theta <input type="number" step="any" data-testid="pick-theta-l" bind:value={pick.theta_l} /></label>
+          <label>phi <input type="number" step="any" data-testid="pick-phi-l" bind:value={pick.phi_l} /></label>
+          <label>view theta <input type="number" step="any" data-testid="pick-theta-v" bind:value={pick.theta_v} /></label>
+          <label>phi <input type="number" step="any" data-testid="pick-phi-v" bind:value={pick.phi_v} /></label>
+        </div>
+        {#if nearest}
+          {@const s = nearest.sample}
+          <p data-testid="picked">sample {s.order + 1}: light {s.theta_l}°/{s.phi_l}°, view {s.theta_v}°/{s.phi_v}°
+            ({nearest.off.toFixed(1)}° away)</p>
+          <img class="preview" alt="the nearest measured sample" data-testid="picked-image"
+            src={fileUrl(`/api/scans/${scan.id}/samples/${s.order}/thumbnail.png`, { size: 256 })} />
+        {/if}
       </section>
     {:else}
       <section class="card">
