@@ -1,5 +1,5 @@
 import { describe, expect, it } from "vitest";
-import { checkN, duration, moved, PAPER, planPoints, setDirections } from "./plan";
+import { checkN, duration, moved, PAPER, parseDirections, planPoints, setDirections } from "./plan";
 
 describe("plan limits (as the API checks them)", () => {
   it("counts the paper's 159 points", () => {
@@ -47,5 +47,27 @@ describe("hemisphere direction sets", () => {
   it("names a bad set", () => {
     expect(setDirections({ theta_step: 0, theta_max: 60 })).toEqual({ message: "the ring step must be in (0, 90] degrees" });
     expect(setDirections({ theta_step: 0.1, theta_max: 90 })).toHaveProperty("message");
+  });
+});
+
+describe("explicit directions, pasted or uploaded", () => {
+  it("reads CSV with a header and comments, and JSON", () => {
+    const csv = "theta_l,phi_l,theta_v,phi_v\n30, 0, 10, 0  # first\n\n45;90;20;270\n";
+    expect(parseDirections(csv)).toEqual({
+      directions: [
+        { light: { theta: 30, phi: 0 }, view: { theta: 10, phi: 0 } },
+        { light: { theta: 45, phi: 90 }, view: { theta: 20, phi: 270 } },
+      ],
+    });
+    const list = [{ light: { theta: 30, phi: 0 }, view: { theta: 10, phi: 0 } }, { light: { theta: 40, phi: 0 }, view: { theta: 5, phi: 0 } }];
+    expect(parseDirections(JSON.stringify(list))).toEqual({ directions: list });
+    expect(parseDirections(JSON.stringify({ kind: "directions", directions: list }))).toEqual({ directions: list });
+  });
+  it("names the line at fault", () => {
+    expect(parseDirections("30,0,10,0\n95,0,10,0")).toEqual({ message: "line 2: theta must be in [0, 90] degrees" });
+    expect(parseDirections("30,0,10\n")).toEqual({ message: "line 1: 4 numbers (theta_l, phi_l, theta_v, phi_v), got 3" });
+    expect(parseDirections("30,0,10,0")).toEqual({ message: "a list needs at least 2 (light, view) pairs, got 1" });
+    expect(parseDirections("[{}]")).toEqual({ message: "item 1: four numbers are needed" });
+    expect(parseDirections("{oops")).toHaveProperty("message");
   });
 });

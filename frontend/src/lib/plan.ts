@@ -82,3 +82,59 @@ export function setDirections(spec: DirectionSpec): [number, number][] | { messa
   }
   return out.length > 10000 ? { message: `${out.length} directions; at most 10000 are allowed` } : out;
 }
+
+type Pair = { light: { theta: number; phi: number }; view: { theta: number; phi: number } };
+
+/** Explicit (light, view) pairs from pasted or uploaded text: CSV lines "theta_l, phi_l, theta_v, phi_v" (a
+ * header line and # comments are skipped; ; or tabs work too), or JSON (the API's directions list, or a whole
+ * plan with one). An error names the line or item. */
+export function parseDirections(text: string): { directions: Pair[] } | { message: string } {
+  const trimmed = text.trim();
+  if (!trimmed) return { message: "paste or upload the list of directions" };
+  if (trimmed.startsWith("[") || trimmed.startsWith("{")) {
+    let parsed: unknown;
+    try {
+      parsed = JSON.parse(trimmed);
+    } catch (e) {
+      return { message: `not JSON: ${(e as Error).message}` };
+    }
+    const list = Array.isArray(parsed) ? parsed : (parsed as { directions?: unknown }).directions;
+    if (!Array.isArray(list)) return { message: "the JSON must be a list of {light, view} or a plan with directions" };
+    const out: Pair[] = [];
+    for (const [i, item] of list.entries()) {
+      const p = item as Pair;
+      const nums = [p?.light?.theta, p?.light?.phi, p?.view?.theta, p?.view?.phi];
+      const bad = checkAngles(nums);
+      if (bad) return { message: `item ${i + 1}: ${bad}` };
+      out.push({ light: { theta: nums[0] as number, phi: nums[1] as number }, view: { theta: nums[2] as number, phi: nums[3] as number } });
+    }
+    return enough(out);
+  }
+  const out: Pair[] = [];
+  for (const [i, raw] of trimmed.split(/\r?\n/).entries()) {
+    const line = raw.replace(/#.*/, "").trim();
+    if (!line) continue;
+    const cells = line.split(/[,;\t ]+/).filter(Boolean);
+    if (i === 0 && cells.some((c) => Number.isNaN(Number(c)))) continue; // a header
+    const nums = cells.map(Number);
+    if (nums.length !== 4) return { message: `line ${i + 1}: 4 numbers (theta_l, phi_l, theta_v, phi_v), got ${cells.length}` };
+    const bad = checkAngles(nums);
+    if (bad) return { message: `line ${i + 1}: ${bad}` };
+    out.push({ light: { theta: nums[0], phi: nums[1] }, view: { theta: nums[2], phi: nums[3] } });
+  }
+  return enough(out);
+}
+
+function checkAngles(nums: unknown[]): string | null {
+  if (nums.length !== 4 || nums.some((x) => typeof x !== "number" || !Number.isFinite(x))) return "four numbers are needed";
+  const [tl, pl, tv, pv] = nums as number[];
+  if (tl < 0 || tl > 90 || tv < 0 || tv > 90) return "theta must be in [0, 90] degrees";
+  if (pl < 0 || pl >= 360 || pv < 0 || pv >= 360) return "phi must be in [0, 360) degrees";
+  return null;
+}
+
+function enough(out: Pair[]): { directions: Pair[] } | { message: string } {
+  if (out.length < 2) return { message: `a list needs at least 2 (light, view) pairs, got ${out.length}` };
+  if (out.length > 10000) return { message: `${out.length} pairs; at most 10,000 are allowed` };
+  return { directions: out };
+}

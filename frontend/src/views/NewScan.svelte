@@ -1,7 +1,7 @@
 <script lang="ts">
   import { onMount } from "svelte";
   import { api, type JobIn, type Rig } from "../lib/api";
-  import { checkN, duration, PAPER, planPoints, setDirections, type DirectionSpec } from "../lib/plan";
+  import { checkN, duration, PAPER, parseDirections, planPoints, setDirections, type DirectionSpec } from "../lib/plan";
   import { denied } from "../lib/session.svelte";
 
   let rigs = $state<Rig[]>([]);
@@ -15,7 +15,8 @@
   let stop = $state(PAPER.stop ?? 79);
   let resolution = $state(PAPER.resolution ?? 1);
   let lightOffset = $state(PAPER.light_offset ?? -10);
-  let kind = $state<"in-plane" | "hemisphere">("in-plane");
+  let kind = $state<"in-plane" | "hemisphere" | "directions">("in-plane");
+  let listText = $state(""); // explicit directions, pasted or read from an uploaded file
   // a hemisphere's light and view sets: ubo81, or rings every `step` degrees up to `top`
   let lightSet = $state<"ubo81" | "rings">("ubo81");
   let lightStep = $state(15);
@@ -37,13 +38,19 @@
     set === "ubo81" ? "ubo81" : { theta_step: step, theta_max: top };
   const lights = $derived(spec(lightSet, lightStep, lightTop));
   const views = $derived(spec(viewSet, viewStep, viewTop));
+  const listed = $derived(kind === "directions" ? parseDirections(listText) : null);
   const plan = $derived<JobIn["plan"]>(
     kind === "hemisphere"
       ? ({ kind: "hemisphere", lights, views } as JobIn["plan"])
-      : { kind: "in-plane" as const, start, stop, resolution, light_offset: lightOffset },
+      : kind === "directions"
+        ? { kind: "directions", directions: listed && "directions" in listed ? listed.directions : [] }
+        : { kind: "in-plane" as const, start, stop, resolution, light_offset: lightOffset },
   );
   // the pairs a hemisphere has before the rig drops what it cannot reach (the estimate says how many remain)
   const points = $derived.by((): { points: number } | { field: string; message: string } => {
+    if (kind === "directions") {
+      return listed && "directions" in listed ? { points: listed.directions.length } : { field: "plan.directions", message: listed?.message ?? "" };
+    }
     if (kind !== "hemisphere") return planPoints({ kind: "in-plane", start, stop, resolution, light_offset: lightOffset });
     const l = setDirections(lights);
     const v = setDirections(views);
@@ -87,6 +94,11 @@
     }, 300);
   });
 
+  async function upload(event: Event): Promise<void> {
+    const file = (event.currentTarget as HTMLInputElement).files?.[0];
+    if (file) listText = await file.text();
+  }
+
   function paper(): void {
     ({ start, stop, resolution } = { start: -79, stop: 79, resolution: 1 });
     lightOffset = -10;
@@ -122,6 +134,7 @@
     <select data-testid="plan-kind" bind:value={kind}>
       <option value="in-plane">the in-plane path (the paper's)</option>
       <option value="hemisphere">a hemisphere: every light x view pair of two direction sets</option>
+      <option value="directions">explicit (light, view) pairs, visited in the order given</option>
     </select>
   </label>
   {#if kind === "in-plane"}
@@ -132,6 +145,12 @@
       <label>Resolution (deg) <input type="number" step="any" data-testid="resolution" bind:value={resolution} /></label>
       <label>Light offset (deg) <input type="number" data-testid="offset" bind:value={lightOffset} /></label>
     </div>
+  {:else if kind === "directions"}
+    <h3>Plan: explicit directions</h3>
+    <label>One pair a line: theta_l, phi_l, theta_v, phi_v in degrees (CSV; a header and # comments are fine), or
+      the API's JSON list
+      <textarea rows="6" data-testid="directions" bind:value={listText}></textarea></label>
+    <label>or upload a .csv or .json file <input type="file" accept=".csv,.json,.txt,text/csv,application/json" data-testid="directions-file" onchange={upload} /></label>
   {:else}
     <h3>Plan: a hemisphere</h3>
     <div class="row">
@@ -163,7 +182,7 @@
       </select>
     </label>
     <label>n (samples) <input type="number" data-testid="n" bind:value={n} /></label>
-    <span class="muted">{"points" in points ? `${points.points} ${kind === "hemisphere" ? "pairs in the plan" : "points on the path"}` : ""}</span>
+    <span class="muted">{"points" in points ? `${points.points} ${kind === "in-plane" ? "points on the path" : "pairs in the plan"}` : ""}</span>
   </div>
   {#if localError}<p class="error" data-testid="local-error">{localError}</p>{/if}
   {#if estimate}<p data-testid="estimate">Expected duration: {estimate}</p>{/if}

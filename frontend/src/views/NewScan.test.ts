@@ -81,6 +81,15 @@ describe("the new-scan form", () => {
     expect(target.textContent).toContain("289 pairs in the plan");
     await vi.waitFor(() => expect(target.querySelector("[data-testid=reachable]")?.textContent).toContain("reaches 272 of the pairs; 17 are left out"), { timeout: 2000 });
     expect(bodies.at(-1)).toMatchObject({ plan: { kind: "hemisphere", lights: { theta_step: 30, theta_max: 60 }, views: { theta_step: 30, theta_max: 60 } } });
+
+    set("plan-kind", "directions", "change");
+    set("directions", "30,0,10,0\n95,0,10,0");
+    expect(target.querySelector("[data-testid=local-error]")?.textContent).toBe("plan.directions: line 2: theta must be in [0, 90] degrees");
+    set("directions", "theta_l,phi_l,theta_v,phi_v\n30,0,10,0\n45,90,20,270");
+    set("n", "2");
+    expect(target.querySelector("[data-testid=local-error]")).toBeNull();
+    expect(target.textContent).toContain("2 pairs in the plan");
+    await vi.waitFor(() => expect(bodies.at(-1)).toMatchObject({ plan: { kind: "directions", directions: [{ light: { theta: 30 } }, { view: { phi: 270 } }] } }), { timeout: 2000 });
     unmount(app);
   });
 });
