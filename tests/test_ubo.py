@@ -13,7 +13,7 @@ import pytest
 from PIL import Image as PILImage
 
 from btfscan.cli import main
-from btfscan.dataset import Dataset, Sample, load_dataset, write_dataset
+from btfscan.dataset import Dataset, DatasetError, Sample, load_dataset, write_dataset
 from btfscan.evaluation.sphere import DenseHemisphere
 from btfscan.geometry import Direction
 from btfscan.hemisphere import DirectionSet, HemispherePlan
@@ -119,7 +119,6 @@ def angles(s: Sample) -> tuple[float, ...]:
         ({"../tl015 pl000 tv000 pv000.jpg": jpeg(9)}, "points outside the zip"),
         ({"grey/00001 tl015 pl000 tv000 pv000.jpg": b"not a jpeg"}, "not a readable JPEG image"),
         ({"grey/00001 tl015 pl000 tv000 pv000.jpg": jpeg(9, size=6)}, "6 x 6 px, the others are 4 x 4"),
-        ({"grey/00001 tl015 pl000 tv000 pv000.jpg": None}, "not a dense scan: 1 of the 81 x 81"),
         ({"grey/ubo2003.json": b"{}"}, "not a btfscan export's sidecar"),
     ],
 )
@@ -149,6 +148,17 @@ def test_the_command_line_import_and_export(dense: Path, tmp_path: Path, capsys:
     assert main(["import-ubo", str(tmp_path / "bad.zip"), str(tmp_path / "new")]) == 2
     assert "not a readable JPEG image" in capsys.readouterr().err
     assert not (tmp_path / "new").exists()  # what it began is removed; nothing else was there
+
+
+def test_a_zip_of_some_pairs_is_imported_as_it_is(tmp_path: Path) -> None:
+    names = ubo81_names()
+    del names["grey/00001 tl015 pl000 tv000 pv000.jpg"]  # a scan that did not sample every pair
+    with zipfile.ZipFile(bonn_zip(tmp_path / "some.zip", names)) as z:
+        dataset = import_ubo(zip_entries(z), tmp_path / "out", "grey", "some.zip")
+    assert len(dataset.samples) == 6560
+    assert dataset.extra["source"]["pairs"] == "6560 of the plan's 6561 (not dense)"
+    with pytest.raises(DatasetError, match="not a dense scan"):  # strategies replay only on a dense one
+        DenseHemisphere.from_dataset(load_dataset(tmp_path / "out"))
 
 
 def test_an_export_whose_angles_round_to_one_name_is_refused(tmp_path: Path) -> None:

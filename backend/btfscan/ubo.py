@@ -7,12 +7,12 @@ database's images are 8-bit sRGB JPEGs: on import they are linearised (the sRGB 
 JPEG a `ubo2003.json` beside them with the scale that maps the radiance to the JPEG's white, which import
 applies again.
 
-Import makes a dense hemisphere dataset folder: the light and view directions found are the plan's two sets
-(`ubo81` when they are exactly that set, else the list of directions), and every pair of the two must have
-exactly one image. Anything wrong is a `UboError` naming the entry and the problem, before the dataset
-folder is complete (its manifest is written last): a name that is not the pattern, angles out of range, the
-same four angles twice, a pair missing, an unreadable image, images of different sizes, an entry pointing
-outside the zip.
+Import makes a hemisphere dataset folder: the light and view directions found are the plan's two sets
+(`ubo81` when they are exactly that set, else the list of directions); a database zip has an image for every
+pair (a dense scan), a zip of a scan that sampled some is imported as it is (the manifest says how many).
+Anything wrong is a `UboError` naming the entry and the problem, before the dataset folder is complete (its
+manifest is written last): a name that is not the pattern, angles out of range, the same four angles twice,
+an unreadable image, images of different sizes, an entry pointing outside the zip.
 """
 
 from __future__ import annotations
@@ -116,18 +116,10 @@ def _direction_set(directions: Sequence[Direction]) -> DirectionSet:
     return DirectionSet.from_spec({"list": sorted([d.theta, d.phi] for d in directions)})
 
 
-def dense_plan(entries: Sequence[Entry]) -> HemispherePlan:
-    """The hemisphere plan the entries are every pair of; `UboError` naming a missing pair if they are not."""
+def plan_of(entries: Sequence[Entry]) -> HemispherePlan:
+    """The hemisphere plan of the entries: every pair of the light and view directions they hold."""
     lights = sorted({(tl, pl) for tl, pl, _, _ in (e.angles for e in entries)})
     views = sorted({(tv, pv) for _, _, tv, pv in (e.angles for e in entries)})
-    have = {e.angles for e in entries}
-    missing = [(lt, lp, vt, vp) for vt, vp in views for lt, lp in lights if (lt, lp, vt, vp) not in have]
-    if missing:
-        tl, pl, tv, pv = missing[0]
-        raise UboError(
-            f"not a dense scan: {len(missing)} of the {len(lights)} x {len(views)} (light, view) pairs have no "
-            f"image, e.g. {entry_name(Direction(tl, pl), Direction(tv, pv), 'jpg')!r}"
-        )
     return HemispherePlan(
         _direction_set([Direction(float(t), float(p)) for t, p in lights]),
         _direction_set([Direction(float(t), float(p)) for t, p in views]),
@@ -173,17 +165,19 @@ def import_ubo(
     source: str,
     progress: Callable[[Iterable[int]], Iterable[int]] = iter,
 ) -> Dataset:
-    """Write the Bonn zip's entries (`names`: each entry's name and how to read it) as a dense hemisphere dataset
-    folder `out`: images in plan order (views outer, lights inner), the manifest last."""
+    """Write the Bonn zip's entries (`names`: each entry's name and how to read it) as a hemisphere dataset folder
+    `out`: images in plan order (views outer, lights inner), the manifest last. A database zip holds every pair
+    (a dense scan: strategies replay on it); a zip of a scan that sampled some (our export of an adaptive scan)
+    is imported as it is, and the manifest says how many of the plan's pairs it has."""
     entries, scale, skipped = parse_entries(names)
-    plan = dense_plan(entries)
+    plan = plan_of(entries)
     by_angles = {e.angles: e for e in entries}
-    order = [by_angles[_whole(light, view)] for light, view in plan.pairs]
+    order = [(pair, by_angles[_whole(*pair)]) for pair in plan.pairs if _whole(*pair) in by_angles]
     first: list[tuple[int, ...]] = []
 
     def frames() -> Iterator[tuple[Direction, Direction, Image]]:
         for k in progress(range(len(order))):
-            entry = order[k]
+            pair, entry = order[k]
             image = decode(entry, scale)
             if not first:
                 first.append(image.shape)
@@ -192,7 +186,7 @@ def import_ubo(
                     f"{entry.name!r}: {image.shape[1]} x {image.shape[0]} px, the others are "
                     f"{first[0][1]} x {first[0][0]}"
                 )
-            yield (*plan.pairs[k], image)
+            yield (*pair, image)
 
     jpeg = any(not e.name.lower().endswith(".exr") for e in entries)
     extra: dict[str, Any] = {
@@ -205,6 +199,8 @@ def import_ubo(
                 else "linear EXR"
             ),
             "left_out": skipped[:20],
+            "pairs": f"{len(order)} of the plan's {len(plan.pairs)}"
+            + ("" if len(order) == len(plan.pairs) else " (not dense)"),
         }
     }
     return write_dataset(out, material, frames(), plan, extra)

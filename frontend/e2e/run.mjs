@@ -215,6 +215,37 @@ await step("submit a hemisphere scan through the form and watch both polar plots
   await page.getByTestId("picked").filter({ hasText: `sample 8: light ${target.theta_l}°/${target.phi_l}°, view ${target.theta_v}°/${target.phi_v}° (0.0° away)` }).waitFor();
   await page.waitForFunction(() => document.querySelector('[data-testid="picked-image"]')?.naturalWidth > 0);
   await shot("live-hemisphere-scan");
+  // exported in the Bonn layout from the page, and imported back: the same 20 pairs
+  const [download] = await Promise.all([page.waitForEvent("download"), page.getByTestId("download-ubo").click()]);
+  const bonn = join(work, "exported-ubo.zip");
+  await download.saveAs(bonn);
+  const back = await page.request.post(`${base}/api/scans/import`, {
+    multipart: { file: { name: "exported-ubo.zip", mimeType: "application/zip", buffer: readFileSync(bonn) } },
+    headers: { Authorization: `Bearer ${keys.operator}` },
+  });
+  assert.equal(back.status(), 201, await back.text());
+  const imported = await back.json();
+  assert.equal(imported.n, 20);
+  const pairs = (list) => list.map((s) => `${s.theta_l} ${s.phi_l} ${s.theta_v} ${s.phi_v}`).sort();
+  const again = await (await page.request.get(`${base}/api/scans/${imported.id}/samples`, { headers: { Authorization: `Bearer ${keys.operator}` } })).json();
+  assert.deepEqual(pairs(again), pairs(samples));
+});
+
+await step("a hemisphere scan is paused and resumed from its page", async () => {
+  const rings = { theta_step: 30, theta_max: 60 };
+  const body = { rig: "sim", material: "velvet", n: 272, strategy: "adaptive", plan: { kind: "hemisphere", lights: rings, views: rings } };
+  const r = await page.request.post(`${base}/api/jobs`, { data: body, headers: { Authorization: `Bearer ${keys.operator}` } });
+  assert.equal(r.status(), 201, await r.text());
+  const job = await r.json();
+  await page.goto(`${base}/#/job/${job.id}`); // every reachable pair: seconds of work even at time scale 0
+  await page.getByRole("button", { name: "Pause" }).click();
+  await page.getByTestId("job-state").filter({ hasText: "paused" }).waitFor({ timeout: 30000 });
+  const paused = await (await page.request.get(`${base}/api/jobs/${job.id}`, { headers: { Authorization: `Bearer ${keys.operator}` } })).json();
+  assert.ok(paused.done < 272, `paused after ${paused.done} of 272`);
+  await shot("hemisphere-scan-paused");
+  await page.getByRole("button", { name: "Resume" }).click();
+  await page.getByTestId("job-state").filter({ hasText: "completed" }).waitFor({ timeout: 120000 });
+  await page.getByTestId("job-done").filter({ hasText: "272 / 272 samples (100 %)" }).waitFor();
 });
 
 await step("a Bonn database zip imported into the archive shows its sphere and the strategy comparison", async () => {

@@ -156,6 +156,8 @@
     {#if scan.notes}<p>{scan.notes}</p>{/if}
     <div class="row">
       <a href={fileUrl(`/api/scans/${scan.id}/export.zip`)} download data-testid="download-zip">dataset (zip)</a>
+      <a href={fileUrl(`/api/scans/${scan.id}/export`, { format: "ubo2003" })} download data-testid="download-ubo">Bonn layout (EXR)</a>
+      <a href={fileUrl(`/api/scans/${scan.id}/export`, { format: "ubo2003", images: "jpeg" })} download>Bonn layout (JPEG)</a>
       {#if inPlane && samples.length}
         <a href={fileUrl(`/api/scans/${scan.id}/cylinder.png`)} download data-testid="download-cylinder-png">cylinder (PNG)</a>
         <a href={fileUrl(`/api/scans/${scan.id}/cylinder.exr`)} download>cylinder (EXR)</a>
