@@ -18,12 +18,11 @@
   let kind = $state<"in-plane" | "hemisphere" | "directions">("in-plane");
   let listText = $state(""); // explicit directions, pasted or read from an uploaded file
   // a hemisphere's light and view sets: ubo81, or rings every `step` degrees up to `top`
-  let lightSet = $state<"ubo81" | "rings">("ubo81");
-  let lightStep = $state(15);
-  let lightTop = $state(75);
-  let viewSet = $state<"ubo81" | "rings">("ubo81");
-  let viewStep = $state(15);
-  let viewTop = $state(75);
+  type SetForm = { set: "ubo81" | "rings"; step: number; top: number };
+  let sets = $state<{ light: SetForm; view: SetForm }>({
+    light: { set: "ubo81", step: 15, top: 75 },
+    view: { set: "ubo81", step: 15, top: 75 },
+  });
   let reachable = $state<string | null>(null);
   let estimate = $state<string | null>(null);
   let apiError = $state<string | null>(null);
@@ -34,10 +33,9 @@
     if (!rig && rigs.length) rig = rigs[0].name;
   });
 
-  const spec = (set: "ubo81" | "rings", step: number, top: number): DirectionSpec =>
-    set === "ubo81" ? "ubo81" : { theta_step: step, theta_max: top };
-  const lights = $derived(spec(lightSet, lightStep, lightTop));
-  const views = $derived(spec(viewSet, viewStep, viewTop));
+  const spec = (f: SetForm): DirectionSpec => (f.set === "ubo81" ? "ubo81" : { theta_step: f.step, theta_max: f.top });
+  const lights = $derived(spec(sets.light));
+  const views = $derived(spec(sets.view));
   const listed = $derived(kind === "directions" ? parseDirections(listText) : null);
   const plan = $derived<JobIn["plan"]>(
     kind === "hemisphere"
@@ -153,26 +151,18 @@
     <label>or upload a .csv or .json file <input type="file" accept=".csv,.json,.txt,text/csv,application/json" data-testid="directions-file" onchange={upload} /></label>
   {:else}
     <h3>Plan: a hemisphere</h3>
-    <div class="row">
-      <label>Lights
-        <select data-testid="light-set" bind:value={lightSet}>
-          <option value="ubo81">ubo81 (the Bonn set, 81)</option><option value="rings">rings</option>
-        </select></label>
-      {#if lightSet === "rings"}
-        <label>every (deg) <input type="number" step="any" data-testid="light-step" bind:value={lightStep} /></label>
-        <label>up to theta (deg) <input type="number" step="any" data-testid="light-top" bind:value={lightTop} /></label>
-      {/if}
-    </div>
-    <div class="row">
-      <label>Views
-        <select data-testid="view-set" bind:value={viewSet}>
-          <option value="ubo81">ubo81 (the Bonn set, 81)</option><option value="rings">rings</option>
-        </select></label>
-      {#if viewSet === "rings"}
-        <label>every (deg) <input type="number" step="any" data-testid="view-step" bind:value={viewStep} /></label>
-        <label>up to theta (deg) <input type="number" step="any" data-testid="view-top" bind:value={viewTop} /></label>
-      {/if}
-    </div>
+    {#each ["light", "view"] as const as which (which)}
+      <div class="row">
+        <label>{which === "light" ? "Lights" : "Views"}
+          <select data-testid={`${which}-set`} bind:value={sets[which].set}>
+            <option value="ubo81">ubo81 (the Bonn set, 81)</option><option value="rings">rings</option>
+          </select></label>
+        {#if sets[which].set === "rings"}
+          <label>every (deg) <input type="number" step="any" data-testid={`${which}-step`} bind:value={sets[which].step} /></label>
+          <label>up to theta (deg) <input type="number" step="any" data-testid={`${which}-top`} bind:value={sets[which].top} /></label>
+        {/if}
+      </div>
+    {/each}
     {#if reachable}<p class="muted" data-testid="reachable">{reachable}</p>{/if}
   {/if}
   <div class="row">
