@@ -303,3 +303,23 @@ def test_a_worker_that_loses_its_rig_stops(env: Any) -> None:
     asyncio.run(main())
     with sessions() as s:
         assert s.get(RigRow, "sim").worker == "elsewhere:1"  # type: ignore[union-attr]
+
+
+def test_a_scan_shows_as_ended_only_once_its_manifest_is_written(env: Any, monkeypatch: pytest.MonkeyPatch) -> None:
+    sessions, archive = env
+    job_id = new_job(sessions, n=3)
+    with sessions() as s:
+        claim(s, "sim")
+
+    def full(scan: Any) -> None:
+        raise OSError("No space left on device")
+
+    monkeypatch.setattr(archive, "write_manifest", full)  # the manifest cannot be written at the scan's end
+    with pytest.raises(OSError, match="No space left"):  # the worker stops; restarted, it resumes the job
+        asyncio.run(run_job(sessions, make_rig(), archive, job_id))
+    with sessions() as s:
+        job = s.get(Job, job_id)
+        assert job is not None
+        assert job.scan is not None
+        assert job.scan.status == "running"  # not "completed" with no manifest (clients act on the status)
+        assert job.state is JobState.running

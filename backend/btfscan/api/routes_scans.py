@@ -521,7 +521,7 @@ def run_evaluation(scan_id: DbId, body: EvaluationIn, _: Operator, state: State,
     for st in body.strategies:
         if st not in STRATEGIES:
             raise ApiError(422, f"strategies: {st!r} is not one of {', '.join(sorted(STRATEGIES))}", "strategies")
-    dataset = load_dataset(state.archive.resolve(scan.folder))  # the manifest: the images are read in the background
+    dataset = state.archive.dataset(scan)  # from the rows (the images are read in the background)
     plan = dataset.path
     if not isinstance(plan, HemispherePlan):
         try:

@@ -154,11 +154,12 @@ def set_state(session: Session, job: Job, wanted: JobState, error: str | None = 
 
 
 def finish_scan(session: Session, scan: Scan, status: str, archive: Archive) -> None:
-    """The scan's end: its status and time committed, then its manifest, so the folder is a dataset."""
-    scan.status, scan.finished_at = status, utcnow()
-    session.commit()
+    """The scan's end: its manifest (from the rows), then its status and time committed with the caller's
+    changes, so a scan (and a job) that shows as ended is a dataset folder already."""
     session.refresh(scan)
     archive.write_manifest(scan)
+    scan.status, scan.finished_at = status, utcnow()
+    session.commit()
 
 
 def queue(session: Session, rig: str) -> list[Job]:
