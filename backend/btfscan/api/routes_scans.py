@@ -48,7 +48,7 @@ from btfscan.evaluation.interpolate import BTFInterpolator
 from btfscan.evaluation.report import evaluate
 from btfscan.evaluation.sphere import DenseHemisphere, budgets, evaluate_hemisphere, parse_light, render_sphere
 from btfscan.exr import read_exr, write_exr
-from btfscan.geometry import Direction, InPlanePath
+from btfscan.geometry import InPlanePath
 from btfscan.hemisphere import HemispherePlan
 from btfscan.imaging import Image, block_mean, mean_luminance, to_srgb8
 from btfscan.plans import Plan, plan_from_json
@@ -185,7 +185,7 @@ def _t(path: Plan | None, s: Sample) -> float | None:
     if path is None:
         return None
     try:
-        return path.t_of(Direction(s.theta_l, s.phi_l), Direction(s.theta_v, s.phi_v))
+        return path.t_of(*s.directions())
     except ValueError:
         return None
 
@@ -282,12 +282,17 @@ def cylinder_exr(
     scan_id: DbId, _: Viewer, state: State, session: Db, width: Annotated[int, Query(ge=16, le=4096)] = 512
 ) -> Response:
     """The cylinder as linear radiance."""
-    image = cylinders.get(state, _scan(session, scan_id), width)
+    return exr_response(cylinders.get(state, _scan(session, scan_id), width), f"scan{scan_id:06d}-cylinder.exr")
+
+
+def exr_response(image: Image, filename: str) -> Response:
+    """A rendered image as a linear EXR download."""
     with tempfile.TemporaryDirectory() as tmp:
-        write_exr(Path(tmp) / "c.exr", image)
-        data = (Path(tmp) / "c.exr").read_bytes()
-    headers = {"Content-Disposition": f'attachment; filename="scan{scan_id:06d}-cylinder.exr"'}
-    return Response(data, media_type="image/x-exr", headers=headers)
+        write_exr(Path(tmp) / "image.exr", image)
+        data = (Path(tmp) / "image.exr").read_bytes()
+    return Response(
+        data, media_type="image/x-exr", headers={"Content-Disposition": f'attachment; filename="{filename}"'}
+    )
 
 
 class SphereCache:
@@ -322,7 +327,7 @@ class SphereCache:
                 image = read_exr(state.archive.resolve(f"{scan.folder}/{s.image}"))
                 known[s.order] = block_mean(image, max(1, min(image.shape[:2]) // self.TEXTURE))
         samples = sorted(scan.samples, key=lambda s: s.order)
-        btf = BTFInterpolator([_directions(s) for s in samples], [known[s.order] for s in samples])
+        btf = BTFInterpolator([s.directions() for s in samples], [known[s.order] for s in samples])
         sphere = render_sphere(btf, light, size)
         with self.lock:
             self.images[which] = known
@@ -336,10 +341,6 @@ class SphereCache:
 
 
 spheres = SphereCache()
-
-
-def _directions(s: Sample) -> tuple[Direction, Direction]:
-    return Direction(s.theta_l, s.phi_l), Direction(s.theta_v, s.phi_v)
 
 
 def _light(text: str) -> tuple[float, float]:
@@ -368,11 +369,7 @@ def sphere_exr(
 ) -> Response:
     """The sphere as linear radiance."""
     image = spheres.get(state, _scan(session, scan_id), _light(light), size)
-    with tempfile.TemporaryDirectory() as tmp:
-        write_exr(Path(tmp) / "s.exr", image)
-        data = (Path(tmp) / "s.exr").read_bytes()
-    headers = {"Content-Disposition": f'attachment; filename="scan{scan_id:06d}-sphere.exr"'}
-    return Response(data, media_type="image/x-exr", headers=headers)
+    return exr_response(image, f"scan{scan_id:06d}-sphere.exr")
 
 
 @router.get("/scans/{scan_id:id}/export.zip", response_class=Response, responses=ZIP)

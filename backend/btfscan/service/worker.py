@@ -249,7 +249,7 @@ async def run_job(
         scan = _scan_for(session, job, archive)
         path = bind(plan_from_json(job.plan), rig.kinematics)
         try:
-            stored = [(path.point(path.t_of(*_directions(s))), s) for s in scan.samples]
+            stored = [(path.point(path.t_of(*s.directions())), s) for s in scan.samples]
         except ValueError as e:  # the rig's limits changed since the samples were taken
             set_state(session, job, JobState.failed, f"stored sample not on the plan as rig {rig.name} runs it: {e}")
             finish_scan(session, scan, "failed", archive)
@@ -322,10 +322,6 @@ async def run_job(
         set_state(session, job, JobState.completed)
         finish_scan(session, scan, "completed", archive)
         return job.state
-
-
-def _directions(s: Sample) -> tuple[Direction, Direction]:
-    return Direction(s.theta_l, s.phi_l), Direction(s.theta_v, s.phi_v)
 
 
 def _hold(session: Session, rig: str, state: str, message: str) -> None:

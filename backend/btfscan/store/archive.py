@@ -20,7 +20,7 @@ from sqlalchemy.orm import Session, selectinload
 from btfscan.dataset import Dataset, save_manifest
 from btfscan.dataset import Sample as DatasetSample
 from btfscan.exr import write_exr
-from btfscan.geometry import Direction, DirectionList, InPlanePath
+from btfscan.geometry import DirectionList, InPlanePath
 from btfscan.hemisphere import HemispherePlan
 from btfscan.imaging import Image
 from btfscan.plans import plan_from_json
@@ -111,8 +111,7 @@ class Archive:
         folder = self.resolve(scan.folder)
         samples = [
             DatasetSample(
-                Direction(s.theta_l, s.phi_l),
-                Direction(s.theta_v, s.phi_v),
+                *s.directions(),
                 s.image,
                 {"order": s.order, "sha256": s.sha256, "axes": s.axes, "exposures": s.exposures},
             )

@@ -27,6 +27,8 @@ from sqlalchemy import (
 )
 from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column, relationship
 
+from btfscan.geometry import Direction
+
 NAMING = {
     "ix": "ix_%(column_0_label)s",
     "uq": "uq_%(table_name)s_%(column_0_name)s",
@@ -160,6 +162,10 @@ class Sample(Base):
     sha256: Mapped[str] = mapped_column(String(64))
     captured_at: Mapped[datetime] = mapped_column(UtcDateTime(), default=utcnow)
     scan: Mapped[Scan] = relationship(back_populates="samples")
+
+    def directions(self) -> tuple[Direction, Direction]:
+        """(light, view) of the sample."""
+        return Direction(self.theta_l, self.phi_l), Direction(self.theta_v, self.phi_v)
 
 
 class ApiKey(Base):
