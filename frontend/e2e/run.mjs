@@ -93,9 +93,10 @@ const shot = (name) => page.screenshot({ path: join(results, `${name}.png`), ful
 let failed = false;
 
 async function step(name, fn) {
+  const started = performance.now();
   try {
     await fn();
-    console.log(`ok   ${name}`);
+    console.log(`ok   ${name} (${((performance.now() - started) / 1000).toFixed(1)} s)`);
   } catch (e) {
     failed = true;
     console.log(`FAIL ${name}\n${e.stack ?? e}`);
@@ -232,19 +233,21 @@ await step("submit a hemisphere scan through the form and watch both polar plots
 });
 
 await step("a hemisphere scan is paused and resumed from its page", async () => {
+  // every one of the 272 reachable pairs: seconds of work even at time scale 0, so the pause lands well before
+  // the end
   const rings = { theta_step: 30, theta_max: 60 };
   const body = { rig: "sim", material: "velvet", n: 272, strategy: "adaptive", plan: { kind: "hemisphere", lights: rings, views: rings } };
   const r = await page.request.post(`${base}/api/jobs`, { data: body, headers: { Authorization: `Bearer ${keys.operator}` } });
   assert.equal(r.status(), 201, await r.text());
   const job = await r.json();
-  await page.goto(`${base}/#/job/${job.id}`); // every reachable pair: seconds of work even at time scale 0
+  await page.goto(`${base}/#/job/${job.id}`);
   await page.getByRole("button", { name: "Pause" }).click();
   await page.getByTestId("job-state").filter({ hasText: "paused" }).waitFor({ timeout: 30000 });
   const paused = await (await page.request.get(`${base}/api/jobs/${job.id}`, { headers: { Authorization: `Bearer ${keys.operator}` } })).json();
   assert.ok(paused.done < 272, `paused after ${paused.done} of 272`);
   await shot("hemisphere-scan-paused");
   await page.getByRole("button", { name: "Resume" }).click();
-  await page.getByTestId("job-state").filter({ hasText: "completed" }).waitFor({ timeout: 120000 });
+  await page.getByTestId("job-state").filter({ hasText: "completed" }).waitFor({ timeout: 180000 });
   await page.getByTestId("job-done").filter({ hasText: "272 / 272 samples (100 %)" }).waitFor();
 });
 

@@ -12,12 +12,28 @@
   let evaluating = $state(false);
   let progress = $state<Evaluation | null>(null);
 
+  // one load at a time: samples that arrive while one is in flight are fetched together by one more after it,
+  // so a fast scan costs the server as many reloads as it can answer, not one per sample
+  let loading = false;
+  let again = false;
   async function load(): Promise<void> {
+    if (loading) {
+      again = true;
+      return;
+    }
+    loading = true;
     try {
-      [scan, samples] = await Promise.all([api.scan(scanId), api.samples(scanId)]);
-      error = null;
-    } catch (e) {
-      error = (e as Error).message;
+      do {
+        again = false;
+        try {
+          [scan, samples] = await Promise.all([api.scan(scanId), api.samples(scanId)]);
+          error = null;
+        } catch (e) {
+          error = (e as Error).message;
+        }
+      } while (again);
+    } finally {
+      loading = false;
     }
   }
 
@@ -25,6 +41,18 @@
     void version;
     load();
   });
+
+  // the cylinder or sphere preview follows the samples one render at a time: a new one is asked for when the
+  // last has arrived (the server renders each sample count once; a render per sample would queue behind)
+  let previewN = $state(0);
+  let previewBusy = $state(false);
+  $effect(() => {
+    if (!previewBusy && samples.length !== previewN) {
+      previewBusy = samples.length > 0;
+      previewN = samples.length;
+    }
+  });
+  const previewDone = () => (previewBusy = false);
 
   const kind = $derived((scan?.plan?.kind as string | undefined) ?? "in-plane");
   const inPlane = $derived(kind === "in-plane");
@@ -201,7 +229,7 @@
       {/if}
       {#if inPlane && samples.length}
         <h3>Cylinder from the samples so far</h3>
-        <img class="preview" alt="cylinder preview" data-testid="cylinder" src={fileUrl(`/api/scans/${scan.id}/cylinder.png`, { n: samples.length })} />
+        <img class="preview" alt="cylinder preview" data-testid="cylinder" src={fileUrl(`/api/scans/${scan.id}/cylinder.png`, { n: previewN })} onload={previewDone} onerror={previewDone} />
       {/if}
       {#if hemisphere && samples.length}
         <h3>Sphere from the samples so far</h3>
@@ -211,7 +239,7 @@
             <option value="45,0">45°</option>
             <option value="70,0">grazing (70°)</option>
           </select></label>
-        <img class="preview" alt="sphere preview" data-testid="sphere" src={fileUrl(`/api/scans/${scan.id}/sphere.png`, { light: sphereLight, n: samples.length })} />
+        <img class="preview" alt="sphere preview" data-testid="sphere" src={fileUrl(`/api/scans/${scan.id}/sphere.png`, { light: sphereLight, n: previewN })} onload={previewDone} onerror={previewDone} />
       {/if}
     </section>
   </div>
