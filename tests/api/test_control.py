@@ -135,8 +135,27 @@ def test_move_and_the_emergency_stop(slow_api: Api) -> None:
     assert reset.status_code == 200, reset.text
     assert reset.json()["state"] == "done"
     assert api.client.get("/api/rigs/sim", headers=viewer).json()["state"] == "paused"
-    assert api.client.post(f"/api/jobs/{job}/resume", headers=operator).status_code == 200
-    assert api.wait(job, "completed")["done"] == 12
+    resumed = api.client.post(f"/api/jobs/{job}/resume", headers=operator).json()
+    assert resumed["state"] == "running"
+    assert resumed["error"] is None  # the stop's message is over once the job goes on: it lives in the history
+    finished = api.wait(job, "completed")
+    assert finished["done"] == 12
+    assert finished["error"] is None
+    history = api.client.get(f"/api/jobs/{job}/events", headers=viewer).json()
+    assert [e["data"]["state"] for e in history] == ["queued", "running", "paused", "running", "completed"]
+    assert history[2]["text"] == f"job {job} paused: {state['error']}"
+    assert history[3]["text"] == f"job {job} running by operator-key"
+    with_samples = api.client.get(f"/api/jobs/{job}/events?samples=true", headers=viewer).json()
+    assert len(with_samples) == len(history) + 12
+    log = api.client.get("/api/rigs/sim/events", headers=viewer).json()  # newest first
+    texts = [e["text"] for e in log]
+    assert texts[0] == f"job {job} completed"
+    assert any(t.startswith("rig sim stopped: emergency stop by operator-key") for t in texts)
+    assert any(t.startswith("rig sim") and "reset by operator-key" in t for t in texts)
+    older = api.client.get(f"/api/rigs/sim/events?before={log[1]['id']}&limit=1", headers=viewer).json()
+    assert [e["id"] for e in older] == [log[2]["id"]]
+    assert api.client.get("/api/rigs/nope/events", headers=viewer).status_code == 404
+    assert api.client.get("/api/jobs/999/events", headers=viewer).status_code == 404
     engine = make_engine(api.settings.database_url)
     with sessionmaker(engine)() as s:
         points = [(x.theta_v, x.phi_v) for x in s.scalars(select(Sample))]

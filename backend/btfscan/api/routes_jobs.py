@@ -8,13 +8,14 @@ from fastapi import APIRouter, Query
 from sqlalchemy import func, select
 from sqlalchemy.orm import Session, selectinload
 
-from btfscan.api.deps import ApiError, Db, DbId, Operator, State, Viewer
+from btfscan.api.deps import MAX_ID, ApiError, Db, DbId, Operator, Principal, State, Viewer
 from btfscan.api.schemas import (
     MAX_EXCLUDED_SHOWN,
     AxisOut,
     CommandOut,
     DirectionIn,
     EstimateOut,
+    EventOut,
     ExcludedOut,
     JobIn,
     JobOut,
@@ -30,9 +31,10 @@ from btfscan.hemisphere import Excluded, HemispherePlan
 from btfscan.rig.config import RigSpec
 from btfscan.rig.kinematics import Axes
 from btfscan.service.eta import estimate
+from btfscan.service.events import as_message, describe
 from btfscan.service.jobs import JobInvalid, JobRequest, finish_scan, queue, reorder, set_state, submit, validate
 from btfscan.service.rigs import HELD, command, rig_state
-from btfscan.store.models import Job, JobState, RigCommand, RigRow, Sample
+from btfscan.store.models import Event, Job, JobState, RigCommand, RigRow, Sample
 
 router = APIRouter(prefix="/api")
 
@@ -141,6 +143,30 @@ def rig_commands(
     _row(session, name)
     rows = session.scalars(select(RigCommand).where(RigCommand.rig == name).order_by(RigCommand.id.desc()).limit(limit))
     return [build(CommandOut, c) for c in rows]
+
+
+def _events(rows: Any) -> list[EventOut]:
+    return [
+        EventOut(**{k: m[k] for k in ("id", "kind", "job", "rig", "at")}, text=describe(m), data=m)
+        for m in map(as_message, rows)
+    ]
+
+
+@router.get("/rigs/{name}/events", response_model=list[EventOut], tags=["rigs"])
+def rig_events(
+    name: str,
+    _: Viewer,
+    session: Db,
+    limit: Annotated[int, Query(ge=1, le=1000)] = 100,
+    before: Annotated[int | None, Query(ge=1, le=MAX_ID, description="only events older than this id (paging)")] = None,
+) -> list[EventOut]:
+    """The rig's log, newest first: its state changes and faults, its jobs' state changes (who asked) and
+    retries, queue changes; stored samples are left out (a scan's samples are its own page)."""
+    _row(session, name)
+    query = select(Event).where(Event.rig == name, Event.kind != "sample")
+    if before is not None:
+        query = query.where(Event.id < before)
+    return _events(session.scalars(query.order_by(Event.id.desc()).limit(limit)))
 
 
 @router.get("/rigs/{name}/queue", response_model=list[JobOut], tags=["jobs"])
@@ -306,6 +332,19 @@ def get_job(job_id: DbId, _: Viewer, state: State, session: Db) -> JobOut:
     return job_outs(state, session, [_job(session, job_id)])[0]
 
 
+@router.get("/jobs/{job_id:id}/events", response_model=list[EventOut], tags=["jobs"])
+def job_events(
+    job_id: DbId, _: Viewer, session: Db, samples: Annotated[bool, Query(description="with each stored sample")] = False
+) -> list[EventOut]:
+    """The job's history, oldest first: every state change (with who asked and why), retries, and with
+    `samples=true` each stored sample."""
+    _job(session, job_id)
+    query = select(Event).where(Event.job_id == job_id)
+    if not samples:
+        query = query.where(Event.kind != "sample")
+    return _events(session.scalars(query.order_by(Event.id)))
+
+
 @router.patch("/jobs/{job_id:id}", response_model=JobOut, tags=["jobs"])
 def patch_job(job_id: DbId, body: JobPatch, _: Operator, state: State, session: Db) -> JobOut:
     job = _job(session, job_id)
@@ -321,14 +360,14 @@ def patch_job(job_id: DbId, body: JobPatch, _: Operator, state: State, session: 
     return job_outs(state, session, [job])[0]
 
 
-def _act(state: State, session: Session, job_id: int, wanted: JobState) -> JobOut:
+def _act(state: State, session: Session, job_id: int, wanted: JobState, who: Principal) -> JobOut:
     job = _job(session, job_id)
     if wanted is JobState.running:
         row = session.get(RigRow, job.rig)
         if row is not None and row.state in HELD:
             raise ApiError(409, f"rig {job.rig} is {row.state} ({row.message}); reset it before resuming job {job_id}")
     was = job.state
-    set_state(session, job, wanted)
+    set_state(session, job, wanted, by=who.who)
     if wanted is JobState.cancelled and was is JobState.paused and job.scan is not None:
         finish_scan(session, job.scan, "cancelled", state.archive)  # no worker holds it: close the scan here
     session.commit()
@@ -336,17 +375,17 @@ def _act(state: State, session: Session, job_id: int, wanted: JobState) -> JobOu
 
 
 @router.post("/jobs/{job_id:id}/cancel", response_model=JobOut, tags=["jobs"])
-def cancel_job(job_id: DbId, _: Operator, state: State, session: Db) -> JobOut:
+def cancel_job(job_id: DbId, who: Operator, state: State, session: Db) -> JobOut:
     """Cancel: a queued or paused job at once, a running one at the next sample boundary (samples kept)."""
-    return _act(state, session, job_id, JobState.cancelled)
+    return _act(state, session, job_id, JobState.cancelled, who)
 
 
 @router.post("/jobs/{job_id:id}/pause", response_model=JobOut, tags=["jobs"])
-def pause_job(job_id: DbId, _: Operator, state: State, session: Db) -> JobOut:
+def pause_job(job_id: DbId, who: Operator, state: State, session: Db) -> JobOut:
     """Pause at the next sample boundary; the job keeps its rig until resumed or cancelled."""
-    return _act(state, session, job_id, JobState.paused)
+    return _act(state, session, job_id, JobState.paused, who)
 
 
 @router.post("/jobs/{job_id:id}/resume", response_model=JobOut, tags=["jobs"])
-def resume_job(job_id: DbId, _: Operator, state: State, session: Db) -> JobOut:
-    return _act(state, session, job_id, JobState.running)
+def resume_job(job_id: DbId, who: Operator, state: State, session: Db) -> JobOut:
+    return _act(state, session, job_id, JobState.running, who)

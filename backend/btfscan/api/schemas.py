@@ -286,6 +286,16 @@ class MoveIn(Input):
     )
 
 
+class EventOut(BaseModel):
+    id: int
+    kind: Literal["job", "sample", "rig", "retry", "queue"]
+    job: int | None
+    rig: str | None
+    at: datetime
+    text: str = Field(description="the event in words, as the dashboard's log shows it")
+    data: dict[str, Any] = Field(description="the event as the WebSocket sends it")
+
+
 class CommandOut(BaseModel):
     id: int
     rig: str

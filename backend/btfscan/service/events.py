@@ -44,6 +44,27 @@ def as_message(event: Event) -> dict[str, Any]:
     }
 
 
+def describe(message: dict[str, Any]) -> str:
+    """An event (as `as_message` gives it) in words: "paused by alice: emergency stop ...", "retry 2 of 3: ..."."""
+    kind = message["kind"]
+    if kind == "job":
+        text = f"job {message['job']} {message['state']}"
+        if message.get("by"):
+            text += f" by {message['by']}"
+        return text + (f": {message['error']}" if message.get("error") else "")
+    if kind == "retry":
+        return f"job {message['job']}: retry {message['attempt']} of {message['of']}: {message['error']}"
+    if kind == "rig":
+        return f"rig {message['rig']} {message['state']}" + (
+            f": {message['message']}" if message.get("message") else ""
+        )
+    if kind == "queue":
+        return f"queue of rig {message['rig']} reordered: jobs {', '.join(map(str, message['order']))}"
+    if kind == "sample":
+        return f"job {message['job']}: sample {message['order'] + 1} stored"
+    return f"{kind} event"
+
+
 @dataclass(eq=False)
 class Subscriber:
     jobs: frozenset[int] | None  # None: every job and rig event

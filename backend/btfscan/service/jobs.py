@@ -144,12 +144,15 @@ def claim(session: Session, rig: str) -> Job | None:
     return job
 
 
-def set_state(session: Session, job: Job, wanted: JobState, error: str | None = None) -> None:
-    """`transition` plus the event that tells the watchers, in the caller's transaction."""
+def set_state(session: Session, job: Job, wanted: JobState, error: str | None = None, by: str | None = None) -> None:
+    """`transition` plus the event that tells the watchers (and keeps the job's history: its events), in the
+    caller's transaction. `by`: the key that asked for it, when a person did."""
     transition(job, wanted, error)
     payload: dict[str, Any] = {"state": wanted.value}
     if error is not None:
         payload["error"] = error
+    if by is not None:
+        payload["by"] = by
     publish(session, "job", payload, job.id, job.rig)
 
 
@@ -197,5 +200,4 @@ def transition(job: Job, wanted: JobState, error: str | None = None) -> None:
         job.started_at = utcnow()
     if wanted in (JobState.completed, JobState.failed, JobState.cancelled):
         job.finished_at = utcnow()
-    if error is not None:
-        job.error = error
+    job.error = error  # why the job is in this state (paused by a stop, failed); the past is in its events
