@@ -101,6 +101,8 @@ def test_move_and_the_emergency_stop(slow_api: Api) -> None:
     wait_for("the worker", lambda: api.client.get("/api/rigs/sim", headers=viewer).json()["state"] == "idle")
     rig = api.client.get("/api/rigs/sim", headers=viewer).json()
     assert rig["stage"] == "simulated"
+    assert "black-velvet" in rig["materials"]  # what its virtual camera renders when a job names it
+    assert rig["default_material"] == "green-resin"
     assert rig["axes"]["tilt"]["low"] is not None
     moved = api.client.post("/api/rigs/sim/move", json={"axes": {"pan": 10, "tilt": 20, "light": 30}}, headers=operator)
     assert moved.status_code == 200, moved.text

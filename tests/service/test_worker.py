@@ -9,6 +9,7 @@ from collections.abc import Callable
 from datetime import timedelta
 from typing import Any
 
+import numpy as np
 import pytest
 from sqlalchemy import select
 from sqlalchemy.orm import Session, sessionmaker
@@ -323,3 +324,32 @@ def test_a_scan_shows_as_ended_only_once_its_manifest_is_written(env: Any, monke
         assert job.scan is not None
         assert job.scan.status == "running"  # not "completed" with no manifest (clients act on the status)
         assert job.state is JobState.running
+
+
+@pytest.mark.parametrize(
+    ("material", "rendered"),
+    [("black-velvet", "black-velvet"), ("random:7", "random:7"), ("sample 3 from the shelf", "green-resin")],
+)
+def test_a_virtual_camera_renders_the_jobs_material_when_it_names_a_simulated_one(
+    env: Any, material: str, rendered: str
+) -> None:
+    sessions, archive = env
+    with sessions() as s:
+        job_id = submit(s, JobRequest("sim", PLAN, "uniform", 3, material), KIN).id
+        claim(s, "sim")
+    rig = make_rig()  # configured with green-resin
+    assert asyncio.run(run_job(sessions, rig, archive, job_id)) is JobState.completed
+    with sessions() as s:
+        scan = s.get(Job, job_id).scan  # type: ignore[union-attr]
+        assert scan is not None
+        assert scan.material == material
+        ds = load_dataset(archive.resolve(scan.folder))
+    for i, sample in enumerate(ds.samples):
+        image = ds.image(i)
+        off = {  # mean absolute difference from each material's render, relative to its mean
+            name: float(np.mean(np.abs(image - truth)) / np.mean(truth))
+            for name in ("black-velvet", "random:7", "green-resin")
+            for truth in [Material(name, 16).render(sample.light, sample.view)]
+        }
+        assert off[rendered] < 0.1, f"sample {i}: {off}"
+        assert all(off[rendered] < v / 3 for k, v in off.items() if k != rendered), f"sample {i}: {off}"

@@ -28,6 +28,7 @@ from btfscan.api.schemas import (
 )
 from btfscan.geometry import Direction
 from btfscan.hemisphere import Excluded, HemispherePlan
+from btfscan.materials import material_names
 from btfscan.rig.config import RigSpec
 from btfscan.rig.kinematics import Axes
 from btfscan.service.eta import estimate
@@ -49,13 +50,17 @@ def _spec(state: State, rig: str) -> RigSpec:
 def _rig_out(session: Session, row: RigRow) -> RigOut:
     current, job_id = rig_state(session, row)
     cfg = row.config
+    camera = cfg.get("camera", {})
+    virtual = camera.get("kind") == "virtual"
     waiting = session.scalar(select(func.count(Job.id)).where(Job.rig == row.name, Job.state == JobState.queued))
     return RigOut(
         name=row.name,
         state=current,
         message=row.message,
         stage=str(cfg.get("stage", {}).get("kind", "?")),
-        camera=str(cfg.get("camera", {}).get("kind", "?")),
+        camera=str(camera.get("kind", "?")),
+        materials=material_names() if virtual else None,
+        default_material=str(camera.get("material")) if virtual else None,
         axes={k: AxisOut(**v) for k, v in cfg.get("axes", {}).items()},
         exposures_s=list(cfg.get("exposures_s", [])),
         position=row.position,

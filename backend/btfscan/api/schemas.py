@@ -267,6 +267,13 @@ class RigOut(BaseModel):
     message: str | None
     stage: str
     camera: str
+    materials: list[str] | None = Field(
+        description="a simulated rig: the materials its virtual camera renders when a job names one (besides "
+        "these, every random:SEED); null on a real camera, which sees what is mounted"
+    )
+    default_material: str | None = Field(
+        description="a simulated rig: what it renders for a job whose material is none of `materials`"
+    )
     axes: dict[str, AxisOut]
     exposures_s: list[float]
     position: dict[str, float] | None

@@ -17,7 +17,7 @@ from numpy.typing import NDArray
 from btfscan.evaluation.experiment import DenseScan
 from btfscan.geometry import Direction
 from btfscan.imaging import Image
-from btfscan.materials import Material
+from btfscan.materials import Material, check_material
 from btfscan.rig.errors import DeviceError
 from btfscan.rig.kinematics import Kinematics, Unreachable
 from btfscan.rig.stage import Stage
@@ -124,10 +124,30 @@ class VirtualCamera:
         self, material: Material, stage: Stage, kinematics: Kinematics, sensor: Sensor | None = None, seed: int = 0
     ) -> None:
         self.material, self.stage, self.kinematics = material, stage, kinematics
+        self.configured = material  # what is "mounted" when a job names no simulated material
         self.sensor = sensor or Sensor()
         self.rng = np.random.default_rng(seed)
         self._pose: tuple[float, ...] | None = None
         self._radiance: Image | None = None
+
+    def mount(self, name: str) -> str:
+        """Render the simulated material `name` from now on (a job's material, when it names one of the
+        library or `random:SEED`); any other name keeps the configured material. Returns what is rendered."""
+        try:
+            check_material(name)
+        except ValueError:
+            name = self.configured.name
+        if name == self.material.name:
+            return name
+        # the configured material and the current one keep their maps; another is built (once per job)
+        chosen = (
+            self.configured
+            if name == self.configured.name
+            else Material(name, self.configured.size, self.configured.seed)
+        )
+        if chosen is not self.material:
+            self.material, self._pose, self._radiance = chosen, None, None
+        return chosen.name
 
     async def radiance(self) -> Image:
         axes = await self.stage.position()

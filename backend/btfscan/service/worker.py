@@ -257,6 +257,9 @@ async def run_job(
         # building the sampler reads every stored image and compares them: off the event loop, so heartbeats
         # and the emergency stop are not kept waiting behind it
         visits = await asyncio.to_thread(_resumed, job.strategy, path, job.n, rig, archive, scan.folder, stored)
+        mount = getattr(rig.camera, "mount", None)  # a virtual camera renders the job's simulated material
+        if mount is not None:
+            mount(job.material)
         order = len(scan.samples)
         model, stamps = RigModel.of_rig(rig), [s.captured_at for s in scan.samples]
         rig_row = session.get(RigRow, rig.name)

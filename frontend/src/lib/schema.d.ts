@@ -1162,10 +1162,20 @@ export interface components {
             };
             /** Camera */
             camera: string;
+            /**
+             * Default Material
+             * @description a simulated rig: what it renders for a job whose material is none of `materials`
+             */
+            default_material: string | null;
             /** Exposures S */
             exposures_s: number[];
             /** Job Id */
             job_id: number | null;
+            /**
+             * Materials
+             * @description a simulated rig: the materials its virtual camera renders when a job names one (besides these, every random:SEED); null on a real camera, which sees what is mounted
+             */
+            materials: string[] | null;
             /** Message */
             message: string | null;
             /** Name */
