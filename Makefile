@@ -9,7 +9,7 @@ STAMP := $(VENV)/.setup-done
 FRONT := frontend
 FRONT_STAMP := $(FRONT)/node_modules/.install-done
 FRONT_BUILD := $(FRONT)/dist/index.html
-FRONT_SOURCES := $(shell find $(FRONT)/src $(FRONT)/public -type f 2>/dev/null) $(FRONT)/index.html $(FRONT)/vite.config.ts $(FRONT)/tsconfig.json
+FRONT_SOURCES := $(shell find $(FRONT)/src $(FRONT)/public $(FRONT)/scripts -type f 2>/dev/null) $(FRONT)/package.json $(FRONT)/index.html $(FRONT)/vite.config.ts $(FRONT)/tsconfig.json
 
 setup: $(STAMP) $(FRONT_BUILD)
 

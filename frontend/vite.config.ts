@@ -5,7 +5,7 @@ import { defineConfig } from "vitest/config";
 export default defineConfig(({ mode }) => ({
   plugins: [svelte()],
   server: { proxy: { "/api": { target: "http://127.0.0.1:8000", ws: true } } },
-  build: { chunkSizeWarningLimit: 5000 },
+  build: { chunkSizeWarningLimit: 1200 }, // plotly's partial bundle is one chunk of about 1.1 MB, loaded lazily
   test: { environment: "jsdom", include: ["src/**/*.test.ts"] },
   resolve: mode === "test" ? { conditions: ["browser"] } : undefined, // Svelte's client build under vitest
 }));

@@ -338,6 +338,56 @@ await step("a viewer key cannot submit, and the form says why", async () => {
   await shot("viewer");
 });
 
+await step("the first load: the entry chunk is small and compressed, plotly comes only with a plot (printed: first paint)", async () => {
+  // a browser of its own with an empty cache per load: what a newcomer's first visit costs
+  const browser = await chromium.launch({ executablePath: process.env.CHROMIUM ?? "/usr/bin/chromium", args: CHROMIUM_FLAGS });
+  const median = (xs) => [...xs].sort((a, b) => a - b)[Math.floor(xs.length / 2)];
+  async function load(path, network, drawn = null) {
+    const ctx = await browser.newContext({ viewport: { width: 1280, height: 900 } });
+    const p = await ctx.newPage();
+    if (network) {
+      const cdp = await ctx.newCDPSession(p);
+      await cdp.send("Network.enable");
+      await cdp.send("Network.emulateNetworkConditions", { offline: false, ...network });
+    }
+    await p.goto(`${base}${path}`, { waitUntil: "load" });
+    await p.waitForFunction(() => performance.getEntriesByName("first-contentful-paint").length > 0);
+    if (drawn) await p.locator(`[data-testid="${drawn}"] .scatterlayer`).waitFor();
+    const measured = await p.evaluate(() => ({
+      paint: performance.getEntriesByName("first-contentful-paint")[0].startTime,
+      scripts: performance.getEntriesByType("resource").filter((r) => r.name.endsWith(".js"))
+        .map((r) => ({ name: r.name.split("/").pop(), sent: r.encodedBodySize, size: r.decodedBodySize })),
+    }));
+    await ctx.close();
+    return measured;
+  }
+  const loopback = [];
+  for (let i = 0; i < 5; i++) loopback.push(await load("/#/"));
+  const slow = [];
+  const fiveMbit = { latency: 100, downloadThroughput: (5e6 / 8), uploadThroughput: (5e6 / 8) };
+  for (let i = 0; i < 3; i++) slow.push(await load("/#/", fiveMbit));
+  const entry = loopback[0].scripts.find((r) => r.name.startsWith("index-"));
+  assert.ok(entry, `no entry chunk among ${JSON.stringify(loopback[0].scripts)}`);
+  assert.ok(entry.sent < entry.size, `the entry chunk came uncompressed (${entry.sent} bytes)`);
+  assert.ok(!loopback[0].scripts.some((r) => r.name.startsWith("plotly")), "the rigs view (no plot) loaded plotly");
+  const withPlot = await load(`/${new URL(jobUrl).hash}`, null, "placement"); // the first scan's page and its plot
+  const plotly = withPlot.scripts.find((r) => r.name.startsWith("plotly"));
+  assert.ok(plotly && plotly.sent < plotly.size, "the plot's view did not load plotly, or loaded it uncompressed");
+  const kB = (n) => `${(n / 1024).toFixed(1)} kB`;
+  const numbers = {
+    first_paint_loopback_ms: Math.round(median(loopback.map((l) => l.paint))),
+    first_paint_5mbit_100ms_ms: Math.round(median(slow.map((l) => l.paint))),
+    entry_chunk_sent_bytes: entry.sent,
+    entry_chunk_bytes: entry.size,
+    plotly_chunk_sent_bytes: plotly?.sent ?? null,
+  };
+  console.log(`     first paint (median, empty cache): ${numbers.first_paint_loopback_ms} ms on loopback (5 loads), ` +
+    `${numbers.first_paint_5mbit_100ms_ms} ms at 5 Mbit/s with 100 ms RTT (3 loads)`);
+  console.log(`     entry chunk ${kB(entry.sent)} sent (${kB(entry.size)} unpacked); plotly ${plotly ? `${kB(plotly.sent)} sent, only on a view with a plot` : "not loaded"}`);
+  writeFileSync(join(results, "first-load.json"), `${JSON.stringify(numbers, null, 2)}\n`);
+  await browser.close();
+});
+
 await step("no console errors", async () => {
   assert.deepEqual(problems, []);
 });

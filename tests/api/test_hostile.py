@@ -4,6 +4,7 @@ carrying files the format does not define, and the HTTP details a pooled client 
 
 from __future__ import annotations
 
+import gzip
 import http.client
 import io
 import json
@@ -99,6 +100,36 @@ def test_the_dashboard_serves_its_page_and_files_and_404_for_anything_else(spa_a
         r = c.get(path)
         assert r.status_code == 404, (path, r.status_code)
         assert r.json()["detail"].startswith("no ")
+
+
+def test_the_build_is_served_precompressed_with_cache_headers(spa_api: Api, tmp_path: Path) -> None:
+    assets = tmp_path / "dist" / "assets"
+    script = b"console.log('btfscan');" * 200
+    (assets / "index-abc123.js").write_bytes(script)
+    (assets / "index-abc123.js.gz").write_bytes(gzip.compress(script))
+    (assets / "index-abc123.js.br").write_bytes(b"brotli bytes stand in here")  # served as they are
+    (assets / "plain-1.css").write_bytes(b"body{}")
+    c = spa_api.client
+
+    def get(path: str, accept: str) -> Any:
+        return c.get(path, headers={"Accept-Encoding": accept})
+
+    br = get("/assets/index-abc123.js", "gzip, deflate, br")
+    assert br.headers["content-encoding"] == "br"
+    assert br.headers["cache-control"] == "public, max-age=31536000, immutable"
+    assert br.headers["content-type"].startswith("text/javascript")
+    assert br.headers["vary"] == "Accept-Encoding"
+    gz = get("/assets/index-abc123.js", "gzip;q=1.0, br;q=0")  # brotli refused
+    assert gz.headers["content-encoding"] == "gzip"
+    assert gz.content == script  # the client undid the gzip: the bytes are the build's
+    plain = get("/assets/index-abc123.js", "identity")
+    assert "content-encoding" not in plain.headers
+    assert plain.content == script
+    assert "content-encoding" not in get("/assets/plain-1.css", "br").headers  # nothing precompressed: as is
+    page = get("/", "br")
+    assert page.headers["cache-control"] == "no-cache"  # a new build is seen on the next load
+    assert get("/assets/%2e%2e/index.html", "br").status_code == 404  # not out of assets/
+    assert get("/assets/nothing.js", "br").status_code == 404
 
 
 def _dataset_zip(tmp_path: Path, extra: dict[str, bytes] | None = None, method: int = zipfile.ZIP_STORED) -> bytes:

@@ -11,15 +11,15 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
+import mimetypes
 import threading
 from collections.abc import AsyncIterator
 from pathlib import Path
 from typing import Annotated, Any
 
-from fastapi import APIRouter, Depends, FastAPI, Query, WebSocket, WebSocketDisconnect
+from fastapi import APIRouter, Depends, FastAPI, Query, Request, WebSocket, WebSocketDisconnect
 from fastapi.openapi.utils import get_openapi
 from fastapi.responses import FileResponse, HTMLResponse
-from fastapi.staticfiles import StaticFiles
 from pydantic import Field
 from sqlalchemy import select
 from sqlalchemy.orm import sessionmaker
@@ -288,21 +288,64 @@ def _key_out(row: ApiKey) -> KeyOut:
     return build(KeyOut, row)
 
 
+IMMUTABLE = "public, max-age=31536000, immutable"  # a hashed asset: a new build has new names
+REVALIDATE = "no-cache"  # index.html and unhashed files: asked again each load (a new build shows at once)
+
+
+def accepted_encodings(header: str) -> set[str]:
+    """The content codings an Accept-Encoding header allows (`q=0` refuses one)."""
+    allowed = set()
+    for part in header.split(","):
+        name, _, params = part.strip().partition(";")
+        q = params.strip()
+        if name and not (q.startswith("q=") and _q(q[2:]) == 0.0):
+            allowed.add(name.strip().lower())
+    return allowed
+
+
+def _q(text: str) -> float:
+    try:
+        return float(text)
+    except ValueError:
+        return 1.0
+
+
+def static_file(request: Request, path: Path, cache: str) -> FileResponse:
+    """`path`, or its brotli / gzip copy from the build when the browser takes it (made by the frontend's
+    scripts/compress.mjs), with the cache policy `cache`."""
+    media_type = mimetypes.guess_type(path.name)[0] or "application/octet-stream"
+    headers = {"Cache-Control": cache, "Vary": "Accept-Encoding"}
+    accepted = accepted_encodings(request.headers.get("accept-encoding", ""))
+    for coding, suffix in (("br", ".br"), ("gzip", ".gz")):
+        packed = path.with_name(path.name + suffix)
+        if coding in accepted and packed.is_file():
+            return FileResponse(packed, media_type=media_type, headers={**headers, "Content-Encoding": coding})
+    return FileResponse(path, media_type=media_type, headers=headers)
+
+
 def _mount_frontend(app: FastAPI, dist: Path) -> None:
     if (dist / "index.html").is_file():
-        app.mount("/assets", StaticFiles(directory=dist / "assets", check_dir=False), name="assets")
         root = dist.resolve()
+        assets = (dist / "assets").resolve()
+
+        @app.get("/assets/{name:path}", include_in_schema=False)
+        def asset(name: str, request: Request) -> FileResponse:
+            """The build's hashed files: compressed when the browser takes it, cached for good."""
+            target = _inside(assets, name)
+            if target is None:
+                raise ApiError(404, f"no asset /assets/{name[:200]}")
+            return static_file(request, target, IMMUTABLE)
 
         @app.get("/{page:path}", include_in_schema=False)
-        def spa(page: str) -> FileResponse:
+        def spa(page: str, request: Request) -> FileResponse:
             """The dashboard (one page; its views are #/ routes) and the files of its build; nothing else."""
             if page in ("", "index.html"):
-                return FileResponse(dist / "index.html")
+                return static_file(request, dist / "index.html", REVALIDATE)
             target = _inside(root, page)
             if target is None:
                 where = "API route" if page.startswith("api/") else "page"
                 raise ApiError(404, f"no {where} /{page[:200]}")
-            return FileResponse(target)
+            return static_file(request, target, REVALIDATE)
 
         return
 

@@ -1,6 +1,8 @@
 <script lang="ts">
   import { api, fileUrl, type Evaluation, type JobPlan, type Sample, type Scan } from "../lib/api";
-  import Plot from "../lib/Plot.svelte";
+  import Plot, { type Clicked } from "../lib/Plot.svelte";
+  import { fromXY, polarLayout, xy } from "../lib/polar";
+  import { theme } from "../lib/theme.svelte";
   import { setDirections, type DirectionSpec } from "../lib/plan";
   import { denied } from "../lib/session.svelte";
 
@@ -63,25 +65,32 @@
     if (hemisphere && scan?.job_id) api.jobPlan(scan.job_id).then((p) => (jobPlan = p), () => (jobPlan = null));
   });
 
-  // a hemisphere scan: its light and view directions on two polar plots (radius theta, angle phi)
+  // a hemisphere scan: its light and view directions on two polar plots (radius theta, angle phi), the samples
+  // coloured by acquisition order on a fixed scale (1 .. n: a colour keeps its meaning as samples arrive)
   function polar(which: "lights" | "views"): object[] {
     const spec = (scan?.plan as Record<string, unknown> | undefined)?.[which] as DirectionSpec | undefined;
     const planned = spec ? setDirections(spec) : [];
-    const dirs = Array.isArray(planned) ? planned : [];
+    const dirs = Array.isArray(planned) ? planned.map(([theta, phi]) => ({ theta, phi })) : [];
     const light = which === "lights";
     const excluded = (jobPlan?.excluded ?? []).map((e) => (light ? e.light : e.view));
+    const taken = samples.map((s) => (light ? { theta: s.theta_l, phi: s.phi_l } : { theta: s.theta_v, phi: s.phi_v }));
     return [
-      { type: "scatterpolar", mode: "markers", name: "planned", r: dirs.map((d) => d[0]), theta: dirs.map((d) => d[1]),
-        marker: { size: 5, color: "#bbb" }, hoverinfo: "skip" },
-      { type: "scatterpolar", mode: "markers", name: "unreachable", r: excluded.map((d) => d.theta), theta: excluded.map((d) => d.phi),
-        marker: { size: 7, color: "#999", symbol: "x" }, text: (jobPlan?.excluded ?? []).map((e) => e.reason), hoverinfo: "text" },
-      { type: "scatterpolar", mode: "markers+text", name: "samples",
-        r: samples.map((s) => (light ? s.theta_l : s.theta_v)), theta: samples.map((s) => (light ? s.phi_l : s.phi_v)),
-        text: samples.map((s) => String(s.order + 1)), textposition: "top center",
-        marker: { size: 8, color: samples.map((s) => s.order), colorscale: "Viridis" },
-        hovertemplate: "theta %{r}°, phi %{theta}°<br>sample %{text}<extra></extra>" },
+      { type: "scatter", mode: "markers", name: "planned", ...xy(dirs), marker: { size: 5, color: "#bbb" },
+        text: dirs.map((d) => `planned: theta ${d.theta}°, phi ${d.phi}°`), hoverinfo: "text" },
+      { type: "scatter", mode: "markers", name: "unreachable", ...xy(excluded), marker: { size: 7, color: "#999", symbol: "x" },
+        text: (jobPlan?.excluded ?? []).map((e) => e.reason), hoverinfo: "text" },
+      { type: "scatter", mode: "markers", name: "samples", ...xy(taken),
+        customdata: samples.map((s) => s.order + 1),
+        text: taken.map((d) => `theta ${d.theta}°, phi ${d.phi}°`),
+        marker: { size: 8, color: samples.map((s) => s.order + 1), ...orderScale() },
+        hovertemplate: "%{text}<br>sample %{customdata}<extra></extra>" },
     ];
   }
+  // acquisition order as a colour scale with its legend, fixed to 1 .. n
+  const orderScale = () => ({
+    colorscale: "Viridis", cmin: 1, cmax: Math.max(2, scan?.n ?? samples.length),
+    colorbar: { title: { text: "order" }, thickness: 12, len: 0.8 },
+  });
   // the direction picker: a light and a view (typed, or clicked on the polar plots) and the nearest sample
   let pick = $state({ theta_l: 45, phi_l: 0, theta_v: 0, phi_v: 0 });
   function unit(theta: number, phi: number): [number, number, number] {
@@ -100,11 +109,12 @@
     }
     return best;
   });
-  const picked = (which: "l" | "v") => (p: { r?: number; theta?: number }) => {
-    if (p.r === undefined || p.theta === undefined) return;
-    pick = which === "l" ? { ...pick, theta_l: p.r, phi_l: p.theta } : { ...pick, theta_v: p.r, phi_v: p.theta };
+  const picked = (which: "l" | "v") => (p: Clicked) => {
+    if (p.x === undefined || p.y === undefined) return;
+    const d = fromXY(p.x, p.y);
+    pick = which === "l" ? { ...pick, theta_l: d.theta, phi_l: d.phi } : { ...pick, theta_v: d.theta, phi_v: d.phi };
   };
-  const polarLayout = { polar: { radialaxis: { range: [0, 90], ticksuffix: "°" }, angularaxis: { ticksuffix: "°" } }, showlegend: false };
+  const polarView = $derived(polarLayout(theme.dark ? "#444" : "#ddd"));
   const points = $derived.by(() => {
     const p = scan?.plan as { start?: number; stop?: number; resolution?: number } | undefined;
     if (!p?.resolution || p.start === undefined || p.stop === undefined) return 0;
@@ -123,19 +133,33 @@
   );
   const byT = $derived([...samples].sort((a, b) => (a.t ?? 0) - (b.t ?? 0)));
   const newest = $derived(samples.length ? samples[samples.length - 1] : null);
+  // the in-plane placement: x over the whole planned path (not only where samples fell so far), each sample
+  // coloured by its order on a fixed 1 .. n scale with a legend, its order and values on hover
   const placement = $derived([
-    { x: byT.map((s) => s.t), y: byT.map((s) => s.mean_luminance), mode: "lines", name: "mean luminance", line: { color: "#888", width: 1 }, hoverinfo: "skip" },
+    { type: "scatter", x: byT.map((s) => s.t), y: byT.map((s) => s.mean_luminance), mode: "lines", name: "mean luminance",
+      line: { color: "#888", width: 1 }, hoverinfo: "skip" },
     {
+      type: "scatter",
       x: samples.map((s) => s.t),
       y: samples.map((s) => s.mean_luminance),
-      mode: "markers+text",
+      mode: "markers",
       name: "samples",
-      text: samples.map((s) => String(s.order + 1)),
-      textposition: "top center",
-      marker: { size: 8, color: samples.map((s) => s.order), colorscale: "Viridis" },
-      hovertemplate: "t = %{x}°<br>luminance %{y:.4g}<br>sample %{text}<extra></extra>",
+      customdata: samples.map((s) => s.order + 1),
+      marker: { size: 9, color: samples.map((s) => s.order + 1), ...orderScale() },
+      hovertemplate: "sample %{customdata}<br>t = %{x}°<br>mean luminance %{y:.4g}<extra></extra>",
     },
   ]);
+  const placementLayout = $derived.by(() => {
+    const p = scan?.plan as { start?: number; stop?: number } | undefined;
+    const pad = p?.start !== undefined && p?.stop !== undefined ? Math.max(1, (p.stop - p.start) * 0.02) : 0;
+    return {
+      xaxis: { title: { text: "t: signed view angle on the path (deg)" },
+        ...(p?.start !== undefined && p?.stop !== undefined ? { range: [p.start - pad, p.stop + pad] } : {}) },
+      yaxis: { title: { text: "mean luminance (linear HDR radiance, relative units)" }, rangemode: "tozero" },
+      showlegend: false,
+      hovermode: "closest",
+    };
+  });
 
   $effect(() => {
     if (dense && scan?.evaluated) api.evaluation(scanId).then((e) => (evaluation = e), () => (evaluation = null));
@@ -195,10 +219,10 @@
   <div class="grid">
     {#if hemisphere}
       <section class="card">
-        <h3>Lights (radius theta, angle phi; numbers: acquisition order{jobPlan?.excluded.length ? `; x: ${jobPlan.excluded.length} pairs the rig cannot reach` : ""})</h3>
-        <Plot testid="polar-lights" data={polar("lights")} layout={polarLayout} onpoint={picked("l")} />
+        <h3>Lights (radius theta, angle phi; colour: acquisition order{jobPlan?.excluded.length ? `; x: ${jobPlan.excluded.length} pairs the rig cannot reach` : ""})</h3>
+        <Plot testid="polar-lights" data={polar("lights")} layout={polarView} onpoint={picked("l")} />
         <h3>Views</h3>
-        <Plot testid="polar-views" data={polar("views")} layout={polarLayout} onpoint={picked("v")} />
+        <Plot testid="polar-views" data={polar("views")} layout={polarView} onpoint={picked("v")} />
         <h3>Nearest measured image (click a direction above, or type one)</h3>
         <div class="row">
           <label>light theta <input type="number" step="any" data-testid="pick-theta-l" bind:value={pick.theta_l} /></label>
@@ -216,8 +240,8 @@
       </section>
     {:else}
       <section class="card">
-        <h3>Sample placement (numbers: acquisition order)</h3>
-        <Plot testid="placement" data={placement} layout={{ xaxis: { title: { text: "t (deg)" } }, yaxis: { title: { text: "mean luminance" } }, showlegend: false }} />
+        <h3>Sample placement (colour: acquisition order; hover for each sample)</h3>
+        <Plot testid="placement" data={placement} layout={placementLayout} />
       </section>
     {/if}
     <section class="card">
