@@ -118,7 +118,8 @@ async function useKey(key) {
 
 async function fillScan(n) {
   await page.goto(`${base}/#/new`);
-  await page.getByTestId("material").fill("green-resin");
+  await page.getByTestId("material-mode").waitFor(); // the rigs are in: a simulated one offers its materials
+  await page.getByTestId("material").selectOption("green-resin"); // the simulated rig renders what it offers
   await page.getByTestId("start").fill("-30");
   await page.getByTestId("stop").fill("30");
   await page.getByTestId("resolution").fill("2");
@@ -184,7 +185,8 @@ await step("a dense scan imported into the archive shows the strategy comparison
 
 await step("submit a hemisphere scan through the form and watch both polar plots and the sphere fill in", async () => {
   await page.goto(`${base}/#/new`);
-  await page.getByTestId("material").fill("wool");
+  await page.getByTestId("material-mode").selectOption("random"); // a family material
+  await page.getByTestId("material-seed").fill("3");
   await page.getByTestId("plan-kind").selectOption("hemisphere");
   for (const which of ["light", "view"]) {
     await page.getByTestId(`${which}-set`).selectOption("rings");
@@ -272,14 +274,33 @@ await step("a Bonn database zip imported into the archive shows its sphere and t
   await shot("hemisphere-scan-sphere-and-comparison");
 });
 
-await step("an invalid scan shows the API's message", async () => {
+await step("the form says what is wrong next to the field, in words, and the server's reason clears when fixed", async () => {
   await fillScan(500);
-  expected = /status of 422/;
-  await page.getByTestId("local-error").filter({ hasText: "between 1 and 31" }).waitFor();
-  await page.getByTestId("submit").click();
-  await page.getByTestId("api-error").filter({ hasText: "n: 500 is not allowed; between 1 and 31 (the points of this plan)" }).waitFor();
+  await page.getByTestId("error-n").filter({ hasText: "a whole number between 1 and 31 (the points of this plan)" }).waitFor();
+  assert.equal(await page.getByTestId("submit").isDisabled(), true); // the form knows: no round trip to refuse it
+  await page.getByTestId("n").fill("12");
+  assert.equal(await page.getByTestId("error-n").count(), 0);
+  expected = /status of 422/; // the browser logs the refused estimate
+  await page.getByTestId("offset").fill("-3"); // only the server's kinematics know this one
+  await page.getByTestId("error-plan").filter({ hasText: "must stay 5 deg from the camera" }).waitFor();
+  const text = await page.getByTestId("error-plan").textContent();
+  assert.ok(!/plan[.:]|\{'/.test(text), `the reason shows an API path or a Python literal: ${text}`);
   await shot("invalid-scan");
+  await page.getByTestId("offset").fill("-10");
+  await page.getByTestId("estimate").waitFor();
+  assert.equal(await page.getByTestId("error-plan").count(), 0);
   expected = null;
+});
+
+await step("an unknown page, job or scan says so and shows the way back", async () => {
+  for (const [hash, what] of [["#/scan/999", "There is no scan 999."], ["#/job/999", "There is no job 999."], ["#/nowhere", "There is no page #/nowhere."]]) {
+    expected = /status of 404/;
+    await page.goto(`${base}/${hash}`);
+    await page.getByTestId("not-found").filter({ hasText: what }).waitFor();
+    assert.equal(await page.getByTestId("not-found").getByRole("link", { name: /Back to/ }).count(), 1);
+  }
+  expected = null;
+  await shot("not-found");
 });
 
 await step("the rigs view shows the rig, its position and the emergency stop", async () => {
@@ -287,13 +308,16 @@ await step("the rigs view shows the rig, its position and the emergency stop", a
   await page.getByTestId("rig-sim").waitFor();
   await page.getByTestId("rig-state").filter({ hasText: "idle" }).waitFor();
   await page.getByTestId("position").waitFor();
-  await page.getByTestId("live").filter({ hasText: "live" }).waitFor();
+  await page.getByTestId("connection").filter({ hasText: "connected" }).waitFor();
   await shot("rigs");
   await page.setViewportSize({ width: 1024, height: 768 });
   await shot("rigs-laptop");
-  await page.emulateMedia({ colorScheme: "dark" });
   await page.goto(jobUrl);
-  await page.getByTestId("job-state").waitFor();
+  await page.locator('[data-testid="placement"] .main-svg').first().waitFor();
+  const background = () => page.evaluate(() => getComputedStyle(document.querySelector('[data-testid="placement"] .main-svg')).backgroundColor);
+  assert.equal(await background(), "rgb(255, 255, 255)");
+  await page.emulateMedia({ colorScheme: "dark" }); // switched while the page is open: the plot follows
+  await page.waitForFunction(() => getComputedStyle(document.querySelector('[data-testid="placement"] .main-svg')).backgroundColor === "rgb(29, 32, 36)");
   await shot("live-scan-dark");
   await page.emulateMedia({ colorScheme: "light" });
   await page.setViewportSize({ width: 1280, height: 900 });
@@ -301,10 +325,12 @@ await step("the rigs view shows the rig, its position and the emergency stop", a
 
 await step("the page reconnects after the server restarts and catches up with what it missed", async () => {
   await page.goto(`${base}/#/`);
-  await page.getByTestId("live").filter({ hasText: "live" }).waitFor();
-  expected = /ERR_CONNECTION_REFUSED|WebSocket/; // the browser logs the refused reconnections
+  await page.getByTestId("connection").filter({ hasText: "connected" }).waitFor();
+  expected = /ERR_CONNECTION_REFUSED|WebSocket|Failed to load resource/; // the browser logs the refused reconnections
   await stopServer(server);
-  await page.getByTestId("live").filter({ hasText: "reconnecting" }).waitFor();
+  await page.getByTestId("connection").filter({ hasText: /^reconnecting since \d/ }).waitFor();
+  await page.getByTestId("stale").filter({ hasText: "may be out of date" }).waitFor(); // what is shown is marked
+  await shot("server-down");
   server = await launch();
   const r = await fetch(`${base}/api/jobs`, {
     method: "POST",
@@ -314,7 +340,8 @@ await step("the page reconnects after the server restarts and catches up with wh
   const text = await r.text();
   assert.equal(r.status, 201, text);
   const job = JSON.parse(text);
-  await page.getByTestId("live").filter({ hasText: "live" }).waitFor({ timeout: 30000 });
+  await page.getByTestId("connection").filter({ hasText: "connected" }).waitFor({ timeout: 30000 });
+  assert.equal(await page.getByTestId("stale").count(), 0);
   await page.goto(`${base}/#/job/${job.id}`); // the events it missed while away arrive as it reconnects
   try {
     await page.getByTestId("job-state").filter({ hasText: "completed" }).waitFor({ timeout: 30000 });
@@ -332,10 +359,38 @@ await step("a viewer key cannot submit, and the form says why", async () => {
   const submit = page.getByTestId("submit");
   await submit.waitFor();
   assert.equal(await submit.isDisabled(), true);
-  assert.match(await submit.getAttribute("title"), /viewer key cannot do this: it needs an operator key/);
+  await page.getByTestId("submit-denied").filter({ hasText: "viewer key cannot do this: it needs an operator key" }).waitFor();
   await page.goto(`${base}/#/`);
   assert.equal(await page.getByTestId("estop").isDisabled(), true);
   await shot("viewer");
+});
+
+await step("a refused key is said once, and the page reads without it where the server allows", async () => {
+  expected = /status of 401/;
+  await page.goto(`${base}/#/`);
+  await page.evaluate(() => localStorage.setItem("btfscan-key", "btf_not_a_key"));
+  await page.reload();
+  await page.getByTestId("key-refused").filter({ hasText: "You are reading without a key" }).waitFor();
+  await page.getByTestId("rig-sim").waitFor(); // anonymous reading is open on this server
+  await page.getByTestId("connection").filter({ hasText: "connected" }).waitFor();
+  assert.equal(await page.getByText("The server refused the key").count(), 1);
+  assert.equal(await page.getByTestId("error").count(), 0); // no second copy in the view
+  assert.equal(await page.getByTestId("who").textContent(), "key refused");
+  assert.equal(await page.evaluate(() => localStorage.getItem("btfscan-key")), null);
+  await shot("key-refused");
+  expected = null;
+});
+
+await step("no view scrolls sideways at 360 px", async () => {
+  await page.setViewportSize({ width: 360, height: 800 });
+  for (const hash of ["#/", "#/new", "#/archive", "#/keys", new URL(jobUrl).hash]) {
+    await page.goto(`${base}/${hash}`);
+    await page.waitForLoadState("networkidle");
+    const [scroll, width] = await page.evaluate(() => [document.documentElement.scrollWidth, window.innerWidth]);
+    assert.ok(scroll <= width, `${hash}: the page is ${scroll} px wide in a ${width} px window`);
+  }
+  await shot("narrow-scan");
+  await page.setViewportSize({ width: 1280, height: 900 });
 });
 
 await step("the first load: the entry chunk is small and compressed, plotly comes only with a plot (printed: first paint)", async () => {

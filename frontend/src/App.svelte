@@ -1,21 +1,42 @@
 <script lang="ts">
-  import { onMount } from "svelte";
+  import { onMount, tick } from "svelte";
+  import { clockTime, connection, stopWatching, watch } from "./lib/connection.svelte";
   import { refreshSession, session } from "./lib/session.svelte";
   import Archive from "./views/Archive.svelte";
-  import JobPage from "./views/JobPage.svelte";
   import Keys from "./views/Keys.svelte";
   import NewScan from "./views/NewScan.svelte";
+  import NotFound from "./views/NotFound.svelte";
   import Rigs from "./views/Rigs.svelte";
   import ScanPage from "./views/ScanPage.svelte";
 
   let hash = $state(location.hash || "#/");
-  const route = $derived(hash.replace(/^#\/?/, "").split("/"));
+  const parts = $derived(hash.replace(/^#\/?/, "").split("?")[0].split("/"));
+  const id = (s: string | undefined) => (s && /^\d{1,10}$/.test(s) ? Number(s) : null);
+  // the view a hash names, or null: an unknown route is said to be unknown, not shown as the rigs view
+  const route = $derived.by((): { view: string; id?: number } | null => {
+    const [head, arg, ...rest] = parts;
+    if (rest.length) return null;
+    if (head === "" && arg === undefined) return { view: "rigs" };
+    if (["new", "archive", "keys"].includes(head) && arg === undefined) return { view: head };
+    if ((head === "job" || head === "scan") && id(arg) !== null) return { view: head, id: id(arg)! };
+    return null;
+  });
 
+  let now = $state(Date.now());
   onMount(() => {
-    refreshSession();
-    const on = () => (hash = location.hash || "#/");
+    refreshSession().then(watch);
+    const on = async () => {
+      hash = location.hash || "#/";
+      await tick();
+      document.getElementById("main")?.focus(); // a screen reader hears the new view, keyboard starts there
+    };
     addEventListener("hashchange", on);
-    return () => removeEventListener("hashchange", on);
+    const timer = setInterval(() => (now = Date.now()), 1000);
+    return () => {
+      removeEventListener("hashchange", on);
+      clearInterval(timer);
+      stopWatching();
+    };
   });
 
   const links = [
@@ -24,29 +45,54 @@
     ["#/archive", "Archive"],
     ["#/keys", "Keys"],
   ];
+  const stale = $derived(connection.state === "reconnecting" || connection.state === "offline");
+  const link = $derived(
+    connection.state === "connected"
+      ? "connected"
+      : connection.state === "connecting"
+        ? "connecting…"
+        : connection.state === "refused"
+          ? "not watching: key refused"
+          : `${connection.state === "offline" ? "offline" : "reconnecting"} since ${clockTime(connection.since)}`,
+  );
 </script>
 
-<nav>
+<a class="skip" href="#main" onclick={(e) => { e.preventDefault(); document.getElementById("main")?.focus(); }}>Skip to the content</a>
+<nav aria-label="views">
   <span class="brand">btfscan</span>
   {#each links as [href, text] (href)}
-    <a {href} class:active={hash === href || (href !== "#/" && hash.startsWith(href))}>{text}</a>
+    <a {href} class:active={hash === href || (href !== "#/" && hash.startsWith(href))}
+      aria-current={hash === href || (href !== "#/" && hash.startsWith(href)) ? "page" : undefined}>{text}</a>
   {/each}
+  <span class={`link ${connection.state}`} data-testid="connection" title={connection.reason ?? ""}>{link}</span>
   <span class="who" data-testid="who">
-    {#if session.me?.role}{session.me.key_name} ({session.me.role}){:else}no key{/if}
+    {#if session.me?.role}{session.me.key_name} ({session.me.role}){:else if session.refused}key refused{:else}no key{/if}
   </span>
 </nav>
-<main>
-  {#if session.error}<p class="error">{session.error}</p>{/if}
-  {#if route[0] === "new"}
+<main id="main" tabindex="-1" class:stale>
+  {#if session.refused}
+    <p class="banner error" data-testid="key-refused">{session.refused}
+      {session.me?.can.read ? "You are reading without a key; " : "This server needs a key even to read; "}
+      <a href="#/keys">enter another key</a>.</p>
+  {:else if session.error}
+    <p class="banner error">{session.error}</p>
+  {/if}
+  {#if stale}
+    <p class="banner warn" data-testid="stale">
+      {connection.state === "offline" ? "Offline" : "The server is not answering"}: what this page shows is as of
+      {clockTime(connection.asOf)} ({Math.round((now - (connection.asOf ?? now)) / 1000)} s ago) and may be out of
+      date. It catches up by itself when the server is back.</p>
+  {/if}
+  {#if route === null}
+    <NotFound what={`page ${hash}`} />
+  {:else if route.view === "new"}
     <NewScan />
-  {:else if route[0] === "archive"}
+  {:else if route.view === "archive"}
     <Archive />
-  {:else if route[0] === "keys"}
+  {:else if route.view === "keys"}
     <Keys />
-  {:else if route[0] === "job" && route[1]}
-    {#key route[1]}<JobPage jobId={Number(route[1])} />{/key}
-  {:else if route[0] === "scan" && route[1]}
-    {#key route[1]}<ScanPage scanId={Number(route[1])} />{/key}
+  {:else if route.view === "job" || route.view === "scan"}
+    {#key hash}<ScanPage jobId={route.view === "job" ? route.id : undefined} scanId={route.view === "scan" ? route.id : undefined} />{/key}
   {:else}
     <Rigs />
   {/if}

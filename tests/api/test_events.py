@@ -72,3 +72,29 @@ def test_a_worker_in_another_process_reaches_the_watchers(idle_api: Api) -> None
         assert worker.returncode == 0, worker.stderr
         seen = until_done(ws, job)
     assert [m.get("state", m.get("done")) for m in seen] == ["running", 1, 2, 3, "completed"]
+
+
+def test_the_key_can_come_as_the_first_message_not_in_the_url(api: Api) -> None:
+    """With auth=message the key is in no URL (so in no access log or browser console)."""
+    with api.client.websocket_connect("/api/events?auth=message") as ws:
+        ws.send_json({"key": api.keys["viewer"]})
+        assert ws.receive_json()["kind"] == "hello"
+        job = api.submit(n=2).json()["id"]
+        assert until_done(ws, job)[-1]["state"] == "completed"
+    for first, reason in (
+        ({"key": "btf_wrong"}, "the API key is not valid"),
+        ({"key": None}, "this needs an API key with the viewer role"),  # reading is closed on this server
+        ({"key": 5}, "the first message must be"),
+        ([1, 2], "the first message must be"),
+    ):
+        with api.client.websocket_connect("/api/events?auth=message") as ws:
+            ws.send_json(first)
+            with pytest.raises(WebSocketDisconnect) as e:
+                ws.receive_json()
+            assert e.value.code == 4401
+            assert e.value.reason.startswith(reason), (first, e.value.reason)
+    with api.client.websocket_connect("/api/events?auth=message") as ws:
+        ws.send_text("not json")
+        with pytest.raises(WebSocketDisconnect) as e:
+            ws.receive_json()
+        assert e.value.code == 4401

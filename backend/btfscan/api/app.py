@@ -15,7 +15,7 @@ import mimetypes
 import threading
 from collections.abc import AsyncIterator
 from pathlib import Path
-from typing import Annotated, Any
+from typing import Annotated, Any, Literal
 
 from fastapi import APIRouter, Depends, FastAPI, Query, Request, WebSocket, WebSocketDisconnect
 from fastapi.openapi.utils import get_openapi
@@ -38,6 +38,8 @@ from btfscan.api.deps import (
     ServerState,
     State,
     api_routes,
+    check,
+    identify,
     install_error_handlers,
     principal,
     roles,
@@ -57,6 +59,7 @@ from btfscan.store.models import ApiKey, Role
 
 log = logging.getLogger("btfscan.api")
 FRONTEND = Path(__file__).resolve().parents[3] / "frontend" / "dist"
+FIRST_MESSAGE_S = 10.0  # a WebSocket with auth=message that sends no key by then is closed
 
 
 class EmbeddedWorker(threading.Thread):
@@ -236,18 +239,48 @@ def _core_router() -> APIRouter:
             Query(description="watch these jobs (all events when absent)", max_length=100),
         ] = None,
         after: Annotated[int | None, Query(ge=0, le=MAX_ID, description="send stored events after this id")] = None,
+        auth: Annotated[
+            Literal["message"] | None,
+            Query(description='`message`: the key comes as the first message, {"key": KEY}, not in the URL'),
+        ] = None,
     ) -> None:
         """Live events as JSON: `job` (state changes), `sample` (each stored sample with progress and ETA),
         `rig`, `retry`, `queue`. A client watching jobs first gets their stored events (or those after
-        `after`), then live ones; the first message is `hello` with the newest event id."""
-        try:
-            websocket_principal(ws)
-        except ApiError as e:
-            await ws.close(code=4401 if e.status == 401 else 4403, reason=e.detail[:120])
-            return
-        await ws.accept()
+        `after`), then live ones; the first message is `hello` with the newest event id. The key: `key=` in
+        the URL, or with `auth=message` as the client's first message (so it is in no URL, log or console);
+        a refused key closes the socket with code 4401 (no or bad key) or 4403 (role) and the reason."""
+        if auth == "message":
+            await ws.accept()
+            try:
+                first = await asyncio.wait_for(ws.receive_json(), timeout=FIRST_MESSAGE_S)
+                if not isinstance(first, dict) or "key" not in first:
+                    raise ValueError("no key")
+                key = first["key"]
+                if key is not None and not isinstance(key, str):
+                    raise ValueError("key is not a string")
+                state: ServerState = ws.app.state.btfscan
+                check(state, identify(state, key), Role.viewer)
+            except ApiError as e:
+                await ws.close(code=4401 if e.status == 401 else 4403, reason=e.detail[:120])
+                return
+            except WebSocketDisconnect:
+                return  # the client left before it said who it is
+            except (TimeoutError, ValueError, KeyError, RuntimeError):
+                with contextlib.suppress(WebSocketDisconnect, RuntimeError, OSError):
+                    await ws.close(code=4401, reason='the first message must be {"key": KEY} (or {"key": null})')
+                return
+        else:
+            try:
+                websocket_principal(ws)
+            except ApiError as e:
+                await ws.close(code=4401 if e.status == 401 else 4403, reason=e.detail[:120])
+                return
+            await ws.accept()
         hub: EventHub = ws.app.state.btfscan.hub
-        await ws.send_json({"kind": "hello", "id": hub.last_id, "jobs": job})
+        try:
+            await ws.send_json({"kind": "hello", "id": hub.last_id, "jobs": job})
+        except WebSocketDisconnect:
+            return  # gone between saying who it is and the greeting (a page closed at once)
         stream = hub.subscribe(frozenset(job) if job else None, after)
 
         async def pump() -> None:

@@ -30,10 +30,13 @@ MAX_PLAN_POINTS = 10_000  # the most points a plan may have: checked before any 
 
 class JobInvalid(ValueError):
     def __init__(self, field: str, value: object, allowed: str) -> None:
-        shown = repr(value)
-        if len(shown) > 120:  # a plan of thousands of directions is named, not repeated back
-            shown = f"{shown[:100]}... ({len(shown):,} characters)"
-        super().__init__(f"{field}: {shown} is not allowed; {allowed}")
+        if isinstance(value, dict | list | tuple):  # a plan is named, not repeated back as a Python literal
+            super().__init__(f"{field}: not allowed; {allowed}")
+        else:
+            shown = repr(value)
+            if len(shown) > 120:
+                shown = f"{shown[:100]}... ({len(shown):,} characters)"
+            super().__init__(f"{field}: {shown} is not allowed; {allowed}")
         self.field = field
 
 

@@ -1,5 +1,6 @@
 // The dashboard's API client: typed by schema.d.ts, which openapi-typescript generates from the server's
 // OpenAPI schema (src/lib/openapi.json, written by `btfscan openapi`); a test fails when either is stale.
+import { answered, unanswered } from "./connection.svelte";
 import type { components } from "./schema";
 
 type S = components["schemas"];
@@ -15,6 +16,7 @@ export type Command = S["CommandOut"];
 export type Evaluation = S["EvaluationOut"];
 export type Plan = S["PlanIn"];
 export type JobPlan = S["JobPlanOut"];
+export type LogEvent = S["EventOut"];
 
 const KEY = "btfscan-key";
 
@@ -38,17 +40,33 @@ export class ApiError extends Error {
   }
 }
 
-async function call<T>(method: string, path: string, body?: unknown): Promise<T> {
+// Requests wait for the key check (session.svelte.ts) so that a refused key is dropped before any view asks
+// with it; `signal` abandons a request (the form's Cancel).
+let keyChecked: Promise<unknown> = Promise.resolve();
+let onRefused: () => void = () => {};
+export function afterKeyCheck(check: Promise<unknown>): void {
+  keyChecked = check.catch(() => undefined);
+}
+export function whenKeyRefused(f: () => void): void {
+  onRefused = f;
+}
+
+async function call<T>(method: string, path: string, body?: unknown, signal?: AbortSignal): Promise<T> {
+  if (path !== "/api/me") await keyChecked;
   const headers: Record<string, string> = {};
   const key = apiKey();
   if (key) headers.Authorization = `Bearer ${key}`;
   if (body !== undefined) headers["Content-Type"] = "application/json";
   let r: Response;
   try {
-    r = await fetch(path, { method, headers, body: body === undefined ? undefined : JSON.stringify(body) });
+    r = await fetch(path, { method, headers, body: body === undefined ? undefined : JSON.stringify(body), signal });
   } catch (e) {
-    throw new ApiError(0, `the server cannot be reached (${(e as Error).message})`);
+    if (signal?.aborted) throw new ApiError(-1, "abandoned");
+    unanswered();
+    throw new ApiError(0, "the server cannot be reached");
   }
+  answered();
+  if (r.status === 401 && key && path !== "/api/me") onRefused(); // revoked while in use: check it again
   if (!r.ok) {
     let detail = r.statusText;
     let field: string | null = null;
@@ -86,8 +104,10 @@ export const api = {
   jobs: (params: { rig?: string; limit?: number } = {}) => call<Job[]>("GET", `/api/jobs${query(params)}`),
   job: (id: number) => call<Job>("GET", `/api/jobs/${id}`),
   jobPlan: (id: number) => call<JobPlan>("GET", `/api/jobs/${id}/plan`),
-  submit: (job: JobIn) => call<Job>("POST", "/api/jobs", job),
-  estimate: (job: JobIn) => call<Estimate>("POST", "/api/jobs/estimate", job),
+  jobEvents: (id: number) => call<LogEvent[]>("GET", `/api/jobs/${id}/events`),
+  rigEvents: (rig: string, limit = 50) => call<LogEvent[]>("GET", `/api/rigs/${rig}/events${query({ limit })}`),
+  submit: (job: JobIn, signal?: AbortSignal) => call<Job>("POST", "/api/jobs", job, signal),
+  estimate: (job: JobIn, signal?: AbortSignal) => call<Estimate>("POST", "/api/jobs/estimate", job, signal),
   act: (id: number, action: "cancel" | "pause" | "resume") => call<Job>("POST", `/api/jobs/${id}/${action}`),
   scans: (params: Record<string, string | number | undefined>) => call<ScanPage>("GET", `/api/scans${query(params)}`),
   scan: (id: number) => call<Scan>("GET", `/api/scans/${id}`),

@@ -21,10 +21,14 @@ export interface ServerEvent {
 }
 
 export type Socket = Pick<WebSocket, "close"> & {
+  send(data: string): void;
   onmessage: ((e: { data: string }) => void) | null;
-  onclose: (() => void) | null;
+  onclose: ((e: { code?: number; reason?: string }) => void) | null;
   onopen: (() => void) | null;
 };
+
+/** connected; reconnecting (the server went away: trying again); refused (the key: not retried by itself). */
+export type StreamStatus = { state: "connected" } | { state: "reconnecting" } | { state: "refused"; reason: string };
 
 export class EventStream {
   private socket: Socket | null = null;
@@ -39,17 +43,17 @@ export class EventStream {
     private jobs: number[] = [],
     private open: (url: string) => Socket = (url) => new WebSocket(url) as unknown as Socket,
     private base: string = globalThis.location ? `${location.protocol === "https:" ? "wss" : "ws"}://${location.host}` : "",
-    private onStatus: (connected: boolean) => void = () => {},
+    private onStatus: (status: StreamStatus) => void = () => {},
   ) {
     this.connect();
   }
 
+  /** The socket's URL: no key in it (the key is the first message), so none in logs or the console. */
   url(): string {
     const q = new URLSearchParams();
     for (const j of this.jobs) q.append("job", String(j));
     if (this.last !== null) q.set("after", String(this.last));
-    const key = apiKey();
-    if (key) q.set("key", key);
+    q.set("auth", "message");
     return `${this.base}/api/events?${q}`;
   }
 
@@ -57,14 +61,17 @@ export class EventStream {
     if (this.stopped) return;
     const socket = this.open(this.url());
     this.socket = socket;
+    let opened = false;
     socket.onopen = () => {
-      this.delay = 1000;
-      this.connected = true;
-      this.onStatus(true);
+      opened = true;
+      socket.send(JSON.stringify({ key: apiKey() || null }));
     };
     socket.onmessage = (m) => {
       const e = JSON.parse(m.data) as ServerEvent;
       if (e.kind === "hello") {
+        this.delay = 1000;
+        this.connected = true;
+        this.onStatus({ state: "connected" });
         if (this.last === null && this.jobs.length === 0) this.last = e.id; // watching everything: from now on
         return;
       }
@@ -72,13 +79,31 @@ export class EventStream {
       this.last = e.id;
       this.onEvent(e);
     };
-    socket.onclose = () => {
+    socket.onclose = (e) => {
       this.connected = false;
-      this.onStatus(false);
       if (this.stopped) return;
+      if (opened && (e?.code === 4401 || e?.code === 4403)) {
+        this.onStatus({ state: "refused", reason: e.reason || "the server refused the key" });
+        return; // the same key would be refused again: `retry` after it changes
+      }
+      this.onStatus({ state: "reconnecting" });
       this.timer = setTimeout(() => this.connect(), this.delay);
       this.delay = Math.min(this.delay * 2, 15000);
     };
+  }
+
+  /** Connect again now (after the key changed, or to stop waiting out the back-off). */
+  retry(): void {
+    if (this.stopped) return;
+    if (this.timer) clearTimeout(this.timer);
+    this.timer = null;
+    this.delay = 1000;
+    const old = this.socket;
+    if (old) {
+      old.onclose = null;
+      old.close();
+    }
+    this.connect();
   }
 
   close(): void {

@@ -11,6 +11,8 @@ describe("plan limits (as the API checks them)", () => {
     expect(planPoints({ ...PAPER, stop: -80 })).toMatchObject({ field: "plan.stop" });
     expect(planPoints({ ...PAPER, light_offset: -20 })).toMatchObject({ field: "plan", message: expect.stringContaining("below the horizon") });
     expect(planPoints({ ...PAPER, resolution: 0.5 })).toEqual({ points: 317 });
+    // a resolution that would take the server long to refuse is refused here, at once
+    expect(planPoints({ ...PAPER, resolution: 0.001 })).toMatchObject({ field: "plan.resolution", message: expect.stringContaining("158,001 points") });
   });
   it("checks n against the plan", () => {
     expect(checkN(30, 159)).toBeNull();

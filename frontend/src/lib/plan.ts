@@ -1,6 +1,8 @@
 // The same limits the API checks, so the form can say what is wrong before it asks the server.
 import type { Plan } from "./api";
 
+export const MAX_PLAN_POINTS = 10_000; // the server's limit (service/jobs.py)
+
 export const PAPER: Plan = { kind: "in-plane", start: -79, stop: 79, resolution: 1, light_offset: -10 };
 
 function exact(x: number): number {
@@ -11,25 +13,29 @@ function exact(x: number): number {
 export function planPoints(plan: Plan): { points: number } | { field: string; message: string } {
   const { start, stop, resolution, light_offset } = { ...PAPER, ...plan } as Required<Plan>;
   for (const [name, v] of Object.entries({ start, stop, resolution, light_offset })) {
-    if (!Number.isFinite(v)) return { field: `plan.${name}`, message: `${name} must be a number` };
+    if (!Number.isFinite(v)) return { field: `plan.${name}`, message: "give a number of degrees" };
   }
-  if (resolution <= 0) return { field: "plan.resolution", message: "resolution must be positive" };
-  if (stop <= start) return { field: "plan.stop", message: `stop (${stop}) must be greater than start (${start})` };
+  if (resolution <= 0) return { field: "plan.resolution", message: "the resolution must be more than 0 degrees" };
+  if (stop <= start) return { field: "plan.stop", message: `the stop (${stop}°) must be greater than the start (${start}°)` };
   const span = exact(stop - start);
   const step = exact(resolution);
   if (span % step !== 0) {
-    return { field: "plan.resolution", message: `range ${start}..${stop} is not a whole number of ${resolution}-degree steps` };
+    return { field: "plan.resolution", message: `${start}° to ${stop}° is not a whole number of ${resolution}° steps` };
   }
   for (const t of [start, stop]) {
     if (Math.abs(t) > 90 || Math.abs(t + light_offset) > 90) {
       return { field: "plan", message: `the path end t=${t} puts the view or light (t${light_offset >= 0 ? "+" : ""}${light_offset}) below the horizon` };
     }
   }
-  return { points: span / step + 1 };
+  const points = span / step + 1;
+  if (points > MAX_PLAN_POINTS) {
+    return { field: "plan.resolution", message: `${points.toLocaleString("en")} points; a plan may have at most ${MAX_PLAN_POINTS.toLocaleString("en")}: take a coarser resolution` };
+  }
+  return { points };
 }
 
 export function checkN(n: number, points: number): string | null {
-  if (!Number.isInteger(n) || n < 1 || n > points) return `n must be between 1 and ${points} (the points of this plan)`;
+  if (!Number.isInteger(n) || n < 1 || n > points) return `a whole number between 1 and ${points} (the points of this plan)`;
   return null;
 }
 

@@ -1,19 +1,50 @@
-// Who the dashboard is (the key in this browser's storage) and what that role may do.
-import { api, type Me } from "./api";
+// Who the dashboard is (the key in this browser's storage) and what that role may do. A key the server
+// refuses is said so once and dropped from use: the dashboard then reads without a key where the server
+// lets anyone read.
+import { afterKeyCheck, api, apiKey, ApiError, setApiKey, whenKeyRefused, type Me } from "./api";
 
-export const session = $state<{ me: Me | null; error: string | null }>({ me: null, error: null });
+export const session = $state<{ me: Me | null; error: string | null; refused: string | null }>({
+  me: null,
+  error: null,
+  refused: null,
+});
 
-export async function refreshSession(): Promise<void> {
-  try {
-    session.me = await api.me();
-    session.error = null;
-  } catch (e) {
-    session.me = null;
-    session.error = (e as Error).message;
-  }
+export function refreshSession(): Promise<void> {
+  const check = (async () => {
+    try {
+      session.me = await api.me();
+      session.error = null;
+    } catch (e) {
+      if (e instanceof ApiError && e.status === 401 && apiKey()) {
+        setApiKey(""); // every request with it would be refused too
+        session.refused = `The server refused the key this browser had (${e.message}); it is no longer used.`;
+        try {
+          session.me = await api.me();
+          session.error = null;
+        } catch (again) {
+          session.me = null;
+          session.error = (again as Error).message;
+        }
+      } else {
+        session.me = null;
+        session.error = (e as Error).message;
+      }
+    }
+  })();
+  afterKeyCheck(check);
+  return check;
 }
 
-/** Why an action is not allowed (null when it is): shown as the disabled button's tooltip. */
+/** A new key was given (Keys view): forget the old refusal and check this one. */
+export function useKey(key: string): Promise<void> {
+  setApiKey(key);
+  session.refused = null;
+  return refreshSession();
+}
+
+whenKeyRefused(() => void refreshSession());
+
+/** Why an action is not allowed (null when it is): shown as the disabled button's tooltip and in text. */
 export function denied(action: "submit" | "control" | "admin" | "read"): string | null {
   const me = session.me;
   if (me?.can[action]) return null;

@@ -62,6 +62,7 @@
 {#if error}<p class="error">{error}</p>{/if}
 {#if page}
   <p class="muted" data-testid="total">{page.total} scan(s)</p>
+  <div class="table-wrap">
   <table data-testid="scans">
     <thead><tr><th>Scan</th><th>Material</th><th>Status</th><th>Samples</th><th>Strategy</th><th>Rig</th><th>Tags</th><th>Made</th></tr></thead>
     <tbody>
@@ -79,6 +80,7 @@
       {/each}
     </tbody>
   </table>
+  </div>
   <div class="row">
     <button disabled={offset === 0} onclick={() => { offset = Math.max(0, offset - LIMIT); load(); }}>Previous</button>
     <span>{page.total ? offset + 1 : 0}–{Math.min(offset + LIMIT, page.total)} of {page.total}</span>

@@ -1,12 +1,13 @@
 <script lang="ts">
-  import { apiKey, setApiKey } from "../lib/api";
-  import { refreshSession, session } from "../lib/session.svelte";
+  import { apiKey } from "../lib/api";
+  import { watch } from "../lib/connection.svelte";
+  import { session, useKey } from "../lib/session.svelte";
 
   let key = $state(apiKey());
 
   async function save(): Promise<void> {
-    setApiKey(key);
-    await refreshSession();
+    await useKey(key);
+    watch(); // the live events again, with this key
   }
 </script>
 
@@ -17,7 +18,7 @@
     <code>make run</code> is in <code>.btfscan/admin-key</code>). It is kept in this browser only.
   </p>
   <div class="row">
-    <label>Key <input data-testid="key" type="password" size="50" bind:value={key} /></label>
+    <label>Key <input data-testid="key" type="password" class="wide" bind:value={key} autocomplete="off" /></label>
     <button class="primary" data-testid="save-key" onclick={save}>Use this key</button>
     <button onclick={() => { key = ""; save(); }}>Forget it</button>
   </div>

@@ -1,20 +1,27 @@
 <script lang="ts">
   import { onDestroy, onMount } from "svelte";
-  import { api, type Job, type Rig } from "../lib/api";
+  import { api, type Job, type LogEvent, type Rig } from "../lib/api";
+  import { clockTime, connection, onReconnect } from "../lib/connection.svelte";
   import { EventStream } from "../lib/events";
   import { duration, moved } from "../lib/plan";
   import { denied } from "../lib/session.svelte";
 
   let rigs = $state<Rig[]>([]);
   let jobs = $state<Job[]>([]);
+  let logs = $state<Record<string, LogEvent[]>>({});
+  let loaded = $state(false);
   let error = $state<string | null>(null);
-  let live = $state(false);
+  let busy = $state<Record<string, string>>({}); // rig or job -> what is being asked of it ("stopping…")
   let stream: EventStream | null = null;
   let timer: ReturnType<typeof setInterval> | undefined;
+  let offReconnect: (() => void) | undefined;
 
   async function load(): Promise<void> {
     try {
       [rigs, jobs] = await Promise.all([api.rigs(), api.jobs({ limit: 200 })]);
+      const entries = await Promise.all(rigs.map(async (r) => [r.name, await api.rigEvents(r.name, 12)] as const));
+      logs = Object.fromEntries(entries);
+      loaded = true;
       error = null;
     } catch (e) {
       error = (e as Error).message;
@@ -23,102 +30,117 @@
 
   onMount(() => {
     load();
-    stream = new EventStream(
-      (e) => {
-        if (e.kind === "sample") {
-          const j = jobs.find((x) => x.id === e.job);
-          if (j) {
-            j.done = e.done ?? j.done;
-            j.eta_s = e.eta_s ?? j.eta_s;
-          }
-          const r = rigs.find((x) => x.name === e.rig);
-          if (r && e.axes) r.position = e.axes as Record<string, number>; // where the sample was taken
-        } else load();
-      },
-      [],
-      undefined,
-      undefined,
-      (c) => {
-        live = c;
-        if (c) load(); // after a reconnect, whatever changed meanwhile
-      },
-    );
+    stream = new EventStream((e) => {
+      if (e.kind === "sample") {
+        const j = jobs.find((x) => x.id === e.job);
+        if (j) {
+          j.done = e.done ?? j.done;
+          j.eta_s = e.eta_s ?? j.eta_s;
+        }
+        const r = rigs.find((x) => x.name === e.rig);
+        if (r && e.axes) r.position = e.axes as Record<string, number>; // where the sample was taken
+      } else load();
+    });
+    offReconnect = onReconnect(load); // after a reconnect, whatever changed meanwhile
     timer = setInterval(load, 5000); // axis positions come with the heartbeat
   });
   onDestroy(() => {
     stream?.close();
     clearInterval(timer);
+    offReconnect?.();
   });
 
   const active = (rig: string) => jobs.find((j) => j.rig === rig && (j.state === "running" || j.state === "paused"));
   const waiting = (rig: string) =>
     jobs.filter((j) => j.rig === rig && j.state === "queued").sort((a, b) => (a.queue_position ?? 0) - (b.queue_position ?? 0));
+  const live = $derived(connection.state === "connected");
 
-  async function act(fn: () => Promise<unknown>): Promise<void> {
+  async function act(what: string, doing: string, fn: () => Promise<unknown>): Promise<void> {
+    busy = { ...busy, [what]: doing };
     try {
       await fn();
       error = null;
     } catch (e) {
       error = (e as Error).message;
+    } finally {
+      const { [what]: _, ...rest } = busy;
+      busy = rest;
     }
     await load();
   }
 
+  function cancel(job: Job): Promise<void> {
+    if (!confirm(`Cancel job ${job.id} (${job.material})?${job.done ? " The samples taken so far are kept." : ""}`)) return Promise.resolve();
+    return act(`job-${job.id}`, "cancelling…", () => api.act(job.id, "cancel"));
+  }
+
   function reorder(rig: string, id: number, by: -1 | 1): Promise<void> {
     const order = moved(waiting(rig).map((j) => j.id), id, by);
-    return act(() => api.reorder(rig, order));
+    return act(`job-${id}`, "moving…", () => api.reorder(rig, order));
   }
+  const when = (iso: string) => clockTime(new Date(iso).getTime());
 </script>
 
-<h1>Rigs and queue <small class="muted" data-testid="live">{live ? "live" : "reconnecting…"}</small></h1>
+<h1>Rigs and queue</h1>
 {#if error}<p class="error" data-testid="error">{error}</p>{/if}
 <div class="grid">
   {#each rigs as rig (rig.name)}
     {@const job = active(rig.name)}
+    {@const held = rig.state === "stopped" || rig.state === "error"}
     <section class="card" data-testid={`rig-${rig.name}`}>
       <h2>{rig.name} <span class={`state ${rig.state}`} data-testid="rig-state">{rig.state}</span></h2>
-      {#if rig.message}<p class="error">{rig.message}</p>{/if}
+      {#if rig.message}<p class={held ? "error" : "muted"}>{rig.message}</p>{/if}
       <p class="muted">{rig.stage} stage, {rig.camera} camera{rig.worker ? `, worker ${rig.worker}` : ""}</p>
       {#if rig.position}
         <p data-testid="position">
-          {#each Object.entries(rig.position) as [axis, deg] (axis)}<span>{axis} {deg.toFixed(2)}°&nbsp;&nbsp;</span>{/each}
+          {#each Object.entries(rig.position) as [axis, deg] (axis)}<span class="nowrap">{axis} {deg.toFixed(2)}°</span> {/each}
         </p>
       {/if}
       <div class="row">
-        <button class="danger" data-testid="estop" disabled={!!denied("control")} title={denied("control") ?? "stop the stage now"}
-          onclick={() => act(() => api.rigCommand(rig.name, "stop"))}>STOP</button>
-        {#if rig.state === "stopped" || rig.state === "error"}
-          <button disabled={!!denied("control")} title={denied("control") ?? ""} onclick={() => act(() => api.rigCommand(rig.name, "reset"))}>Reset</button>
+        <button class="danger" data-testid="estop" disabled={!!denied("control") || !!busy[rig.name]}
+          onclick={() => act(rig.name, "stopping…", () => api.rigCommand(rig.name, "stop"))}>
+          {busy[rig.name] === "stopping…" ? "STOPPING…" : "STOP"}</button>
+        {#if held}
+          <button disabled={!!denied("control") || !!busy[rig.name]} onclick={() => act(rig.name, "resetting…", () => api.rigCommand(rig.name, "reset"))}>
+            {busy[rig.name] === "resetting…" ? "Resetting…" : "Reset"}</button>
+          <button disabled={!!denied("control") || !!busy[rig.name]} title="move every axis to its home position"
+            onclick={() => act(rig.name, "homing…", () => api.rigCommand(rig.name, "home"))}>
+            {busy[rig.name] === "homing…" ? "Homing…" : "Home"}</button>
         {/if}
       </div>
+      {#if denied("control")}<p class="muted">{denied("control")}</p>{/if}
       {#if job}
         <h3>Job <a href={`#/job/${job.id}`}>{job.id}</a>: {job.material} <span class={`state ${job.state}`}>{job.state}</span></h3>
-        <progress max={job.n} value={job.done}></progress>
-        <p data-testid="progress">{job.done} / {job.n} samples, {duration(job.eta_s)} to go</p>
+        <progress max={job.n} value={job.done} aria-label={`job ${job.id}: samples taken`}></progress>
+        <p data-testid="progress">{job.done} / {job.n} samples{job.state === "running" && live && job.eta_s !== null ? `, ${duration(job.eta_s)} to go` : ""}</p>
         {#if job.error}<p class="muted">{job.error}</p>{/if}
         <div class="row">
           {#if job.state === "running"}
-            <button disabled={!!denied("control")} title={denied("control") ?? ""} onclick={() => act(() => api.act(job.id, "pause"))}>Pause</button>
+            <button disabled={!!denied("control") || !!busy[`job-${job.id}`]} onclick={() => act(`job-${job.id}`, "pausing…", () => api.act(job.id, "pause"))}>
+              {busy[`job-${job.id}`] === "pausing…" ? "Pausing…" : "Pause"}</button>
           {:else}
-            <button disabled={!!denied("control")} title={denied("control") ?? ""} onclick={() => act(() => api.act(job.id, "resume"))}>Resume</button>
+            <button disabled={!!denied("control") || held || !!busy[`job-${job.id}`]} onclick={() => act(`job-${job.id}`, "resuming…", () => api.act(job.id, "resume"))}>
+              {busy[`job-${job.id}`] === "resuming…" ? "Resuming…" : "Resume"}</button>
           {/if}
-          <button disabled={!!denied("control")} title={denied("control") ?? ""} onclick={() => act(() => api.act(job.id, "cancel"))}>Cancel</button>
+          <button disabled={!!denied("control") || !!busy[`job-${job.id}`]} onclick={() => cancel(job)}>Cancel</button>
         </div>
+        {#if job.state === "paused" && held}<p class="warn" data-testid="resume-blocked">Resume waits for the rig: reset or home it first.</p>{/if}
       {:else}
         <p class="muted">No job running.</p>
       {/if}
       <h3>Queue ({rig.queued})</h3>
-      <table>
+      <table class="queue">
         <tbody>
           {#each waiting(rig.name) as q, i (q.id)}
+            {@const last = i === waiting(rig.name).length - 1}
             <tr data-testid="queued">
               <td><a href={`#/job/${q.id}`}>{q.id}</a></td>
               <td>{q.material}, n = {q.n}{q.priority ? `, priority ${q.priority}` : ""}</td>
-              <td>{duration(q.eta_s)}</td>
-              <td>
-                <button disabled={!!denied("control") || i === 0} title={denied("control") ?? "run earlier"} onclick={() => reorder(rig.name, q.id, -1)}>↑</button>
-                <button disabled={!!denied("control")} title={denied("control") ?? "run later"} onclick={() => reorder(rig.name, q.id, 1)}>↓</button>
-                <button disabled={!!denied("control")} title={denied("control") ?? ""} onclick={() => act(() => api.act(q.id, "cancel"))}>Cancel</button>
+              <td class="nowrap">{duration(q.eta_s)}</td>
+              <td class="nowrap">
+                <button disabled={!!denied("control") || i === 0} aria-label={`run job ${q.id} earlier`} onclick={() => reorder(rig.name, q.id, -1)}>↑</button>
+                <button disabled={!!denied("control") || last} aria-label={`run job ${q.id} later`} onclick={() => reorder(rig.name, q.id, 1)}>↓</button>
+                <button disabled={!!denied("control")} onclick={() => cancel(q)}>Cancel</button>
               </td>
             </tr>
           {:else}
@@ -126,8 +148,14 @@
           {/each}
         </tbody>
       </table>
+      {#if logs[rig.name]?.length}
+        <details data-testid="rig-log">
+          <summary>Log (latest {logs[rig.name].length})</summary>
+          <ul class="log">{#each logs[rig.name] as e (e.id)}<li><time>{when(e.at)}</time> {e.text}</li>{/each}</ul>
+        </details>
+      {/if}
     </section>
   {:else}
-    <p class="muted">No rigs yet.</p>
+    {#if loaded}<p class="muted">No rigs are configured on this server (see the README: rigs.toml).</p>{:else if !error}<p class="muted">Loading…</p>{/if}
   {/each}
 </div>

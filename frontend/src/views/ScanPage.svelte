@@ -1,20 +1,163 @@
 <script lang="ts">
+  // One page for one scan, reached by its job's number (#/job/N, from the queue) or its scan number
+  // (#/scan/N, from the archive): one heading, the job's controls, times and history, then the scan itself.
   import { onDestroy, onMount } from "svelte";
-  import { api } from "../lib/api";
+  import { api, ApiError, type Job, type LogEvent, type Rig, type Scan } from "../lib/api";
+  import { clockTime, connection, onReconnect } from "../lib/connection.svelte";
   import { EventStream } from "../lib/events";
+  import { duration } from "../lib/plan";
+  import { denied } from "../lib/session.svelte";
+  import NotFound from "./NotFound.svelte";
   import ScanView from "./ScanView.svelte";
 
-  let { scanId }: { scanId: number } = $props();
-  let version = $state(0);
+  let { jobId, scanId }: { jobId?: number; scanId?: number } = $props();
+  let job = $state<Job | null>(null);
+  let scan = $state<Scan | null>(null);
+  let rig = $state<Rig | null>(null);
+  let log = $state<LogEvent[]>([]);
+  let missing = $state<string | null>(null);
+  let error = $state<string | null>(null);
+  let acting = $state<string | null>(null);
+  let version = $state(0); // bumps with every stored sample: the scan view reloads
+  let now = $state(Date.now());
   let stream: EventStream | null = null;
+  const FINAL = ["completed", "failed", "cancelled"];
 
-  onMount(async () => {
-    const scan = await api.scan(scanId);
-    if (scan.job_id !== null && (scan.status === "running" || scan.status === "paused")) {
-      stream = new EventStream(() => (version += 1), [scan.job_id]); // still being measured: follow it
+  async function load(): Promise<void> {
+    try {
+      if (jobId !== undefined) {
+        job = await api.job(jobId);
+        if (job.scan_id !== null && scan?.id !== job.scan_id) scan = await api.scan(job.scan_id);
+      } else if (scanId !== undefined) {
+        scan = await api.scan(scanId);
+        if (scan.job_id !== null) job = await api.job(scan.job_id);
+      }
+      if (job) {
+        [rig, log] = await Promise.all([api.rigs().then((rs) => rs.find((r) => r.name === job!.rig) ?? null), api.jobEvents(job.id)]);
+        if (!stream && !FINAL.includes(job.state)) follow(job.id);
+      }
+      error = null;
+    } catch (e) {
+      if (e instanceof ApiError && e.status === 404) missing = jobId !== undefined ? `job ${jobId}` : `scan ${scanId}`;
+      else error = (e as Error).message;
     }
+  }
+
+  function follow(id: number): void {
+    stream = new EventStream((e) => {
+      if (!job) return;
+      if (e.kind === "sample") {
+        job.done = e.done ?? job.done;
+        job.eta_s = e.eta_s ?? job.eta_s;
+        if (job.scan_id === null) load();
+        version += 1;
+      } else {
+        load();
+        version += 1;
+      }
+    }, [id]);
+  }
+
+  onMount(() => {
+    load();
+    const timer = setInterval(() => (now = Date.now()), 1000);
+    const off = onReconnect(() => {
+      load();
+      version += 1;
+    });
+    return () => {
+      clearInterval(timer);
+      off();
+    };
   });
   onDestroy(() => stream?.close());
+
+  async function act(action: "pause" | "resume" | "cancel"): Promise<void> {
+    if (!job) return;
+    if (action === "cancel" && !confirm(`Cancel ${scan ? `scan ${scan.id}` : `job ${job.id}`}? The samples taken so far are kept.`)) return;
+    acting = action;
+    try {
+      job = await api.act(job.id, action);
+      error = null;
+      await load();
+    } catch (e) {
+      error = (e as Error).message;
+    } finally {
+      acting = null;
+    }
+  }
+
+  const at = (iso: string | null | undefined) => (iso ? new Date(iso) : null);
+  const started = $derived(at(job?.started_at ?? scan?.started_at));
+  const ended = $derived(at(job?.finished_at ?? scan?.finished_at));
+  const elapsed = $derived(started ? ((ended?.getTime() ?? now) - started.getTime()) / 1000 : null);
+  const live = $derived(connection.state === "connected");
+  const running = $derived(job?.state === "running");
+  const stopped = $derived(rig !== null && (rig.state === "stopped" || rig.state === "error"));
+  const shown = $derived(job?.state ?? scan?.status ?? "");
+  const when = (d: Date | null) => (d ? `${d.toLocaleDateString()} ${clockTime(d.getTime())}` : "–");
 </script>
 
-<ScanView {scanId} {version} />
+{#if missing}
+  <NotFound what={missing} back="#/archive" backText="the archive" />
+{:else}
+  {#if error}<p class="error" data-testid="page-error">{error}</p>{/if}
+  {#if job || scan}
+    <h1>
+      {#if scan}Scan {scan.id}: {scan.material}{:else if job}Job {job.id}: {job.material}{/if}
+      <span class={`state ${shown}`} data-testid="job-state">{shown}</span>
+      {#if !live && job && !FINAL.includes(job.state)}<small class="muted" data-testid="state-stale">(as of {clockTime(connection.asOf)})</small>{/if}
+    </h1>
+    <p class="muted">
+      {#if scan && job}from <a href={`#/job/${job.id}`}>job {job.id}</a> on rig {job.rig} · {/if}
+      {#if !scan && job}queued on rig {job.rig}; it gets a scan number when it starts ·{/if}
+      {#if job}{job.strategy}, n = {job.n}, by {job.operator || "–"}{:else if scan}{scan.strategy || "imported"}, {scan.operator || "–"}{/if}
+    </p>
+    {#if job}
+      <section class="card" aria-label="progress">
+        <progress max={job.n} value={job.done} data-testid="job-progress" aria-label="samples taken"></progress>
+        <p data-testid="job-done">{job.done} / {job.n} samples ({Math.round((100 * job.done) / job.n)} %)
+          {#if running && live && job.eta_s !== null}· about <span data-testid="eta">{duration(job.eta_s)}</span> to go,
+            done near {clockTime(now + job.eta_s * 1000)}{/if}
+          {#if job.state === "queued" && job.queue_position !== null}· number {job.queue_position + 1} in the queue{/if}</p>
+        <p class="muted" data-testid="times">submitted {when(at(job.created_at))} · started {when(started)} ·
+          {ended ? `ended ${when(ended)}` : "not ended"} · elapsed {duration(elapsed)}</p>
+        {#if job.error}<p class={job.state === "failed" ? "error" : "warn"} data-testid="job-error">{job.error}</p>{/if}
+        {#if job.state === "running" || job.state === "paused" || job.state === "queued"}
+          <div class="row">
+            {#if job.state === "running"}
+              <button disabled={!!denied("control") || acting !== null} title={denied("control") ?? ""} onclick={() => act("pause")}>
+                {acting === "pause" ? "Pausing…" : "Pause"}</button>
+            {/if}
+            {#if job.state === "paused"}
+              <button disabled={!!denied("control") || stopped || acting !== null} onclick={() => act("resume")}>
+                {acting === "resume" ? "Resuming…" : "Resume"}</button>
+            {/if}
+            <button disabled={!!denied("control") || acting !== null} onclick={() => act("cancel")}>
+              {acting === "cancel" ? "Cancelling…" : "Cancel"}</button>
+          </div>
+          {#if denied("control")}<p class="muted">{denied("control")}</p>{/if}
+          {#if job.state === "paused" && stopped}
+            <p class="warn" data-testid="resume-blocked">Resume waits for the rig: it is {rig?.state}. Reset or home it on the
+              <a href="#/">rigs view</a> first.</p>
+          {/if}
+        {/if}
+      </section>
+    {/if}
+    {#if scan}
+      <ScanView scanId={scan.id} {version} embedded />
+    {:else if job && job.state === "queued"}
+      <p class="muted">Waiting for the rig.</p>
+    {/if}
+    {#if job && log.length}
+      <details class="card" data-testid="job-log">
+        <summary>History ({log.length} events)</summary>
+        <ul class="log">
+          {#each log as e (e.id)}<li><time>{when(at(e.at))}</time> {e.text}</li>{/each}
+        </ul>
+      </details>
+    {/if}
+  {:else if !error}
+    <p class="muted">Loading…</p>
+  {/if}
+{/if}

@@ -6,7 +6,7 @@
   import { setDirections, type DirectionSpec } from "../lib/plan";
   import { denied } from "../lib/session.svelte";
 
-  let { scanId, version = 0 }: { scanId: number; version?: number } = $props();
+  let { scanId, version = 0, embedded = false }: { scanId: number; version?: number; embedded?: boolean } = $props();
   let scan = $state<Scan | null>(null);
   let samples = $state<Sample[]>([]);
   let evaluation = $state<Evaluation | null>(null);
@@ -202,8 +202,9 @@
 {#if error}<p class="error">{error}</p>{/if}
 {#if scan}
   <section class="card">
-    <h2>Scan {scan.id}: {scan.material} <span class={`state ${scan.status}`} data-testid="scan-status">{scan.status}</span></h2>
-    <p class="muted">{scan.strategy}, {scan.samples} of n = {scan.n} samples, rig {scan.rig ?? "–"}, {scan.operator}
+    {#if !embedded}<h2>Scan {scan.id}: {scan.material} <span class={`state ${scan.status}`} data-testid="scan-status">{scan.status}</span></h2>{/if}
+    <p class="muted" data-testid="scan-status-line">archive status <span class={`state ${scan.status}`} data-testid={embedded ? "scan-status" : undefined}>{scan.status}</span>
+      · {scan.samples} of n = {scan.n} samples{scan.rig ? ` · rig ${scan.rig}` : ""}
       {#if scan.tags.length}· tags {scan.tags.join(", ")}{/if}</p>
     {#if scan.notes}<p>{scan.notes}</p>{/if}
     <div class="row">
@@ -214,6 +215,7 @@
         <a href={fileUrl(`/api/scans/${scan.id}/cylinder.png`)} download data-testid="download-cylinder-png">cylinder (PNG)</a>
         <a href={fileUrl(`/api/scans/${scan.id}/cylinder.exr`)} download>cylinder (EXR)</a>
       {/if}
+      {#if scan.plan?.kind}<a href={`#/new?from=${scan.id}`} data-testid="duplicate">duplicate this scan…</a>{/if}
     </div>
   </section>
   <div class="grid">
