@@ -149,6 +149,45 @@ await step("submit a scan through the form and watch it reach 100 % with n point
   await shot("live-scan");
 });
 
+await step("images by angle: one shared exposure, a viewer scrubbed by slider or by the plot, a lightbox with arrow keys", async () => {
+  await page.goto(jobUrl);
+  const shown = page.getByTestId("exposure-shown");
+  await shown.filter({ hasText: "its own white point" }).waitFor();
+  await page.getByTestId("exposure-mode").selectOption("scan");
+  await shown.filter({ hasText: /one white point \(\d/ }).waitFor();
+  await page.waitForFunction(() => [...document.querySelectorAll(".thumbs img")].every((i) => i.src.includes("white=scan")));
+  const caption = page.getByTestId("viewer-caption");
+  const first = await caption.textContent();
+  assert.match(first, /^sample \d+: t = -30° .*mean luminance/); // angle order starts at the path's start
+  await page.getByTestId("viewer-slider").focus();
+  await page.keyboard.press("ArrowRight");
+  await caption.filter({ hasNotText: first }).waitFor();
+  const tOf = (text) => Number(text.match(/t = (-?[\d.]+)°/)[1]);
+  assert.ok(tOf(await caption.textContent()) > -30); // the next angle along the path, whatever order it was taken in
+  // a click on the placement plot shows that sample
+  const point = page.locator('[data-testid="placement"] .scatterlayer .trace:nth-of-type(2) .points path').last();
+  await point.scrollIntoViewIfNeeded();
+  const box = await point.boundingBox(); // plotly takes clicks on its drag layer above the points
+  await page.mouse.move(box.x + box.width / 2, box.y + box.height / 2);
+  await page.locator('[data-testid="placement"] .hoverlayer .hovertext').waitFor(); // plotly found the point
+  await page.mouse.click(box.x + box.width / 2, box.y + box.height / 2);
+  const order = (await page.evaluate(() => document.querySelector('[data-testid="placement"]').data[1].customdata.at(-1)));
+  await caption.filter({ hasText: `sample ${order}:` }).waitFor();
+  // thumbnails: alt text is the caption; a click opens the lightbox, arrows move, Escape closes
+  const thumb = page.locator(".thumbs figure").first();
+  assert.equal(await thumb.locator("img").getAttribute("alt"), (await thumb.locator("figcaption").textContent()).replace(/\s*EXR\s*$/, "").trim());
+  await thumb.locator("button.thumb").click();
+  const boxed = page.getByTestId("lightbox-viewer-caption");
+  await boxed.waitFor();
+  const before = await boxed.textContent();
+  await page.keyboard.press("ArrowRight");
+  await boxed.filter({ hasNotText: before }).waitFor();
+  await shot("lightbox");
+  await page.keyboard.press("Escape");
+  await page.waitForFunction(() => !document.querySelector('[data-testid="lightbox"]').open);
+  await page.getByTestId("exposure-mode").selectOption("own");
+});
+
 await step("open it in the archive and download the cylinder PNG", async () => {
   await page.goto(`${base}/#/archive`);
   await page.getByTestId("search").fill("green");

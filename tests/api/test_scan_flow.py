@@ -20,6 +20,7 @@ from sqlalchemy.orm import Session
 from btfscan.exr import read_exr
 from btfscan.geometry import InPlanePath
 from btfscan.hemisphere import HemispherePlan
+from btfscan.imaging import luminance, white_point
 from btfscan.simulation import simulate_scan
 from btfscan.store.archive import sha256_file
 from btfscan.store.db import make_engine
@@ -57,6 +58,29 @@ def test_a_submitted_scan_runs_to_the_archive(api: Api) -> None:
     thumb = api.client.get(f"/api/scans/{scan['id']}/samples/0/thumbnail.png?size=16", headers=viewer)
     assert thumb.headers["content-type"] == "image/png"
     assert Image.open(io.BytesIO(thumb.content)).size == (16, 16)
+
+    # one shared exposure: the largest of the samples' own white points, so every thumbnail is on one scale
+    own = [white_point(luminance(read_exr(folder / s["image"]))) for s in samples]
+    shared = api.client.get(f"/api/scans/{scan['id']}/exposure", headers=viewer).json()
+    assert shared == {"white": pytest.approx(max(own), rel=1e-6), "samples": 6}
+    dimmest = int(np.argmin(own))
+
+    def shown(**query: object) -> float:
+        q = "&".join(f"{k}={v}" for k, v in {"size": 16, **query}.items())
+        r = api.client.get(f"/api/scans/{scan['id']}/samples/{dimmest}/thumbnail.png?{q}", headers=viewer)
+        assert r.status_code == 200, r.text
+        return float(np.asarray(Image.open(io.BytesIO(r.content))).mean())
+
+    alone, together = shown(), shown(white="scan")
+    assert together < alone  # the dimmest sample looks dim beside the brightest, as it is
+    assert shown(white=max(own)) == together
+    assert shown(white="scan", stops=2) > together
+    bad = api.client.get(f"/api/scans/{scan['id']}/samples/0/thumbnail.png?white=bright", headers=viewer)
+    assert bad.status_code == 422
+    assert bad.json()["field"] == "white"
+    assert (
+        api.client.get(f"/api/scans/{scan['id']}/samples/0/thumbnail.png?white=-1", headers=viewer).status_code == 422
+    )
 
     png = api.client.get(f"/api/scans/{scan['id']}/cylinder.png?width=64", headers=viewer)
     assert png.status_code == 200

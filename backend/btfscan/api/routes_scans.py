@@ -9,6 +9,7 @@ from __future__ import annotations
 import io
 import json
 import logging
+import math
 import shutil
 import tempfile
 import threading
@@ -31,6 +32,7 @@ from btfscan.api.schemas import (
     MAX_TAGS,
     EvaluationIn,
     EvaluationOut,
+    ExposureOut,
     IsoTime,
     SampleOut,
     ScanOut,
@@ -50,7 +52,7 @@ from btfscan.evaluation.sphere import DenseHemisphere, budgets, evaluate_hemisph
 from btfscan.exr import read_exr, write_exr
 from btfscan.geometry import InPlanePath
 from btfscan.hemisphere import HemispherePlan
-from btfscan.imaging import Image, block_mean, mean_luminance, to_srgb8
+from btfscan.imaging import Image, block_mean, luminance, mean_luminance, to_srgb8, white_point
 from btfscan.plans import Plan, plan_from_json
 from btfscan.sampling import STRATEGIES
 from btfscan.store.archive import sha256_file
@@ -214,8 +216,8 @@ def sample_exr(scan_id: DbId, order: Order, _: Viewer, state: State, session: Db
     return FileResponse(file, media_type="image/x-exr", filename=f"scan{scan_id:06d}-{order:05d}.exr")
 
 
-def png(image: Image, size: int | None = None) -> bytes:
-    rgb = to_srgb8(image)
+def png(image: Image, size: int | None = None, white: float | None = None) -> bytes:
+    rgb = to_srgb8(image, white)
     picture = PILImage.fromarray(rgb)
     if size is not None and max(picture.size) > size:
         picture.thumbnail((size, size))
@@ -224,14 +226,78 @@ def png(image: Image, size: int | None = None) -> bytes:
     return out.getvalue()
 
 
+class WhiteCache:
+    """Each sample's own white point (P99.5 of its luminance), keyed by archive, scan, order and checksum: a
+    scan's shared white is the largest of them, and a live scan reads only its new images for it."""
+
+    def __init__(self, size: int = 100_000) -> None:
+        self.items: OrderedDict[tuple[str, int, int, str], float] = OrderedDict()
+        self.size, self.lock = size, Lock()
+
+    def of(self, state: State, scan: Scan, sample: Sample, image: Image | None = None) -> float:
+        key = (str(state.archive.root), scan.id, sample.order, sample.sha256)
+        with self.lock:
+            if key in self.items:
+                return self.items[key]
+        if image is None:
+            image = read_exr(state.archive.resolve(f"{scan.folder}/{sample.image}"))
+        white = white_point(luminance(image))
+        with self.lock:
+            self.items[key] = white
+            while len(self.items) > self.size:
+                self.items.popitem(last=False)
+        return white
+
+    def shared(self, state: State, scan: Scan) -> float:
+        return max((self.of(state, scan, s) for s in scan.samples), default=1.0)
+
+
+whites = WhiteCache()
+
+
+@router.get("/scans/{scan_id:id}/exposure", response_model=ExposureOut)
+def scan_exposure(scan_id: DbId, _: Viewer, state: State, session: Db) -> ExposureOut:
+    """The scan's shared white point: the largest of its samples' own (P99.5 of luminance), so that one
+    exposure shows every sample on one scale and none clips more than it does alone."""
+    scan = _scan(session, scan_id)
+    return ExposureOut(white=whites.shared(state, scan), samples=len(scan.samples))
+
+
 @router.get("/scans/{scan_id:id}/samples/{order:id}/thumbnail.png", response_class=Response, responses=PNG)
 def sample_png(
-    scan_id: DbId, order: Order, _: Viewer, state: State, session: Db, size: Annotated[int, Query(ge=16, le=2048)] = 256
+    scan_id: DbId,
+    order: Order,
+    _: Viewer,
+    state: State,
+    session: Db,
+    size: Annotated[int, Query(ge=16, le=2048)] = 256,
+    white: Annotated[
+        str,
+        Query(
+            max_length=40,
+            description="`own` (the sample's P99.5 of luminance, the default), `scan` (the scan's shared white: "
+            "GET .../exposure), or a linear luminance > 0 to show as white",
+        ),
+    ] = "own",
+    stops: Annotated[float, Query(ge=-10, le=10, description="brighter (+) or darker (-) by this many stops")] = 0.0,
 ) -> Response:
-    """The sample tone-mapped for display (its own white point, sRGB)."""
+    """The sample tone-mapped for display (gamma 2.2, sRGB) at the exposure asked for."""
     scan, sample = _sample(session, scan_id, order)
     image = read_exr(state.archive.resolve(f"{scan.folder}/{sample.image}"))
-    return Response(png(image, size), media_type="image/png", headers={"Cache-Control": "max-age=86400"})
+    if white == "own":
+        level = whites.of(state, scan, sample, image)
+    elif white == "scan":
+        level = whites.shared(state, scan)
+    else:
+        try:
+            level = float(white)
+        except ValueError:
+            level = float("nan")
+        if not (math.isfinite(level) and level > 0):
+            raise ApiError(422, f"white: {white[:40]!r} is not own, scan or a positive number", "white")
+    # `scan` changes as samples arrive: cache it briefly; the others are fixed by the URL
+    cache = "max-age=5" if white == "scan" else "max-age=86400"
+    return Response(png(image, size, level / 2.0**stops), media_type="image/png", headers={"Cache-Control": cache})
 
 
 class CylinderCache:

@@ -346,6 +346,11 @@ class ScanOut(BaseModel):
     evaluated: bool = Field(description="an evaluation of this (dense) scan is stored: GET .../evaluation")
 
 
+class ExposureOut(BaseModel):
+    white: float = Field(description="linear luminance shown as white when one exposure is shared by the scan")
+    samples: int = Field(description="how many samples it was taken over")
+
+
 class ScanPage(BaseModel):
     items: list[ScanOut]
     total: int

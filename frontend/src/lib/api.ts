@@ -112,6 +112,7 @@ export const api = {
   scans: (params: Record<string, string | number | undefined>) => call<ScanPage>("GET", `/api/scans${query(params)}`),
   scan: (id: number) => call<Scan>("GET", `/api/scans/${id}`),
   samples: (id: number) => call<Sample[]>("GET", `/api/scans/${id}/samples`),
+  exposure: (id: number) => call<S["ExposureOut"]>("GET", `/api/scans/${id}/exposure`),
   evaluation: (id: number) => call<Evaluation>("GET", `/api/scans/${id}/evaluation`),
   /** Starts an evaluation in the background (ns: the server's defaults when not given); poll `evaluation`. */
   evaluate: (id: number, ns?: number[]) =>

@@ -568,6 +568,27 @@ export interface paths {
         patch?: never;
         trace?: never;
     };
+    "/api/scans/{scan_id}/exposure": {
+        parameters: {
+            query?: never;
+            header?: never;
+            path?: never;
+            cookie?: never;
+        };
+        /**
+         * Scan Exposure
+         * @description The scan's shared white point: the largest of its samples' own (P99.5 of luminance), so that one
+         *     exposure shows every sample on one scale and none clips more than it does alone.
+         */
+        get: operations["scan_exposure_api_scans__scan_id__exposure_get"];
+        put?: never;
+        post?: never;
+        delete?: never;
+        options?: never;
+        head?: never;
+        patch?: never;
+        trace?: never;
+    };
     "/api/scans/{scan_id}/samples": {
         parameters: {
             query?: never;
@@ -611,7 +632,7 @@ export interface paths {
         };
         /**
          * Sample Png
-         * @description The sample tone-mapped for display (its own white point, sRGB).
+         * @description The sample tone-mapped for display (gamma 2.2, sRGB) at the exposure asked for.
          */
         get: operations["sample_png_api_scans__scan_id__samples__order__thumbnail_png_get"];
         put?: never;
@@ -877,6 +898,19 @@ export interface components {
              */
             reason: string;
             view: components["schemas"]["DirectionIn"];
+        };
+        /** ExposureOut */
+        ExposureOut: {
+            /**
+             * Samples
+             * @description how many samples it was taken over
+             */
+            samples: number;
+            /**
+             * White
+             * @description linear luminance shown as white when one exposure is shared by the scan
+             */
+            white: number;
         };
         /** HealthOut */
         HealthOut: {
@@ -4715,6 +4749,101 @@ export interface operations {
             };
         };
     };
+    scan_exposure_api_scans__scan_id__exposure_get: {
+        parameters: {
+            query?: never;
+            header?: never;
+            path: {
+                /** @description an id of the archive (1 .. 2^31 - 1) */
+                scan_id: number;
+            };
+            cookie?: never;
+        };
+        requestBody?: never;
+        responses: {
+            /** @description Successful Response */
+            200: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ExposureOut"];
+                };
+            };
+            /** @description bad request */
+            400: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorOut"];
+                };
+            };
+            /** @description no key, or a key that is not valid */
+            401: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorOut"];
+                };
+            };
+            /** @description the key's role does not allow this */
+            403: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorOut"];
+                };
+            };
+            /** @description no such object */
+            404: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorOut"];
+                };
+            };
+            /** @description not possible in the object's current state */
+            409: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorOut"];
+                };
+            };
+            /** @description the request body is larger than the server takes */
+            413: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorOut"];
+                };
+            };
+            /** @description the request is invalid; `field` names what */
+            422: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorOut"];
+                };
+            };
+            /** @description the rig reported a fault */
+            503: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorOut"];
+                };
+            };
+        };
+    };
     list_samples_api_scans__scan_id__samples_get: {
         parameters: {
             query?: never;
@@ -4911,6 +5040,10 @@ export interface operations {
         parameters: {
             query?: {
                 size?: number;
+                /** @description `own` (the sample's P99.5 of luminance, the default), `scan` (the scan's shared white: GET .../exposure), or a linear luminance > 0 to show as white */
+                white?: string;
+                /** @description brighter (+) or darker (-) by this many stops */
+                stops?: number;
             };
             header?: never;
             path: {

@@ -3,6 +3,8 @@
   import Plot, { type Clicked } from "../lib/Plot.svelte";
   import { fromXY, polarLayout, xy } from "../lib/polar";
   import { theme } from "../lib/theme.svelte";
+  import ImageViewer from "../lib/ImageViewer.svelte";
+  import { exposureQuery, exposureText, type Exposure } from "../lib/exposure";
   import { setDirections, type DirectionSpec } from "../lib/plan";
   import { denied } from "../lib/session.svelte";
 
@@ -55,6 +57,28 @@
     }
   });
   const previewDone = () => (previewBusy = false);
+
+  // the images: one exposure for all (or each its own), a viewer in angle order, a lightbox
+  let exposure = $state<Exposure>({ mode: "own", stops: 0 });
+  let sharedWhite = $state<number | null>(null);
+  $effect(() => {
+    if (exposure.mode === "scan" && samples.length) api.exposure(scanId).then((e) => (sharedWhite = e.white), () => (sharedWhite = null));
+  });
+  let viewing = $state(0); // index into byAngle
+  let boxed = $state(0);
+  let lightbox: HTMLDialogElement | undefined = $state();
+  function open(order: number): void {
+    boxed = Math.max(0, byAngle.findIndex((s) => s.order === order));
+    lightbox?.showModal();
+  }
+  function boxKeys(e: KeyboardEvent): void {
+    if (e.key === "ArrowRight") boxed = Math.min(byAngle.length - 1, boxed + 1);
+    else if (e.key === "ArrowLeft") boxed = Math.max(0, boxed - 1);
+    else return;
+    e.preventDefault();
+  }
+  const caption = (s: Sample) =>
+    `${s.order + 1}: light ${s.theta_l.toFixed(1)}°/${s.phi_l.toFixed(0)}°, view ${s.theta_v.toFixed(1)}°/${s.phi_v.toFixed(0)}°`;
 
   const kind = $derived((scan?.plan?.kind as string | undefined) ?? "in-plane");
   const inPlane = $derived(kind === "in-plane");
@@ -132,6 +156,16 @@
     (inPlane && points > 0 && samples.length === points) || (hemisphere && pairs > 0 && samples.length === pairs),
   );
   const byT = $derived([...samples].sort((a, b) => (a.t ?? 0) - (b.t ?? 0)));
+  // angle order: along the path for in-plane scans; by view, then light, for a hemisphere
+  const byAngle = $derived(
+    inPlane
+      ? byT
+      : [...samples].sort((a, b) => a.theta_v - b.theta_v || a.phi_v - b.phi_v || a.theta_l - b.theta_l || a.phi_l - b.phi_l),
+  );
+  const showSample = (p: Clicked) => {
+    const order = typeof p.customdata === "number" ? p.customdata - 1 : null;
+    if (order !== null) viewing = Math.max(0, byAngle.findIndex((s) => s.order === order));
+  };
   const newest = $derived(samples.length ? samples[samples.length - 1] : null);
   // the in-plane placement: x over the whole planned path (not only where samples fell so far), each sample
   // coloured by its order on a fixed 1 .. n scale with a legend, its order and values on hover
@@ -243,7 +277,8 @@
     {:else}
       <section class="card">
         <h3>Sample placement (colour: acquisition order; hover for each sample)</h3>
-        <Plot testid="placement" data={placement} layout={placementLayout} />
+        <Plot testid="placement" data={placement} layout={placementLayout} onpoint={showSample} />
+        <p class="muted">Click a sample to see it in the viewer below.</p>
       </section>
     {/if}
     <section class="card">
@@ -280,18 +315,41 @@
       {#if progress}<span class="muted" data-testid="evaluation-progress">{progress.done} of {progress.of} scored</span>{/if}
     </section>
   {/if}
+  {#if samples.length}
+    <section class="card" aria-label="images by angle">
+      <h3>Images by angle</h3>
+      <div class="row">
+        <label>Exposure
+          <select bind:value={exposure.mode} data-testid="exposure-mode">
+            <option value="own">each image its own white point</option>
+            <option value="scan">one white point for the scan</option>
+          </select></label>
+        <label>Stops ({exposure.stops > 0 ? "+" : ""}{exposure.stops})
+          <input type="range" min="-4" max="4" step="0.5" bind:value={exposure.stops} data-testid="exposure-stops" /></label>
+      </div>
+      <p class="muted" data-testid="exposure-shown">{exposureText(exposure, sharedWhite)}</p>
+      <ImageViewer scanId={scan.id} samples={byAngle} bind:index={viewing} {exposure} {inPlane} />
+    </section>
+  {/if}
   <section class="card">
-    <h3>Samples</h3>
+    <h3>Samples (acquisition order; click one for the lightbox)</h3>
     <div class="thumbs">
       {#each samples as s (s.order)}
         <figure>
-          <img alt={`sample ${s.order}`} loading="lazy" src={fileUrl(`/api/scans/${scan.id}/samples/${s.order}/thumbnail.png`, { size: 128 })} />
+          <button class="thumb" onclick={() => open(s.order)} aria-label={`open ${caption(s)} in the lightbox`}>
+            <img alt={caption(s)} loading="lazy" src={fileUrl(`/api/scans/${scan.id}/samples/${s.order}/thumbnail.png`, { size: 128, ...exposureQuery(exposure, samples.length) })} />
+          </button>
           <figcaption>
-            {s.order + 1}: light {s.theta_l.toFixed(1)}°/{s.phi_l.toFixed(0)}°, view {s.theta_v.toFixed(1)}°/{s.phi_v.toFixed(0)}°
+            {caption(s)}
             <a href={fileUrl(`/api/scans/${scan.id}/samples/${s.order}/image.exr`)} download>EXR</a>
           </figcaption>
         </figure>
       {/each}
     </div>
   </section>
+  <dialog bind:this={lightbox} class="lightbox" onkeydown={boxKeys} data-testid="lightbox" aria-label="lightbox: arrow keys for the next image">
+    <form method="dialog"><button class="close" aria-label="close the lightbox">✕</button></form>
+    <ImageViewer scanId={scan.id} samples={byAngle} bind:index={boxed} {exposure} {inPlane} testid="lightbox-viewer" size={1024} />
+    <p class="muted">← → the next image by angle · Esc closes · {exposureText(exposure, sharedWhite)}</p>
+  </dialog>
 {/if}
