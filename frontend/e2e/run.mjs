@@ -142,6 +142,8 @@ await step("submit a scan through the form and watch it reach 100 % with n point
   jobUrl = page.url();
   await page.getByTestId("job-state").filter({ hasText: "completed" }).waitFor({ timeout: 60000 });
   await page.getByTestId("job-done").filter({ hasText: "6 / 6 samples (100 %)" }).waitFor();
+  await page.getByTestId("notice").filter({ hasText: /^Scan \d+ \(green-resin\) on rig sim is complete\./ }).waitFor();
+  await page.waitForFunction(() => document.title === "btfscan"); // nothing running any more
   const points = page.locator('[data-testid="placement"] .scatterlayer .trace:nth-of-type(2) .points path');
   await page.waitForFunction(() => document.querySelectorAll('[data-testid="placement"] .scatterlayer .trace:nth-of-type(2) .points path').length === 6);
   assert.equal(await points.count(), 6);
@@ -282,6 +284,7 @@ await step("a hemisphere scan is paused and resumed from its page", async () => 
   assert.equal(r.status(), 201, await r.text());
   const job = await r.json();
   await page.goto(`${base}/#/job/${job.id}`);
+  await page.waitForFunction(() => /^\d+ % sim - btfscan$/.test(document.title)); // the tab shows the progress
   await page.getByRole("button", { name: "Pause" }).click();
   await page.getByTestId("job-state").filter({ hasText: "paused" }).waitFor({ timeout: 30000 });
   const paused = await (await page.request.get(`${base}/api/jobs/${job.id}`, { headers: { Authorization: `Bearer ${keys.operator}` } })).json();

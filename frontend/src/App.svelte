@@ -1,6 +1,7 @@
 <script lang="ts">
   import { onMount, tick } from "svelte";
   import { clockTime, connection, stopWatching, watch } from "./lib/connection.svelte";
+  import { askPermission, dismiss, notices, startNotices } from "./lib/notices.svelte";
   import { refreshSession, session } from "./lib/session.svelte";
   import Archive from "./views/Archive.svelte";
   import Keys from "./views/Keys.svelte";
@@ -24,7 +25,10 @@
 
   let now = $state(Date.now());
   onMount(() => {
-    refreshSession().then(watch);
+    refreshSession().then(() => {
+      watch();
+      startNotices();
+    });
     const on = async () => {
       hash = location.hash || "#/";
       await tick();
@@ -65,6 +69,9 @@
       aria-current={hash === href || (href !== "#/" && hash.startsWith(href)) ? "page" : undefined}>{text}</a>
   {/each}
   <span class={`link ${connection.state}`} data-testid="connection" title={connection.reason ?? ""}>{link}</span>
+  {#if notices.permission === "default"}
+    <button class="small" onclick={askPermission} title="a browser notification when a scan ends or fails">notify me</button>
+  {/if}
   <span class="who" data-testid="who">
     {#if session.me?.role}{session.me.key_name} ({session.me.role}){:else if session.refused}key refused{:else}no key{/if}
   </span>
@@ -77,6 +84,10 @@
   {:else if session.error}
     <p class="banner error">{session.error}</p>
   {/if}
+  {#each notices.list as n (n.id)}
+    <p class={`banner ${n.failed ? "warn" : "ok"}`} data-testid="notice" role="status">{n.text}
+      <a href={`#/job/${n.job}`}>open</a> <button class="small" onclick={() => dismiss(n.id)} aria-label="dismiss">✕</button></p>
+  {/each}
   {#if stale}
     <p class="banner warn" data-testid="stale">
       {connection.state === "offline" ? "Offline" : "The server is not answering"}: what this page shows is as of

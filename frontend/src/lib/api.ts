@@ -101,7 +101,7 @@ export const api = {
   rigCommand: (rig: string, kind: "stop" | "reset" | "home") => call<Command>("POST", `/api/rigs/${rig}/${kind}`),
   queue: (rig: string) => call<Job[]>("GET", `/api/rigs/${rig}/queue`),
   reorder: (rig: string, order: number[]) => call<Job[]>("PUT", `/api/rigs/${rig}/queue`, { order }),
-  jobs: (params: { rig?: string; limit?: number } = {}) => call<Job[]>("GET", `/api/jobs${query(params)}`),
+  jobs: (params: { rig?: string; limit?: number; state?: Job["state"] } = {}) => call<Job[]>("GET", `/api/jobs${query(params)}`),
   job: (id: number) => call<Job>("GET", `/api/jobs/${id}`),
   jobPlan: (id: number) => call<JobPlan>("GET", `/api/jobs/${id}/plan`),
   jobEvents: (id: number) => call<LogEvent[]>("GET", `/api/jobs/${id}/events`),
