@@ -32,7 +32,7 @@ async function startServer(work) {
   const db = `sqlite:///${join(work, "e2e.db")}`;
   execFileSync(btfscan, ["db", "--url", db, "upgrade"]);
   const key = (role) => execFileSync(btfscan, ["keys", "--url", db, "create", "--role", role]).toString().trim().split("\n").pop();
-  const keys = { operator: key("operator"), viewer: key("viewer") };
+  const keys = { operator: key("operator"), viewer: key("viewer"), admin: key("admin") };
   const config = join(work, "rigs.toml");
   writeFileSync(config, [
     '[[rig]]', 'name = "sim"', "exposures_ms = [0.25, 1, 4]",
@@ -89,6 +89,7 @@ page.on("console", (m) => {
   if (m.type() === "error" && !(expected && expected.test(m.text()))) problems.push(`console: ${m.text()}`);
 });
 page.on("pageerror", (e) => problems.push(`page error: ${e.message}`));
+page.on("dialog", (d) => d.accept()); // "Revoke ...?", "Cancel ...?": the steps mean it
 const shot = (name) => page.screenshot({ path: join(results, `${name}.png`), fullPage: true });
 let failed = false;
 
@@ -405,6 +406,26 @@ await step("a viewer key cannot submit, and the form says why", async () => {
   await page.goto(`${base}/#/`);
   assert.equal(await page.getByTestId("estop").isDisabled(), true);
   await shot("viewer");
+});
+
+await step("an admin lists, creates (shown once) and revokes keys in the Keys view", async () => {
+  await useKey(keys.admin);
+  await page.getByTestId("role").filter({ hasText: "role admin" }).waitFor();
+  await page.getByTestId("key-list").waitFor();
+  await page.getByTestId("new-key-name").fill("rig-pc-2");
+  await page.getByTestId("new-key-role").selectOption("viewer");
+  await page.getByTestId("create-key").click();
+  const made = (await page.getByTestId("made-key-value").textContent()).trim();
+  const me = async () => (await page.request.get(`${base}/api/me`, { headers: { Authorization: `Bearer ${made}` } }));
+  assert.equal((await (await me()).json()).role, "viewer");
+  const row = page.getByTestId("key-list").locator("tr", { hasText: "rig-pc-2" });
+  await shot("keys-admin");
+  await row.getByRole("button", { name: "revoke rig-pc-2" }).click();
+  await row.getByRole("button").waitFor({ state: "detached" });
+  assert.equal((await me()).status(), 401);
+  await useKey(keys.operator);
+  await page.getByTestId("role").filter({ hasText: "role operator" }).waitFor();
+  assert.equal(await page.getByTestId("key-admin").count(), 0); // an operator does not manage keys
 });
 
 await step("a refused key is said once, and the page reads without it where the server allows", async () => {

@@ -17,6 +17,8 @@ export type Evaluation = S["EvaluationOut"];
 export type Plan = S["PlanIn"];
 export type JobPlan = S["JobPlanOut"];
 export type LogEvent = S["EventOut"];
+export type ApiKeyRow = S["KeyOut"];
+export type NewKey = S["NewKeyOut"];
 
 const KEY = "btfscan-key";
 
@@ -97,6 +99,9 @@ export function fileUrl(path: string, params: Record<string, string | number> = 
 
 export const api = {
   me: () => call<Me>("GET", "/api/me"),
+  keys: () => call<ApiKeyRow[]>("GET", "/api/keys"),
+  createKey: (name: string, role: ApiKeyRow["role"]) => call<NewKey>("POST", "/api/keys", { name, role }),
+  revokeKey: (id: number) => call<ApiKeyRow>("DELETE", `/api/keys/${id}`),
   rigs: () => call<Rig[]>("GET", "/api/rigs"),
   rigCommand: (rig: string, kind: "stop" | "reset" | "home") => call<Command>("POST", `/api/rigs/${rig}/${kind}`),
   queue: (rig: string) => call<Job[]>("GET", `/api/rigs/${rig}/queue`),

@@ -1,18 +1,63 @@
 <script lang="ts">
-  import { apiKey } from "../lib/api";
-  import { watch } from "../lib/connection.svelte";
-  import { session, useKey } from "../lib/session.svelte";
+  import { api, apiKey, type ApiKeyRow, type NewKey } from "../lib/api";
+  import { clockTime, watch } from "../lib/connection.svelte";
+  import { denied, session, useKey } from "../lib/session.svelte";
 
   let key = $state(apiKey());
+  let rows = $state<ApiKeyRow[]>([]);
+  let error = $state<string | null>(null);
+  let name = $state("");
+  let role = $state<ApiKeyRow["role"]>("viewer");
+  let made = $state<NewKey | null>(null);
+  let busy = $state(false);
 
   async function save(): Promise<void> {
     await useKey(key);
     watch(); // the live events again, with this key
   }
+
+  const admin = $derived(!denied("admin"));
+  async function list(): Promise<void> {
+    try {
+      rows = await api.keys();
+      error = null;
+    } catch (e) {
+      error = (e as Error).message;
+    }
+  }
+  $effect(() => {
+    if (admin) list();
+  });
+
+  async function create(): Promise<void> {
+    busy = true;
+    try {
+      made = await api.createKey(name.trim(), role);
+      name = "";
+      await list();
+    } catch (e) {
+      error = (e as Error).message;
+    } finally {
+      busy = false;
+    }
+  }
+
+  async function revoke(row: ApiKeyRow): Promise<void> {
+    const own = row.name === session.me?.key_name;
+    if (!confirm(`Revoke the key ${row.name} (${row.role})?${own ? " It is the key this browser uses: you lose admin here." : ""} Anyone using it is refused from now on.`)) return;
+    try {
+      await api.revokeKey(row.id);
+      await list();
+    } catch (e) {
+      error = (e as Error).message;
+    }
+  }
+  const when = (iso: string | null) => (iso ? `${new Date(iso).toLocaleDateString()} ${clockTime(new Date(iso).getTime())}` : "–");
 </script>
 
+<h1>Keys</h1>
 <section class="card">
-  <h2>API key</h2>
+  <h2>This browser's API key</h2>
   <p class="muted">
     Paste a key made with <code>btfscan keys create --role viewer|operator|admin</code> (the local admin key of
     <code>make run</code> is in <code>.btfscan/admin-key</code>). It is kept in this browser only.
@@ -35,3 +80,40 @@
     </ul>
   {/if}
 </section>
+
+{#if admin}
+  <section class="card" data-testid="key-admin">
+    <h2>Keys of this server</h2>
+    {#if error}<p class="error">{error}</p>{/if}
+    <form class="row" onsubmit={(e) => { e.preventDefault(); create(); }}>
+      <label>Name <input data-testid="new-key-name" bind:value={name} placeholder="e.g. rig-pc-2 or a person" maxlength="100" /></label>
+      <label>Role
+        <select data-testid="new-key-role" bind:value={role}>
+          <option value="viewer">viewer (reads)</option><option value="operator">operator (submits, controls)</option>
+          <option value="admin">admin (and keys)</option>
+        </select></label>
+      <button class="primary" type="submit" data-testid="create-key" disabled={busy || !name.trim()}>{busy ? "Creating…" : "Create"}</button>
+    </form>
+    {#if made}
+      <div class="banner ok" data-testid="made-key" role="status">
+        <p>Key <b>{made.name}</b> ({made.role}): copy it now, it is shown this once (the server keeps only a digest).</p>
+        <p><code data-testid="made-key-value" class="secret">{made.key}</code>
+          <button class="small" onclick={() => navigator.clipboard?.writeText(made!.key)}>copy</button>
+          <button class="small" onclick={() => (made = null)}>done</button></p>
+      </div>
+    {/if}
+    <div class="table-wrap">
+      <table data-testid="key-list">
+        <thead><tr><th scope="col">Name</th><th scope="col">Role</th><th scope="col">Made</th><th scope="col">Revoked</th><th scope="col"><span class="visually-hidden">actions</span></th></tr></thead>
+        <tbody>
+          {#each rows as r (r.id)}
+            <tr class:muted={!!r.revoked_at}>
+              <td>{r.name}</td><td>{r.role}</td><td class="nowrap">{when(r.created_at)}</td><td class="nowrap">{when(r.revoked_at)}</td>
+              <td>{#if !r.revoked_at}<button class="small" onclick={() => revoke(r)} aria-label={`revoke ${r.name}`}>Revoke</button>{/if}</td>
+            </tr>
+          {/each}
+        </tbody>
+      </table>
+    </div>
+  </section>
+{/if}
