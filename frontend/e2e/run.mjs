@@ -86,15 +86,17 @@ const problems = [];
 let expected = null; // a console error a step provokes on purpose (the browser logs a refused request)
 const page = context.pages()[0] ?? (await context.newPage());
 page.on("console", (m) => {
-  if (m.type() === "error" && !(expected && expected.test(m.text()))) problems.push(`console: ${m.text()}`);
+  if (m.type() === "error" && !(expected && expected.test(m.text()))) problems.push(`console (${current}): ${m.text()} ${m.location()?.url ?? ""}`);
 });
 page.on("pageerror", (e) => problems.push(`page error: ${e.message}`));
 page.on("dialog", (d) => d.accept()); // "Revoke ...?", "Cancel ...?": the steps mean it
 const shot = (name) => page.screenshot({ path: join(results, `${name}.png`), fullPage: true });
 let failed = false;
+let current = ""; // the step running, for the console errors it causes
 
 async function step(name, fn) {
   const started = performance.now();
+  current = name;
   try {
     await fn();
     console.log(`ok   ${name} (${((performance.now() - started) / 1000).toFixed(1)} s)`);
@@ -193,12 +195,36 @@ await step("images by angle: one shared exposure, a viewer scrubbed by slider or
 
 await step("open it in the archive and download the cylinder PNG", async () => {
   await page.goto(`${base}/#/archive`);
-  await page.getByTestId("search").fill("green");
-  await page.keyboard.press("Enter");
+  await page.getByTestId("search").fill("green"); // applies as typed
   await page.getByTestId("total").filter({ hasText: "1 scan(s)" }).waitFor(); // the resin scan, not the steel one
+  await page.waitForFunction(() => location.hash === "#/archive?q=green"); // the filter is in the address
+  await page.reload();
+  assert.equal(await page.getByTestId("search").inputValue(), "green");
+  await page.getByTestId("total").filter({ hasText: "1 scan(s)" }).waitFor();
+  await page.getByTestId("search").fill("");
+  await page.getByTestId("filter-material").fill("RESIN"); // part of the name, any case
+  await page.getByTestId("total").filter({ hasText: "1 scan(s)" }).waitFor();
+  await page.getByTestId("filter-since").fill("2026-02-01");
+  await page.getByTestId("filter-until").fill("2026-01-01");
+  await page.getByTestId("dates-backwards").waitFor();
+  await page.getByTestId("filter-until").fill("");
+  await page.getByTestId("filter-since").fill("");
+  await page.getByTestId("filter-material").fill("no-such-material");
+  await page.getByTestId("empty").filter({ hasText: "No scan matches these filters." }).waitFor();
+  await page.getByRole("button", { name: "Clear filters" }).click();
+  await page.getByTestId("sort-material").click();
+  await page.waitForFunction(() => document.querySelector('th[aria-sort="descending"] [data-testid="sort-material"]'));
+  await page.getByTestId("filter-material").fill("green");
+  await page.getByTestId("total").filter({ hasText: "1 scan(s)" }).waitFor();
   await shot("archive");
-  await page.getByTestId("scans").getByRole("link").first().click();
+  await page.getByTestId("scans").locator("tbody tr").first().locator("td").nth(1).click(); // the row, not its link
   await page.getByTestId("scan-status").filter({ hasText: "completed" }).waitFor();
+  await page.getByTestId("edit").click();
+  await page.getByTestId("edit-notes").fill("lit from the left; batch 7");
+  await page.getByTestId("edit-tags").fill("batch-7, resin");
+  await page.getByTestId("save-edit").click();
+  await page.getByTestId("scan-notes").filter({ hasText: "lit from the left; batch 7" }).waitFor();
+  await page.getByTestId("scan-status-line").filter({ hasText: "tags batch-7, resin" }).waitFor();
   const [download] = await Promise.all([page.waitForEvent("download"), page.getByTestId("download-cylinder-png").click()]);
   const file = join(work, "cylinder.png");
   await download.saveAs(file);
@@ -300,12 +326,10 @@ await step("a Bonn database zip imported into the archive shows its sphere and t
   const dense = join(work, "hemisphere");
   execFileSync(btfscan, ["simulate", "random:5", dense, "--plan", "rings:30,60", "--size", "16"]);
   execFileSync(btfscan, ["export", dense, join(work, "bonn.zip"), "--format", "ubo2003", "--images", "jpeg"]);
-  const form = new FormData();
-  form.append("file", new Blob([readFileSync(join(work, "bonn.zip"))]), "bonn.zip");
-  const r = await fetch(`${base}/api/scans/import`, { method: "POST", body: form, headers: { Authorization: `Bearer ${keys.operator}` } });
-  const text = await r.text();
-  assert.equal(r.status, 201, text);
-  await page.goto(`${base}/#/scan/${JSON.parse(text).id}`);
+  await page.goto(`${base}/#/archive`); // imported from the archive view, its upload's progress shown
+  await page.getByTestId("import-file").setInputFiles(join(work, "bonn.zip"));
+  await page.getByTestId("import").click();
+  await page.waitForURL(/#\/scan\/\d+$/, { timeout: 60000 });
   const sphere = page.getByTestId("sphere");
   await sphere.waitFor();
   await page.waitForFunction(() => document.querySelector('[data-testid="sphere"]')?.naturalWidth === 256);
@@ -429,10 +453,10 @@ await step("an admin lists, creates (shown once) and revokes keys in the Keys vi
 });
 
 await step("a refused key is said once, and the page reads without it where the server allows", async () => {
-  expected = /status of 401/;
-  await page.goto(`${base}/#/`);
+  expected = /status of 40[14]/; // the refused key; Chromium asks a bare file's origin for /favicon.ico
+  await page.goto(`${base}/favicon.svg`); // the origin without the app running (it would act on the key at once)
   await page.evaluate(() => localStorage.setItem("btfscan-key", "btf_not_a_key"));
-  await page.reload();
+  await page.goto(`${base}/#/`);
   await page.getByTestId("key-refused").filter({ hasText: "You are reading without a key" }).waitFor();
   await page.getByTestId("rig-sim").waitFor(); // anonymous reading is open on this server
   await page.getByTestId("connection").filter({ hasText: "connected" }).waitFor();

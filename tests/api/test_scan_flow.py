@@ -133,6 +133,13 @@ def test_the_archive_lists_filters_searches_and_pages(api: Api) -> None:
     assert listed("") == ids[::-1]
     assert listed("sort=created_at") == ids
     assert listed("material=green-resin") == [ids[2], ids[0]]
+    assert listed("material=RESIN") == [ids[2], ids[0]]  # part of the name, any case
+    assert listed("material=%25") == []  # a LIKE wildcard is a character here
+    assert listed("sort=material") == [ids[0], ids[2], ids[1]]
+    assert listed("sort=-rig")[0] == ids[2]
+    backwards = api.client.get("/api/scans?since=2026-02-01T00:00:00Z&until=2026-01-01T00:00:00Z", headers=viewer)
+    assert backwards.status_code == 422
+    assert backwards.json()["detail"].startswith("since (2026-02-01T00:00:00+00:00) is after until")
     assert listed("tag=b") == [ids[2], ids[1]]
     assert listed("q=GLOSS") == [ids[2]]
     assert listed("rig=sim&status=completed&limit=1&offset=1") == [ids[1]]

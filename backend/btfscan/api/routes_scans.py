@@ -63,6 +63,8 @@ log = logging.getLogger(__name__)
 router = APIRouter(prefix="/api", tags=["scans"])
 
 SORTS = {
+    "rig": Scan.rig,
+    "strategy": Scan.strategy,
     "created_at": Scan.created_at,
     "material": Scan.material,
     "n": Scan.n,
@@ -108,20 +110,24 @@ def list_scans(
     _: Viewer,
     state: State,
     session: Db,
-    material: str | None = None,
+    material: Annotated[str | None, Query(description="part of the material's name (any case)", max_length=200)] = None,
     tag: str | None = None,
     rig: str | None = None,
     status: str | None = None,
     since: Annotated[IsoTime | None, Query(description="created at or after (ISO 8601)")] = None,
     until: Annotated[IsoTime | None, Query(description="created before (ISO 8601)")] = None,
     q: Annotated[str | None, Query(description="text in the material, notes or tags", max_length=200)] = None,
-    sort: Annotated[str, Query(pattern=r"^-?(created_at|material|n|status|id)$")] = "-created_at",
+    sort: Annotated[str, Query(pattern=r"^-?(created_at|material|n|status|id|rig|strategy)$")] = "-created_at",
     limit: Annotated[int, Query(ge=1, le=500)] = 50,
     offset: Annotated[int, Query(ge=0, le=MAX_ID)] = 0,
 ) -> ScanPage:
+    if since and until and since > until:
+        raise ApiError(
+            422, f"since ({since.isoformat()}) is after until ({until.isoformat()}): nothing can match", "since"
+        )
     where: list[Any] = []
     if material:
-        where.append(Scan.material == material)
+        where.append(func.lower(Scan.material).like(_like(material.lower()), escape="\\"))
     if tag:
         where.append(cast(Scan.tags, String).like(_like(json.dumps(tag)), escape="\\"))
     if rig:

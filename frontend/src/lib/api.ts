@@ -116,6 +116,7 @@ export const api = {
   act: (id: number, action: "cancel" | "pause" | "resume") => call<Job>("POST", `/api/jobs/${id}/${action}`),
   scans: (params: Record<string, string | number | undefined>) => call<ScanPage>("GET", `/api/scans${query(params)}`),
   scan: (id: number) => call<Scan>("GET", `/api/scans/${id}`),
+  editScan: (id: number, change: { notes?: string; tags?: string[]; material?: string }) => call<Scan>("PATCH", `/api/scans/${id}`, change),
   samples: (id: number) => call<Sample[]>("GET", `/api/scans/${id}/samples`),
   exposure: (id: number) => call<S["ExposureOut"]>("GET", `/api/scans/${id}/exposure`),
   evaluation: (id: number) => call<Evaluation>("GET", `/api/scans/${id}/evaluation`),

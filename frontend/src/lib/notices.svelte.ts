@@ -19,6 +19,7 @@ export const notices = $state<{ list: Notice[]; permission: NotificationPermissi
 
 const running = new Map<number, { rig: string; done: number; of: number; material: string }>();
 const ENDED = ["completed", "failed", "cancelled"];
+const over = new Set<number>(); // jobs heard to end: a late answer about them must not bring them back
 
 export function title(): string {
   const parts = [...running.values()].map((r) => `${Math.round((100 * r.done) / Math.max(1, r.of))} % ${r.rig}`);
@@ -31,17 +32,21 @@ function show(): void {
 
 async function heard(e: ServerEvent): Promise<void> {
   if (e.job === null) return;
+  if (over.has(e.job)) return;
   if (e.kind === "sample") {
     const r = running.get(e.job) ?? { rig: e.rig ?? "?", done: 0, of: e.of ?? 1, material: "" };
     running.set(e.job, { ...r, done: e.done ?? r.done, of: e.of ?? r.of });
     show();
   } else if (e.kind === "job" && e.state === "running" && !running.has(e.job)) {
     const job = await api.job(e.job).catch(() => null);
-    if (job) running.set(e.job, { rig: job.rig, done: job.done, of: job.n, material: job.material });
+    if (job && !over.has(e.job) && !running.has(e.job)) running.set(e.job, { rig: job.rig, done: job.done, of: job.n, material: job.material });
     show();
   } else if (e.kind === "job" && e.state && (ENDED.includes(e.state) || e.state === "paused")) {
     const known = running.get(e.job);
-    if (e.state !== "paused") running.delete(e.job);
+    if (e.state !== "paused") {
+      running.delete(e.job);
+      over.add(e.job);
+    }
     show();
     if (e.state === "cancelled" || (e.state === "paused" && !e.error)) return; // someone chose it: no alarm
     const job = await api.job(e.job).catch(() => null);
@@ -58,7 +63,7 @@ async function heard(e: ServerEvent): Promise<void> {
 export async function startNotices(): Promise<void> {
   onEvent((e) => void heard(e));
   const jobs = await api.jobs({ state: "running" }).catch(() => []);
-  for (const j of jobs) running.set(j.id, { rig: j.rig, done: j.done, of: j.n, material: j.material });
+  for (const j of jobs) if (!over.has(j.id) && !running.has(j.id)) running.set(j.id, { rig: j.rig, done: j.done, of: j.n, material: j.material });
   show();
 }
 

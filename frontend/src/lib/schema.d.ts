@@ -3773,6 +3773,7 @@ export interface operations {
     list_scans_api_scans_get: {
         parameters: {
             query?: {
+                /** @description part of the material's name (any case) */
                 material?: string | null;
                 tag?: string | null;
                 rig?: string | null;

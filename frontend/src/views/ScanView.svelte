@@ -58,6 +58,28 @@
   });
   const previewDone = () => (previewBusy = false);
 
+  // notes and tags, edited in place (an operator)
+  let editing = $state(false);
+  let editNotes = $state("");
+  let editTags = $state("");
+  let saving = $state(false);
+  let editError = $state<string | null>(null);
+  function startEdit(): void {
+    if (!scan) return;
+    [editNotes, editTags, editError, editing] = [scan.notes, scan.tags.join(", "), null, true];
+  }
+  async function saveEdit(): Promise<void> {
+    saving = true;
+    try {
+      scan = await api.editScan(scanId, { notes: editNotes, tags: editTags.split(",").map((t) => t.trim()).filter(Boolean) });
+      editing = false;
+    } catch (e) {
+      editError = (e as Error).message;
+    } finally {
+      saving = false;
+    }
+  }
+
   // the images: one exposure for all (or each its own), a viewer in angle order, a lightbox
   let exposure = $state<Exposure>({ mode: "own", stops: 0 });
   let sharedWhite = $state<number | null>(null);
@@ -240,7 +262,20 @@
     <p class="muted" data-testid="scan-status-line">archive status <span class={`state ${scan.status}`} data-testid={embedded ? "scan-status" : undefined}>{scan.status}</span>
       · {scan.samples} of n = {scan.n} samples{scan.rig ? ` · rig ${scan.rig}` : ""}
       {#if scan.tags.length}· tags {scan.tags.join(", ")}{/if}</p>
-    {#if scan.notes}<p>{scan.notes}</p>{/if}
+    {#if editing}
+      <form class="edit" onsubmit={(e) => { e.preventDefault(); saveEdit(); }}>
+        <label>Notes <textarea rows="3" bind:value={editNotes} data-testid="edit-notes"></textarea></label>
+        <label>Tags (comma-separated) <input bind:value={editTags} data-testid="edit-tags" /></label>
+        <div class="row">
+          <button class="primary" type="submit" data-testid="save-edit" disabled={saving}>{saving ? "Saving…" : "Save"}</button>
+          <button type="button" onclick={() => (editing = false)}>Cancel</button>
+        </div>
+        {#if editError}<p class="error">{editError}</p>{/if}
+      </form>
+    {:else}
+      {#if scan.notes}<p data-testid="scan-notes">{scan.notes}</p>{/if}
+      {#if !denied("submit")}<button class="small" data-testid="edit" onclick={startEdit}>edit notes and tags</button>{/if}
+    {/if}
     <div class="row">
       <a href={fileUrl(`/api/scans/${scan.id}/export.zip`)} download data-testid="download-zip">dataset (zip)</a>
       <a href={fileUrl(`/api/scans/${scan.id}/export`, { format: "ubo2003" })} download data-testid="download-ubo">Bonn layout (EXR)</a>
