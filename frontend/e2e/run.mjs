@@ -480,6 +480,31 @@ await step("no view scrolls sideways at 360 px", async () => {
   await page.setViewportSize({ width: 1280, height: 900 });
 });
 
+await step("axe finds no serious or critical violation in any view, light or dark (printed: what it finds)", async () => {
+  const axe = join(here, "..", "node_modules", "axe-core", "axe.min.js");
+  const views = ["#/", "#/new", "#/archive", "#/keys", new URL(jobUrl).hash, "#/nowhere"];
+  const found = [];
+  for (const scheme of ["light", "dark"]) {
+    await page.emulateMedia({ colorScheme: scheme });
+    for (const hash of views) {
+      await page.goto(`${base}/${hash}`);
+      await page.waitForLoadState("networkidle");
+      await page.addScriptTag({ path: axe });
+      const result = await page.evaluate(async () => {
+        const r = await globalThis.axe.run(document, { runOnly: ["wcag2a", "wcag2aa", "best-practice"] });
+        return r.violations.map((v) => ({ id: v.id, impact: v.impact, nodes: v.nodes.length, target: v.nodes[0]?.target?.join(" ") }));
+      });
+      for (const v of result) found.push({ scheme, hash, ...v });
+    }
+  }
+  await page.emulateMedia({ colorScheme: "light" });
+  const bad = found.filter((v) => v.impact === "serious" || v.impact === "critical");
+  const minor = found.length - bad.length;
+  console.log(`     axe over ${views.length} views x 2 themes: ${bad.length} serious or critical, ${minor} moderate or minor` +
+    (minor ? ` (${[...new Set(found.filter((v) => !bad.includes(v)).map((v) => v.id))].join(", ")})` : ""));
+  assert.deepEqual(bad, []);
+});
+
 await step("the first load: the entry chunk is small and compressed, plotly comes only with a plot (printed: first paint)", async () => {
   // a browser of its own with an empty cache per load: what a newcomer's first visit costs
   const browser = await chromium.launch({ executablePath: process.env.CHROMIUM ?? "/usr/bin/chromium", args: CHROMIUM_FLAGS });

@@ -298,7 +298,7 @@
   </label>
   {@render error("plan")}
   {#if kind === "in-plane"}
-    <h3>Plan: the in-plane path <button onclick={paper} title="-79..79 deg in 1 deg steps, light 10 deg off, n = 30">the paper's setup</button></h3>
+    <h2 class="h3">Plan: the in-plane path <button onclick={paper} title="-79..79 deg in 1 deg steps, light 10 deg off, n = 30">the paper's setup</button></h2>
     <div class="row">
       <label>Start t (deg) <input type="number" data-testid="start" bind:value={start} oninput={touch("plan.start")} />{@render error("plan.start")}</label>
       <label>Stop t (deg) <input type="number" data-testid="stop" bind:value={stop} oninput={touch("plan.stop")} />{@render error("plan.stop")}</label>
@@ -306,14 +306,14 @@
       <label>Light offset (deg) <input type="number" data-testid="offset" bind:value={lightOffset} oninput={touch("plan.light_offset")} />{@render error("plan.light_offset")}</label>
     </div>
   {:else if kind === "directions"}
-    <h3>Plan: explicit directions</h3>
+    <h2 class="h3">Plan: explicit directions</h2>
     <label>One pair a line: theta_l, phi_l, theta_v, phi_v in degrees (CSV; a header and # comments are fine), or
       the API's JSON list
       <textarea rows="6" data-testid="directions" bind:value={listText} oninput={touch("plan.directions")}></textarea></label>
     {@render error("plan.directions")}
     <label>or upload a .csv or .json file <input type="file" accept=".csv,.json,.txt,text/csv,application/json" data-testid="directions-file" onchange={upload} /></label>
   {:else}
-    <h3>Plan: a hemisphere</h3>
+    <h2 class="h3">Plan: a hemisphere</h2>
     {#each ["light", "view"] as const as which (which)}
       <div class="row">
         <label>{which === "light" ? "Lights" : "Views"}

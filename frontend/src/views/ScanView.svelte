@@ -290,11 +290,11 @@
   <div class="grid">
     {#if hemisphere}
       <section class="card">
-        <h3>Lights (radius theta, angle phi; colour: acquisition order{jobPlan?.excluded.length ? `; x: ${jobPlan.excluded.length} pairs the rig cannot reach` : ""})</h3>
+        <h2 class="h3">Lights (radius theta, angle phi; colour: acquisition order{jobPlan?.excluded.length ? `; x: ${jobPlan.excluded.length} pairs the rig cannot reach` : ""})</h2>
         <Plot testid="polar-lights" data={polar("lights")} layout={polarView} onpoint={picked("l")} />
-        <h3>Views</h3>
+        <h2 class="h3">Views</h2>
         <Plot testid="polar-views" data={polar("views")} layout={polarView} onpoint={picked("v")} />
-        <h3>Nearest measured image (click a direction above, or type one)</h3>
+        <h2 class="h3">Nearest measured image (click a direction above, or type one)</h2>
         <div class="row">
           <label>light theta <input type="number" step="any" data-testid="pick-theta-l" bind:value={pick.theta_l} /></label>
           <label>phi <input type="number" step="any" data-testid="pick-phi-l" bind:value={pick.phi_l} /></label>
@@ -311,24 +311,24 @@
       </section>
     {:else}
       <section class="card">
-        <h3>Sample placement (colour: acquisition order; hover for each sample)</h3>
+        <h2 class="h3">Sample placement (colour: acquisition order; hover for each sample)</h2>
         <Plot testid="placement" data={placement} layout={placementLayout} onpoint={showSample} />
         <p class="muted">Click a sample to see it in the viewer below.</p>
       </section>
     {/if}
     <section class="card">
       {#if newest}
-        <h3>Newest sample ({newest.order + 1}: {inPlane
+        <h2 class="h3">Newest sample ({newest.order + 1}: {inPlane
             ? `t = ${newest.t ?? "–"}°`
-            : `light ${newest.theta_l}°/${newest.phi_l}°, view ${newest.theta_v}°/${newest.phi_v}°`})</h3>
+            : `light ${newest.theta_l}°/${newest.phi_l}°, view ${newest.theta_v}°/${newest.phi_v}°`})</h2>
         <img class="preview" alt="newest sample" data-testid="newest" src={fileUrl(`/api/scans/${scan.id}/samples/${newest.order}/thumbnail.png`, { size: 512 })} />
       {/if}
       {#if inPlane && samples.length}
-        <h3>Cylinder from the samples so far</h3>
+        <h2 class="h3">Cylinder from the samples so far</h2>
         <img class="preview" alt="cylinder preview" data-testid="cylinder" src={fileUrl(`/api/scans/${scan.id}/cylinder.png`, { n: previewN })} onload={previewDone} onerror={previewDone} />
       {/if}
       {#if hemisphere && samples.length}
-        <h3>Sphere from the samples so far</h3>
+        <h2 class="h3">Sphere from the samples so far</h2>
         <label>light (theta, phi from the view)
           <select bind:value={sphereLight} data-testid="sphere-light">
             <option value="0,0">frontal (0°)</option>
@@ -341,7 +341,7 @@
   </div>
   {#if dense}
     <section class="card">
-      <h3>Strategy comparison on this dense scan {inPlane ? "(the paper's Figure 6)" : "(the sphere score)"}</h3>
+      <h2 class="h3">Strategy comparison on this dense scan {inPlane ? "(the paper's Figure 6)" : "(the sphere score)"}</h2>
       {#if evaluation}
         <Plot testid="comparison" data={curves} layout={{ xaxis: { title: { text: "n" } }, yaxis: { title: { text: evaluation.score === "sphere" ? "sphere score (SSIM of the renders)" : "SSIM of the cylinder" } } }} />
       {/if}
@@ -352,7 +352,7 @@
   {/if}
   {#if samples.length}
     <section class="card" aria-label="images by angle">
-      <h3>Images by angle</h3>
+      <h2 class="h3">Images by angle</h2>
       <div class="row">
         <label>Exposure
           <select bind:value={exposure.mode} data-testid="exposure-mode">
@@ -367,7 +367,7 @@
     </section>
   {/if}
   <section class="card">
-    <h3>Samples (acquisition order; click one for the lightbox)</h3>
+    <h2 class="h3">Samples (acquisition order; click one for the lightbox)</h2>
     <div class="thumbs">
       {#each samples as s (s.order)}
         <figure>
