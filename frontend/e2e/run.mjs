@@ -377,6 +377,13 @@ await step("the rigs view shows the rig, its position and the emergency stop", a
   await page.getByTestId("position").waitFor();
   await page.getByTestId("connection").filter({ hasText: "connected" }).waitFor();
   await shot("rigs");
+  await page.goto(`${base}/#/wall`); // every rig at a glance
+  await page.getByTestId("wall-sim").filter({ hasText: /scan \d+/ }).waitFor();
+  await page.goto(`${base}/#/wall?kiosk`);
+  await page.getByTestId("wall-sim").waitFor();
+  assert.equal(await page.locator("nav").count(), 0); // a wall screen: no navigation, no controls
+  assert.equal(await page.locator("main button, main a").count(), 0);
+  await shot("wall-kiosk");
   await page.setViewportSize({ width: 1024, height: 768 });
   await shot("rigs-laptop");
   await page.goto(jobUrl);
@@ -470,7 +477,7 @@ await step("a refused key is said once, and the page reads without it where the 
 
 await step("no view scrolls sideways at 360 px", async () => {
   await page.setViewportSize({ width: 360, height: 800 });
-  for (const hash of ["#/", "#/new", "#/archive", "#/keys", new URL(jobUrl).hash]) {
+  for (const hash of ["#/", "#/wall", "#/new", "#/archive", "#/keys", new URL(jobUrl).hash]) {
     await page.goto(`${base}/${hash}`);
     await page.waitForLoadState("networkidle");
     const [scroll, width] = await page.evaluate(() => [document.documentElement.scrollWidth, window.innerWidth]);
@@ -482,7 +489,7 @@ await step("no view scrolls sideways at 360 px", async () => {
 
 await step("axe finds no serious or critical violation in any view, light or dark (printed: what it finds)", async () => {
   const axe = join(here, "..", "node_modules", "axe-core", "axe.min.js");
-  const views = ["#/", "#/new", "#/archive", "#/keys", new URL(jobUrl).hash, "#/nowhere"];
+  const views = ["#/", "#/wall", "#/new", "#/archive", "#/keys", new URL(jobUrl).hash, "#/nowhere"];
   const found = [];
   for (const scheme of ["light", "dark"]) {
     await page.emulateMedia({ colorScheme: scheme });

@@ -8,6 +8,7 @@
   import NewScan from "./views/NewScan.svelte";
   import NotFound from "./views/NotFound.svelte";
   import Rigs from "./views/Rigs.svelte";
+  import Wall from "./views/Wall.svelte";
   import ScanPage from "./views/ScanPage.svelte";
 
   let hash = $state(location.hash || "#/");
@@ -18,7 +19,7 @@
     const [head, arg, ...rest] = parts;
     if (rest.length) return null;
     if (head === "" && arg === undefined) return { view: "rigs" };
-    if (["new", "archive", "keys"].includes(head) && arg === undefined) return { view: head };
+    if (["new", "archive", "keys", "wall"].includes(head) && arg === undefined) return { view: head };
     if ((head === "job" || head === "scan") && id(arg) !== null) return { view: head, id: id(arg)! };
     return null;
   });
@@ -43,8 +44,10 @@
     };
   });
 
+  const kiosk = $derived(parts[0] === "wall" && new URLSearchParams(hash.split("?")[1] ?? "").has("kiosk"));
   const links = [
     ["#/", "Rigs and queue"],
+    ["#/wall", "Wall"],
     ["#/new", "New scan"],
     ["#/archive", "Archive"],
     ["#/keys", "Keys"],
@@ -61,6 +64,7 @@
   );
 </script>
 
+{#if !kiosk}
 <a class="skip" href="#main" onclick={(e) => { e.preventDefault(); document.getElementById("main")?.focus(); }}>Skip to the content</a>
 <nav aria-label="views">
   <span class="brand">btfscan</span>
@@ -76,6 +80,7 @@
     {#if session.me?.role}{session.me.key_name} ({session.me.role}){:else if session.refused}key refused{:else}no key{/if}
   </span>
 </nav>
+{/if}
 <main id="main" tabindex="-1" class:stale>
   {#if session.refused}
     <p class="banner error" data-testid="key-refused">{session.refused}
@@ -84,7 +89,7 @@
   {:else if session.error}
     <p class="banner error">{session.error}</p>
   {/if}
-  {#each notices.list as n (n.id)}
+  {#each kiosk ? [] : notices.list as n (n.id)}
     <p class={`banner ${n.failed ? "warn" : "ok"}`} data-testid="notice" role="status">{n.text}
       <a href={`#/job/${n.job}`}>open</a> <button class="small" onclick={() => dismiss(n.id)} aria-label="dismiss">✕</button></p>
   {/each}
@@ -102,6 +107,8 @@
     <Archive />
   {:else if route.view === "keys"}
     <Keys />
+  {:else if route.view === "wall"}
+    <Wall {kiosk} />
   {:else if route.view === "job" || route.view === "scan"}
     {#key hash}<ScanPage jobId={route.view === "job" ? route.id : undefined} scanId={route.view === "scan" ? route.id : undefined} />{/key}
   {:else}

@@ -1,0 +1,85 @@
+<script lang="ts">
+  // Every rig at a glance, for a wall screen: state, its job, progress, ETA and the newest image, large and
+  // live. `#/wall?kiosk` drops the navigation and every control (a screen nobody should click on).
+  import { onDestroy, onMount } from "svelte";
+  import { api, fileUrl, type Job, type Rig } from "../lib/api";
+  import { clockTime, connection, onReconnect } from "../lib/connection.svelte";
+  import { EventStream } from "../lib/events";
+  import { duration } from "../lib/plan";
+
+  let { kiosk = false }: { kiosk?: boolean } = $props();
+  let rigs = $state<Rig[]>([]);
+  let jobs = $state<Job[]>([]);
+  let error = $state<string | null>(null);
+  let stream: EventStream | null = null;
+  let timer: ReturnType<typeof setInterval> | undefined;
+  let off: (() => void) | undefined;
+  let now = $state(Date.now());
+
+  async function load(): Promise<void> {
+    try {
+      [rigs, jobs] = await Promise.all([api.rigs(), api.jobs({ limit: 100 })]);
+      error = null;
+    } catch (e) {
+      error = (e as Error).message;
+    }
+  }
+  onMount(() => {
+    load();
+    stream = new EventStream((e) => {
+      const j = jobs.find((x) => x.id === e.job);
+      if (e.kind === "sample" && j) {
+        j.done = e.done ?? j.done;
+        j.eta_s = e.eta_s ?? j.eta_s;
+        if (j.scan_id === null && typeof e.scan === "number") j.scan_id = e.scan;
+      } else load();
+    });
+    off = onReconnect(load);
+    timer = setInterval(() => {
+      now = Date.now();
+      if (now % 15000 < 1000) load(); // heartbeat positions and states now and then
+    }, 1000);
+  });
+  onDestroy(() => {
+    stream?.close();
+    clearInterval(timer);
+    off?.();
+  });
+  const current = (rig: string) =>
+    jobs.find((j) => j.rig === rig && (j.state === "running" || j.state === "paused")) ??
+    jobs.filter((j) => j.rig === rig && j.scan_id !== null).sort((a, b) => b.id - a.id)[0];
+  const live = $derived(connection.state === "connected");
+</script>
+
+<div class:kiosk class="wall" data-testid="wall">
+  <h1>{kiosk ? "btfscan" : "All rigs"} <small class="muted">{live ? `live · ${clockTime(now)}` : `not live: as of ${clockTime(connection.asOf)}`}</small></h1>
+  {#if error}<p class="error">{error}</p>{/if}
+  <div class="wall-grid">
+    {#each rigs as rig (rig.name)}
+      {@const job = current(rig.name)}
+      <section class="card wall-rig" data-testid={`wall-${rig.name}`}>
+        <h2>{rig.name} <span class={`state ${rig.state}`}>{rig.state}</span></h2>
+        {#if rig.message}<p class="warn">{rig.message}</p>{/if}
+        {#if job}
+          {@const active = job.state === "running" || job.state === "paused"}
+          <p>{active ? "" : "last: "}{job.scan_id !== null ? `scan ${job.scan_id}` : `job ${job.id}`} · {job.material}
+            <span class={`state ${job.state}`}>{job.state}</span></p>
+          <progress max={job.n} value={job.done} aria-label={`${rig.name}: samples taken`}></progress>
+          <p class="big" data-testid="wall-progress">{job.done} / {job.n}
+            {#if job.state === "running" && live && job.eta_s !== null}· {duration(job.eta_s)} to go (near {clockTime(now + job.eta_s * 1000)}){/if}</p>
+          {#if job.scan_id !== null && job.done > 0}
+            <img class="preview" alt={`${rig.name}: the newest image (sample ${job.done})`}
+              src={fileUrl(`/api/scans/${job.scan_id}/samples/${job.done - 1}/thumbnail.png`, { size: 384 })} />
+          {/if}
+          {#if !kiosk}<p><a href={`#/job/${job.id}`}>open</a></p>{/if}
+        {:else}
+          <p class="muted">No scan yet.</p>
+        {/if}
+        {#if rig.queued}<p class="muted">{rig.queued} queued</p>{/if}
+      </section>
+    {:else}
+      <p class="muted">No rigs.</p>
+    {/each}
+  </div>
+  {#if !kiosk}<p class="muted">For a wall screen: <a href="#/wall?kiosk">#/wall?kiosk</a> shows this without navigation or controls.</p>{/if}
+</div>
