@@ -251,6 +251,41 @@ await step("a dense scan imported into the archive shows the strategy comparison
   await shot("dense-scan-comparison");
 });
 
+await step("two scans of one material compared: placements overlaid, cylinders side by side, scores against a dense scan", async () => {
+  const dense = join(work, "dense64");
+  execFileSync(btfscan, ["simulate", "black-velvet", dense, "--size", "64", "--start", "-30", "--stop", "30",
+    "--resolution", "2", "--light-offset", "-10"]);
+  execFileSync(join(root, ".venv", "bin", "python"), ["-c", "import shutil, sys; shutil.make_archive(sys.argv[1], 'zip', sys.argv[2])", dense, dense]);
+  const auth = { Authorization: `Bearer ${keys.operator}` };
+  const imported = await page.request.post(`${base}/api/scans/import`, {
+    multipart: { file: { name: "dense64.zip", mimeType: "application/zip", buffer: readFileSync(`${dense}.zip`) } }, headers: auth,
+  });
+  assert.equal(imported.status(), 201, await imported.text());
+  const ref = (await imported.json()).id;
+  const scans = [];
+  for (const strategy of ["uniform", "adaptive"]) {
+    const r = await page.request.post(`${base}/api/jobs`, { data: { rig: "sim", material: "black-velvet", n: 6, strategy, plan: { start: -30, stop: 30, resolution: 2 } }, headers: auth });
+    const id = (await r.json()).id;
+    for (let job = null; job?.state !== "completed"; await new Promise((w) => setTimeout(w, 200))) {
+      job = await (await page.request.get(`${base}/api/jobs/${id}`, { headers: auth })).json();
+      if (job.state === "completed") scans.push(job.scan_id);
+    }
+  }
+  await page.goto(`${base}/#/archive?material=black-velvet`);
+  for (const id of scans) await page.getByTestId(`pick-${id}`).check();
+  await page.getByTestId("compare-link").click();
+  await page.waitForURL(new RegExp(`#/compare\\?a=${scans[0]}&b=${scans[1]}`));
+  await page.getByTestId("compare-ref").fill(String(ref));
+  await page.keyboard.press("Enter");
+  await page.getByTestId("compare-scores").waitFor({ timeout: 60000 });
+  for (const id of ["score-a", "score-b"]) {
+    const v = Number(await page.getByTestId(id).textContent());
+    assert.ok(v > 0 && v <= 1, `${id}: ${v}`);
+  }
+  await page.waitForFunction(() => document.querySelectorAll('[data-testid="compare-placement"] .scatterlayer .trace').length === 2);
+  await shot("compare");
+});
+
 await step("submit a hemisphere scan through the form and watch both polar plots and the sphere fill in", async () => {
   await page.goto(`${base}/#/new`);
   await page.getByTestId("material-mode").selectOption("random"); // a family material

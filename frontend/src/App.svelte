@@ -4,6 +4,7 @@
   import { askPermission, dismiss, notices, startNotices } from "./lib/notices.svelte";
   import { refreshSession, session } from "./lib/session.svelte";
   import Archive from "./views/Archive.svelte";
+  import Compare from "./views/Compare.svelte";
   import Keys from "./views/Keys.svelte";
   import NewScan from "./views/NewScan.svelte";
   import NotFound from "./views/NotFound.svelte";
@@ -19,7 +20,7 @@
     const [head, arg, ...rest] = parts;
     if (rest.length) return null;
     if (head === "" && arg === undefined) return { view: "rigs" };
-    if (["new", "archive", "keys", "wall"].includes(head) && arg === undefined) return { view: head };
+    if (["new", "archive", "keys", "wall", "compare"].includes(head) && arg === undefined) return { view: head };
     if ((head === "job" || head === "scan") && id(arg) !== null) return { view: head, id: id(arg)! };
     return null;
   });
@@ -107,6 +108,8 @@
     <Archive />
   {:else if route.view === "keys"}
     <Keys />
+  {:else if route.view === "compare"}
+    <Compare />
   {:else if route.view === "wall"}
     <Wall {kiosk} />
   {:else if route.view === "job" || route.view === "scan"}

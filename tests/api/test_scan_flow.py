@@ -406,3 +406,30 @@ def test_a_scan_on_the_embedded_default_rig(db_url: str, tmp_path: Path) -> None
         assert image.shape == (512, 512, 3)
     finally:
         server.close()
+
+
+def test_a_scan_is_scored_against_a_dense_scan_of_its_material(api: Api, tmp_path: Path) -> None:
+    """The comparison view's numbers: the cylinder from a scan's samples against a dense scan's own."""
+    simulate_scan("stainless-sus2b", tmp_path / "dense", size=32, path=InPlanePath(-30, 30, 2, -10))
+    viewer = api.auth("viewer")
+    r = api.client.post(
+        "/api/scans/import", files={"file": ("d.zip", zipped(tmp_path / "dense"))}, headers=api.auth("operator")
+    )
+    dense = r.json()["id"]
+    few, more = (
+        api.wait(api.submit(material="stainless-sus2b", strategy="uniform", n=n).json()["id"], "completed")["scan_id"]
+        for n in (4, 16)
+    )
+
+    def scored(scan: int, reference: int) -> Any:
+        return api.client.get(f"/api/scans/{scan}/score?reference={reference}", headers=viewer)
+
+    itself = scored(dense, dense).json()
+    assert itself["ssim"] == pytest.approx(1.0)
+    a, b = scored(few, dense).json(), scored(more, dense).json()
+    assert (a["samples"], b["samples"]) == (4, 16)
+    assert 0 < a["ssim"] < b["ssim"] < 1  # more samples of the same material stand in better
+    not_dense = scored(dense, few)
+    assert not_dense.status_code == 409
+    assert "is not dense: 4 of its path's 31 points" in not_dense.json()["detail"]
+    assert scored(few, 999).status_code == 404

@@ -38,6 +38,7 @@ from btfscan.api.schemas import (
     ScanOut,
     ScanPage,
     ScanPatch,
+    ScanScoreOut,
     ScoreOut,
     build,
     has_nul,
@@ -47,6 +48,7 @@ from btfscan.dataset import MANIFEST, Dataset, DatasetError, load_dataset, manif
 from btfscan.evaluation.cylinder import render_cylinder
 from btfscan.evaluation.experiment import DenseScan
 from btfscan.evaluation.interpolate import BTFInterpolator
+from btfscan.evaluation.metrics import flip, ssim
 from btfscan.evaluation.report import evaluate
 from btfscan.evaluation.sphere import DenseHemisphere, budgets, evaluate_hemisphere, parse_light, render_sphere
 from btfscan.exr import read_exr, write_exr
@@ -339,6 +341,51 @@ class CylinderCache:
 
 
 cylinders = CylinderCache()
+
+
+@router.get("/scans/{scan_id:id}/score", response_model=ScanScoreOut)
+def score_against(
+    scan_id: DbId,
+    _: Viewer,
+    state: State,
+    session: Db,
+    reference: Annotated[int, Query(ge=1, le=MAX_ID, description="a dense in-plane scan of the same material")],
+) -> ScanScoreOut:
+    """How well this scan's samples stand in for a dense scan: the cylinder interpolated from them against the
+    dense scan's own (SSIM, and FLIP where it is installed), over the dense scan's path. In-plane scans only."""
+    scan, dense = _scan(session, scan_id), _scan(session, reference)
+    ref_path = _path(dense)
+    if ref_path is None or _path(scan) is None:
+        raise ApiError(
+            409, "scores compare in-plane scans (the cylinder); a hemisphere's sphere score is its evaluation"
+        )
+    if len(dense.samples) != ref_path.grid.size:
+        raise ApiError(
+            409, f"scan {reference} is not dense: {len(dense.samples)} of its path's {ref_path.grid.size} points"
+        )
+    if not scan.samples:
+        raise ApiError(409, f"scan {scan_id} has no samples yet")
+    images: dict[float, Image] = {}
+    for s in scan.samples:
+        t = _t(ref_path, s)
+        if t is None:
+            light, view = s.directions()
+            raise ApiError(
+                409, f"sample {s.order} of scan {scan_id} ({light}, {view}) is not on scan {reference}'s path"
+            )
+        images[t] = read_exr(state.archive.resolve(f"{scan.folder}/{s.image}"))
+    truth = {
+        t: read_exr(state.archive.resolve(f"{dense.folder}/{s.image}"))
+        for s in dense.samples
+        if (t := _t(ref_path, s)) is not None
+    }
+    shapes = {im.shape for im in (*images.values(), *truth.values())}
+    if len(shapes) != 1:
+        raise ApiError(409, f"the two scans' images differ in size: {sorted(shapes)}")
+    ours, theirs = render_cylinder(ref_path, images), render_cylinder(ref_path, truth)
+    return ScanScoreOut(
+        scan=scan_id, reference=reference, samples=len(images), ssim=ssim(theirs, ours), flip=flip(theirs, ours)
+    )
 
 
 @router.get("/scans/{scan_id:id}/cylinder.png", response_class=Response, responses=PNG)

@@ -346,6 +346,14 @@ class ScanOut(BaseModel):
     evaluated: bool = Field(description="an evaluation of this (dense) scan is stored: GET .../evaluation")
 
 
+class ScanScoreOut(BaseModel):
+    scan: int
+    reference: int = Field(description="the dense scan it is scored against")
+    samples: int
+    ssim: float = Field(description="SSIM of the interpolated cylinder against the dense scan's (1: the same)")
+    flip: float | None = Field(description="FLIP error of the same (0: the same); null where FLIP is not installed")
+
+
 class ExposureOut(BaseModel):
     white: float = Field(description="linear luminance shown as white when one exposure is shared by the scan")
     samples: int = Field(description="how many samples it was taken over")

@@ -118,6 +118,7 @@ export const api = {
   scan: (id: number) => call<Scan>("GET", `/api/scans/${id}`),
   editScan: (id: number, change: { notes?: string; tags?: string[]; material?: string }) => call<Scan>("PATCH", `/api/scans/${id}`, change),
   samples: (id: number) => call<Sample[]>("GET", `/api/scans/${id}/samples`),
+  score: (id: number, reference: number) => call<S["ScanScoreOut"]>("GET", `/api/scans/${id}/score${query({ reference })}`),
   exposure: (id: number) => call<S["ExposureOut"]>("GET", `/api/scans/${id}/exposure`),
   evaluation: (id: number) => call<Evaluation>("GET", `/api/scans/${id}/evaluation`),
   /** Starts an evaluation in the background (ns: the server's defaults when not given); poll `evaluation`. */

@@ -643,6 +643,27 @@ export interface paths {
         patch?: never;
         trace?: never;
     };
+    "/api/scans/{scan_id}/score": {
+        parameters: {
+            query?: never;
+            header?: never;
+            path?: never;
+            cookie?: never;
+        };
+        /**
+         * Score Against
+         * @description How well this scan's samples stand in for a dense scan: the cylinder interpolated from them against the
+         *     dense scan's own (SSIM, and FLIP where it is installed), over the dense scan's path. In-plane scans only.
+         */
+        get: operations["score_against_api_scans__scan_id__score_get"];
+        put?: never;
+        post?: never;
+        delete?: never;
+        options?: never;
+        head?: never;
+        patch?: never;
+        trace?: never;
+    };
     "/api/scans/{scan_id}/sphere.exr": {
         parameters: {
             query?: never;
@@ -1352,6 +1373,28 @@ export interface components {
             notes?: string | null;
             /** Tags */
             tags?: string[] | null;
+        };
+        /** ScanScoreOut */
+        ScanScoreOut: {
+            /**
+             * Flip
+             * @description FLIP error of the same (0: the same); null where FLIP is not installed
+             */
+            flip: number | null;
+            /**
+             * Reference
+             * @description the dense scan it is scored against
+             */
+            reference: number;
+            /** Samples */
+            samples: number;
+            /** Scan */
+            scan: number;
+            /**
+             * Ssim
+             * @description SSIM of the interpolated cylinder against the dense scan's (1: the same)
+             */
+            ssim: number;
         };
         /** ScoreOut */
         ScoreOut: {
@@ -5064,6 +5107,104 @@ export interface operations {
                 };
                 content: {
                     "image/png": string;
+                };
+            };
+            /** @description bad request */
+            400: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorOut"];
+                };
+            };
+            /** @description no key, or a key that is not valid */
+            401: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorOut"];
+                };
+            };
+            /** @description the key's role does not allow this */
+            403: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorOut"];
+                };
+            };
+            /** @description no such object */
+            404: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorOut"];
+                };
+            };
+            /** @description not possible in the object's current state */
+            409: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorOut"];
+                };
+            };
+            /** @description the request body is larger than the server takes */
+            413: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorOut"];
+                };
+            };
+            /** @description the request is invalid; `field` names what */
+            422: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorOut"];
+                };
+            };
+            /** @description the rig reported a fault */
+            503: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorOut"];
+                };
+            };
+        };
+    };
+    score_against_api_scans__scan_id__score_get: {
+        parameters: {
+            query: {
+                /** @description a dense in-plane scan of the same material */
+                reference: number;
+            };
+            header?: never;
+            path: {
+                /** @description an id of the archive (1 .. 2^31 - 1) */
+                scan_id: number;
+            };
+            cookie?: never;
+        };
+        requestBody?: never;
+        responses: {
+            /** @description Successful Response */
+            200: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ScanScoreOut"];
                 };
             };
             /** @description bad request */

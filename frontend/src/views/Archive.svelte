@@ -97,6 +97,11 @@
     sent = 0;
     xhr.send(form);
   }
+  // two ticked scans open the comparison
+  let picked = $state<number[]>([]);
+  function pick(id: number): void {
+    picked = picked.includes(id) ? picked.filter((x) => x !== id) : [...picked, id].slice(-2);
+  }
   const STATUSES = ["running", "paused", "completed", "failed", "cancelled", "imported", "damaged"];
 </script>
 
@@ -130,6 +135,7 @@
       <table data-testid="scans">
         <thead>
           <tr>
+            <th scope="col"><span class="visually-hidden">compare</span></th>
             {#each [["id", "Scan"], ["material", "Material"], ["status", "Status"], ["n", "Samples"], ["strategy", "Strategy"], ["rig", "Rig"]] as [column, label] (column)}
               <th scope="col" aria-sort={sorted(column)}><button class="sort" onclick={() => sortBy(column)} data-testid={`sort-${column}`}>{label}{arrow(column)}</button></th>
             {/each}
@@ -139,7 +145,9 @@
         </thead>
         <tbody>
           {#each page.items as s (s.id)}
-            <tr class="clickable" onclick={(e) => { if (!(e.target as HTMLElement).closest("a")) location.hash = `#/scan/${s.id}`; }}>
+            <tr class="clickable" onclick={(e) => { if (!(e.target as HTMLElement).closest("a, input")) location.hash = `#/scan/${s.id}`; }}>
+              <td><input type="checkbox" aria-label={`compare scan ${s.id}`} data-testid={`pick-${s.id}`} checked={picked.includes(s.id)}
+                onclick={(e) => { e.stopPropagation(); pick(s.id); }} /></td>
               <td><a href={`#/scan/${s.id}`}>{s.id}</a>{s.job_id ? ` (job ${s.job_id})` : ""}</td>
               <td>{s.material}</td>
               <td class={`state ${s.status}`}>{s.status}</td>
@@ -153,6 +161,10 @@
         </tbody>
       </table>
     </div>
+    {#if picked.length}
+      <p data-testid="picked-scans">{picked.length === 2
+          ? "" : "Tick one more to compare: "}{#if picked.length === 2}<a href={`#/compare?a=${picked[0]}&b=${picked[1]}`} data-testid="compare-link">Compare scans {picked[0]} and {picked[1]}</a>{/if}</p>
+    {/if}
     <div class="row">
       <button disabled={offset === 0} onclick={() => filter("offset", String(Math.max(0, offset - LIMIT)))}>Previous</button>
       <span>{offset + 1}–{Math.min(offset + LIMIT, page.total)} of {page.total}</span>
