@@ -1,6 +1,6 @@
 <script lang="ts">
   import { onMount, tick } from "svelte";
-  import { clockTime, connection, stopWatching, watch } from "./lib/connection.svelte";
+  import { clockTime, connection, onReconnect, stopWatching, watch } from "./lib/connection.svelte";
   import { askPermission, dismiss, notices, startNotices } from "./lib/notices.svelte";
   import { refreshSession, session } from "./lib/session.svelte";
   import Archive from "./views/Archive.svelte";
@@ -38,7 +38,21 @@
     };
     addEventListener("hashchange", on);
     const timer = setInterval(() => (now = Date.now()), 1000);
+    // an image that fails (the server went away) is hidden, not shown broken, and asked for again once the
+    // connection is back
+    const broken = (e: Event) => {
+      if (e.target instanceof HTMLImageElement) e.target.classList.add("broken");
+    };
+    document.addEventListener("error", broken, true);
+    const offBack = onReconnect(() => {
+      for (const img of document.querySelectorAll<HTMLImageElement>("img.broken")) {
+        img.classList.remove("broken");
+        img.src = img.src; // the same address: asked again
+      }
+    });
     return () => {
+      document.removeEventListener("error", broken, true);
+      offBack();
       removeEventListener("hashchange", on);
       clearInterval(timer);
       stopWatching();

@@ -69,11 +69,17 @@
   let file = $state<File | null>(null);
   let sent = $state<number | null>(null);
   let importError = $state<string | null>(null);
+  let request: XMLHttpRequest | null = null;
   function upload(): void {
     if (!file) return;
     const form = new FormData();
     form.append("file", file, file.name);
     const xhr = new XMLHttpRequest();
+    request = xhr;
+    xhr.onabort = () => {
+      sent = null;
+      importError = "abandoned: nothing was imported unless the server had it all already (see the list)";
+    };
     xhr.open("POST", "/api/scans/import");
     const key = apiKey();
     if (key) xhr.setRequestHeader("Authorization", `Bearer ${key}`);
@@ -179,6 +185,7 @@
     <label>Zip file <input type="file" accept=".zip,application/zip" data-testid="import-file" onchange={(e) => (file = e.currentTarget.files?.[0] ?? null)} /></label>
     <button class="primary" data-testid="import" disabled={!file || sent !== null || !!denied("submit")} onclick={upload}>
       {sent !== null ? "Importing…" : "Import"}</button>
+    {#if sent !== null}<button onclick={() => request?.abort()} data-testid="import-abandon">Abandon</button>{/if}
   </div>
   {#if denied("submit")}<p class="muted">{denied("submit")}</p>{/if}
   {#if sent !== null}

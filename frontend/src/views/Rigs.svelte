@@ -112,7 +112,8 @@
       {#if job}
         <h3>Job <a href={`#/job/${job.id}`}>{job.id}</a>: {job.material} <span class={`state ${job.state}`}>{job.state}</span></h3>
         <progress max={job.n} value={job.done} aria-label={`job ${job.id}: samples taken`}></progress>
-        <p data-testid="progress">{job.done} / {job.n} samples{job.state === "running" && live && job.eta_s !== null ? `, ${duration(job.eta_s)} to go` : ""}</p>
+        <p data-testid="progress">{job.done} / {job.n} samples{#if job.state === "running" && live && job.eta_s !== null}, <span class="nowrap">{duration(job.eta_s)}</span> to go
+          (done near {clockTime(Date.now() + job.eta_s * 1000)}){/if}</p>
         {#if job.error}<p class="muted">{job.error}</p>{/if}
         <div class="row">
           {#if job.state === "running"}

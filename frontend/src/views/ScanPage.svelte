@@ -117,11 +117,11 @@
       <section class="card" aria-label="progress">
         <progress max={job.n} value={job.done} data-testid="job-progress" aria-label="samples taken"></progress>
         <p data-testid="job-done">{job.done} / {job.n} samples ({Math.round((100 * job.done) / job.n)} %)
-          {#if running && live && job.eta_s !== null}· about <span data-testid="eta">{duration(job.eta_s)}</span> to go,
+          {#if running && live && job.eta_s !== null}· about <span data-testid="eta" class="nowrap">{duration(job.eta_s)}</span> to go,
             done near {clockTime(now + job.eta_s * 1000)}{/if}
           {#if job.state === "queued" && job.queue_position !== null}· number {job.queue_position + 1} in the queue{/if}</p>
         <p class="muted" data-testid="times">submitted {when(at(job.created_at))} · started {when(started)} ·
-          {ended ? `ended ${when(ended)}` : "not ended"} · elapsed {duration(elapsed)}</p>
+          {ended ? `ended ${when(ended)}` : "not ended"} · elapsed <span class="nowrap">{duration(elapsed)}</span></p>
         {#if job.error}<p class={job.state === "failed" ? "error" : "warn"} data-testid="job-error">{job.error}</p>{/if}
         {#if job.state === "running" || job.state === "paused" || job.state === "queued"}
           <div class="row">

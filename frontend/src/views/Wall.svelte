@@ -66,7 +66,7 @@
             <span class={`state ${job.state}`}>{job.state}</span></p>
           <progress max={job.n} value={job.done} aria-label={`${rig.name}: samples taken`}></progress>
           <p class="big" data-testid="wall-progress">{job.done} / {job.n}
-            {#if job.state === "running" && live && job.eta_s !== null}· {duration(job.eta_s)} to go (near {clockTime(now + job.eta_s * 1000)}){/if}</p>
+            {#if job.state === "running" && live && job.eta_s !== null}· <span class="nowrap">{duration(job.eta_s)}</span> to go (near {clockTime(now + job.eta_s * 1000)}){/if}</p>
           {#if job.scan_id !== null && job.done > 0}
             <img class="preview" alt={`${rig.name}: the newest image (sample ${job.done})`}
               src={fileUrl(`/api/scans/${job.scan_id}/samples/${job.done - 1}/thumbnail.png`, { size: 384 })} />
