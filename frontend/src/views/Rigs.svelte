@@ -3,6 +3,7 @@
   import { api, type Job, type LogEvent, type Rig } from "../lib/api";
   import { clockTime, connection, onReconnect } from "../lib/connection.svelte";
   import { EventStream } from "../lib/events";
+  import { applySample } from "../lib/live";
   import { duration, moved } from "../lib/plan";
   import { denied } from "../lib/session.svelte";
 
@@ -30,17 +31,7 @@
 
   onMount(() => {
     load();
-    stream = new EventStream((e) => {
-      if (e.kind === "sample") {
-        const j = jobs.find((x) => x.id === e.job);
-        if (j) {
-          j.done = e.done ?? j.done;
-          j.eta_s = e.eta_s ?? j.eta_s;
-        }
-        const r = rigs.find((x) => x.name === e.rig);
-        if (r && e.axes) r.position = e.axes as Record<string, number>; // where the sample was taken
-      } else load();
-    });
+    stream = new EventStream((e) => (e.kind === "sample" ? applySample(e, jobs, rigs) : load()));
     offReconnect = onReconnect(load); // after a reconnect, whatever changed meanwhile
     timer = setInterval(load, 5000); // axis positions come with the heartbeat
   });

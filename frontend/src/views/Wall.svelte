@@ -5,6 +5,7 @@
   import { api, fileUrl, type Job, type Rig } from "../lib/api";
   import { clockTime, connection, onReconnect } from "../lib/connection.svelte";
   import { EventStream } from "../lib/events";
+  import { applySample } from "../lib/live";
   import { duration } from "../lib/plan";
 
   let { kiosk = false }: { kiosk?: boolean } = $props();
@@ -26,14 +27,7 @@
   }
   onMount(() => {
     load();
-    stream = new EventStream((e) => {
-      const j = jobs.find((x) => x.id === e.job);
-      if (e.kind === "sample" && j) {
-        j.done = e.done ?? j.done;
-        j.eta_s = e.eta_s ?? j.eta_s;
-        if (j.scan_id === null && typeof e.scan === "number") j.scan_id = e.scan;
-      } else load();
-    });
+    stream = new EventStream((e) => (e.kind === "sample" ? applySample(e, jobs, rigs) : load()));
     off = onReconnect(load);
     timer = setInterval(() => {
       now = Date.now();

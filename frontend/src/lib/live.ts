@@ -1,0 +1,15 @@
+// What a stored-sample event changes in the lists a view holds: its job's progress (and scan, once it has
+// one) and where its rig stands.
+import type { Job, Rig } from "./api";
+import type { ServerEvent } from "./events";
+
+export function applySample(e: ServerEvent, jobs: Job[], rigs: Rig[] = []): void {
+  const j = jobs.find((x) => x.id === e.job);
+  if (j) {
+    j.done = e.done ?? j.done;
+    j.eta_s = e.eta_s ?? j.eta_s;
+    if (j.scan_id === null && typeof e.scan === "number") j.scan_id = e.scan;
+  }
+  const r = rigs.find((x) => x.name === e.rig);
+  if (r && e.axes) r.position = e.axes as Record<string, number>; // where the sample was taken
+}
