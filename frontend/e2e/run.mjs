@@ -89,7 +89,9 @@ page.on("console", (m) => {
   if (m.type() === "error" && !(expected && expected.test(m.text()))) problems.push(`console (${current}): ${m.text()} ${m.location()?.url ?? ""}`);
 });
 page.on("pageerror", (e) => problems.push(`page error: ${e.message}`));
-page.on("dialog", (d) => d.accept()); // "Revoke ...?", "Cancel ...?": the steps mean it
+page.on("dialog", (d) => d.accept());
+const sockets = []; // every WebSocket the pages open: none may carry the key in its URL
+page.on("websocket", (ws) => sockets.push(ws.url())); // "Revoke ...?", "Cancel ...?": the steps mean it
 const shot = (name) => page.screenshot({ path: join(results, `${name}.png`), fullPage: true });
 let failed = false;
 let current = ""; // the step running, for the console errors it causes
@@ -249,6 +251,43 @@ await step("a dense scan imported into the archive shows the strategy comparison
   await page.getByRole("button", { name: "evaluate the strategies" }).click();
   await page.waitForFunction(() => document.querySelectorAll('[data-testid="comparison"] .scatterlayer .trace').length === 3, null, { timeout: 120000 });
   await shot("dense-scan-comparison");
+});
+
+await step("an emergency stop pauses the job with its message; after a reset and Resume the message is gone", async () => {
+  // 2,000 samples of ubo81 x ubo81: long enough at time scale 0 to be stopped while it runs; cancelled after
+  const auth = { Authorization: `Bearer ${keys.operator}` };
+  const r = await page.request.post(`${base}/api/jobs`, { data: { rig: "sim", material: "random:8", n: 2000, strategy: "uniform", plan: { kind: "hemisphere", lights: "ubo81", views: "ubo81" } }, headers: auth });
+  assert.equal(r.status(), 201, await r.text());
+  const job = await r.json();
+  await page.goto(`${base}/#/job/${job.id}`);
+  await page.getByTestId("job-state").filter({ hasText: "running" }).waitFor();
+  await page.goto(`${base}/#/`);
+  await page.getByTestId("estop").click();
+  await page.getByTestId("rig-state").filter({ hasText: "stopped" }).waitFor();
+  await page.getByTestId("resume-blocked").filter({ hasText: "reset or home it first" }).waitFor();
+  await page.goto(`${base}/#/job/${job.id}`);
+  await page.getByTestId("job-error").filter({ hasText: "emergency stop by operator-key; reset the rig, then resume the job" }).waitFor();
+  await page.getByTestId("resume-blocked").waitFor();
+  assert.equal(await page.getByRole("button", { name: "Resume" }).isDisabled(), true); // and the reason is in text
+  await shot("emergency-stop");
+  await page.goto(`${base}/#/`);
+  await page.getByRole("button", { name: "Reset" }).click();
+  await page.getByTestId("rig-state").filter({ hasText: "paused" }).waitFor();
+  await page.goto(`${base}/#/job/${job.id}`);
+  await page.getByRole("button", { name: "Resume" }).click();
+  await page.getByTestId("job-state").filter({ hasText: "running" }).waitFor();
+  assert.equal(await page.getByTestId("job-error").count(), 0); // the stop's message is history now
+  await page.getByRole("button", { name: "Cancel" }).click(); // asks first (accepted here)
+  await page.getByTestId("job-state").filter({ hasText: "cancelled" }).waitFor({ timeout: 60000 });
+  assert.equal(await page.getByTestId("job-error").count(), 0);
+  const scanId = (await (await page.request.get(`${base}/api/jobs/${job.id}`, { headers: auth })).json()).scan_id;
+  for (let status = ""; status !== "cancelled"; await new Promise((w) => setTimeout(w, 100))) {
+    status = (await (await page.request.get(`${base}/api/scans/${scanId}`, { headers: auth })).json()).status;
+    assert.ok(["running", "paused", "cancelled"].includes(status), status);
+  }
+  await page.getByTestId("job-log").locator("summary").click();
+  await page.getByTestId("job-log").filter({ hasText: "paused: emergency stop by operator-key" }).waitFor();
+  await page.getByTestId("job-log").filter({ hasText: `job ${job.id} running by operator-key` }).waitFor();
 });
 
 await step("two scans of one material compared: placements overlaid, cylinders side by side, scores against a dense scan", async () => {
@@ -597,8 +636,10 @@ await step("the first load: the entry chunk is small and compressed, plotly come
   await browser.close();
 });
 
-await step("no console errors", async () => {
+await step("no console errors, and no key in any WebSocket's URL", async () => {
   assert.deepEqual(problems, []);
+  assert.ok(sockets.length > 0);
+  assert.deepEqual(sockets.filter((u) => /[?&]key=/.test(u)), []);
 });
 
 await context.close();
