@@ -281,9 +281,10 @@ await step("an emergency stop pauses the job with its message; after a reset and
   await page.getByTestId("job-state").filter({ hasText: "cancelled" }).waitFor({ timeout: 60000 });
   assert.equal(await page.getByTestId("job-error").count(), 0);
   const scanId = (await (await page.request.get(`${base}/api/jobs/${job.id}`, { headers: auth })).json()).scan_id;
-  for (let status = ""; status !== "cancelled"; await new Promise((w) => setTimeout(w, 100))) {
+  // the scan closes too, whether its worker was at a sample boundary or had not taken the job up again yet
+  for (let status = "", waited = 0; status !== "cancelled"; waited += 100, await new Promise((w) => setTimeout(w, 100))) {
     status = (await (await page.request.get(`${base}/api/scans/${scanId}`, { headers: auth })).json()).status;
-    assert.ok(["running", "paused", "cancelled"].includes(status), status);
+    assert.ok(waited < 30000, `scan ${scanId} is still ${status} 30 s after its job was cancelled`);
   }
   await page.getByTestId("job-log").locator("summary").click();
   await page.getByTestId("job-log").filter({ hasText: "paused: emergency stop by operator-key" }).waitFor();
@@ -551,8 +552,10 @@ await step("a refused key is said once, and the page reads without it where the 
 
 await step("no view scrolls sideways at 360 px", async () => {
   await page.setViewportSize({ width: 360, height: 800 });
-  for (const hash of ["#/", "#/wall", "#/new", "#/archive", "#/keys", new URL(jobUrl).hash]) {
+  const content = { "#/": "rig-sim", "#/wall": "wall-sim", "#/new": "material-mode", "#/archive": "scans", "#/keys": "key", [new URL(jobUrl).hash]: "viewer" };
+  for (const [hash, testid] of Object.entries(content)) {
     await page.goto(`${base}/${hash}`);
+    await page.getByTestId(testid).first().waitFor(); // the view's content is in, not only its frame
     await page.waitForLoadState("networkidle");
     const [scroll, width] = await page.evaluate(() => [document.documentElement.scrollWidth, window.innerWidth]);
     assert.ok(scroll <= width, `${hash}: the page is ${scroll} px wide in a ${width} px window`);

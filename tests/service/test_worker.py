@@ -182,6 +182,37 @@ def test_pause_and_cancel_act_at_the_next_sample_boundary(env: Any) -> None:
         assert claim(s, "sim") is None
 
 
+def test_a_job_cancelled_before_its_worker_took_it_up_again_has_its_scan_closed(env: Any) -> None:
+    """Paused, resumed and cancelled at once (before the worker's next claim): nobody runs it to a sample
+    boundary, so the worker closes its scan between jobs, manifest and all."""
+    sessions, archive = env
+    job_id = new_job(sessions)
+    with sessions() as s:
+        claim(s, "sim")
+
+    def pause() -> None:
+        with sessions() as s:
+            transition(s.get(Job, job_id), JobState.paused)  # type: ignore[arg-type]
+            s.commit()
+
+    assert asyncio.run(run_job(sessions, make_rig(during={2: pause}), archive, job_id)) is JobState.paused
+    with sessions() as s:
+        job = s.get(Job, job_id)
+        assert job is not None
+        transition(job, JobState.running)  # resumed ...
+        transition(job, JobState.cancelled)  # ... and cancelled before any worker ran it again
+        s.commit()
+        assert job.scan is not None
+        assert job.scan.status == "paused"
+    asyncio.run(RigWorker(sessions, make_rig(), archive, poll_s=0.01).run(once=True))
+    with sessions() as s:
+        scan = s.get(Job, job_id).scan  # type: ignore[union-attr]
+        assert scan is not None
+        assert scan.status == "cancelled"
+        assert scan.finished_at is not None
+        assert len(load_dataset(archive.resolve(scan.folder)).samples) == 3  # the samples taken are kept
+
+
 def run_failing(sessions: Any, archive: Archive, fail_after: int) -> int:
     """A claimed job run on a rig whose move after `fail_after` samples times out; the job's id."""
     job_id = new_job(sessions)

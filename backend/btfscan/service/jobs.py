@@ -168,6 +168,22 @@ def finish_scan(session: Session, scan: Scan, status: str, archive: Archive) -> 
     session.commit()
 
 
+def close_cancelled(session: Session, rig: str, archive: Archive) -> list[int]:
+    """Close, as cancelled, the open scans of `rig`'s cancelled jobs: a job cancelled while running but before
+    a worker took it up (just resumed, or its worker gone) has no worker to close its scan at a sample
+    boundary. Called by the rig's worker between jobs, the only writer of its scans then. Returns their ids."""
+    query = (
+        select(Scan)
+        .join(Job, Scan.job_id == Job.id)
+        .where(Job.rig == rig, Job.state == JobState.cancelled, Scan.status.in_(["running", "paused"]))
+    )
+    closed = []
+    for scan in session.scalars(query).all():
+        finish_scan(session, scan, "cancelled", archive)
+        closed.append(scan.id)
+    return closed
+
+
 def queue(session: Session, rig: str) -> list[Job]:
     """The queued jobs of `rig` in the order they will run."""
     query = select(Job).where(Job.rig == rig, Job.state == JobState.queued).order_by(*QUEUE_ORDER)

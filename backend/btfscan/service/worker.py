@@ -39,7 +39,7 @@ from btfscan.sampling import sampler_for
 from btfscan.sampling.hemisphere import HemisphereSampler
 from btfscan.service.eta import RigModel, estimate
 from btfscan.service.events import publish
-from btfscan.service.jobs import claim, finish_scan, set_state
+from btfscan.service.jobs import claim, close_cancelled, finish_scan, set_state
 from btfscan.service.rigs import HELD, beat, take_rig
 from btfscan.store.archive import Archive, ArchiveError
 from btfscan.store.models import Job, JobState, RigCommand, RigRow, Sample, Scan, utcnow
@@ -413,6 +413,7 @@ class RigWorker:
             job = None
             if not self.halting and not self._held() and not self._manual_busy():
                 with self.sessions() as s:
+                    close_cancelled(s, self.rig.name, self.archive)  # cancelled before this worker took it up
                     job = claim(s, self.rig.name)
             if job is None:
                 if once:

@@ -34,9 +34,11 @@ function status(s: StreamStatus): void {
   else if (connection.state !== "offline") set("reconnecting");
 }
 
-/** A request got an answer (any answer: the server is there). */
+/** A request got an answer (any answer: the server is there; if a failed request had said otherwise while
+ *  the live socket stayed open, this is the word that it is back). */
 export function answered(): void {
   connection.asOf = Date.now();
+  if (connection.state === "reconnecting" || connection.state === "offline") set("connected");
 }
 
 /** A request got no answer: the server or the network is gone (the stream will confirm or retry). */
