@@ -132,6 +132,8 @@ async function fillScan(n) {
 }
 
 let jobUrl = "";
+let hemisphereUrl = ""; // a hemisphere scan's page, and a comparison: axe looks at them too
+let compareUrl = "";
 await step("an operator key is taken and its role shown", async () => {
   await useKey(keys.operator);
   await page.getByTestId("role").filter({ hasText: "role operator" }).waitFor();
@@ -318,6 +320,7 @@ await step("two scans of one material compared: placements overlaid, cylinders s
   await page.getByTestId("compare-ref").fill(String(ref));
   await page.keyboard.press("Enter");
   await page.getByTestId("compare-scores").waitFor({ timeout: 60000 });
+  compareUrl = page.url();
   for (const id of ["score-a", "score-b"]) {
     const v = Number(await page.getByTestId(id).textContent());
     assert.ok(v > 0 && v <= 1, `${id}: ${v}`);
@@ -342,6 +345,7 @@ await step("submit a hemisphere scan through the form and watch both polar plots
   await shot("new-hemisphere-scan");
   await page.getByTestId("submit").click();
   await page.waitForURL(/#\/job\/\d+/);
+  hemisphereUrl = page.url();
   await page.getByTestId("job-state").filter({ hasText: "completed" }).waitFor({ timeout: 60000 });
   await page.getByTestId("job-done").filter({ hasText: "20 / 20 samples (100 %)" }).waitFor();
   for (const plot of ["polar-lights", "polar-views"]) {
@@ -566,7 +570,8 @@ await step("no view scrolls sideways at 360 px", async () => {
 
 await step("axe finds no serious or critical violation in any view, light or dark (printed: what it finds)", async () => {
   const axe = join(here, "..", "node_modules", "axe-core", "axe.min.js");
-  const views = ["#/", "#/wall", "#/new", "#/archive", "#/keys", new URL(jobUrl).hash, "#/nowhere"];
+  const views = ["#/", "#/wall", "#/new", "#/archive", "#/keys", new URL(jobUrl).hash, new URL(hemisphereUrl).hash,
+    new URL(compareUrl).hash, "#/nowhere"];
   const found = [];
   for (const scheme of ["light", "dark"]) {
     await page.emulateMedia({ colorScheme: scheme });

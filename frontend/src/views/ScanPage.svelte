@@ -158,6 +158,8 @@
       </details>
     {/if}
   {:else if !error}
-    <p class="muted">Loading…</p>
+    <h1 class="muted">Loading {jobId !== undefined ? `job ${jobId}` : `scan ${scanId}`}…</h1>
+  {:else}
+    <h1>{jobId !== undefined ? `Job ${jobId}` : `Scan ${scanId}`}</h1>
   {/if}
 {/if}
