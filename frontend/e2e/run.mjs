@@ -590,7 +590,7 @@ await step("axe finds no serious or critical violation in any view, light or dar
   const bad = found.filter((v) => v.impact === "serious" || v.impact === "critical");
   const minor = found.length - bad.length;
   console.log(`     axe over ${views.length} views x 2 themes: ${bad.length} serious or critical, ${minor} moderate or minor` +
-    (minor ? ` (${[...new Set(found.filter((v) => !bad.includes(v)).map((v) => v.id))].join(", ")})` : ""));
+    (minor ? ` (${[...new Set(found.filter((v) => !bad.includes(v)).map((v) => `${v.id} on ${v.hash} ${v.scheme}`))].join(", ")})` : ""));
   assert.deepEqual(bad, []);
 });
 
