@@ -433,3 +433,9 @@ def test_a_scan_is_scored_against_a_dense_scan_of_its_material(api: Api, tmp_pat
     assert not_dense.status_code == 409
     assert "is not dense: 4 of its path's 31 points" in not_dense.json()["detail"]
     assert scored(few, 999).status_code == 404
+    plan = {"kind": "in-plane", "start": -30, "stop": 30, "resolution": 2, "light_offset": -14}  # another path
+    elsewhere = api.wait(api.submit(strategy="uniform", n=3, plan=plan).json()["id"], "completed")["scan_id"]
+    off = scored(elsewhere, dense)
+    assert off.status_code == 409
+    assert f"is not on scan {dense}'s path" in off.json()["detail"]
+    assert "deg, view" in off.json()["detail"]  # the sample named by its angles

@@ -349,7 +349,9 @@ def score_against(
     _: Viewer,
     state: State,
     session: Db,
-    reference: Annotated[int, Query(ge=1, le=MAX_ID, description="a dense in-plane scan of the same material")],
+    reference: Annotated[
+        int, Query(ge=1, le=MAX_ID, description="a dense in-plane scan (of the same material, as a rule)")
+    ],
 ) -> ScanScoreOut:
     """How well this scan's samples stand in for a dense scan: the cylinder interpolated from them against the
     dense scan's own (SSIM, and FLIP where it is installed), over the dense scan's path. In-plane scans only."""
@@ -370,9 +372,8 @@ def score_against(
         t = _t(ref_path, s)
         if t is None:
             light, view = s.directions()
-            raise ApiError(
-                409, f"sample {s.order} of scan {scan_id} ({light}, {view}) is not on scan {reference}'s path"
-            )
+            where = f"light {light.theta:g}/{light.phi:g} deg, view {view.theta:g}/{view.phi:g} deg"
+            raise ApiError(409, f"sample {s.order} of scan {scan_id} ({where}) is not on scan {reference}'s path")
         images[t] = read_exr(state.archive.resolve(f"{scan.folder}/{s.image}"))
     truth = {
         t: read_exr(state.archive.resolve(f"{dense.folder}/{s.image}"))

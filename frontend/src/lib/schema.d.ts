@@ -5186,7 +5186,7 @@ export interface operations {
     score_against_api_scans__scan_id__score_get: {
         parameters: {
             query: {
-                /** @description a dense in-plane scan of the same material */
+                /** @description a dense in-plane scan (of the same material, as a rule) */
                 reference: number;
             };
             header?: never;
