@@ -151,11 +151,8 @@ def test_a_crashed_worker_resumes_with_nothing_lost_or_repeated(env: Any) -> Non
         assert len(points) == 10  # no direction measured twice
 
 
-def test_pause_and_cancel_act_at_the_next_sample_boundary(env: Any) -> None:
-    sessions, archive = env
-    job_id = new_job(sessions)
-    with sessions() as s:
-        claim(s, "sim")
+def pauser(sessions: sessionmaker[Session], job_id: int) -> Callable[[], None]:
+    """What an operator pressing Pause does: the job's state, in its own transaction."""
 
     def pause() -> None:
         with sessions() as s:
@@ -164,7 +161,18 @@ def test_pause_and_cancel_act_at_the_next_sample_boundary(env: Any) -> None:
             transition(job, JobState.paused)
             s.commit()
 
-    rig = make_rig(during={3: pause})  # paused while the fourth sample is measured: that sample is kept
+    return pause
+
+
+def test_pause_and_cancel_act_at_the_next_sample_boundary(env: Any) -> None:
+    sessions, archive = env
+    job_id = new_job(sessions)
+    with sessions() as s:
+        claim(s, "sim")
+
+    rig = make_rig(
+        during={3: pauser(sessions, job_id)}
+    )  # paused while the fourth sample is measured: that sample is kept
     assert asyncio.run(run_job(sessions, rig, archive, job_id)) is JobState.paused
     with sessions() as s:
         assert len(s.scalars(select(Sample)).all()) == 4
@@ -190,12 +198,10 @@ def test_a_job_cancelled_before_its_worker_took_it_up_again_has_its_scan_closed(
     with sessions() as s:
         claim(s, "sim")
 
-    def pause() -> None:
-        with sessions() as s:
-            transition(s.get(Job, job_id), JobState.paused)  # type: ignore[arg-type]
-            s.commit()
-
-    assert asyncio.run(run_job(sessions, make_rig(during={2: pause}), archive, job_id)) is JobState.paused
+    assert (
+        asyncio.run(run_job(sessions, make_rig(during={2: pauser(sessions, job_id)}), archive, job_id))
+        is JobState.paused
+    )
     with sessions() as s:
         job = s.get(Job, job_id)
         assert job is not None
