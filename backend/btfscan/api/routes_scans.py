@@ -45,7 +45,7 @@ from btfscan.api.schemas import (
 )
 from btfscan.api.zipimport import keep_images, manifest_tags, manifest_text, unpack
 from btfscan.dataset import MANIFEST, Dataset, DatasetError, load_dataset, manifest
-from btfscan.evaluation.cylinder import render_cylinder
+from btfscan.evaluation.cylinder import DEFAULT_WIDTH, render_cylinder
 from btfscan.evaluation.experiment import DenseScan
 from btfscan.evaluation.interpolate import BTFInterpolator
 from btfscan.evaluation.metrics import flip, ssim
@@ -375,15 +375,12 @@ def score_against(
             where = f"light {light.theta:g}/{light.phi:g} deg, view {view.theta:g}/{view.phi:g} deg"
             raise ApiError(409, f"sample {s.order} of scan {scan_id} ({where}) is not on scan {reference}'s path")
         images[t] = read_exr(state.archive.resolve(f"{scan.folder}/{s.image}"))
-    truth = {
-        t: read_exr(state.archive.resolve(f"{dense.folder}/{s.image}"))
-        for s in dense.samples
-        if (t := _t(ref_path, s)) is not None
-    }
-    shapes = {im.shape for im in (*images.values(), *truth.values())}
+    # the dense scan's own cylinder is the one its page shows: cached, so scoring A and B reads it once
+    first = read_exr(state.archive.resolve(f"{dense.folder}/{dense.samples[0].image}"))
+    shapes = {im.shape for im in (*images.values(), first)}
     if len(shapes) != 1:
         raise ApiError(409, f"the two scans' images differ in size: {sorted(shapes)}")
-    ours, theirs = render_cylinder(ref_path, images), render_cylinder(ref_path, truth)
+    ours, theirs = render_cylinder(ref_path, images), cylinders.get(state, dense, DEFAULT_WIDTH)
     return ScanScoreOut(
         scan=scan_id, reference=reference, samples=len(images), ssim=ssim(theirs, ours), flip=flip(theirs, ours)
     )

@@ -137,17 +137,12 @@ class VirtualCamera:
             check_material(name)
         except ValueError:
             name = self.configured.name
-        if name == self.material.name:
-            return name
-        # the configured material and the current one keep their maps; another is built (once per job)
-        chosen = (
-            self.configured
-            if name == self.configured.name
-            else Material(name, self.configured.size, self.configured.seed)
-        )
-        if chosen is not self.material:
-            self.material, self._pose, self._radiance = chosen, None, None
-        return chosen.name
+        if name != self.material.name:
+            # the configured material keeps its maps; another is built (once per job that names it)
+            same = name == self.configured.name
+            self.material = self.configured if same else Material(name, self.configured.size, self.configured.seed)
+            self._pose, self._radiance = None, None
+        return name
 
     async def radiance(self) -> Image:
         axes = await self.stage.position()
