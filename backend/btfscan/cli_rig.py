@@ -1,4 +1,5 @@
-"""`btfscan rig ...` for commissioning a rig by hand, and `btfscan simulate-controller ...` to stand in for one.
+"""`btfscan rig ...` for commissioning a rig by hand, `btfscan calibrate ...` for its camera, and
+`btfscan simulate-controller ...` to stand in for a controller.
 
 Thin shells over `btfscan.rig`; every rig fault ends the command with a one-line message naming the axis.
 """
@@ -7,18 +8,28 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import os
 import signal
 import threading
+from collections.abc import Awaitable, Callable
 from pathlib import Path
 from typing import Any
 
+from sqlalchemy.exc import OperationalError
+from sqlalchemy.orm import sessionmaker
+
+from btfscan.cli_db import database_url
 from btfscan.exr import write_exr
 from btfscan.geometry import Direction
+from btfscan.rig.calibrate import STEPS, CalibrationError, Record, calibrate, latest, load, save
 from btfscan.rig.config import build_rig, load_config, select_rig
 from btfscan.rig.kinematics import AXIS_NAMES, Axes
+from btfscan.rig.rectify import Rectifier
 from btfscan.rig.rig import Rig
 from btfscan.rig.sim_az import AzSimulator
 from btfscan.rig.sim_shot import ShotSimulator
+from btfscan.service.calibration import record
+from btfscan.store.db import SchemaOutdated, check_schema, make_engine
 
 
 def _axes_text(axes: Axes) -> str:
@@ -47,6 +58,12 @@ def _parse_axes(text: str) -> Axes:
 
 
 async def _status(rig: Rig, a: argparse.Namespace) -> None:
+    if rig.raw:
+        folder = latest(a.archive, rig.name)
+        if folder is None:
+            print(f"rig {rig.name}: camera not calibrated (run `btfscan calibrate all --rig {rig.name}`)")
+        else:
+            print(f"rig {rig.name}: calibration {folder}\n{load(folder).summary()}")
     s = await rig.stage.status()
     axes = s.position
     print(f"rig {rig.name}: {'busy' if s.busy else 'idle'}")
@@ -82,6 +99,13 @@ async def _move(rig: Rig, a: argparse.Namespace) -> None:
 
 
 async def _capture(rig: Rig, a: argparse.Namespace) -> None:
+    if rig.raw:  # raw frames: the newest calibration makes the texture-space image
+        folder = latest(a.archive, rig.name)
+        if folder is None:
+            raise CalibrationError(
+                f"rig {rig.name} is not calibrated: run `btfscan calibrate all --rig {rig.name}` first"
+            )
+        rig.processor = Rectifier(load(folder).calibration, rig.kinematics, rig.texels)
     exposures = tuple(float(e) / 1000.0 for e in a.exposures_ms.split(",")) if a.exposures_ms else None
     image, used = await rig.capture_hdr(exposures)
     write_exr(a.out, image)
@@ -103,6 +127,59 @@ def cmd_rig(a: argparse.Namespace) -> None:
     asyncio.run(go())
 
 
+PROMPTS = {
+    "dark": "Cap the lens (light off, enclosure closed)",
+    "flat": "Put the diffuser over the lens, evenly lit",
+    "board": "Mount the ChArUco board (11 x 8 squares of 14 mm, markers 10.5 mm, DICT_5X5_100) where the plate goes",
+    "chart": "Mount the colour chart (4 x 6 patches of 14 mm) where the plate goes",
+    "sample": "Mount the sample plate (its marker frame and white reference) on the stage",
+}
+
+
+def operator() -> Callable[[str], Awaitable[None]]:
+    """`present` for a real rig: ask the operator to put the target in front of the camera."""
+
+    async def present(target: str) -> None:
+        text = f"{PROMPTS[target]}, then press Enter: "
+        await asyncio.to_thread(input, text)
+
+    return present
+
+
+def cmd_calibrate(a: argparse.Namespace) -> None:
+    spec = select_rig(load_config(a.config), a.rig)
+    rig = build_rig(spec)
+    if not rig.raw:
+        raise ValueError(
+            f"rig {spec.name}'s camera renders texture space itself (a virtual camera in texture mode): nothing to "
+            'calibrate; give it [rig.camera] mode = "camera", or use a real camera'
+        )
+    steps = STEPS if a.step == "all" else (a.step,)
+    present = getattr(rig.camera, "present", None) or operator()
+    previous_folder = latest(a.archive, rig.name)
+    previous = load(previous_folder) if previous_folder is not None else None
+
+    async def go() -> Record:
+        try:
+            await rig.prepare()
+            return await calibrate(rig, steps, present, previous)
+        finally:
+            await rig.stage.close()
+
+    made = asyncio.run(go())
+    folder = save(made, a.archive)
+    print(f"rig {rig.name}: calibration saved in {folder}\n{made.summary()}")
+    url = database_url(a)
+    try:
+        engine = make_engine(url)
+        check_schema(engine)
+        record(sessionmaker(engine, expire_on_commit=False), made, folder, a.archive, a.by)
+        print(f"recorded in the database {engine.url.render_as_string(hide_password=True)}")
+        engine.dispose()
+    except (SchemaOutdated, OperationalError) as e:
+        print(f"not recorded in a database ({e}); the server records it when it next uses the rig")
+
+
 def cmd_simulate_controller(a: argparse.Namespace) -> None:
     device: Any
     if a.controller == "shot":
@@ -122,10 +199,14 @@ def cmd_simulate_controller(a: argparse.Namespace) -> None:
         device.close()
 
 
+ARCHIVE = Path(os.environ.get("BTFSCAN_ARCHIVE", "archive"))
+
+
 def add_commands(sub: Any) -> None:
     r = sub.add_parser("rig", help="commission a rig by hand: status, home, move, capture")
     r.add_argument("--config", type=Path, help="rig configuration (TOML); default: the embedded simulated rig")
     r.add_argument("--rig", help="which rig of the configuration (default: the first)")
+    r.add_argument("--archive", type=Path, default=ARCHIVE, help="archive folder, where calibrations are kept")
     verbs = r.add_subparsers(dest="rig_command", required=True)
     verbs.add_parser("status", help="position, pose, busy, limit sensors and alarms")
     verbs.add_parser("home", help="send every axis home and wait")
@@ -137,6 +218,19 @@ def add_commands(sub: Any) -> None:
     c.add_argument("out", type=Path)
     c.add_argument("--exposures-ms", help="comma-separated exposures (default: the rig's bracket)")
     r.set_defaults(func=cmd_rig)
+
+    k = sub.add_parser("calibrate", help="calibrate a rig's camera: dark, flat, camera (lens), rig (pose), colour")
+    k.add_argument("step", choices=["all", *STEPS], help="one step, or all in order")
+    k.add_argument("--config", type=Path, default=os.environ.get("BTFSCAN_CONFIG") or None)
+    k.add_argument("--rig", help="which rig of the configuration (default: the first)")
+    k.add_argument(
+        "--archive", type=Path, default=ARCHIVE, help="archive folder (default: $BTFSCAN_ARCHIVE, else ./archive)"
+    )
+    k.add_argument(
+        "--url", help="database URL to record it in (default: $BTFSCAN_DATABASE_URL, else sqlite:///btfscan.db)"
+    )
+    k.add_argument("--by", default=os.environ.get("USER", ""), help="who calibrated (recorded)")
+    k.set_defaults(func=cmd_calibrate)
 
     s = sub.add_parser("simulate-controller", help="a simulated SHOT-304GS or AZ controller on a pty or TCP port")
     s.add_argument("controller", choices=["shot", "az"])

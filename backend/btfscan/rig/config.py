@@ -18,6 +18,7 @@ from btfscan.rig.az import AzStage
 from btfscan.rig.camera import ReplayCamera, VirtualCamera
 from btfscan.rig.kinematics import AXIS_NAMES, AxisLimit, Kinematics
 from btfscan.rig.motion import Profile
+from btfscan.rig.perspective import PerspectiveCamera
 from btfscan.rig.rig import Rig
 from btfscan.rig.shot import ShotStage
 from btfscan.rig.stage import AxisConfig, SimulatedStage, Stage, default_axes
@@ -40,6 +41,7 @@ size = 512
 
 STAGE_KINDS = ("simulated", "shot", "az")
 CAMERA_KINDS = ("virtual", "replay", "genicam")
+CAMERA_MODES = ("texture", "camera")  # the virtual camera renders texture space, or what a real camera sees
 
 
 class ConfigError(ValueError):
@@ -141,8 +143,21 @@ def _rig(r: _Reader, obj: dict[str, Any], where: str) -> RigSpec:
     axes = _axes(r, stage.get("axes", {}), f"{where}.stage.axes")
     ckind = r.choice(camera, "kind", f"{where}.camera", CAMERA_KINDS)
     r.unknown(
-        camera, f"{where}.camera", {"kind", "material", "size", "seed", "dataset", "cti", "device", "fetch_timeout"}
+        camera,
+        f"{where}.camera",
+        {"kind", "material", "size", "seed", "dataset", "cti", "device", "fetch_timeout", "mode", "black_level"},
     )
+    if "mode" in camera and (ckind != "virtual" or camera["mode"] not in CAMERA_MODES):
+        problem = "only a virtual camera has a mode" if ckind != "virtual" else "must be one of texture, camera"
+        raise r.fail(f"{where}.camera.mode", f"{problem}, got {camera['mode']!r}")
+    if "size" in camera and (
+        isinstance(camera["size"], bool) or not isinstance(camera["size"], int) or not 8 <= camera["size"] <= 4096
+    ):
+        raise r.fail(f"{where}.camera.size", f"must be a whole number of texels from 8 to 4096, got {camera['size']!r}")
+    if "black_level" in camera and (ckind != "genicam" or not isinstance(camera["black_level"], int | float)):
+        raise r.fail(
+            f"{where}.camera.black_level", f"a GenICam camera's black level in counts, got {camera['black_level']!r}"
+        )
     if ckind == "virtual" and not _is_material(camera.get("material")):
         raise r.fail(
             f"{where}.camera.material",
@@ -235,17 +250,25 @@ def build_rig(spec: RigSpec) -> Rig:
             retries=int(s.get("retries", 2)),
         )
     c = spec.camera
+    raw = False  # frames a calibration must turn into images
     if c["kind"] == "virtual":
         material = Material(c["material"], int(c.get("size", 512)), int(c.get("seed", 0)))
-        camera: Any = VirtualCamera(material, stage, spec.kinematics, seed=int(c.get("seed", 0)))
+        camera: Any
+        if c.get("mode", "texture") == "camera":
+            camera, raw = PerspectiveCamera(material, stage, spec.kinematics, seed=int(c.get("seed", 0))), True
+        else:
+            camera = VirtualCamera(material, stage, spec.kinematics, seed=int(c.get("seed", 0)))
     elif c["kind"] == "replay":
         scan = DenseScan.from_dataset(load_dataset(Path(c["dataset"])))
         camera = ReplayCamera(scan, stage, spec.kinematics)
     else:
         from btfscan.rig.genicam import GenICamCamera  # needs the genicam extra (harvesters)
 
-        camera = GenICamCamera(c.get("cti"), int(c.get("device", 0)), float(c.get("fetch_timeout", 2.0)))
-    return Rig(spec.name, stage, camera, spec.kinematics, spec.exposures)
+        camera = GenICamCamera(
+            c.get("cti"), int(c.get("device", 0)), float(c.get("fetch_timeout", 2.0)), black_level=c.get("black_level")
+        )
+        raw = camera.raw
+    return Rig(spec.name, stage, camera, spec.kinematics, spec.exposures, raw=raw, texels=int(c.get("size", 512)))
 
 
 def _is_material(name: object) -> bool:

@@ -62,6 +62,10 @@ def describe(message: dict[str, Any]) -> str:
         return f"queue of rig {message['rig']} reordered: jobs {', '.join(map(str, message['order']))}"
     if kind == "sample":
         return f"job {message['job']}: sample {message['order'] + 1} stored"
+    if kind == "calibration":
+        return f"rig {message['rig']} {message['state']}" + (
+            f": {message['summary']}" if message.get("summary") else ""
+        )
     return f"{kind} event"
 
 

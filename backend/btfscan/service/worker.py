@@ -30,13 +30,16 @@ from btfscan.exr import read_exr
 from btfscan.geometry import Direction, Point
 from btfscan.imaging import Image, mean_luminance
 from btfscan.plans import Plan, bind, plan_from_json
+from btfscan.rig.calibrate import CalibrationError
 from btfscan.rig.errors import ConnectionLost, RigError, StageTimeout
 from btfscan.rig.kinematics import Axes, Kinematics, Unreachable
+from btfscan.rig.rectify import RegistrationFailed
 from btfscan.rig.rig import Measurement, Rig
 from btfscan.rig.stage import AxisConfig
 from btfscan.rig.travel import BATCH, travel_order
 from btfscan.sampling import sampler_for
 from btfscan.sampling.hemisphere import HemisphereSampler
+from btfscan.service.calibration import calibration_for
 from btfscan.service.eta import RigModel, estimate
 from btfscan.service.events import publish
 from btfscan.service.jobs import claim, close_cancelled, finish_scan, set_state
@@ -73,11 +76,12 @@ def _scan_for(session: Session, job: Job, archive: Archive) -> Scan:
 
 
 async def _measure(
-    session: Session, rig: Rig, job: Job, light: Direction, view: Direction, retries: int
+    session: Session, rig: Rig, job: Job, light: Direction, view: Direction, retries: int, raw: bool = False
 ) -> Measurement:
+    """The rig's measurement (with `raw`, only moved and exposed: `rig.develop` makes its image)."""
     for attempt in range(retries + 1):
         try:
-            return await rig.measure(light, view)
+            return await (rig.expose(light, view) if raw else rig.measure(light, view))
         except RETRYABLE as e:
             if attempt == retries:
                 raise
@@ -101,12 +105,56 @@ class _Taken:
     sample_s: float | None  # time per sample besides the move, measured between the last two samples
 
 
+class SampleFailed(RuntimeError):
+    """A sample that could not be made into an image even when measured again; says which and why."""
+
+
+class Developing:
+    """Camera mode: a sample's raw frames made into its image in a thread while the rig moves on. A sample
+    whose registration fails is measured again once (the rig taken under `lock`, so the move waits for the
+    one in flight); failing again, `SampleFailed` names the sample and both reasons."""
+
+    def __init__(self, rig: Rig, lock: asyncio.Lock, session: Session, job: Job, retries: int) -> None:
+        self.rig, self.lock, self.session, self.job, self.retries = rig, lock, session, job, retries
+
+    def start(self, order: int, raw: Measurement) -> asyncio.Task[Measurement]:
+        return asyncio.create_task(self._develop(order, raw))
+
+    async def _develop(self, order: int, raw: Measurement) -> Measurement:
+        try:
+            return await asyncio.to_thread(self.rig.develop, raw)
+        except RegistrationFailed as first:
+            async with self.lock:
+                error = f"sample {order}: registration failed ({first}); measuring it again"
+                publish(self.session, "retry", {"attempt": 1, "of": 1, "error": error}, self.job.id, self.rig.name)
+                self.session.commit()
+                try:
+                    again = await _measure(self.session, self.rig, self.job, raw.light, raw.view, self.retries, True)
+                except RigError as e:
+                    raise SampleFailed(f"sample {order}: measuring it again failed: {e}") from e
+            try:
+                return await asyncio.to_thread(self.rig.develop, again)
+            except RegistrationFailed as second:
+                raise SampleFailed(f"sample {order}: registration failed twice: {first}; then: {second}") from second
+        except (ValueError, RuntimeError) as e:  # a frame processing cannot use: the job stops with why
+            raise SampleFailed(f"sample {order}: processing its frames failed: {e}") from e
+
+
 async def _store(
-    sessions: sessionmaker[Session], scan: Scan, job: Job, x: _Taken, written: asyncio.Future[tuple[str, str]]
+    sessions: sessionmaker[Session],
+    scan: Scan,
+    job: Job,
+    x: _Taken,
+    developed: asyncio.Future[Measurement],
+    archive: Archive,
 ) -> None:
-    """Once the image is on disk (written in a thread while the next sample is measured), its row and its event,
-    in one commit."""
-    name, digest = await written
+    """Once the image is on disk (developed and written in threads while the next sample is measured), its row
+    and its event, in one commit."""
+    m = await developed
+    x = _Taken(x.order, x.t, x.light, x.view, m, x.captured_at, x.eta_s, x.sample_s)
+    name, digest = await asyncio.get_running_loop().run_in_executor(
+        None, archive.write_image, scan.folder, x.order, m.image
+    )
     sample = Sample(
         scan_id=scan.id,
         order=x.order,
@@ -120,6 +168,7 @@ async def _store(
         image=name,
         sha256=digest,
         captured_at=x.captured_at,
+        registration=m.registration,
     )
     payload = {
         "scan": scan.id,
@@ -131,6 +180,7 @@ async def _store(
         "phi_v": x.view.phi,
         "axes": sample.axes,
         "mean_luminance": sample.mean_luminance,
+        "registration": m.registration,
         "done": x.order + 1,
         "of": job.n,
         "eta_s": x.eta_s,
@@ -217,6 +267,10 @@ class Visits:
             return list(batch)
         return [batch[k] for k in travel_order(self.config, poses, began)]
 
+    def can_defer(self) -> bool:
+        """Whether the next point is chosen already, so the samples taken may be told later (camera mode)."""
+        return self.batched is not None and bool(self.pending)
+
     def ends_batch(self) -> bool:
         """Whether the point just given was its batch's last (so the next batch may be decided now)."""
         return self.batched is not None and not self.pending
@@ -260,12 +314,31 @@ async def run_job(
         mount = getattr(rig.camera, "mount", None)  # a virtual camera renders the job's simulated material
         if mount is not None:
             mount(job.material)
+        if rig.raw:  # camera mode: the rig's calibration makes the images
+            try:
+                scan.processing = await calibration_for(sessions, rig, archive)
+            except (CalibrationError, RigError) as e:
+                session.refresh(job)
+                set_state(session, job, JobState.failed, str(e))
+                finish_scan(session, scan, "failed", archive)
+                return job.state
+            session.commit()
         order = len(scan.samples)
         model, stamps = RigModel.of_rig(rig), [s.captured_at for s in scan.samples]
         rig_row = session.get(RigRow, rig.name)
         capture_s = rig_row.sample_s if rig_row is not None else None
         pending: asyncio.Task[None] | None = None
         last: tuple[float, float] | None = None  # (start, move seconds) of the previous sample
+        lock = asyncio.Lock()  # the rig: a sample measured again (camera mode) and the next move take turns
+        developing = Developing(rig, lock, session, job, retries) if rig.raw else None
+        untold: list[tuple[Point, asyncio.Future[Measurement]]] = []  # measured, not yet told to the sampler
+
+        async def tell_all() -> None:
+            for p, fut in untold:
+                told = await fut
+                await asyncio.to_thread(visits.tell, p, told.image, told.axes)
+            untold.clear()
+
         try:
             while True:
                 session.refresh(job, ["state"])  # not the plan: the per-sample path is independent of its length
@@ -283,13 +356,16 @@ async def run_job(
                 point = await asyncio.to_thread(visits.next)
                 if point is None:
                     break
+                if visits.ends_batch():
+                    await tell_all()  # the next batch is decided from every sample before this one
                 deciding = asyncio.to_thread(visits.decide_next, point) if visits.ends_batch() else None
                 next_batch = asyncio.ensure_future(deciding) if deciding is not None else None  # while it is measured
                 t = path.t(point)
                 light, view = path.directions(t)
                 started = time.perf_counter()
                 try:
-                    m = await _measure(session, rig, job, light, view, retries)
+                    async with lock:
+                        m = await _measure(session, rig, job, light, view, retries, raw=developing is not None)
                 except RigError as e:
                     await _landed(pending)
                     session.refresh(job)
@@ -302,16 +378,30 @@ async def run_job(
                 eta = estimate(model, path, job.n, job.n - order - 1, stamps, capture_s)
                 spent = None if last is None else started - last[0] - last[1]
                 taken = _Taken(order, t, light, view, m, stamps[-1], eta, spent)
-                written = asyncio.get_running_loop().run_in_executor(  # starts now, not at the next await
-                    None, archive.write_image, scan.folder, order, m.image
-                )
-                pending = asyncio.create_task(_store(sessions, scan, job, taken, written))
+                done: asyncio.Future[Measurement]
+                if developing is not None:
+                    done = developing.start(order, m)
+                else:
+                    done = asyncio.get_running_loop().create_future()
+                    done.set_result(m)
+                pending = asyncio.create_task(_store(sessions, scan, job, taken, done, archive))
+                untold.append((point, done))
                 last = (started, m.move_s)
                 order += 1
                 if next_batch is not None:
                     await next_batch  # the sampler is not to be told while it decides
-                await asyncio.to_thread(visits.tell, point, m.image, m.axes)
+                if not visits.can_defer():  # the next point depends on what this sample showed
+                    await tell_all()
             await _landed(pending)
+        except SampleFailed as e:
+            with contextlib.suppress(SampleFailed):
+                await _landed(pending)
+            session.rollback()
+            session.refresh(job)
+            if job.state in (JobState.running, JobState.paused):
+                set_state(session, job, JobState.failed, f"rig {rig.name}: {e}")
+            finish_scan(session, scan, "failed", archive)
+            return job.state
         except (OSError, ArchiveError) as e:  # the archive cannot take the image (disk full, permissions)
             session.rollback()
             session.refresh(job)

@@ -113,7 +113,8 @@ class Archive:
             DatasetSample(
                 *s.directions(),
                 s.image,
-                {"order": s.order, "sha256": s.sha256, "axes": s.axes, "exposures": s.exposures},
+                {"order": s.order, "sha256": s.sha256, "axes": s.axes, "exposures": s.exposures}
+                | ({"registration": s.registration} if s.registration else {}),
             )
             for s in sorted(scan.samples, key=lambda s: s.order)
         ]
@@ -124,6 +125,8 @@ class Archive:
             "notes": scan.notes,
             "tags": scan.tags,
         }
+        if scan.processing:  # camera mode: the calibration, units, colour matrix and white reference
+            extra["processing"] = scan.processing
         plan = plan_from_json(scan.plan) if scan.plan else None
         if isinstance(plan, DirectionList):
             extra["plan"] = plan.to_json()

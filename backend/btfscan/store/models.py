@@ -140,6 +140,8 @@ class Scan(Base):
     created_at: Mapped[datetime] = mapped_column(UtcDateTime(), default=utcnow, index=True)
     started_at: Mapped[datetime | None] = mapped_column(UtcDateTime())
     finished_at: Mapped[datetime | None] = mapped_column(UtcDateTime())
+    # camera mode: the calibration the images were processed with, their unit, colour matrix, white reference
+    processing: Mapped[dict[str, Any] | None] = mapped_column(JSON)
     job: Mapped[Job | None] = relationship(back_populates="scan")
     samples: Mapped[list[Sample]] = relationship(back_populates="scan", order_by="Sample.order")
 
@@ -161,11 +163,27 @@ class Sample(Base):
     image: Mapped[str] = mapped_column(String(300))  # relative to the scan folder
     sha256: Mapped[str] = mapped_column(String(64))
     captured_at: Mapped[datetime] = mapped_column(UtcDateTime(), default=utcnow)
+    # camera mode: how the image was placed on the texel grid (method, residual in texels, markers found)
+    registration: Mapped[dict[str, Any] | None] = mapped_column(JSON)
     scan: Mapped[Scan] = relationship(back_populates="samples")
 
     def directions(self) -> tuple[Direction, Direction]:
         """(light, view) of the sample."""
         return Direction(self.theta_l, self.phi_l), Direction(self.theta_v, self.phi_v)
+
+
+class CalibrationRow(Base):
+    """A rig's calibration: its folder under the archive (`calibration/<rig>/<time>/`) and what each part
+    found. The newest row of a rig is the calibration its scans use."""
+
+    __tablename__ = "calibrations"
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    rig: Mapped[str] = mapped_column(String(100), index=True)
+    folder: Mapped[str] = mapped_column(String(300), unique=True)  # relative to the archive root
+    made_at: Mapped[datetime] = mapped_column(UtcDateTime(), default=utcnow, index=True)
+    by: Mapped[str] = mapped_column(String(100), default="")
+    parts: Mapped[dict[str, Any]] = mapped_column(default=dict)  # per step: when, residuals, images used
 
 
 class ApiKey(Base):

@@ -1,0 +1,351 @@
+"""Per-sample processing of a real camera's frames into a texture-space image of reflectance.
+
+Contract: `process(frames, axes, calibration, kinematics)` takes the raw Bayer frames of one sample (one per
+exposure) and the stage position they were taken at, and returns a `Rectified`: the (N, N, 3) image on the
+sample's texel grid in reflectance factor (a white diffuser lit as the sample reads 1), how it was registered
+(by markers or by the pose alone), the residual of that registration in texels and the markers found.
+`RegistrationFailed` says why a sample could not be placed on the grid.
+
+Steps: dark frame out of every frame; HDR merge of the raw mosaic; flat field; demosaic; registration (the
+homography the calibrated camera pose predicts for the stage's position, refined by the plate's markers
+found at sub-pixel accuracy); an anti-aliased warp to the texel grid; the colour matrix; the white reference.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from functools import cache
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+
+from btfscan.imaging import Image
+from btfscan.rig.camera import RawFrame, merge_hdr
+from btfscan.rig.kinematics import Axes, Kinematics
+from btfscan.rig.optics import MARKER_DICT, Lens, Plate, Pose, plate_to_camera
+
+MIN_MARKERS = 3  # to refine the pose by markers
+MARKERS_NEEDED_UP_TO = 60.0  # deg of view: below it, finding fewer is a failure (beyond, the pose alone places it)
+MAX_RESIDUAL = 1.0  # texels rms of the markers' corners after refinement
+MAX_SHIFT = 12.0  # texels: how far the markers may move the plate from where the pose puts it
+WARP_SUPERSAMPLE = 2
+
+
+class RegistrationFailed(RuntimeError):
+    """A sample could not be placed on the texel grid; says why."""
+
+
+@dataclass
+class Calibration:
+    """What processing needs of a rig's calibration."""
+
+    lens: Lens
+    camera: Pose  # world -> camera
+    mount: Pose  # where the plate sits on the stage (sample frame)
+    dark: dict[float, NDArray[np.float32]]  # mean dark counts per exposure (s), (h, w)
+    flat: NDArray[np.float32]  # relative gain per pixel (vignetting, PRNU), 1 at the centre
+    colour: NDArray[np.float64]  # 3 x 3: camera RGB -> Rec. 709 (fitted on the chart)
+    plate: Plate
+    _excess: dict[tuple[int, int], tuple[NDArray[np.uint16], NDArray[np.uint16]]] = field(
+        default_factory=dict, repr=False
+    )
+
+    def dark_for(self, exposure: float) -> NDArray[np.float32]:
+        for e, d in self.dark.items():
+            if math.isclose(e, exposure, rel_tol=1e-6):
+                return d
+        have = ", ".join(f"{e * 1000:g}" for e in sorted(self.dark))
+        raise RegistrationFailed(f"no dark frame for the exposure {exposure * 1000:g} ms (calibrated: {have} ms)")
+
+    def excess(self, exposure: float, black: int) -> tuple[NDArray[np.uint16], NDArray[np.uint16]]:
+        """The dark frame's whole counts above and below the black level (worked out once per exposure)."""
+        key = (round(exposure * 1e9), black)
+        if key not in self._excess:
+            self._excess[key] = dark_excess(self.dark_for(exposure), black)
+        return self._excess[key]
+
+
+@dataclass(frozen=True)
+class Rectified:
+    image: Image
+    method: str  # "markers" or "pose"
+    residual: float  # texels rms: markers' corners after refinement (0 when placed by the pose alone)
+    markers: int
+    pose: Pose  # plate -> camera used for the warp
+    white: tuple[float, float, float]  # the white reference as measured (colour-corrected, before scaling)
+
+
+def dark_excess(dark: NDArray[np.float32], black: int) -> tuple[NDArray[np.uint16], NDArray[np.uint16]]:
+    """A dark frame's whole counts above and below the black level."""
+    e = np.round(dark - np.float32(black))
+    return np.clip(e, 0, None).astype(np.uint16), np.clip(-e, 0, None).astype(np.uint16)
+
+
+def subtract_dark(frame: RawFrame, excess: tuple[NDArray[np.uint16], NDArray[np.uint16]]) -> RawFrame:
+    """The frame with each pixel's dark signal above the black level taken out (saturated pixels kept)."""
+    above, below = excess
+    counts = frame.counts
+    out = cv2.add(cv2.subtract(counts, above), below)  # uint16 arithmetic saturates instead of wrapping
+    np.copyto(out, np.uint16(frame.white), where=counts >= frame.white)
+    np.minimum(out, np.uint16(frame.white), out=out)
+    return RawFrame(np.asarray(out, np.uint16), frame.exposure, frame.black, frame.white, frame.counts_per_unit)
+
+
+_K_RB = np.array([[1, 2, 1], [2, 4, 2], [1, 2, 1]], np.float32) / 4
+_K_G = np.array([[0, 1, 0], [1, 4, 1], [0, 1, 0]], np.float32) / 4
+
+
+@cache
+def _masks(shape: tuple[int, int]) -> tuple[NDArray[np.float32], NDArray[np.float32], NDArray[np.float32]]:
+    y, x = np.indices(shape)
+    r = ((y % 2 == 0) & (x % 2 == 0)).astype(np.float32)
+    b = ((y % 2 == 1) & (x % 2 == 1)).astype(np.float32)
+    return r, 1 - r - b, b
+
+
+def demosaic_bilinear(mosaic: NDArray[np.float32]) -> Image:
+    """Bilinear demosaic of a floating-point RGGB mosaic."""
+    r, g, b = _masks(mosaic.shape[:2])
+    planes = [
+        cv2.filter2D(mosaic * m, -1, k, borderType=cv2.BORDER_REFLECT) for m, k in ((r, _K_RB), (g, _K_G), (b, _K_RB))
+    ]
+    return np.asarray(np.stack(planes, axis=-1), dtype=np.float32)
+
+
+# Malvar, He and Cutler (2004): bilinear interpolation corrected by the Laplacian of the channel that is there
+_M_G = (
+    np.array([[0, 0, -1, 0, 0], [0, 0, 2, 0, 0], [-1, 2, 4, 2, -1], [0, 0, 2, 0, 0], [0, 0, -1, 0, 0]], np.float32) / 8
+)
+_M_ROW = (
+    np.array(
+        [[0, 0, 0.5, 0, 0], [0, -1, 0, -1, 0], [-1, 4, 5, 4, -1], [0, -1, 0, -1, 0], [0, 0, 0.5, 0, 0]], np.float32
+    )
+    / 8
+)
+_M_COL = np.ascontiguousarray(_M_ROW.T)
+_M_DIAG = (
+    np.array(
+        [[0, 0, -1.5, 0, 0], [0, 2, 0, 2, 0], [-1.5, 0, 6, 0, -1.5], [0, 2, 0, 2, 0], [0, 0, -1.5, 0, 0]], np.float32
+    )
+    / 8
+)
+
+
+def demosaic(mosaic: NDArray[np.float32]) -> Image:
+    """Demosaic of a floating-point RGGB mosaic by Malvar-He-Cutler's gradient-corrected linear filters
+    (OpenCV's Bayer conversions take integers only, and an HDR mosaic does not fit 16 bits with its range)."""
+    m = np.asarray(mosaic, np.float32)
+    g_at, row, col, diag = (
+        cv2.filter2D(m, -1, k, borderType=cv2.BORDER_REFLECT_101) for k in (_M_G, _M_ROW, _M_COL, _M_DIAG)
+    )
+    out = np.empty((*m.shape, 3), np.float32)
+    r, g, b = out[..., 0], out[..., 1], out[..., 2]
+    g[...] = g_at
+    g[0::2, 1::2], g[1::2, 0::2] = m[0::2, 1::2], m[1::2, 0::2]
+    r[0::2, 0::2], r[0::2, 1::2], r[1::2, 0::2], r[1::2, 1::2] = (
+        m[0::2, 0::2],
+        row[0::2, 1::2],
+        col[1::2, 0::2],
+        diag[1::2, 1::2],
+    )
+    b[1::2, 1::2], b[1::2, 0::2], b[0::2, 1::2], b[0::2, 0::2] = (
+        m[1::2, 1::2],
+        row[1::2, 0::2],
+        col[0::2, 1::2],
+        diag[0::2, 0::2],
+    )
+    return np.maximum(out, 0, out=out)
+
+
+def radiance_mosaic(frames: Sequence[RawFrame], calibration: Calibration) -> NDArray[np.float32]:
+    """Dark-subtracted, HDR-merged and flat-fielded raw mosaic."""
+    corrected = [subtract_dark(f, calibration.excess(f.exposure, f.black)) for f in frames]
+    return np.asarray(merge_hdr(corrected) / calibration.flat, dtype=np.float32)
+
+
+def to_detect(gray: NDArray[np.float32]) -> NDArray[np.uint8]:
+    """An 8-bit image for the marker detector (gamma 2.2, white at P99.5)."""
+    white = float(np.percentile(gray, 99.5)) or 1.0
+    return np.asarray(np.round(np.clip(gray / white, 0, 1) ** (1 / 2.2) * 255), dtype=np.uint8)
+
+
+@cache
+def marker_detector() -> cv2.aruco.ArucoDetector:
+    params = cv2.aruco.DetectorParameters()
+    params.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_SUBPIX
+    params.cornerRefinementWinSize = 4
+    params.cornerRefinementMinAccuracy = 0.01
+    params.cornerRefinementMaxIterations = 50
+    return cv2.aruco.ArucoDetector(cv2.aruco.getPredefinedDictionary(MARKER_DICT), params)
+
+
+def project(lens: Lens, pose: Pose, u: NDArray[np.floating], v: NDArray[np.floating]) -> NDArray[np.float64]:
+    """Pixels of plate points (u, v), shape (..., 2): OpenCV's projection (a homography to the ideal image,
+    then the distortion), in numpy so a whole texel grid costs milliseconds."""
+    r, t = pose.rotation, np.asarray(pose.tvec)
+    to_image = np.column_stack([r[:, 0], r[:, 1], t])
+    uv = np.stack([np.ravel(u), np.ravel(v)], axis=1).astype(np.float64).reshape(-1, 1, 2)
+    x, y = cv2.perspectiveTransform(uv, to_image).reshape(-1, 2).T
+    k1, k2, p1, p2, k3 = lens.dist
+    r2 = x * x + y * y
+    radial = 1 + r2 * (k1 + r2 * (k2 + r2 * k3))
+    xd = x * radial + 2 * p1 * x * y + p2 * (r2 + 2 * x * x)
+    yd = y * radial + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y
+    px = np.stack([lens.fx * xd + lens.cx, lens.fy * yd + lens.cy], axis=1)
+    return np.asarray(px.reshape(*np.shape(u), 2), dtype=np.float64)
+
+
+def texel_scale(lens: Lens, pose: Pose, plate: Plate) -> NDArray[np.float64]:
+    """The 2 x 2 Jacobian of camera pixels by texels at the sample's centre (columns: along u, along v)."""
+    p = plate.pitch
+    px = project(lens, pose, np.array([0.0, p, 0.0]), np.array([0.0, 0.0, p]))
+    return np.column_stack([px[1] - px[0], px[2] - px[0]])
+
+
+def find_markers(
+    rgb: Image, lens: Lens, predicted: Pose, plate: Plate
+) -> tuple[NDArray[np.float64], NDArray[np.float64], int]:
+    """The plate markers found near where `predicted` puts them: (object points (k, 3), pixels (k, 2), count)."""
+    corners_uv = np.array([[-1.0, -1.0], [1.0, -1.0], [1.0, 1.0], [-1.0, 1.0]]) * (plate.side_texels * plate.pitch / 2)
+    outline = project(lens, predicted, corners_uv[:, 0], corners_uv[:, 1])
+    h, w = rgb.shape[:2]
+    x0, y0 = np.floor(outline.min(axis=0) - 40).astype(int)
+    x1, y1 = np.ceil(outline.max(axis=0) + 40).astype(int)
+    x0, y0, x1, y1 = max(x0, 0), max(y0, 0), min(x1, w), min(y1, h)
+    if x1 - x0 < 16 or y1 - y0 < 16:
+        return np.zeros((0, 3)), np.zeros((0, 2)), 0
+    crop = to_detect(rgb[y0:y1, x0:x1, 1])
+    corners, ids, _ = marker_detector().detectMarkers(crop)
+    if ids is None:
+        return np.zeros((0, 3)), np.zeros((0, 2)), 0
+    known = {m.id: m for m in plate.markers}
+    objects, pixels = [], []
+    for c, i in zip(corners, ids.ravel(), strict=True):
+        marker = known.get(int(i))
+        if marker is None:
+            continue
+        seen = c.reshape(4, 2).astype(np.float64) + np.array([x0, y0])
+        expected = project(lens, predicted, marker.corners[:, 0], marker.corners[:, 1])
+        if np.abs(seen - expected).max() > 60:  # a false detection, or another marker's id
+            continue
+        objects.append(np.column_stack([marker.corners, np.zeros(4)]))
+        pixels.append(seen)
+    if not objects:
+        return np.zeros((0, 3)), np.zeros((0, 2)), 0
+    return np.concatenate(objects), np.concatenate(pixels), len(objects)
+
+
+def register(rgb: Image, axes: Axes, calibration: Calibration, kinematics: Kinematics) -> tuple[Pose, str, float, int]:
+    """(plate -> camera pose, method, residual in texels, markers found) for a demosaiced frame."""
+    cal, plate = calibration, calibration.plate
+    predicted = plate_to_camera(kinematics, cal.camera, axes, cal.mount)
+    objects, pixels, found = find_markers(rgb, cal.lens, predicted, plate)
+    _, view = kinematics.forward(axes)
+    if found < MIN_MARKERS:
+        if view.theta <= MARKERS_NEEDED_UP_TO:
+            raise RegistrationFailed(
+                f"{found} of the plate's markers found at view theta {view.theta:.1f} deg (at least {MIN_MARKERS} "
+                "are needed up to {MARKERS_NEEDED_UP_TO:g} deg): is the plate mounted, lit and in focus?"
+            )
+        return predicted, "pose", 0.0, found
+    ok, rvec, tvec = cv2.solvePnP(
+        objects.reshape(-1, 1, 3),
+        pixels.reshape(-1, 1, 2),
+        cal.lens.matrix,
+        cal.lens.coefficients,
+        np.asarray(predicted.rvec).reshape(3, 1).copy(),
+        np.asarray(predicted.tvec).reshape(3, 1).copy(),
+        useExtrinsicGuess=True,
+        flags=cv2.SOLVEPNP_ITERATIVE,
+    )
+    if not ok:
+        raise RegistrationFailed(f"the pose could not be solved from {found} markers")
+    refined = Pose.of(np.asarray(cv2.Rodrigues(rvec)[0], np.float64), np.asarray(tvec, np.float64))
+    jac_inv = np.linalg.inv(texel_scale(cal.lens, refined, plate))
+    back = project(cal.lens, refined, objects[:, 0], objects[:, 1])
+    residual = float(np.sqrt(np.mean(np.sum(((back - pixels) @ jac_inv.T) ** 2, axis=1))))
+    if residual > MAX_RESIDUAL:
+        raise RegistrationFailed(
+            f"the {found} markers found do not agree on the plate's pose (residual {residual:.2f} texels rms, "
+            f"more than {MAX_RESIDUAL:g})"
+        )
+    shift = _shift(cal.lens, predicted, refined, plate)
+    if shift > MAX_SHIFT:
+        raise RegistrationFailed(
+            f"the markers put the plate {shift:.1f} texels from where the stage position and the rig calibration "
+            f"put it (more than {MAX_SHIFT:g}): has the plate moved on the stage, or is the calibration stale?"
+        )
+    return refined, "markers", residual, found
+
+
+def _shift(lens: Lens, a: Pose, b: Pose, plate: Plate) -> float:
+    """Largest distance in texels between where two poses put the sample's corners."""
+    half = plate.sample_mm / 2
+    u, v = np.array([-half, half, half, -half]), np.array([-half, -half, half, half])
+    jac_inv = np.linalg.inv(texel_scale(lens, a, plate))
+    d = (project(lens, a, u, v) - project(lens, b, u, v)) @ jac_inv.T
+    return float(np.sqrt((d**2).sum(axis=1)).max())
+
+
+def warp(rgb: Image, lens: Lens, pose: Pose, plate: Plate, size: int | None = None) -> Image:
+    """The sample's texel grid (size x size) sampled from the camera image: each texel the mean of S x S
+    bilinear samples at its sub-texel centres (anti-aliased while the camera's pixels are finer than texels)."""
+    n = size or plate.texels
+    u, v = plate.texel_uv(n, WARP_SUPERSAMPLE)
+    px = project(lens, pose, u, v).astype(np.float32)
+    fine = cv2.remap(rgb, px[..., 0], px[..., 1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+    return np.asarray(cv2.resize(fine, (n, n), interpolation=cv2.INTER_AREA), dtype=np.float32)
+
+
+def white_reference(rgb: Image, lens: Lens, pose: Pose, plate: Plate) -> NDArray[np.float64]:
+    """Mean camera RGB over the inner part of the white reference."""
+    u0, u1, v0, v1 = plate.white_box()
+    u, v = np.meshgrid(np.linspace(u0, u1, 12), np.linspace(v0, v1, 12))
+    px = project(lens, pose, u, v).astype(np.float32)
+    h, w = rgb.shape[:2]
+    inside = (px[..., 0] >= 0) & (px[..., 0] <= w - 1) & (px[..., 1] >= 0) & (px[..., 1] <= h - 1)
+    if inside.mean() < 0.5:
+        raise RegistrationFailed("the white reference is out of the camera's view")
+    samples = cv2.remap(rgb, px[..., 0], px[..., 1], cv2.INTER_LINEAR)
+    return np.asarray(samples[inside].mean(axis=0), dtype=np.float64)
+
+
+def process(
+    frames: Sequence[RawFrame], axes: Axes, calibration: Calibration, kinematics: Kinematics, size: int | None = None
+) -> Rectified:
+    """One sample's frames -> its texture-space image of reflectance factor."""
+    rgb = demosaic(radiance_mosaic(frames, calibration))
+    pose, method, residual, found = register(rgb, axes, calibration, kinematics)
+    colour = calibration.colour.astype(np.float32)
+    image = warp(rgb, calibration.lens, pose, calibration.plate, size) @ colour.T
+    white = colour.astype(np.float64) @ white_reference(rgb, calibration.lens, pose, calibration.plate)
+    if not (white > 0).all():
+        raise RegistrationFailed(f"the white reference reads {white.round(6).tolist()}: is the light on?")
+    scale = (calibration.plate.white / white).astype(np.float32)
+    out = np.asarray(np.clip(image * scale, 0, None), dtype=np.float32)
+    return Rectified(out, method, residual, found, pose, (float(white[0]), float(white[1]), float(white[2])))
+
+
+class Rectifier:
+    """A rig's processor in camera mode: `process` with one calibration, on a texel grid of `size`."""
+
+    def __init__(
+        self,
+        calibration: Calibration,
+        kinematics: Kinematics,
+        size: int | None = None,
+        folder: Path | None = None,
+        described: dict[str, Any] | None = None,
+    ) -> None:
+        self.calibration, self.kinematics = calibration, kinematics
+        self.size = size or calibration.plate.texels
+        self.folder, self.described = folder, described or {}
+
+    def __call__(self, frames: Sequence[RawFrame], axes: Axes) -> tuple[Image, dict[str, float | int | str]]:
+        r = process(frames, axes, self.calibration, self.kinematics, self.size)
+        return r.image, {"method": r.method, "residual_texels": round(r.residual, 4), "markers": r.markers}
