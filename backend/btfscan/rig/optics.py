@@ -14,6 +14,7 @@ OpenCV's: x to the image's right, y down, z along the optical axis.
 
 from __future__ import annotations
 
+import math
 from dataclasses import asdict, dataclass, field
 from functools import cached_property
 from typing import Any
@@ -113,6 +114,9 @@ def plate_to_camera(kinematics: Kinematics, camera: Pose, axes: Axes, mount: Pos
     return Pose.of(rotation, translation)
 
 
+PRINT_MM = 0.1  # the plate's print is rastered at least this finely (about a camera pixel at the default lens)
+
+
 @dataclass(frozen=True)
 class Marker:
     id: int
@@ -142,6 +146,12 @@ class Plate:
     @property
     def gap_texels(self) -> int:
         return self.texels // 32
+
+    @property
+    def fine(self) -> int:
+        """Print raster pixels per texel: a multiple of 3, so the 6 cells of a marker of texels/8 (an even number
+        of) texels are whole pixels, and at least PRINT_MM fine so its edges stay sharp when drawn."""
+        return 3 * math.ceil(self.pitch / (3 * PRINT_MM))
 
     @property
     def side_texels(self) -> int:
@@ -194,17 +204,17 @@ class Plate:
 
     @cached_property
     def albedo(self) -> NDArray[np.float32]:
-        """Reflectance of the plate raster outside the sample (side x side); the sample's texels are 0."""
-        side, m, n = self.side_texels, self.marker_texels, self.texels
-        a = np.full((side, side), self.paper, np.float32)
+        """Reflectance of the plate outside the sample, `fine` raster pixels per texel; the sample's area is 0."""
+        k, side, m, n = self.fine, self.side_texels, self.marker_texels, self.texels
+        a = np.full((side * k, side * k), self.paper, np.float32)
         dictionary = cv2.aruco.getPredefinedDictionary(MARKER_DICT)
         for marker, (r, c) in zip(self.markers, self.marker_slots, strict=True):
-            img = cv2.aruco.generateImageMarker(dictionary, marker.id, m)
-            a[r : r + m, c : c + m] = np.where(img > 127, self.paper, self.ink)
+            img = cv2.aruco.generateImageMarker(dictionary, marker.id, m * k)
+            a[r * k : (r + m) * k, c * k : (c + m) * k] = np.where(img > 127, self.paper, self.ink)
         r, c = self.white_slot
-        a[r : r + m, c : c + m] = self.white
+        a[r * k : (r + m) * k, c * k : (c + m) * k] = self.white
         lo = (side - n) // 2
-        a[lo : lo + n, lo : lo + n] = 0.0
+        a[lo * k : (lo + n) * k, lo * k : (lo + n) * k] = 0.0
         return a
 
     def white_box(self, margin: float = 0.2) -> tuple[float, float, float, float]:
@@ -235,7 +245,7 @@ class Board:
     marker_mm: float = 10.5
     paper: float = 0.80
     ink: float = 0.04
-    pitch: float = 0.1  # mm per raster pixel
+    pitch: float = 0.05  # mm per raster pixel (every square and marker cell a whole number of them)
 
     @cached_property
     def charuco(self) -> Any:

@@ -32,9 +32,8 @@ from btfscan.rig.stage import Stage
 Target = Literal["sample", "board", "chart", "flat", "dark"]
 TARGETS: tuple[Target, ...] = ("sample", "board", "chart", "flat", "dark")
 SUPERSAMPLE = 2  # scene samples per camera pixel along each axis (the pixel integrates its footprint)
-FLAT_RADIANCE = 0.25
+FLAT_RADIANCE = 0.25  # the flat-field diffuser's radiance
 CAMERA_MM = 305.0  # from the stage's centre: the 80 mm sample spans about 760 pixels of a 10 mm lens
-CHART_PIXELS = 28  # raster pixels per chart patch  # the flat-field diffuser's radiance
 
 
 @dataclass(frozen=True)
@@ -181,21 +180,21 @@ class PerspectiveCamera:
             return np.zeros((h, w, 3), np.float32)
         lit = max(float(np.cos(np.radians(light.theta))), 0.0) / np.pi
         pose = plate_to_camera(self.kinematics, self.truth.camera, axes, self.truth.mount)
-        if self.target == "sample":
-            raster = np.repeat(self.plate.albedo[..., None] * np.float32(lit), 3, axis=2)
-            n, side = self.plate.texels, self.plate.side_texels
-            lo = (side - n) // 2
-            raster[lo : lo + n, lo : lo + n] = self.material.render(light, view)
-            return self._draw(raster, pose, self.plate.pitch, (side / 2, side / 2))
+        flat_white = np.float32(lit)
+        if self.target == "sample":  # printed paper and markers (sharp edges), and the sample's texels
+            p, n = self.plate, self.plate.texels
+            side = p.side_texels * p.fine
+            paper = self._draw(p.albedo, pose, p.pitch / p.fine, (side / 2, side / 2), cv2.INTER_LINEAR)
+            texels = self._draw(self.material.render(light, view), pose, p.pitch, (n / 2, n / 2), cv2.INTER_NEAREST)
+            return np.asarray(texels + (paper * flat_white)[..., None], np.float32)
         if self.target == "board":
             b = self.board
-            raster = np.repeat(b.albedo[..., None] * np.float32(lit), 3, axis=2)
             h_b, w_b = b.albedo.shape
-            return self._draw(raster, pose, b.pitch, (h_b / 2, w_b / 2))
-        c, k = self.chart, CHART_PIXELS
-        patches = np.asarray(c.reflectances, np.float32).reshape(c.rows, c.cols, 3) * np.float32(lit)
-        raster = np.repeat(np.repeat(patches, k, axis=0), k, axis=1)  # crisp edges between patches
-        return self._draw(raster, pose, c.patch_mm / k, (c.rows * k / 2, c.cols * k / 2))
+            board = self._draw(b.albedo, pose, b.pitch, (h_b / 2, w_b / 2), cv2.INTER_LINEAR)
+            return np.repeat((board * flat_white)[..., None], 3, axis=2)
+        c = self.chart
+        patches = np.asarray(c.reflectances, np.float32).reshape(c.rows, c.cols, 3) * flat_white
+        return self._draw(patches, pose, c.patch_mm, (c.rows / 2, c.cols / 2), cv2.INTER_NEAREST)
 
     def rays(self) -> NDArray[np.float32]:
         """Undistorted normalised image coordinates of every scene sample ((h*S) * (w*S), 1, 2), computed once."""
@@ -208,9 +207,13 @@ class PerspectiveCamera:
             self._rays = np.asarray(und, dtype=np.float32)
         return self._rays
 
-    def _draw(self, raster: Image, pose: Pose, pitch: float, centre_rc: tuple[float, float]) -> Image:
+    def _draw(
+        self, raster: NDArray[np.float32], pose: Pose, pitch: float, centre_rc: tuple[float, float], interpolation: int
+    ) -> NDArray[np.float32]:
         """The raster (lying in the plate plane, `pitch` mm per pixel, its centre at the plate's origin) as the
-        camera sees it, each camera pixel the mean of S x S scene samples."""
+        camera sees it, each camera pixel the mean of S x S scene samples. Texels are drawn with the nearest
+        sample (a texel is an area of one value: the pixel integrates the ones it covers); print, finely
+        rastered, with linear interpolation."""
         r, t = pose.rotation, np.asarray(pose.tvec)
         to_image = np.column_stack([r[:, 0], r[:, 1], t])  # plate (u, v, 1) -> camera (x, y, 1) up to scale
         cy, cx = centre_rc
@@ -222,7 +225,7 @@ class PerspectiveCamera:
             raster,
             mapped[..., 0],
             mapped[..., 1],
-            cv2.INTER_NEAREST,  # texels are areas of one value: the pixel integrates the ones it covers
+            interpolation,
             borderMode=cv2.BORDER_CONSTANT,
             borderValue=(0.0, 0.0, 0.0),
         )

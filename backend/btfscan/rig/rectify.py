@@ -31,9 +31,10 @@ from btfscan.rig.optics import MARKER_DICT, Lens, Plate, Pose, plate_to_camera
 
 MIN_MARKERS = 3  # to refine the pose by markers
 MARKERS_NEEDED_UP_TO = 60.0  # deg of view: below it, finding fewer is a failure (beyond, the pose alone places it)
-MAX_RESIDUAL = 1.0  # texels rms of the markers' corners after refinement
+MAX_RESIDUAL_PX = 1.0  # camera pixels rms of the markers' corners after refinement (in texels it grows at grazing
+# angles, where one pixel spans several texels)
 MAX_SHIFT = 12.0  # texels: how far the markers may move the plate from where the pose puts it
-WARP_SUPERSAMPLE = 2
+MAX_SUPERSAMPLE = 4  # samples per texel along each axis where texels are smaller than camera pixels
 
 
 class RegistrationFailed(RuntimeError):
@@ -250,7 +251,7 @@ def register(rgb: Image, axes: Axes, calibration: Calibration, kinematics: Kinem
         if view.theta <= MARKERS_NEEDED_UP_TO:
             raise RegistrationFailed(
                 f"{found} of the plate's markers found at view theta {view.theta:.1f} deg (at least {MIN_MARKERS} "
-                "are needed up to {MARKERS_NEEDED_UP_TO:g} deg): is the plate mounted, lit and in focus?"
+                f"are needed up to {MARKERS_NEEDED_UP_TO:g} deg): is the plate mounted, lit and in focus?"
             )
         return predicted, "pose", 0.0, found
     ok, rvec, tvec = cv2.solvePnP(
@@ -267,12 +268,13 @@ def register(rgb: Image, axes: Axes, calibration: Calibration, kinematics: Kinem
         raise RegistrationFailed(f"the pose could not be solved from {found} markers")
     refined = Pose.of(np.asarray(cv2.Rodrigues(rvec)[0], np.float64), np.asarray(tvec, np.float64))
     jac_inv = np.linalg.inv(texel_scale(cal.lens, refined, plate))
-    back = project(cal.lens, refined, objects[:, 0], objects[:, 1])
-    residual = float(np.sqrt(np.mean(np.sum(((back - pixels) @ jac_inv.T) ** 2, axis=1))))
-    if residual > MAX_RESIDUAL:
+    off = project(cal.lens, refined, objects[:, 0], objects[:, 1]) - pixels
+    residual_px = float(np.sqrt(np.mean(np.sum(off**2, axis=1))))
+    residual = float(np.sqrt(np.mean(np.sum((off @ jac_inv.T) ** 2, axis=1))))
+    if residual_px > MAX_RESIDUAL_PX:
         raise RegistrationFailed(
-            f"the {found} markers found do not agree on the plate's pose (residual {residual:.2f} texels rms, "
-            f"more than {MAX_RESIDUAL:g})"
+            f"the {found} markers found do not agree on the plate's pose ({residual_px:.2f} px rms, more than "
+            f"{MAX_RESIDUAL_PX:g})"
         )
     shift = _shift(cal.lens, predicted, refined, plate)
     if shift > MAX_SHIFT:
@@ -293,12 +295,19 @@ def _shift(lens: Lens, a: Pose, b: Pose, plate: Plate) -> float:
 
 
 def warp(rgb: Image, lens: Lens, pose: Pose, plate: Plate, size: int | None = None) -> Image:
-    """The sample's texel grid (size x size) sampled from the camera image: each texel the mean of S x S
-    bilinear samples at its sub-texel centres (anti-aliased while the camera's pixels are finer than texels)."""
+    """The sample's texel grid (size x size) sampled from the camera image, anti-aliased to the camera's
+    sampling: where a texel covers a camera pixel or more, one bilinear sample at its centre (the pixels have
+    integrated the scene already; averaging over the texel would mix in its neighbours through the edge
+    pixels); where it covers less (grazing views), the mean of k x k samples over it, k = 1 / the pixels per
+    texel along the sample's most foreshortened direction, rounded up (at most 4)."""
     n = size or plate.texels
-    u, v = plate.texel_uv(n, WARP_SUPERSAMPLE)
+    jac = texel_scale(lens, pose, plate) * (plate.texels / n)  # camera pixels per texel of this grid
+    k = int(np.clip(np.ceil(1.0 / max(float(np.linalg.svd(jac, compute_uv=False).min()), 1e-6)), 1, MAX_SUPERSAMPLE))
+    u, v = plate.texel_uv(n, k)
     px = project(lens, pose, u, v).astype(np.float32)
     fine = cv2.remap(rgb, px[..., 0], px[..., 1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+    if k == 1:
+        return np.asarray(fine, dtype=np.float32)
     return np.asarray(cv2.resize(fine, (n, n), interpolation=cv2.INTER_AREA), dtype=np.float32)
 
 

@@ -76,6 +76,7 @@ async def calibration_for(sessions: sessionmaker[Session], rig: Rig, archive: Ar
     rectifier = rig.processor
     if not isinstance(rectifier, Rectifier) or rectifier.folder != folder:
         rec = await asyncio.to_thread(load, folder)
+        record(sessions, rec, folder, archive.root, "found in the archive")  # a calibration copied in, say
         rectifier = Rectifier(
             rec.calibration, rig.kinematics, rig.texels, folder, processing(rec, _rel(folder, archive), rig.texels)
         )

@@ -1,0 +1,196 @@
+"""Camera mode on the virtual perspective camera, where the truth is known: calibration recovers the lens and
+the camera's pose, registration by markers places texels within a fraction of a texel (better than the pose
+alone), rectified images match the texture-space render, and what cannot be registered is refused."""
+
+from __future__ import annotations
+
+import asyncio
+import json
+from collections.abc import Iterator
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from btfscan.imaging import dissimilarity, luminance, tone_map, white_point, windowed
+from btfscan.materials import Material
+from btfscan.rig.calibrate import STEPS, CalibrationError, Record, calibrate, latest, load, save
+from btfscan.rig.genicam import GenICamCamera, SimulatedDevice
+from btfscan.rig.kinematics import Axes, Kinematics
+from btfscan.rig.optics import plate_to_camera
+from btfscan.rig.perspective import PerspectiveCamera, ground_truth, registration_error
+from btfscan.rig.rectify import RegistrationFailed, process
+from btfscan.rig.rig import Rig
+from btfscan.rig.stage import SimulatedStage
+
+KIN = Kinematics()
+EXPOSURES = (0.00025, 0.001, 0.004, 0.016, 0.064)
+# a material of the random family nobody tuned the pipeline on, at a grid this camera resolves (see README)
+MATERIAL = "random:4242"
+TEXELS = 128
+
+
+def ssim(a: np.ndarray, b: np.ndarray) -> float:
+    w = white_point(luminance(b))
+    return 1.0 - dissimilarity(windowed(tone_map(luminance(a), w)), windowed(tone_map(luminance(b), w)))
+
+
+@pytest.fixture(scope="module")
+def rig() -> Rig:
+    stage = SimulatedStage(time_scale=0)
+    return Rig("cam", stage, PerspectiveCamera(Material(MATERIAL, TEXELS), stage, KIN), KIN, EXPOSURES, raw=True)
+
+
+@pytest.fixture(scope="module")
+def record(rig: Rig) -> Record:
+    return asyncio.run(calibrate(rig, STEPS, rig.camera.present))  # type: ignore[attr-defined]
+
+
+def measure(rig: Rig, record: Record, axes: Axes) -> tuple[object, Axes]:
+    async def go() -> tuple[object, Axes]:
+        reached = await rig.move_to(axes)
+        frames = [await rig.camera.capture(e) for e in EXPOSURES]
+        return process(frames, reached, record.calibration, KIN, TEXELS), reached
+
+    return asyncio.run(go())
+
+
+def test_calibration_recovers_the_lens_and_the_camera_pose(rig: Rig, record: Record) -> None:
+    truth = rig.camera.truth  # type: ignore[attr-defined]
+    lens = record.calibration.lens
+    assert abs(lens.fx / truth.lens.fx - 1) < 0.005
+    assert abs(lens.fy / truth.lens.fy - 1) < 0.005
+    assert abs(lens.cx - truth.lens.cx) < 1.0
+    assert abs(lens.cy - truth.lens.cy) < 1.0
+    cam = record.calibration.camera
+    assert np.linalg.norm(np.subtract(cam.tvec, truth.camera.tvec)) < 1.0  # mm
+    angle = np.degrees(np.arccos((np.trace(cam.rotation.T @ truth.camera.rotation) - 1) / 2))
+    assert angle < 0.1
+    assert np.linalg.norm(np.subtract(record.calibration.mount.tvec, truth.mount.tvec)) < 0.2
+    assert record.parts["colour"]["rms"] < 0.01
+    assert record.parts["dark"]["hot_pixels"] > 0  # the sensor's hot pixels are found (and subtracted)
+    assert 0.5 < record.parts["flat"]["corner"] < 0.9  # the lens's falloff towards the corners is measured
+    assert set(record.parts) == set(STEPS)
+
+
+@pytest.mark.parametrize(
+    ("pan", "tilt", "roll", "light"),
+    [(0, 0, 0, -35), (30, 0, 0, -10), (60, 0, 0, -10), (75, 0, 0, -5),  # the in-plane path
+     (20, 30, 40, -20), (-40, 45, 200, 30), (10, 60, 300, -40), (50, 55, 120, 10)],  # hemisphere, to 75 deg
+)  # fmt: skip
+def test_markers_place_texels_within_a_fraction_of_a_texel(
+    rig: Rig, record: Record, pan: float, tilt: float, roll: float, light: float
+) -> None:
+    result, axes = measure(rig, record, Axes(pan, tilt, roll, light))
+    _, view = KIN.forward(axes)
+    assert view.theta <= 76
+    cal = record.calibration
+    refined = registration_error(rig.camera, axes, cal.lens, result.pose)  # type: ignore[arg-type, attr-defined]
+    pose_only = registration_error(rig.camera, axes, cal.lens, plate_to_camera(KIN, cal.camera, axes, cal.mount))  # type: ignore[arg-type]
+    assert result.method == "markers"  # type: ignore[attr-defined]
+    assert result.markers >= 8  # type: ignore[attr-defined]
+    assert refined < 0.3 * (512 / TEXELS) / 4  # 0.3 texels of a 512 grid, on this coarser grid
+    assert refined < pose_only
+
+
+def test_rectified_images_match_the_texture_render_up_to_60_degrees(rig: Rig, record: Record) -> None:
+    scores = {}
+    for pan, light in ((0, -35), (30, -10), (45, -10), (60, -10), (75, -5)):
+        result, axes = measure(rig, record, Axes(pan=pan, light=light))
+        truth = ground_truth(rig.camera, axes)  # type: ignore[arg-type]
+        assert result.image.shape == truth.shape  # type: ignore[attr-defined]
+        assert abs(result.image.mean() / truth.mean() - 1) < 0.05  # type: ignore[attr-defined]  # reflectance
+        scores[pan] = ssim(result.image, truth)  # type: ignore[attr-defined]
+    assert min(scores[p] for p in (0, 30, 45, 60)) > 0.98, scores
+    assert scores[75] < scores[0]  # at grazing angles the sample covers few camera pixels
+
+
+def test_what_cannot_be_registered_is_refused_with_why(rig: Rig, record: Record) -> None:
+    async def board_frames() -> tuple[list[object], Axes]:
+        await rig.camera.present("board")  # type: ignore[attr-defined]
+        try:
+            reached = await rig.move_to(Axes(pan=10, light=-30))
+            return [await rig.camera.capture(e) for e in EXPOSURES], reached
+        finally:
+            await rig.camera.present("sample")  # type: ignore[attr-defined]
+
+    frames, axes = asyncio.run(board_frames())
+    with pytest.raises(RegistrationFailed, match=r"0 of the plate's markers found at view theta 10\.0"):
+        process(frames, axes, record.calibration, KIN, TEXELS)  # type: ignore[arg-type]
+    with pytest.raises(RegistrationFailed, match="no dark frame for the exposure 2 ms"):
+        process([*frames[:1], type(frames[0])(frames[0].counts, 0.002, 64, 4095, 1.0)], axes, record.calibration, KIN)  # type: ignore[attr-defined]
+
+
+def test_a_calibration_is_saved_and_loaded_and_a_damaged_one_named(record: Record, tmp_path: Path) -> None:
+    folder = save(record, tmp_path)
+    assert latest(tmp_path, "cam") == folder
+    back = load(folder)
+    assert back.calibration.lens == record.calibration.lens
+    assert np.array_equal(back.calibration.flat, record.calibration.flat)
+    assert sorted(back.calibration.dark) == sorted(record.calibration.dark)
+    assert back.parts["camera"]["views"][0]["image"] == "board-00.png"
+    assert (folder / "board-00.png").is_file()
+    assert (folder / "plate-00.png").is_file()
+    doc = json.loads((folder / "calibration.json").read_text())
+    doc["colour"] = [[1, 0], [0, 1]]
+    (folder / "calibration.json").write_text(json.dumps(doc))
+    with pytest.raises(CalibrationError, match=r"calibration.json: colour must be a 3 x 3 matrix"):
+        load(folder)
+    (folder / "flat.npy").unlink()
+    with pytest.raises(CalibrationError, match=r"calibration.json: not a readable calibration \(FileNotFoundError"):
+        load(folder)
+
+
+def test_a_step_needs_the_steps_before_it(rig: Rig) -> None:
+    with pytest.raises(CalibrationError, match="dark is not calibrated yet"):
+        asyncio.run(calibrate(rig, ["camera"], rig.camera.present))  # type: ignore[attr-defined]
+    with pytest.raises(CalibrationError, match="unknown calibration step lens"):
+        asyncio.run(calibrate(rig, ["lens"], rig.camera.present))  # type: ignore[attr-defined]
+
+
+@pytest.fixture
+def genicam(rig: Rig) -> Iterator[GenICamCamera]:
+    device = SimulatedDevice(rig.camera, rig.stage)
+    cam = GenICamCamera(acquirer=device, black_level=64)
+    yield cam
+    asyncio.run(cam.close())
+
+
+def test_the_genicam_path_takes_raw_bayer_counts_with_gamma_and_gain_off(
+    genicam: GenICamCamera, rig: Rig, record: Record
+) -> None:
+    assert genicam.raw
+    assert genicam.settings == {
+        "PixelFormat": "BayerRG16",
+        "GammaEnable": False,
+        "ExposureAuto": "Off",
+        "GainAuto": "Off",
+        "BalanceWhiteAuto": "Off",
+        "Gain": 0.0,
+        "BlackLevel": 64.0,
+    }
+    frame = asyncio.run(genicam.capture(0.004))
+    assert frame.counts.shape == (1200, 1920)
+    assert frame.white == 65535
+    assert frame.counts.max() % 16 == 0  # 12-bit counts in a 16-bit format
+    # the same calibration and processing as the virtual camera's own frames: the frames' scale differs
+    # (16 counts per 12-bit count), and the dark frames were taken in 12 bits, so process 12-bit frames
+    axes = asyncio.run(rig.move_to(Axes(pan=20, light=-20)))
+    frames = [asyncio.run(genicam.capture(e)) for e in EXPOSURES]
+    twelve = [type(f)((f.counts >> 4).astype(np.uint16), f.exposure, 64, 4095, 1.0) for f in frames]
+    result = process(twelve, axes, record.calibration, KIN, TEXELS)
+    assert result.method == "markers"
+    assert ssim(result.image, ground_truth(rig.camera, axes)) > 0.98  # type: ignore[arg-type]
+
+
+def test_without_a_raw_format_nothing_is_set_and_an_8_bit_bayer_one_is_refused(rig: Rig) -> None:
+    device = SimulatedDevice(rig.camera, rig.stage)
+    device.remote_device.node_map.PixelFormat.symbolics = ("Mono8", "BayerRG8")  # no 12 or 16-bit raw format
+    with pytest.raises(Exception, match=r"pixel format BayerRG8 is not supported \(BayerRG16, BayerRG12, Mono8"):
+        GenICamCamera(acquirer=device)
+    device.remote_device.node_map.PixelFormat.value = "Mono8"
+    cam = GenICamCamera(acquirer=device)
+    assert not cam.raw
+    assert cam.settings == {}
+    with pytest.raises(Exception, match="counts would not be linear"):
+        asyncio.run(cam.capture(0.004))
