@@ -15,6 +15,8 @@ from collections.abc import Awaitable, Callable
 from pathlib import Path
 from typing import Any
 
+import cv2
+import numpy as np
 from sqlalchemy.exc import OperationalError
 from sqlalchemy.orm import sessionmaker
 
@@ -24,6 +26,7 @@ from btfscan.geometry import Direction
 from btfscan.rig.calibrate import STEPS, CalibrationError, Record, calibrate, latest, load, save
 from btfscan.rig.config import build_rig, load_config, select_rig
 from btfscan.rig.kinematics import AXIS_NAMES, Axes
+from btfscan.rig.optics import Board, Plate
 from btfscan.rig.rectify import Rectifier
 from btfscan.rig.rig import Rig
 from btfscan.rig.sim_az import AzSimulator
@@ -146,7 +149,33 @@ def operator() -> Callable[[str], Awaitable[None]]:
     return present
 
 
+def write_targets(out: Path, texels: int, dpi: int = 600) -> list[Path]:
+    """Printable targets at `dpi`: the plate's marker frame (the sample's place grey), the ChArUco board."""
+    out.mkdir(parents=True, exist_ok=True)
+    plate, board = Plate(texels=texels), Board()
+    per_mm = dpi / 25.4
+    side = round(plate.side_texels * plate.pitch * per_mm)
+    frame = cv2.resize(plate.albedo, (side, side), interpolation=cv2.INTER_NEAREST)
+    picture = np.where(frame >= plate.paper, 255, 0).astype(np.uint8)
+    lo, hi = round(side * (0.5 - plate.sample_mm / 2 / (plate.side_texels * plate.pitch))), 0
+    hi = side - lo
+    picture[lo:hi, lo:hi] = 128  # where the sample goes
+    r, c = (round(x * plate.pitch * per_mm) for x in plate.white_slot)
+    m = round(plate.marker_texels * plate.pitch * per_mm)
+    cv2.rectangle(picture, (c, r), (c + m - 1, r + m - 1), 128, max(1, round(per_mm / 4)))  # the white standard
+    w, h = (round(s * per_mm) for s in board.size_mm)
+    written = [out / "plate.png", out / "board.png"]
+    cv2.imwrite(str(written[0]), picture, [cv2.IMWRITE_PNG_COMPRESSION, 9])
+    cv2.imwrite(str(written[1]), board.charuco.generateImage((w, h), marginSize=0, borderBits=1))
+    return written
+
+
 def cmd_calibrate(a: argparse.Namespace) -> None:
+    if a.step == "targets":
+        spec = select_rig(load_config(a.config), a.rig)
+        for path in write_targets(a.out, int(spec.camera.get("size", 512)), a.dpi):
+            print(f"wrote {path} ({a.dpi} dpi: print at 100 %)")
+        return
     spec = select_rig(load_config(a.config), a.rig)
     rig = build_rig(spec)
     if not rig.raw:
@@ -220,7 +249,9 @@ def add_commands(sub: Any) -> None:
     r.set_defaults(func=cmd_rig)
 
     k = sub.add_parser("calibrate", help="calibrate a rig's camera: dark, flat, camera (lens), rig (pose), colour")
-    k.add_argument("step", choices=["all", *STEPS], help="one step, or all in order")
+    k.add_argument("step", choices=["all", *STEPS, "targets"], help="one step, all in order, or targets to print")
+    k.add_argument("--out", type=Path, default=Path("targets"), help="targets: where the PNGs go")
+    k.add_argument("--dpi", type=int, default=600, help="targets: the printer's resolution")
     k.add_argument("--config", type=Path, default=os.environ.get("BTFSCAN_CONFIG") or None)
     k.add_argument("--rig", help="which rig of the configuration (default: the first)")
     k.add_argument(

@@ -152,6 +152,22 @@ def toml(
             r"camera\.material: 'random:x' is not one of .*random:SEED",
         ),
         (toml(camera="kind = 'replay'"), r"camera\.dataset: a replay camera needs"),
+        (
+            toml(camera="kind = 'virtual'\nmaterial = 'green-resin'\nmode = 'photo'"),
+            r"camera\.mode: must be one of texture, camera",
+        ),
+        (
+            toml(camera="kind = 'replay'\ndataset = 'x'\nmode = 'camera'"),
+            r"camera\.mode: only a virtual camera has a mode",
+        ),
+        (
+            toml(camera="kind = 'virtual'\nmaterial = 'green-resin'\nsize = 4"),
+            r"camera\.size: must be a whole number of texels",
+        ),
+        (
+            toml(camera="kind = 'virtual'\nmaterial = 'green-resin'\nblack_level = 64"),
+            r"camera\.black_level: a GenICam",
+        ),
         (toml() + toml(), "repeated: a"),
         ("[[rig", "not valid TOML"),
     ],
@@ -164,6 +180,19 @@ def test_bad_configurations_name_the_key(text: str, message: str) -> None:
 def test_a_missing_config_file(tmp_path: Path) -> None:
     with pytest.raises(ConfigError, match="cannot read the configuration"):
         load_config(tmp_path / "none.toml")
+
+
+def test_camera_mode_builds_a_perspective_camera_whose_frames_need_a_calibration() -> None:
+    from btfscan.rig.perspective import PerspectiveCamera
+
+    (spec,) = parse_config(toml(camera="kind = 'virtual'\nmaterial = 'green-resin'\nmode = 'camera'\nsize = 64"))
+    rig = build_rig(spec)
+    assert isinstance(rig.camera, PerspectiveCamera)
+    assert rig.raw
+    assert rig.texels == 64
+    assert rig.processor is None  # until a calibration gives it one
+    (texture,) = parse_config(toml())
+    assert not build_rig(texture).raw
 
 
 def test_a_virtual_camera_can_show_a_material_of_the_family() -> None:

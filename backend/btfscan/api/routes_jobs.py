@@ -12,6 +12,7 @@ from btfscan.api.deps import MAX_ID, ApiError, Db, DbId, Operator, Principal, St
 from btfscan.api.schemas import (
     MAX_EXCLUDED_SHOWN,
     AxisOut,
+    CalibrationOut,
     CommandOut,
     DirectionIn,
     EstimateOut,
@@ -35,7 +36,7 @@ from btfscan.service.eta import estimate
 from btfscan.service.events import as_message, describe
 from btfscan.service.jobs import JobInvalid, JobRequest, finish_scan, queue, reorder, set_state, submit, validate
 from btfscan.service.rigs import HELD, command, rig_state
-from btfscan.store.models import Event, Job, JobState, RigCommand, RigRow, Sample
+from btfscan.store.models import CalibrationRow, Event, Job, JobState, RigCommand, RigRow, Sample
 
 router = APIRouter(prefix="/api")
 
@@ -53,6 +54,10 @@ def _rig_out(session: Session, row: RigRow) -> RigOut:
     camera = cfg.get("camera", {})
     virtual = camera.get("kind") == "virtual"
     waiting = session.scalar(select(func.count(Job.id)).where(Job.rig == row.name, Job.state == JobState.queued))
+    newest = session.scalars(
+        select(CalibrationRow).where(CalibrationRow.rig == row.name).order_by(CalibrationRow.made_at.desc()).limit(1)
+    ).first()
+    raw = camera.get("kind") == "genicam" or (virtual and camera.get("mode") == "camera")
     return RigOut(
         name=row.name,
         state=current,
@@ -69,6 +74,8 @@ def _rig_out(session: Session, row: RigRow) -> RigOut:
         job_id=job_id,
         queued=int(waiting or 0),
         sample_s=row.sample_s,
+        needs_calibration=raw,
+        calibration=build(CalibrationOut, newest) if newest is not None else None,
     )
 
 

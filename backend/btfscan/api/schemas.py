@@ -261,6 +261,16 @@ class AxisOut(BaseModel):
     accel: float
 
 
+class CalibrationOut(BaseModel):
+    id: int
+    folder: str = Field(description="relative to the archive: calibration/<rig>/<UTC time>/ (calibration.json, images)")
+    made_at: datetime
+    by: str
+    parts: dict[str, Any] = Field(
+        description="per step (dark, flat, camera, rig, colour): when it was made, a summary, residuals, images used"
+    )
+
+
 class RigOut(BaseModel):
     name: str
     state: Literal["offline", "idle", "running", "paused", "error", "stopped"]
@@ -282,6 +292,10 @@ class RigOut(BaseModel):
     job_id: int | None
     queued: int
     sample_s: float | None
+    needs_calibration: bool = Field(
+        description="the camera gives raw frames a calibration turns into texture-space images (camera mode)"
+    )
+    calibration: CalibrationOut | None = Field(description="the rig's newest calibration, if any")
 
 
 class MoveIn(Input):
@@ -312,6 +326,14 @@ class CommandOut(BaseModel):
     error: str | None
 
 
+class RegistrationOut(BaseModel):
+    method: Literal["markers", "pose"] = Field(
+        description="markers: the calibrated pose refined by the plate's markers; pose: the pose alone (grazing)"
+    )
+    residual_texels: float = Field(description="rms of the markers' corners after refinement, in texels")
+    markers: int = Field(description="how many of the plate's markers were found")
+
+
 class SampleOut(BaseModel):
     order: int
     theta_l: float
@@ -325,6 +347,9 @@ class SampleOut(BaseModel):
     image: str
     sha256: str
     captured_at: datetime
+    registration: RegistrationOut | None = Field(
+        None, description="camera mode: how the image was placed on the texel grid"
+    )
 
 
 class ScanOut(BaseModel):
@@ -344,6 +369,11 @@ class ScanOut(BaseModel):
     finished_at: datetime | None
     samples: int
     evaluated: bool = Field(description="an evaluation of this (dense) scan is stored: GET .../evaluation")
+    processing: dict[str, Any] | None = Field(
+        None,
+        description="camera mode: the calibration its images were made with, their unit (reflectance factor), "
+        "the colour matrix and the white reference's reflectance",
+    )
 
 
 class ScanScoreOut(BaseModel):

@@ -15,7 +15,7 @@ OpenCV's: x to the image's right, y down, z along the optical axis.
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from functools import cached_property
 from typing import Any
 
@@ -59,6 +59,11 @@ class Lens:
         pts = np.asarray(points, dtype=np.float64).reshape(-1, 1, 3)
         px, _ = cv2.projectPoints(pts, np.zeros(3), np.zeros(3), self.matrix, self.coefficients)
         return np.asarray(px.reshape(-1, 2), dtype=np.float64)
+
+    def cropped(self, box: tuple[int, int, int, int]) -> Lens:
+        """The same lens seen through the part (x0, y0, x1, y1) of the frame (the principal point moves)."""
+        x0, y0, x1, y1 = box
+        return replace(self, cx=self.cx - x0, cy=self.cy - y0, width=x1 - x0, height=y1 - y0)
 
     def to_dict(self) -> dict[str, Any]:
         return {**asdict(self), "dist": list(self.dist)}

@@ -163,10 +163,32 @@ def demosaic(mosaic: NDArray[np.float32]) -> Image:
     return np.maximum(out, 0, out=out)
 
 
-def radiance_mosaic(frames: Sequence[RawFrame], calibration: Calibration) -> NDArray[np.float32]:
-    """Dark-subtracted, HDR-merged and flat-fielded raw mosaic."""
-    corrected = [subtract_dark(f, calibration.excess(f.exposure, f.black)) for f in frames]
-    return np.asarray(merge_hdr(corrected) / calibration.flat, dtype=np.float32)
+Box = tuple[int, int, int, int]  # x0, y0, x1, y1 of a part of the frame (even x0 and y0 keep the RGGB phase)
+
+
+def radiance_mosaic(
+    frames: Sequence[RawFrame], calibration: Calibration, box: Box | None = None
+) -> NDArray[np.float32]:
+    """Dark-subtracted, HDR-merged and flat-fielded raw mosaic (of the part `box` of the frames)."""
+    x0, y0, x1, y1 = box or (0, 0, frames[0].counts.shape[1], frames[0].counts.shape[0])
+    corrected = []
+    for f in frames:
+        above, below = calibration.excess(f.exposure, f.black)
+        part = RawFrame(f.counts[y0:y1, x0:x1], f.exposure, f.black, f.white, f.counts_per_unit)
+        corrected.append(subtract_dark(part, (above[y0:y1, x0:x1], below[y0:y1, x0:x1])))
+    return np.asarray(merge_hdr(corrected) / calibration.flat[y0:y1, x0:x1], dtype=np.float32)
+
+
+def plate_box(lens: Lens, pose: Pose, plate: Plate, margin: int = 64) -> Box | None:
+    """The part of the frame where `pose` puts the plate, `margin` pixels wider; None if it is out of view."""
+    half = plate.side_texels * plate.pitch / 2
+    u, v = np.array([-half, half, half, -half]), np.array([-half, -half, half, half])
+    outline = project(lens, pose, u, v)
+    x0, y0 = (np.floor(outline.min(axis=0)) - margin).astype(int)
+    x1, y1 = (np.ceil(outline.max(axis=0)) + margin).astype(int)
+    x0, y0 = max(int(x0), 0) // 2 * 2, max(int(y0), 0) // 2 * 2
+    x1, y1 = min(int(x1), lens.width), min(int(y1), lens.height)
+    return (x0, y0, x1, y1) if x1 - x0 >= 32 and y1 - y0 >= 32 else None
 
 
 def to_detect(gray: NDArray[np.float32]) -> NDArray[np.uint8]:
@@ -241,11 +263,15 @@ def find_markers(
     return np.concatenate(objects), np.concatenate(pixels), len(objects)
 
 
-def register(rgb: Image, axes: Axes, calibration: Calibration, kinematics: Kinematics) -> tuple[Pose, str, float, int]:
-    """(plate -> camera pose, method, residual in texels, markers found) for a demosaiced frame."""
+def register(
+    rgb: Image, axes: Axes, calibration: Calibration, kinematics: Kinematics, seen_by: Lens | None = None
+) -> tuple[Pose, str, float, int]:
+    """(plate -> camera pose, method, residual in texels, markers found) for a demosaiced frame (or the part of
+    one that `seen_by`, the calibrated lens cropped to it, sees)."""
     cal, plate = calibration, calibration.plate
+    lens: Lens = seen_by if seen_by is not None else cal.lens
     predicted = plate_to_camera(kinematics, cal.camera, axes, cal.mount)
-    objects, pixels, found = find_markers(rgb, cal.lens, predicted, plate)
+    objects, pixels, found = find_markers(rgb, lens, predicted, plate)
     _, view = kinematics.forward(axes)
     if found < MIN_MARKERS:
         if view.theta <= MARKERS_NEEDED_UP_TO:
@@ -257,8 +283,8 @@ def register(rgb: Image, axes: Axes, calibration: Calibration, kinematics: Kinem
     ok, rvec, tvec = cv2.solvePnP(
         objects.reshape(-1, 1, 3),
         pixels.reshape(-1, 1, 2),
-        cal.lens.matrix,
-        cal.lens.coefficients,
+        lens.matrix,
+        lens.coefficients,
         np.asarray(predicted.rvec).reshape(3, 1).copy(),
         np.asarray(predicted.tvec).reshape(3, 1).copy(),
         useExtrinsicGuess=True,
@@ -267,8 +293,8 @@ def register(rgb: Image, axes: Axes, calibration: Calibration, kinematics: Kinem
     if not ok:
         raise RegistrationFailed(f"the pose could not be solved from {found} markers")
     refined = Pose.of(np.asarray(cv2.Rodrigues(rvec)[0], np.float64), np.asarray(tvec, np.float64))
-    jac_inv = np.linalg.inv(texel_scale(cal.lens, refined, plate))
-    off = project(cal.lens, refined, objects[:, 0], objects[:, 1]) - pixels
+    jac_inv = np.linalg.inv(texel_scale(lens, refined, plate))
+    off = project(lens, refined, objects[:, 0], objects[:, 1]) - pixels
     residual_px = float(np.sqrt(np.mean(np.sum(off**2, axis=1))))
     residual = float(np.sqrt(np.mean(np.sum((off @ jac_inv.T) ** 2, axis=1))))
     if residual_px > MAX_RESIDUAL_PX:
@@ -276,7 +302,7 @@ def register(rgb: Image, axes: Axes, calibration: Calibration, kinematics: Kinem
             f"the {found} markers found do not agree on the plate's pose ({residual_px:.2f} px rms, more than "
             f"{MAX_RESIDUAL_PX:g})"
         )
-    shift = _shift(cal.lens, predicted, refined, plate)
+    shift = _shift(lens, predicted, refined, plate)
     if shift > MAX_SHIFT:
         raise RegistrationFailed(
             f"the markers put the plate {shift:.1f} texels from where the stage position and the rig calibration "
@@ -327,12 +353,18 @@ def white_reference(rgb: Image, lens: Lens, pose: Pose, plate: Plate) -> NDArray
 def process(
     frames: Sequence[RawFrame], axes: Axes, calibration: Calibration, kinematics: Kinematics, size: int | None = None
 ) -> Rectified:
-    """One sample's frames -> its texture-space image of reflectance factor."""
-    rgb = demosaic(radiance_mosaic(frames, calibration))
-    pose, method, residual, found = register(rgb, axes, calibration, kinematics)
-    colour = calibration.colour.astype(np.float32)
-    image = warp(rgb, calibration.lens, pose, calibration.plate, size) @ colour.T
-    white = colour.astype(np.float64) @ white_reference(rgb, calibration.lens, pose, calibration.plate)
+    """One sample's frames -> its texture-space image of reflectance factor. Only the part of the frames where
+    the calibration puts the plate (with a margin) is processed."""
+    cal = calibration
+    box = plate_box(cal.lens, plate_to_camera(kinematics, cal.camera, axes, cal.mount), cal.plate)
+    if box is None:
+        raise RegistrationFailed("the plate is out of the camera's view at this stage position")
+    lens = cal.lens.cropped(box)
+    rgb = demosaic(radiance_mosaic(frames, cal, box))
+    pose, method, residual, found = register(rgb, axes, cal, kinematics, lens)
+    colour = cal.colour.astype(np.float32)
+    image = warp(rgb, lens, pose, cal.plate, size) @ colour.T
+    white = colour.astype(np.float64) @ white_reference(rgb, lens, pose, cal.plate)
     if not (white > 0).all():
         raise RegistrationFailed(f"the white reference reads {white.round(6).tolist()}: is the light on?")
     scale = (calibration.plate.white / white).astype(np.float32)

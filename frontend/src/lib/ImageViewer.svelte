@@ -2,6 +2,7 @@
   // The scan's images in angle order: a slider (arrow keys move it), previous / next, the angles, the mean
   // luminance and the exposure shown. Used on the scan page and in the lightbox.
   import { fileUrl, type Sample } from "./api";
+  import { registrationText } from "./calibration";
   import { exposureQuery, type Exposure } from "./exposure";
 
   let {
@@ -22,7 +23,8 @@
   const step = (by: number) => (index = Math.max(0, Math.min(samples.length - 1, index + by)));
 
   function caption(s: Sample): string {
-    return `sample ${s.order + 1}: ${angles(s)}, mean luminance ${s.mean_luminance.toPrecision(3)}`;
+    const placed = registrationText(s.registration);
+    return `sample ${s.order + 1}: ${angles(s)}, mean luminance ${s.mean_luminance.toPrecision(3)}${placed ? `, ${placed}` : ""}`;
   }
 </script>
 

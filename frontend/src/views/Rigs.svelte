@@ -3,6 +3,7 @@
   import { api, type Job, type LogEvent, type Rig } from "../lib/api";
   import { clockTime, connection, onReconnect } from "../lib/connection.svelte";
   import { EventStream } from "../lib/events";
+  import { calibrationText } from "../lib/calibration";
   import { applySample } from "../lib/live";
   import { duration, moved } from "../lib/plan";
   import { denied } from "../lib/session.svelte";
@@ -82,6 +83,10 @@
       <h2>{rig.name} <span class={`state ${rig.state}`} data-testid="rig-state">{rig.state}</span></h2>
       {#if rig.message}<p class={held ? "error" : "muted"}>{rig.message}</p>{/if}
       <p class="muted">{rig.stage} stage, {rig.camera} camera{rig.worker ? `, worker ${rig.worker}` : ""}</p>
+      {#if rig.needs_calibration}
+        <p class={rig.calibration || rig.camera === "virtual" ? "muted" : "warn"} data-testid="calibration">
+          {calibrationText(rig.name, rig.camera, rig.calibration)}</p>
+      {/if}
       {#if rig.position}
         <p data-testid="position">
           {#each Object.entries(rig.position) as [axis, deg] (axis)}<span class="nowrap">{axis} {deg.toFixed(2)}°</span> {/each}

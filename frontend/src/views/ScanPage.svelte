@@ -113,6 +113,11 @@
       {#if !scan && job}queued on rig {job.rig}; it gets a scan number when it starts ·{/if}
       {#if job}{job.strategy}, n = {job.n}, by {job.operator || "–"}{:else if scan}{scan.strategy || "imported"}, {scan.operator || "–"}{/if}
     </p>
+    {#if scan?.processing}
+      <p class="muted" data-testid="processing">Camera mode: images rectified to {scan.processing.texels} × {scan.processing.texels}
+        texels, in {scan.processing.units}, with the calibration <code>{scan.processing.calibration}</code>
+        (white reference {scan.processing.white_reference}).</p>
+    {/if}
     {#if job}
       <section class="card" aria-label="progress">
         <progress max={job.n} value={job.done} data-testid="job-progress" aria-label="samples taken"></progress>

@@ -1,0 +1,170 @@
+"""Benchmarks of camera mode on the virtual perspective camera: per-sample processing time at 1920 x 1200
+(stage by stage), what calibration recovers, and registration and rectification accuracy against the truth
+over the in-plane path and a hemisphere set to theta 75, for several materials and texel grids.
+
+Prints numbers (README, "Camera mode"); nothing is asserted. `--json PATH` also writes them.
+
+.venv/bin/python bench/camera.py [--repeat 10] [--materials green-resin,random:101,...] [--grids 512,256,128]
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import json
+import statistics
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from btfscan.imaging import dissimilarity, luminance, tone_map, white_point, windowed
+from btfscan.materials import Material
+from btfscan.rig import rectify as R
+from btfscan.rig.calibrate import STEPS, Record, calibrate
+from btfscan.rig.camera import RawFrame, merge_hdr
+from btfscan.rig.kinematics import Axes, Kinematics
+from btfscan.rig.optics import plate_to_camera
+from btfscan.rig.perspective import PerspectiveCamera, ground_truth, registration_error
+from btfscan.rig.rig import Rig
+from btfscan.rig.stage import SimulatedStage
+
+KIN = Kinematics()
+EXPOSURES = (0.00025, 0.001, 0.004, 0.016, 0.064)
+IN_PLANE = [(0, 0, 0, -35), (30, 0, 0, -10), (45, 0, 0, -10), (60, 0, 0, -10), (75, 0, 0, -5)]
+HEMISPHERE = [(20, 30, 40, -20), (-40, 45, 200, 30), (10, 60, 300, -40), (50, 55, 120, 10), (-30, 65, 20, 20)]
+
+
+def ssim(a: np.ndarray, b: np.ndarray) -> float:
+    w = white_point(luminance(b))
+    return 1.0 - dissimilarity(windowed(tone_map(luminance(a), w)), windowed(tone_map(luminance(b), w)))
+
+
+def rig_of(material: str, texels: int) -> Rig:
+    stage = SimulatedStage(time_scale=0)
+    return Rig("cam", stage, PerspectiveCamera(Material(material, texels), stage, KIN), KIN, EXPOSURES, raw=True)
+
+
+async def frames_at(rig: Rig, axes: Axes) -> tuple[list[RawFrame], Axes]:
+    reached = await rig.move_to(axes)
+    return [await rig.camera.capture(e) for e in EXPOSURES], reached
+
+
+def bench_time(record: Record, repeat: int) -> dict[str, float]:
+    """Median milliseconds of each processing stage for one sample of five 1920 x 1200 frames."""
+    rig = rig_of("green-resin", 512)
+    frames, axes = asyncio.run(frames_at(rig, Axes(pan=30, light=-10)))
+    cal = record.calibration
+    stages: dict[str, list[float]] = {}
+    for _ in range(repeat + 1):  # the first run fills the caches (dark frames as whole counts, masks)
+        t = [time.perf_counter()]
+        corrected = [R.subtract_dark(f, cal.excess(f.exposure, f.black)) for f in frames]
+        t.append(time.perf_counter())
+        mosaic = merge_hdr(corrected)
+        t.append(time.perf_counter())
+        mosaic = mosaic / cal.flat
+        t.append(time.perf_counter())
+        rgb = R.demosaic(mosaic)
+        t.append(time.perf_counter())
+        pose, *_ = R.register(rgb, axes, cal, KIN)
+        t.append(time.perf_counter())
+        image = R.warp(rgb, cal.lens, pose, cal.plate) @ cal.colour.astype(np.float32).T
+        t.append(time.perf_counter())
+        R.white_reference(rgb, cal.lens, pose, cal.plate)
+        t.append(time.perf_counter())
+        del image
+        for name, a, b in zip(
+            ("dark", "merge", "flat", "demosaic", "register", "warp", "white"), t, t[1:], strict=False
+        ):
+            stages.setdefault(name, []).append(1000 * (b - a))
+    out = {k: statistics.median(v[1:]) for k, v in stages.items()}
+    whole = []
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        R.process(frames, axes, cal, KIN)
+        whole.append(1000 * (time.perf_counter() - t0))
+    out["total"] = statistics.median(whole)
+    print("per-sample processing, five 1920 x 1200 raw frames -> 512 x 512 (median ms):")
+    print("  " + "   ".join(f"{k} {v:.0f}" for k, v in out.items()))
+    return out
+
+
+def bench_calibration(rig: Rig) -> tuple[Record, dict[str, Any]]:
+    t0 = time.perf_counter()
+    record = asyncio.run(calibrate(rig, STEPS, rig.camera.present))  # type: ignore[attr-defined]
+    took = time.perf_counter() - t0
+    truth, lens = rig.camera.truth, record.calibration.lens  # type: ignore[attr-defined]
+    got = {
+        "seconds": took,
+        "focal_error_percent": [100 * (lens.fx / truth.lens.fx - 1), 100 * (lens.fy / truth.lens.fy - 1)],
+        "principal_point_error_px": [lens.cx - truth.lens.cx, lens.cy - truth.lens.cy],
+        "camera_position_error_mm": float(
+            np.linalg.norm(np.subtract(record.calibration.camera.tvec, truth.camera.tvec))
+        ),
+        "lens_rms_px": record.parts["camera"]["rms_px"],
+        "rig_rms_px": record.parts["rig"]["rms_px"],
+        "colour_rms": record.parts["colour"]["rms"],
+    }
+    fe, pe = got["focal_error_percent"], got["principal_point_error_px"]
+    print(f"calibration on the simulated rig: {took:.1f} s for all five steps")
+    print(f"  focal length off by {fe[0]:+.3f} % / {fe[1]:+.3f} %, principal point by {pe[0]:+.2f} / {pe[1]:+.2f} px")
+    print(
+        f"  board corners {got['lens_rms_px']:.3f} px rms; "
+        f"camera position off by {got['camera_position_error_mm']:.2f} mm,"
+    )
+    print(
+        f"  plate markers over the rig poses {got['rig_rms_px']:.3f} px rms; colour chart {got['colour_rms']:.4f} rms"
+    )
+    return record, got
+
+
+def bench_accuracy(record: Record, materials: Sequence[str], grids: Sequence[int]) -> list[dict[str, Any]]:
+    rows = []
+    cal = record.calibration
+    print("registration (texels of the grid, rms against the truth) and SSIM of the rectified image against")
+    print("the texture-space render, by view angle theta_v (in-plane path, then hemisphere poses):")
+    for texels in grids:
+        for material in materials:
+            rig = rig_of(material, texels)
+            cells = []
+            for pose in IN_PLANE + HEMISPHERE:
+                frames, axes = asyncio.run(frames_at(rig, Axes(*pose)))
+                _, view = KIN.forward(axes)
+                try:
+                    r = R.process(frames, axes, cal, KIN, texels)
+                except R.RegistrationFailed as e:
+                    rows.append({"grid": texels, "material": material, "theta_v": view.theta, "failed": str(e)})
+                    cells.append(f"{view.theta:4.0f}: failed")
+                    continue
+                refined = registration_error(rig.camera, axes, cal.lens, r.pose)  # type: ignore[arg-type]
+                alone = registration_error(
+                    rig.camera, axes, cal.lens, plate_to_camera(KIN, cal.camera, axes, cal.mount)
+                )  # type: ignore[arg-type]
+                score = ssim(r.image, ground_truth(rig.camera, axes))  # type: ignore[arg-type]
+                rows.append({"grid": texels, "material": material, "theta_v": view.theta, "ssim": score,
+                             "registration_texels": refined, "pose_only_texels": alone, "markers": r.markers,
+                             "method": r.method})  # fmt: skip
+                cells.append(f"{view.theta:4.0f}: {score:.3f} ({refined:.3f}/{alone:.3f})")
+            print(f"  {texels:3d}^2 {material:14s} " + "  ".join(cells))
+    print("  (each cell: theta_v: SSIM (markers / pose-only registration error in texels))")
+    return rows
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--repeat", type=int, default=10)
+    p.add_argument("--materials", default="green-resin,beige-fleece,random:101,random:303")
+    p.add_argument("--grids", default="512,256,128")
+    p.add_argument("--json", type=Path, help="also write the numbers here")
+    a = p.parse_args()
+    record, calibration = bench_calibration(rig_of("green-resin", 512))
+    timing = bench_time(record, a.repeat)
+    rows = bench_accuracy(record, a.materials.split(","), [int(g) for g in a.grids.split(",")])
+    if a.json:
+        a.json.write_text(json.dumps({"calibration": calibration, "processing_ms": timing, "accuracy": rows}, indent=1))
+
+
+if __name__ == "__main__":
+    main()

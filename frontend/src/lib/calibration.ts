@@ -1,0 +1,50 @@
+// A rig's camera calibration and a sample's registration, in words for the rigs view and the scan page.
+
+export interface CalibrationPart {
+  made?: string;
+  summary?: string;
+  rms_px?: number;
+  rms?: number;
+}
+
+export interface Calibration {
+  made_at: string;
+  by: string;
+  folder: string;
+  parts: Record<string, CalibrationPart | undefined>;
+}
+
+export interface Registration {
+  method: "markers" | "pose";
+  residual_texels: number;
+  markers: number;
+}
+
+const day = (iso: string) => {
+  const d = new Date(iso);
+  const pad = (n: number) => String(n).padStart(2, "0");
+  return `${d.getFullYear()}-${pad(d.getMonth() + 1)}-${pad(d.getDate())} ${pad(d.getHours())}:${pad(d.getMinutes())}`;
+};
+
+/** "Camera calibrated 2026-12-14 03:22 by alice: lens 0.081 px rms, rig 0.46 px rms, colour 0.0008 rms" */
+export function calibrationText(rig: string, camera: string, c: Calibration | null | undefined): string {
+  if (!c) {
+    return camera === "virtual"
+      ? "Camera not calibrated yet: the simulated camera calibrates itself at its first scan (about 20 s)."
+      : `Camera not calibrated: its scans will not start until \`btfscan calibrate all --rig ${rig}\` has run.`;
+  }
+  const p = c.parts;
+  const bits = [
+    p.camera?.rms_px !== undefined ? `lens ${p.camera.rms_px.toFixed(3)} px rms` : null,
+    p.rig?.rms_px !== undefined ? `rig ${p.rig.rms_px.toFixed(2)} px rms` : null,
+    p.colour?.rms !== undefined ? `colour ${p.colour.rms.toFixed(4)} rms` : null,
+  ].filter((b) => b !== null);
+  return `Camera calibrated ${day(c.made_at)}${c.by ? ` by ${c.by}` : ""}${bits.length ? `: ${bits.join(", ")}` : ""}.`;
+}
+
+/** "placed by 27 markers, 0.28 texels rms" or "placed by the stage's pose alone (2 markers seen)" */
+export function registrationText(r: Registration | null | undefined): string {
+  if (!r) return "";
+  if (r.method === "pose") return `placed by the stage's pose alone (${r.markers} marker${r.markers === 1 ? "" : "s"} seen)`;
+  return `placed by ${r.markers} markers, ${r.residual_texels.toFixed(2)} texels rms`;
+}
