@@ -1,17 +1,18 @@
 // A rig's camera calibration and a sample's registration, in words for the rigs view and the scan page.
 
-export interface CalibrationPart {
-  made?: string;
-  summary?: string;
-  rms_px?: number;
-  rms?: number;
-}
-
 export interface Calibration {
   made_at: string;
   by: string;
   folder: string;
-  parts: Record<string, CalibrationPart | undefined>;
+  parts: Record<string, unknown>; // per step: made, summary, residuals (rms_px, rms), images used
+}
+
+/** A step's number `key`, when the server gave one. */
+function figure(parts: Record<string, unknown>, step: string, key: string): number | undefined {
+  const part = parts[step];
+  if (typeof part !== "object" || part === null) return undefined;
+  const value = (part as Record<string, unknown>)[key];
+  return typeof value === "number" ? value : undefined;
 }
 
 export interface Registration {
@@ -33,11 +34,13 @@ export function calibrationText(rig: string, camera: string, c: Calibration | nu
       ? "Camera not calibrated yet: the simulated camera calibrates itself at its first scan (about 20 s)."
       : `Camera not calibrated: its scans will not start until \`btfscan calibrate all --rig ${rig}\` has run.`;
   }
-  const p = c.parts;
+  const lens = figure(c.parts, "camera", "rms_px");
+  const rig_ = figure(c.parts, "rig", "rms_px");
+  const colour = figure(c.parts, "colour", "rms");
   const bits = [
-    p.camera?.rms_px !== undefined ? `lens ${p.camera.rms_px.toFixed(3)} px rms` : null,
-    p.rig?.rms_px !== undefined ? `rig ${p.rig.rms_px.toFixed(2)} px rms` : null,
-    p.colour?.rms !== undefined ? `colour ${p.colour.rms.toFixed(4)} rms` : null,
+    lens !== undefined ? `lens ${lens.toFixed(3)} px rms` : null,
+    rig_ !== undefined ? `rig ${rig_.toFixed(2)} px rms` : null,
+    colour !== undefined ? `colour ${colour.toFixed(4)} rms` : null,
   ].filter((b) => b !== null);
   return `Camera calibrated ${day(c.made_at)}${c.by ? ` by ${c.by}` : ""}${bits.length ? `: ${bits.join(", ")}` : ""}.`;
 }

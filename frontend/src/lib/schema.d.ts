@@ -742,6 +742,30 @@ export interface components {
              */
             tags: string;
         };
+        /** CalibrationOut */
+        CalibrationOut: {
+            /** By */
+            by: string;
+            /**
+             * Folder
+             * @description relative to the archive: calibration/<rig>/<UTC time>/ (calibration.json, images)
+             */
+            folder: string;
+            /** Id */
+            id: number;
+            /**
+             * Made At
+             * Format: date-time
+             */
+            made_at: string;
+            /**
+             * Parts
+             * @description per step (dark, flat, camera, rig, colour): when it was made, a summary, residuals, images used
+             */
+            parts: {
+                [key: string]: unknown;
+            };
+        };
         /** CommandOut */
         CommandOut: {
             /** Error */
@@ -1209,12 +1233,33 @@ export interface components {
              */
             order: number[];
         };
+        /** RegistrationOut */
+        RegistrationOut: {
+            /**
+             * Markers
+             * @description how many of the plate's markers were found
+             */
+            markers: number;
+            /**
+             * Method
+             * @description markers: the calibrated pose refined by the plate's markers; pose: the pose alone (grazing)
+             * @enum {string}
+             */
+            method: "markers" | "pose";
+            /**
+             * Residual Texels
+             * @description rms of the markers' corners after refinement, in texels
+             */
+            residual_texels: number;
+        };
         /** RigOut */
         RigOut: {
             /** Axes */
             axes: {
                 [key: string]: components["schemas"]["AxisOut"];
             };
+            /** @description the rig's newest calibration, if any */
+            calibration: components["schemas"]["CalibrationOut"] | null;
             /** Camera */
             camera: string;
             /**
@@ -1235,6 +1280,11 @@ export interface components {
             message: string | null;
             /** Name */
             name: string;
+            /**
+             * Needs Calibration
+             * @description the camera gives raw frames a calibration turns into texture-space images (camera mode)
+             */
+            needs_calibration: boolean;
             /** Position */
             position: {
                 [key: string]: number;
@@ -1299,6 +1349,8 @@ export interface components {
             phi_l: number;
             /** Phi V */
             phi_v: number;
+            /** @description camera mode: how the image was placed on the texel grid */
+            registration?: components["schemas"]["RegistrationOut"] | null;
             /** Sha256 */
             sha256: string;
             /**
@@ -1341,6 +1393,13 @@ export interface components {
             plan: {
                 [key: string]: unknown;
             };
+            /**
+             * Processing
+             * @description camera mode: the calibration its images were made with, their unit (reflectance factor), the colour matrix and the white reference's reflectance
+             */
+            processing?: {
+                [key: string]: unknown;
+            } | null;
             /** Rig */
             rig: string | null;
             /** Samples */
