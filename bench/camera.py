@@ -20,6 +20,7 @@ from typing import Any
 
 import numpy as np
 
+from btfscan.geometry import Direction
 from btfscan.imaging import dissimilarity, luminance, tone_map, white_point, windowed
 from btfscan.materials import Material
 from btfscan.rig import rectify as R
@@ -34,7 +35,9 @@ from btfscan.rig.stage import SimulatedStage
 KIN = Kinematics()
 EXPOSURES = (0.00025, 0.001, 0.004, 0.016, 0.064)
 IN_PLANE = [(0, 0, 0, -35), (30, 0, 0, -10), (45, 0, 0, -10), (60, 0, 0, -10), (75, 0, 0, -5)]
-HEMISPHERE = [(20, 30, 40, -20), (-40, 45, 200, 30), (10, 60, 300, -40), (50, 55, 120, 10), (-30, 65, 20, 20)]
+# a hemisphere set to theta_v 75, as (view, light) (theta, phi) pairs
+HEMISPHERE = [((15, 45), (40, 200)), ((30, 120), (35, 330)), ((45, 200), (30, 60)), ((60, 300), (45, 150)),
+              ((75, 30), (40, 210)), ((75, 250), (20, 90))]  # fmt: skip
 
 
 def ssim(a: np.ndarray, b: np.ndarray) -> float:
@@ -57,22 +60,31 @@ def bench_time(record: Record, repeat: int) -> dict[str, float]:
     rig = rig_of("green-resin", 512)
     frames, axes = asyncio.run(frames_at(rig, Axes(pan=30, light=-10)))
     cal = record.calibration
+    box = R.plate_box(cal.lens, plate_to_camera(KIN, cal.camera, axes, cal.mount), cal.plate)
+    assert box is not None
+    x0, y0, x1, y1 = box
+    lens = cal.lens.cropped(box)
+    print(f"  (the plate's part of the frame: {x1 - x0} x {y1 - y0} of 1920 x 1200)")
     stages: dict[str, list[float]] = {}
     for _ in range(repeat + 1):  # the first run fills the caches (dark frames as whole counts, masks)
         t = [time.perf_counter()]
-        corrected = [R.subtract_dark(f, cal.excess(f.exposure, f.black)) for f in frames]
+        corrected = []
+        for f in frames:
+            above, below = cal.excess(f.exposure, f.black)
+            part = RawFrame(f.counts[y0:y1, x0:x1], f.exposure, f.black, f.white, f.counts_per_unit)
+            corrected.append(R.subtract_dark(part, (above[y0:y1, x0:x1], below[y0:y1, x0:x1])))
         t.append(time.perf_counter())
         mosaic = merge_hdr(corrected)
         t.append(time.perf_counter())
-        mosaic = mosaic / cal.flat
+        mosaic = mosaic / cal.flat[y0:y1, x0:x1]
         t.append(time.perf_counter())
         rgb = R.demosaic(mosaic)
         t.append(time.perf_counter())
-        pose, *_ = R.register(rgb, axes, cal, KIN)
+        pose, *_ = R.register(rgb, axes, cal, KIN, lens)
         t.append(time.perf_counter())
-        image = R.warp(rgb, cal.lens, pose, cal.plate) @ cal.colour.astype(np.float32).T
+        image = R.warp(rgb, lens, pose, cal.plate) @ cal.colour.astype(np.float32).T
         t.append(time.perf_counter())
-        R.white_reference(rgb, cal.lens, pose, cal.plate)
+        R.white_reference(rgb, lens, pose, cal.plate)
         t.append(time.perf_counter())
         del image
         for name, a, b in zip(
@@ -129,8 +141,9 @@ def bench_accuracy(record: Record, materials: Sequence[str], grids: Sequence[int
         for material in materials:
             rig = rig_of(material, texels)
             cells = []
-            for pose in IN_PLANE + HEMISPHERE:
-                frames, axes = asyncio.run(frames_at(rig, Axes(*pose)))
+            hemisphere = [KIN.inverse(Direction(*lt), Direction(*vw), Axes()) for vw, lt in HEMISPHERE]
+            for pose in [Axes(*p) for p in IN_PLANE] + hemisphere:
+                frames, axes = asyncio.run(frames_at(rig, pose))
                 _, view = KIN.forward(axes)
                 try:
                     r = R.process(frames, axes, cal, KIN, texels)

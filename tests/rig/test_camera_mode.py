@@ -12,6 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from btfscan.geometry import Direction
 from btfscan.imaging import dissimilarity, luminance, tone_map, white_point, windowed
 from btfscan.materials import Material
 from btfscan.rig.calibrate import STEPS, CalibrationError, Record, calibrate, latest, load, save
@@ -73,23 +74,25 @@ def test_calibration_recovers_the_lens_and_the_camera_pose(rig: Rig, record: Rec
     assert set(record.parts) == set(STEPS)
 
 
-@pytest.mark.parametrize(
-    ("pan", "tilt", "roll", "light"),
-    [(0, 0, 0, -35), (30, 0, 0, -10), (60, 0, 0, -10), (75, 0, 0, -5),  # the in-plane path
-     (20, 30, 40, -20), (-40, 45, 200, 30), (10, 60, 300, -40), (50, 55, 120, 10)],  # hemisphere, to 75 deg
-)  # fmt: skip
-def test_markers_place_texels_within_a_fraction_of_a_texel(
-    rig: Rig, record: Record, pan: float, tilt: float, roll: float, light: float
-) -> None:
-    result, axes = measure(rig, record, Axes(pan, tilt, roll, light))
-    _, view = KIN.forward(axes)
-    assert view.theta <= 76
+IN_PLANE = [Axes(0, 0, 0, -35), Axes(30, 0, 0, -10), Axes(60, 0, 0, -10), Axes(75, 0, 0, -5)]
+# a hemisphere set to theta_v 75: (view, light) as (theta, phi) pairs, turned into stage positions
+HEMISPHERE = [((15, 45), (40, 200)), ((30, 120), (35, 330)), ((45, 200), (30, 60)), ((60, 300), (45, 150)),
+              ((75, 30), (40, 210)), ((75, 250), (20, 90))]  # fmt: skip
+POSES = IN_PLANE + [KIN.inverse(Direction(*light), Direction(*view), Axes()) for view, light in HEMISPHERE]
+
+
+@pytest.mark.parametrize("axes", POSES, ids=lambda a: f"{a.pan:.0f},{a.tilt:.0f},{a.roll:.0f},{a.light:.0f}")
+def test_markers_place_texels_within_a_fraction_of_a_texel(rig: Rig, record: Record, axes: Axes) -> None:
+    result, reached = measure(rig, record, axes)
+    _, view = KIN.forward(reached)
+    assert view.theta <= 75.1
     cal = record.calibration
-    refined = registration_error(rig.camera, axes, cal.lens, result.pose)  # type: ignore[arg-type, attr-defined]
-    pose_only = registration_error(rig.camera, axes, cal.lens, plate_to_camera(KIN, cal.camera, axes, cal.mount))  # type: ignore[arg-type]
+    refined = registration_error(rig.camera, reached, cal.lens, result.pose)  # type: ignore[arg-type, attr-defined]
+    alone = plate_to_camera(KIN, cal.camera, reached, cal.mount)
+    pose_only = registration_error(rig.camera, reached, cal.lens, alone)  # type: ignore[arg-type]
     assert result.method == "markers"  # type: ignore[attr-defined]
     assert result.markers >= 8  # type: ignore[attr-defined]
-    assert refined < 0.3 * (512 / TEXELS) / 4  # 0.3 texels of a 512 grid, on this coarser grid
+    assert refined < 0.3 * TEXELS / 512  # 0.3 texels of a 512 grid (the target), on this coarser grid
     assert refined < pose_only
 
 

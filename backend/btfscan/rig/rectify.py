@@ -31,8 +31,11 @@ from btfscan.rig.optics import MARKER_DICT, Lens, Plate, Pose, plate_to_camera
 
 MIN_MARKERS = 3  # to refine the pose by markers
 MARKERS_NEEDED_UP_TO = 60.0  # deg of view: below it, finding fewer is a failure (beyond, the pose alone places it)
-MAX_RESIDUAL_PX = 1.0  # camera pixels rms of the markers' corners after refinement (in texels it grows at grazing
-# angles, where one pixel spans several texels)
+MAX_RESIDUAL_PX = 2.0  # camera pixels rms of the markers' corners after refinement: about 0.3 px face on, up to
+# 1.5 px edge-on at theta 75 (sub-pixel refinement of a sharply foreshortened corner is biased, and the bias
+# mostly cancels in the pose); a wrong detection is far beyond it (in texels it grows at grazing angles,
+# where one pixel spans several texels)
+OUTLIER_PX = 1.0  # a marker's corners this far off (rms) from the pose the others agree on are not used
 MAX_SHIFT = 12.0  # texels: how far the markers may move the plate from where the pose puts it
 MAX_SUPERSAMPLE = 4  # samples per texel along each axis where texels are smaller than camera pixels
 
@@ -280,21 +283,17 @@ def register(
                 f"are needed up to {MARKERS_NEEDED_UP_TO:g} deg): is the plate mounted, lit and in focus?"
             )
         return predicted, "pose", 0.0, found
-    ok, rvec, tvec = cv2.solvePnP(
-        objects.reshape(-1, 1, 3),
-        pixels.reshape(-1, 1, 2),
-        lens.matrix,
-        lens.coefficients,
-        np.asarray(predicted.rvec).reshape(3, 1).copy(),
-        np.asarray(predicted.tvec).reshape(3, 1).copy(),
-        useExtrinsicGuess=True,
-        flags=cv2.SOLVEPNP_ITERATIVE,
-    )
-    if not ok:
-        raise RegistrationFailed(f"the pose could not be solved from {found} markers")
-    refined = Pose.of(np.asarray(cv2.Rodrigues(rvec)[0], np.float64), np.asarray(tvec, np.float64))
-    jac_inv = np.linalg.inv(texel_scale(lens, refined, plate))
+    refined = _solve(objects, pixels, lens, predicted)
     off = project(lens, refined, objects[:, 0], objects[:, 1]) - pixels
+    # a marker seen badly (at the frame's edge, edge-on at grazing views) is left out once, and the pose solved
+    # again from the others
+    per_marker = np.sqrt((off**2).sum(axis=1).reshape(-1, 4).mean(axis=1))
+    keep = per_marker <= max(3 * float(np.median(per_marker)), OUTLIER_PX)
+    if not keep.all() and keep.sum() >= MIN_MARKERS:
+        objects, pixels = objects.reshape(-1, 4, 3)[keep].reshape(-1, 3), pixels.reshape(-1, 4, 2)[keep].reshape(-1, 2)
+        refined = _solve(objects, pixels, lens, refined)
+        off = project(lens, refined, objects[:, 0], objects[:, 1]) - pixels
+    jac_inv = np.linalg.inv(texel_scale(lens, refined, plate))
     residual_px = float(np.sqrt(np.mean(np.sum(off**2, axis=1))))
     residual = float(np.sqrt(np.mean(np.sum((off @ jac_inv.T) ** 2, axis=1))))
     if residual_px > MAX_RESIDUAL_PX:
@@ -309,6 +308,22 @@ def register(
             f"put it (more than {MAX_SHIFT:g}): has the plate moved on the stage, or is the calibration stale?"
         )
     return refined, "markers", residual, found
+
+
+def _solve(objects: NDArray[np.float64], pixels: NDArray[np.float64], lens: Lens, start: Pose) -> Pose:
+    ok, rvec, tvec = cv2.solvePnP(
+        objects.reshape(-1, 1, 3),
+        pixels.reshape(-1, 1, 2),
+        lens.matrix,
+        lens.coefficients,
+        np.asarray(start.rvec).reshape(3, 1).copy(),
+        np.asarray(start.tvec).reshape(3, 1).copy(),
+        useExtrinsicGuess=True,
+        flags=cv2.SOLVEPNP_ITERATIVE,
+    )
+    if not ok:
+        raise RegistrationFailed(f"the pose could not be solved from {len(objects) // 4} markers")
+    return Pose.of(np.asarray(cv2.Rodrigues(rvec)[0], np.float64), np.asarray(tvec, np.float64))
 
 
 def _shift(lens: Lens, a: Pose, b: Pose, plate: Plate) -> float:
