@@ -79,6 +79,7 @@ test: check e2e
 bench: setup postgres
 	$(BIN)/python bench/run.py
 	$(BIN)/python bench/hemisphere.py
+	$(BIN)/python bench/camera.py --json bench/results/camera.json
 	$(BIN)/python bench/server.py
 	$(BIN)/python bench/soak.py
 

@@ -165,6 +165,26 @@ def bench_accuracy(record: Record, materials: Sequence[str], grids: Sequence[int
     return rows
 
 
+def bench_demosaic(record: Record, materials: Sequence[str], texels: int = 256) -> dict[str, dict[str, float]]:
+    """SSIM to the truth at pan 30 with Malvar-He-Cutler's demosaic against bilinear, the rest the same."""
+    out: dict[str, dict[str, float]] = {}
+    print(f"demosaic, SSIM to the truth at pan 30 on a {texels}^2 grid:")
+    for material in materials:
+        rig = rig_of(material, texels)
+        frames, axes = asyncio.run(frames_at(rig, Axes(pan=30, light=-10)))
+        truth = ground_truth(rig.camera, axes)  # type: ignore[arg-type]
+        scores = {}
+        for name, fn in (("malvar", R.demosaic), ("bilinear", R.demosaic_bilinear)):
+            chosen, R.demosaic = R.demosaic, fn  # type: ignore[assignment]
+            try:
+                scores[name] = ssim(R.process(frames, axes, record.calibration, KIN, texels).image, truth)
+            finally:
+                R.demosaic = chosen  # type: ignore[assignment]
+        out[material] = scores
+        print(f"  {material:14s} " + "   ".join(f"{k} {v:.4f}" for k, v in scores.items()))
+    return out
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--repeat", type=int, default=10)
@@ -174,9 +194,15 @@ def main() -> None:
     a = p.parse_args()
     record, calibration = bench_calibration(rig_of("green-resin", 512))
     timing = bench_time(record, a.repeat)
+    demosaic = bench_demosaic(record, a.materials.split(","))
     rows = bench_accuracy(record, a.materials.split(","), [int(g) for g in a.grids.split(",")])
     if a.json:
-        a.json.write_text(json.dumps({"calibration": calibration, "processing_ms": timing, "accuracy": rows}, indent=1))
+        a.json.parent.mkdir(parents=True, exist_ok=True)
+        a.json.write_text(
+            json.dumps(
+                {"calibration": calibration, "processing_ms": timing, "demosaic": demosaic, "accuracy": rows}, indent=1
+            )
+        )
 
 
 if __name__ == "__main__":

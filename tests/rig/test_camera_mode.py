@@ -77,7 +77,8 @@ def test_calibration_recovers_the_lens_and_the_camera_pose(rig: Rig, record: Rec
 IN_PLANE = [Axes(0, 0, 0, -35), Axes(30, 0, 0, -10), Axes(60, 0, 0, -10), Axes(75, 0, 0, -5)]
 # a hemisphere set to theta_v 75: (view, light) as (theta, phi) pairs, turned into stage positions
 HEMISPHERE = [((15, 45), (40, 200)), ((30, 120), (35, 330)), ((45, 200), (30, 60)), ((60, 300), (45, 150)),
-              ((75, 30), (40, 210)), ((75, 250), (20, 90))]  # fmt: skip
+              ((75, 30), (40, 210)), ((75, 250), (20, 90)),
+              ((60, 324), (60, 144))]  # fmt: skip  # the last at the mirror direction: the sample glares
 POSES = IN_PLANE + [KIN.inverse(Direction(*light), Direction(*view), Axes()) for view, light in HEMISPHERE]
 
 

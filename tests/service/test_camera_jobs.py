@@ -14,16 +14,18 @@ from sqlalchemy import select
 from sqlalchemy.orm import Session, sessionmaker
 
 from btfscan.dataset import load_dataset
+from btfscan.exr import read_exr
 from btfscan.geometry import InPlanePath
 from btfscan.materials import Material
+from btfscan.plans import bind, plan_from_json
 from btfscan.rig.calibrate import STEPS, calibrate, latest, save
-from btfscan.rig.kinematics import Kinematics
+from btfscan.rig.kinematics import Axes, Kinematics
 from btfscan.rig.perspective import PerspectiveCamera
 from btfscan.rig.rectify import RegistrationFailed
 from btfscan.rig.rig import Rig
 from btfscan.rig.stage import SimulatedStage
 from btfscan.service.jobs import JobRequest, claim, submit
-from btfscan.service.worker import run_job
+from btfscan.service.worker import Visits, run_job
 from btfscan.store.models import CalibrationRow, Event, Job, JobState
 
 KIN = Kinematics()
@@ -171,3 +173,34 @@ def test_a_real_camera_without_a_calibration_does_not_start_a_scan(env: Any) -> 
         )
         assert j.scan is not None
         assert j.scan.samples == []
+
+
+@pytest.mark.parametrize("db_url", ["sqlite"], indirect=True)
+def test_a_camera_mode_hemisphere_scan_takes_the_points_it_would_if_told_at_once(env: Any, calibrated: Path) -> None:
+    """Inside a batch the sampler is told after the next move has started; its decisions (at batch ends) must
+    be the ones a sampler told at once makes from the same images."""
+    sessions, archive = env
+    with_calibration(archive, calibrated)
+    rings = {"theta_step": 30, "theta_max": 60}
+    plan_json = {"kind": "hemisphere", "lights": rings, "views": rings}
+    n = 20  # a batch of 16 and part of the next
+    with sessions() as s:
+        job_id = submit(s, JobRequest("sim", plan_json, "adaptive", n, "random:77"), KIN).id
+        claim(s, "sim")
+    rig = camera_rig()
+    assert asyncio.run(run_job(sessions, rig, archive, job_id)) is JobState.completed
+    plan = bind(plan_from_json(plan_json), KIN)
+    with sessions() as s:
+        scan = s.get(Job, job_id).scan  # type: ignore[union-attr]
+        stored = [
+            (plan.pairs.index(x.directions()), read_exr(archive.resolve(f"{scan.folder}/{x.image}")), Axes(**x.axes))  # type: ignore[union-attr]
+            for x in scan.samples  # type: ignore[union-attr]
+        ]
+    visits = Visits("adaptive", plan, n, KIN, rig.stage.config)
+    for k, image, axes in stored:
+        point = visits.next()
+        assert point == (k,)
+        if visits.ends_batch():
+            visits.decide_next(point)
+        visits.tell(point, image, axes)
+    assert visits.next() is None

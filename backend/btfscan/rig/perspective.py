@@ -180,20 +180,20 @@ class PerspectiveCamera:
             return np.zeros((h, w, 3), np.float32)
         lit = max(float(np.cos(np.radians(light.theta))), 0.0) / np.pi
         pose = plate_to_camera(self.kinematics, self.truth.camera, axes, self.truth.mount)
-        flat_white = np.float32(lit)
+        lit32 = np.float32(lit)
         if self.target == "sample":  # printed paper and markers (sharp edges), and the sample's texels
             p, n = self.plate, self.plate.texels
             side = p.side_texels * p.fine
             paper = self._draw(p.albedo, pose, p.pitch / p.fine, (side / 2, side / 2), cv2.INTER_LINEAR)
             texels = self._draw(self.material.render(light, view), pose, p.pitch, (n / 2, n / 2), cv2.INTER_NEAREST)
-            return np.asarray(texels + (paper * flat_white)[..., None], np.float32)
+            return np.asarray(texels + (paper * lit32)[..., None], np.float32)
         if self.target == "board":
             b = self.board
             h_b, w_b = b.albedo.shape
             board = self._draw(b.albedo, pose, b.pitch, (h_b / 2, w_b / 2), cv2.INTER_LINEAR)
-            return np.repeat((board * flat_white)[..., None], 3, axis=2)
+            return np.repeat((board * lit32)[..., None], 3, axis=2)
         c = self.chart
-        patches = np.asarray(c.reflectances, np.float32).reshape(c.rows, c.cols, 3) * flat_white
+        patches = np.asarray(c.reflectances, np.float32).reshape(c.rows, c.cols, 3) * lit32
         return self._draw(patches, pose, c.patch_mm, (c.rows / 2, c.cols / 2), cv2.INTER_NEAREST)
 
     def rays(self) -> NDArray[np.float32]:

@@ -113,7 +113,7 @@ def _masks(shape: tuple[int, int]) -> tuple[NDArray[np.float32], NDArray[np.floa
 
 
 def demosaic_bilinear(mosaic: NDArray[np.float32]) -> Image:
-    """Bilinear demosaic of a floating-point RGGB mosaic."""
+    """Bilinear demosaic of a floating-point RGGB mosaic (the baseline `bench/camera.py` measures against)."""
     r, g, b = _masks(mosaic.shape[:2])
     planes = [
         cv2.filter2D(mosaic * m, -1, k, borderType=cv2.BORDER_REFLECT) for m, k in ((r, _K_RB), (g, _K_G), (b, _K_RB))
@@ -194,9 +194,11 @@ def plate_box(lens: Lens, pose: Pose, plate: Plate, margin: int = 64) -> Box | N
     return (x0, y0, x1, y1) if x1 - x0 >= 32 and y1 - y0 >= 32 else None
 
 
-def to_detect(gray: NDArray[np.float32]) -> NDArray[np.uint8]:
-    """An 8-bit image for the marker detector (gamma 2.2, white at P99.5)."""
-    white = float(np.percentile(gray, 99.5)) or 1.0
+def to_detect(gray: NDArray[np.float32], among: NDArray[np.bool_] | None = None) -> NDArray[np.uint8]:
+    """An 8-bit image for the marker detector (gamma 2.2, white at P99.5 of the pixels `among`, all by default:
+    the plate's print, so that a highlight on the sample does not leave the markers in the dark)."""
+    values = gray[among] if among is not None and among.any() else gray
+    white = float(np.percentile(values, 99.5)) or 1.0
     return np.asarray(np.round(np.clip(gray / white, 0, 1) ** (1 / 2.2) * 255), dtype=np.uint8)
 
 
@@ -245,7 +247,11 @@ def find_markers(
     x0, y0, x1, y1 = max(x0, 0), max(y0, 0), min(x1, w), min(y1, h)
     if x1 - x0 < 16 or y1 - y0 < 16:
         return np.zeros((0, 3)), np.zeros((0, 2)), 0
-    crop = to_detect(rgb[y0:y1, x0:x1, 1])
+    half = plate.sample_mm / 2 + plate.gap_texels * plate.pitch / 2  # the sample and half the gap round it
+    sample = project(lens, predicted, np.array([-half, half, half, -half]), np.array([-half, -half, half, half]))
+    printed = np.ones((y1 - y0, x1 - x0), np.uint8)
+    cv2.fillConvexPoly(printed, np.round(sample - [x0, y0]).astype(np.int32), 0)
+    crop = to_detect(rgb[y0:y1, x0:x1, 1], printed.astype(bool))
     corners, ids, _ = marker_detector().detectMarkers(crop)
     if ids is None:
         return np.zeros((0, 3)), np.zeros((0, 2)), 0
