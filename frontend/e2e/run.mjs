@@ -38,6 +38,11 @@ async function startServer(work) {
     '[[rig]]', 'name = "sim"', "exposures_ms = [0.25, 1, 4]",
     "[rig.stage]", 'kind = "simulated"', "time_scale = 0",
     "[rig.camera]", 'kind = "virtual"', 'material = "green-resin"', "size = 64", "",
+    // a second rig in camera mode: it calibrates itself at its first scan (after "sim" in name order, so the
+    // form's first rig stays "sim")
+    '[[rig]]', 'name = "vision"', "exposures_ms = [0.25, 1, 4, 16, 64]",
+    "[rig.stage]", 'kind = "simulated"', "time_scale = 0",
+    "[rig.camera]", 'kind = "virtual"', 'mode = "camera"', 'material = "green-resin"', "size = 64", "",
   ].join("\n"));
   const port = await freePort();
   const launch = async () => {
@@ -264,9 +269,9 @@ await step("an emergency stop pauses the job with its message; after a reset and
   await page.goto(`${base}/#/job/${job.id}`);
   await page.getByTestId("job-state").filter({ hasText: "running" }).waitFor();
   await page.goto(`${base}/#/`);
-  await page.getByTestId("estop").click();
-  await page.getByTestId("rig-state").filter({ hasText: "stopped" }).waitFor();
-  await page.getByTestId("resume-blocked").filter({ hasText: "reset or home it first" }).waitFor();
+  await page.getByTestId("rig-sim").getByTestId("estop").click();
+  await page.getByTestId("rig-sim").getByTestId("rig-state").filter({ hasText: "stopped" }).waitFor();
+  await page.getByTestId("rig-sim").getByTestId("resume-blocked").filter({ hasText: "reset or home it first" }).waitFor();
   await page.goto(`${base}/#/job/${job.id}`);
   await page.getByTestId("job-error").filter({ hasText: "emergency stop by operator-key; reset the rig, then resume the job" }).waitFor();
   await page.getByTestId("resume-blocked").waitFor();
@@ -274,7 +279,7 @@ await step("an emergency stop pauses the job with its message; after a reset and
   await shot("emergency-stop");
   await page.goto(`${base}/#/`);
   await page.getByRole("button", { name: "Reset" }).click();
-  await page.getByTestId("rig-state").filter({ hasText: "paused" }).waitFor();
+  await page.getByTestId("rig-sim").getByTestId("rig-state").filter({ hasText: "paused" }).waitFor();
   await page.goto(`${base}/#/job/${job.id}`);
   await page.getByRole("button", { name: "Resume" }).click();
   await page.getByTestId("job-state").filter({ hasText: "running" }).waitFor();
@@ -420,6 +425,22 @@ await step("a Bonn database zip imported into the archive shows its sphere and t
   await shot("hemisphere-scan-sphere-and-comparison");
 });
 
+await step("a camera-mode rig calibrates itself at its first scan; the rigs view, the scan page and its images say how", async () => {
+  await page.goto(`${base}/#/`);
+  await page.getByTestId("rig-vision").getByTestId("calibration").filter({ hasText: "calibrates itself at its first scan" }).waitFor();
+  const body = { rig: "vision", material: "random:31", n: 3, strategy: "uniform", plan: { start: -20, stop: 20, resolution: 2 } };
+  const r = await page.request.post(`${base}/api/jobs`, { data: body, headers: { Authorization: `Bearer ${keys.operator}` } });
+  assert.equal(r.status(), 201, await r.text());
+  const job = await r.json();
+  await page.getByTestId("rig-vision").getByTestId("calibration").filter({ hasText: /^Camera calibrated \d{4}-\d\d-\d\d \d\d:\d\d by worker \(first use\): lens 0\.\d+ px rms, rig 0\.\d+ px rms, colour 0\.\d+ rms\.$/ })
+    .waitFor({ timeout: 120000 });
+  await page.goto(`${base}/#/job/${job.id}`);
+  await page.getByTestId("job-state").filter({ hasText: "completed" }).waitFor({ timeout: 60000 });
+  await page.getByTestId("processing").filter({ hasText: /^Camera mode: images rectified to 64 × 64\s+texels, in reflectance factor[\s\S]*with the calibration calibration\/vision\/\d{8}T/ }).waitFor();
+  await page.getByTestId("viewer-caption").filter({ hasText: /placed by \d+ markers, 0\.\d\d texels rms$/ }).waitFor();
+  await shot("camera-mode-scan");
+});
+
 await step("the form says what is wrong next to the field, in words, and the server's reason clears when fixed", async () => {
   await fillScan(500);
   await page.getByTestId("error-n").filter({ hasText: "a whole number between 1 and 31 (the points of this plan)" }).waitFor();
@@ -452,8 +473,8 @@ await step("an unknown page, job or scan says so and shows the way back", async 
 await step("the rigs view shows the rig, its position and the emergency stop", async () => {
   await page.goto(`${base}/#/`);
   await page.getByTestId("rig-sim").waitFor();
-  await page.getByTestId("rig-state").filter({ hasText: "idle" }).waitFor();
-  await page.getByTestId("position").waitFor();
+  await page.getByTestId("rig-sim").getByTestId("rig-state").filter({ hasText: "idle" }).waitFor();
+  await page.getByTestId("rig-sim").getByTestId("position").waitFor();
   await page.getByTestId("connection").filter({ hasText: "connected" }).waitFor();
   await shot("rigs");
   await page.goto(`${base}/#/wall`); // every rig at a glance
@@ -514,7 +535,7 @@ await step("a viewer key cannot submit, and the form says why", async () => {
   assert.equal(await submit.isDisabled(), true);
   await page.getByTestId("submit-denied").filter({ hasText: "viewer key cannot do this: it needs an operator key" }).waitFor();
   await page.goto(`${base}/#/`);
-  assert.equal(await page.getByTestId("estop").isDisabled(), true);
+  assert.equal(await page.getByTestId("rig-sim").getByTestId("estop").isDisabled(), true);
   await shot("viewer");
 });
 

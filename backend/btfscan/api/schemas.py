@@ -309,7 +309,7 @@ class MoveIn(Input):
 
 class EventOut(BaseModel):
     id: int
-    kind: Literal["job", "sample", "rig", "retry", "queue"]
+    kind: Literal["job", "sample", "rig", "retry", "queue", "calibration"]
     job: int | None
     rig: str | None
     at: datetime

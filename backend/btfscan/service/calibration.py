@@ -31,7 +31,7 @@ def record(sessions: sessionmaker[Session], rec: Record, folder: Path, root: Pat
         if row is None:
             row = CalibrationRow(rig=rec.rig, folder=relative, by=by, parts=rec.parts)
             s.add(row)
-            summary = "; ".join(f"{k} {v.get('summary', '')}" for k, v in rec.parts.items())
+            summary = "; ".join(f"{k} {v['summary']}" for k, v in rec.parts.items() if v.get("summary"))
             publish(
                 s, "calibration", {"rig": rec.rig, "state": "calibrated", "by": by, "summary": summary}, None, rec.rig
             )

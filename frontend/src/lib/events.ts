@@ -4,7 +4,7 @@ import { apiKey } from "./api";
 
 export interface ServerEvent {
   id: number;
-  kind: "job" | "sample" | "rig" | "retry" | "queue" | "hello";
+  kind: "job" | "sample" | "rig" | "retry" | "queue" | "calibration" | "hello";
   job: number | null;
   rig: string | null;
   at: string;

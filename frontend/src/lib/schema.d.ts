@@ -925,7 +925,7 @@ export interface components {
              * Kind
              * @enum {string}
              */
-            kind: "job" | "sample" | "rig" | "retry" | "queue";
+            kind: "job" | "sample" | "rig" | "retry" | "queue" | "calibration";
             /** Rig */
             rig: string | null;
             /**
