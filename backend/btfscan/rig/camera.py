@@ -133,16 +133,10 @@ class VirtualCamera:
     def mount(self, name: str) -> str:
         """Render the simulated material `name` from now on (a job's material, when it names one of the
         library or `random:SEED`); any other name keeps the configured material. Returns what is rendered."""
-        try:
-            check_material(name)
-        except ValueError:
-            name = self.configured.name
-        if name != self.material.name:
-            # the configured material keeps its maps; another is built (once per job that names it)
-            same = name == self.configured.name
-            self.material = self.configured if same else Material(name, self.configured.size, self.configured.seed)
-            self._pose, self._radiance = None, None
-        return name
+        chosen = mounted(name, self.material, self.configured)
+        if chosen is not self.material:
+            self.material, self._pose, self._radiance = chosen, None, None
+        return chosen.name
 
     async def radiance(self) -> Image:
         axes = await self.stage.position()
@@ -160,6 +154,19 @@ class VirtualCamera:
         if not exposure > 0:
             raise ValueError(f"exposure must be positive, got {exposure}")
         return self.sensor.expose(await self.radiance(), exposure, self.rng)
+
+
+def mounted(name: str, current: Material, configured: Material) -> Material:
+    """The material a virtual camera renders for a job's `name`: that simulated material (the one rendered now
+    if it is the same; the configured one keeps its maps; another is built, once per job that names it), or
+    the configured one for a name that is no simulated material."""
+    try:
+        check_material(name)
+    except ValueError:
+        name = configured.name
+    if name == current.name:
+        return current
+    return configured if name == configured.name else Material(name, configured.size, configured.seed)
 
 
 class ReplayCamera:

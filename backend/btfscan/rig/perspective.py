@@ -23,8 +23,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from btfscan.imaging import Image
-from btfscan.materials import Material, check_material
-from btfscan.rig.camera import RawFrame, Sensor
+from btfscan.materials import Material
+from btfscan.rig.camera import RawFrame, Sensor, mounted
 from btfscan.rig.kinematics import Axes, Kinematics, Unreachable
 from btfscan.rig.optics import Board, Chart, Lens, Plate, Pose, nominal_camera_pose, plate_to_camera
 from btfscan.rig.stage import Stage
@@ -122,15 +122,10 @@ class PerspectiveCamera:
 
     def mount(self, name: str) -> str:
         """As `VirtualCamera.mount`: the job's simulated material, or the configured one."""
-        try:
-            check_material(name)
-        except ValueError:
-            name = self.configured.name
-        if name != self.material.name:
-            same = name == self.configured.name
-            self.material = self.configured if same else Material(name, self.configured.size, self.configured.seed)
-            self._key = None
-        return name
+        chosen = mounted(name, self.material, self.configured)
+        if chosen is not self.material:
+            self.material, self._key = chosen, None
+        return chosen.name
 
     async def present(self, target: Target) -> None:
         """Put `target` in front of the camera (a lab mounts the board or the chart, or caps the lens)."""
