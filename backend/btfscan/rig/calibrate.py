@@ -37,10 +37,12 @@ STEPS = ("dark", "flat", "camera", "rig", "colour")
 DARK_FRAMES = 4
 LIGHT = -25.0  # the light arm during calibration captures (deg): the board and the plate are well lit
 
-# stage poses (pan, tilt, roll) for the board: tilted several ways and turned, so the lens is seen in depth
+# stage poses (pan, tilt, roll) for the board: tilted several ways (to 55 deg) and turned, panned to 50 deg, so
+# the lens is seen in depth (the board turns about the stage's centre: it never reaches the frame's edges)
 CAMERA_POSES = (
     (0, 0, 0), (0, 0, 45), (30, 0, 0), (-30, 0, 90), (0, 30, 0), (0, 30, 135), (25, 25, 20), (-25, 25, 70),
-    (40, 10, 160), (-40, 10, 200), (15, 40, 250), (-15, 40, 300),
+    (40, 10, 160), (-40, 10, 200), (15, 40, 250), (-15, 40, 300), (0, 55, 0), (0, 55, 180), (30, 50, 90),
+    (-30, 50, 270), (50, 0, 0), (-50, 0, 90), (50, 20, 200), (-50, 20, 300),
 )  # fmt: skip
 RIG_POSES = (
     (0, 0, 0),

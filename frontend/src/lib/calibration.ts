@@ -31,7 +31,7 @@ const day = (iso: string) => {
 export function calibrationText(rig: string, camera: string, c: Calibration | null | undefined): string {
   if (!c) {
     return camera === "virtual"
-      ? "Camera not calibrated yet: the simulated camera calibrates itself at its first scan (about 20 s)."
+      ? "Camera not calibrated yet: the simulated camera calibrates itself at its first scan (about 25 s)."
       : `Camera not calibrated: its scans will not start until \`btfscan calibrate all --rig ${rig}\` has run.`;
   }
   const lens = figure(c.parts, "camera", "rms_px");
