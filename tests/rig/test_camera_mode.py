@@ -20,7 +20,7 @@ from btfscan.rig.genicam import GenICamCamera, SimulatedDevice
 from btfscan.rig.kinematics import Axes, Kinematics
 from btfscan.rig.optics import plate_to_camera
 from btfscan.rig.perspective import PerspectiveCamera, ground_truth, registration_error
-from btfscan.rig.rectify import RegistrationFailed, process
+from btfscan.rig.rectify import CalibrationMismatch, RegistrationFailed, process
 from btfscan.rig.rig import Rig
 from btfscan.rig.stage import SimulatedStage
 
@@ -121,7 +121,7 @@ def test_what_cannot_be_registered_is_refused_with_why(rig: Rig, record: Record)
     frames, axes = asyncio.run(board_frames())
     with pytest.raises(RegistrationFailed, match=r"0 of the plate's markers found at view theta 10\.0"):
         process(frames, axes, record.calibration, KIN, TEXELS)  # type: ignore[arg-type]
-    with pytest.raises(RegistrationFailed, match="no dark frame for the exposure 2 ms"):
+    with pytest.raises(CalibrationMismatch, match=r"no dark frame for the exposure 2 ms .*: calibrate dark again"):
         process([*frames[:1], type(frames[0])(frames[0].counts, 0.002, 64, 4095, 1.0)], axes, record.calibration, KIN)  # type: ignore[attr-defined]
 
 

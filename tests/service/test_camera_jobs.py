@@ -204,3 +204,19 @@ def test_a_camera_mode_hemisphere_scan_takes_the_points_it_would_if_told_at_once
             visits.decide_next(point)
         visits.tell(point, image, axes)
     assert visits.next() is None
+
+
+def test_a_calibration_for_other_exposures_does_not_start_a_scan(env: Any, calibrated: Path) -> None:
+    sessions, archive = env
+    with_calibration(archive, calibrated)
+    job_id = job(sessions)
+    rig = camera_rig()
+    rig.exposures = (0.001, 0.004)
+    assert asyncio.run(run_job(sessions, rig, archive, job_id)) is JobState.failed
+    with sessions() as s:
+        j = s.get(Job, job_id)
+        assert j is not None
+        assert j.error == (
+            "rig sim exposes 1, 4 ms, but its dark frames were taken at 0.25, 1, 4, 16, 64 ms: run "
+            "`btfscan calibrate dark --rig sim` (and flat) again"
+        )

@@ -44,6 +44,10 @@ class RegistrationFailed(RuntimeError):
     """A sample could not be placed on the texel grid; says why."""
 
 
+class CalibrationMismatch(RuntimeError):
+    """Frames the calibration does not cover (an exposure with no dark frame, say): measuring again will not help."""
+
+
 @dataclass
 class Calibration:
     """What processing needs of a rig's calibration."""
@@ -64,7 +68,9 @@ class Calibration:
             if math.isclose(e, exposure, rel_tol=1e-6):
                 return d
         have = ", ".join(f"{e * 1000:g}" for e in sorted(self.dark))
-        raise RegistrationFailed(f"no dark frame for the exposure {exposure * 1000:g} ms (calibrated: {have} ms)")
+        raise CalibrationMismatch(
+            f"no dark frame for the exposure {exposure * 1000:g} ms (calibrated: {have} ms): calibrate dark again"
+        )
 
     def excess(self, exposure: float, black: int) -> tuple[NDArray[np.uint16], NDArray[np.uint16]]:
         """The dark frame's whole counts above and below the black level (worked out once per exposure)."""

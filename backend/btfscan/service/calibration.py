@@ -77,11 +77,21 @@ async def calibration_for(sessions: sessionmaker[Session], rig: Rig, archive: Ar
     if not isinstance(rectifier, Rectifier) or rectifier.folder != folder:
         rec = await asyncio.to_thread(load, folder)
         record(sessions, rec, folder, archive.root, "found in the archive")  # a calibration copied in, say
+        darks = sorted(rec.calibration.dark)
+        if sorted(rig.exposures) != darks:
+            raise CalibrationError(
+                f"rig {rig.name} exposes {_ms(sorted(rig.exposures))} ms, but its dark frames were taken at "
+                f"{_ms(darks)} ms: run `btfscan calibrate dark --rig {rig.name}` (and flat) again"
+            )
         rectifier = Rectifier(
             rec.calibration, rig.kinematics, rig.texels, folder, processing(rec, _rel(folder, archive), rig.texels)
         )
         rig.processor = rectifier
     return dict(rectifier.described)
+
+
+def _ms(seconds: list[float]) -> str:
+    return ", ".join(f"{x * 1000:g}" for x in seconds)
 
 
 def _rel(folder: Path, archive: Archive) -> str:
