@@ -82,3 +82,44 @@ def test_rig_command_errors(tmp_path: Path, capsys: pytest.CaptureFixture[str]) 
     broken = config(tmp_path, "shot", "socket://127.0.0.1:9")  # nothing listens on the discard port
     assert main(["rig", "--config", str(broken), "status"]) == 3
     assert "rig error: SHOT-304GS at socket://127.0.0.1:9: cannot open the port" in capsys.readouterr().err
+
+
+def test_calibrate_end_to_end_on_a_camera_mode_rig(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    import cv2
+    from sqlalchemy import select
+    from sqlalchemy.orm import Session
+
+    from btfscan.store.db import make_engine
+    from btfscan.store.models import CalibrationRow
+
+    cfg = tmp_path / "cam.toml"
+    cfg.write_text(
+        "[[rig]]\nname = 'cam'\n[rig.stage]\nkind = 'simulated'\ntime_scale = 0\n"
+        "[rig.camera]\nkind = 'virtual'\nmode = 'camera'\nmaterial = 'random:5'\nsize = 64\n"
+    )
+    archive, url = tmp_path / "archive", f"sqlite:///{tmp_path / 'lab.db'}"
+    assert main(["calibrate", "targets", "--config", str(cfg), "--out", str(tmp_path / "print"), "--dpi", "100"]) == 0
+    plate, board = (cv2.imread(str(tmp_path / "print" / n), cv2.IMREAD_GRAYSCALE) for n in ("plate.png", "board.png"))
+    assert plate.shape == (433, 433)  # 110 mm at 100 dpi
+    assert board.shape == (441, 606)  # 112 x 154 mm
+    assert main(["rig", "--config", str(cfg), "--archive", str(archive), "status"]) == 0
+    assert "camera not calibrated (run `btfscan calibrate all --rig cam`)" in capsys.readouterr().out
+    assert main(["db", "--url", url, "upgrade"]) == 0
+    assert main(["calibrate", "all", "--config", str(cfg), "--archive", str(archive), "--url", url, "--by", "ana"]) == 0
+    out = capsys.readouterr().out
+    assert "rig cam: calibration saved in" in out
+    assert "recorded in the database" in out
+    assert main(["rig", "--config", str(cfg), "--archive", str(archive), "status"]) == 0
+    status = capsys.readouterr().out
+    for step in ("dark", "flat", "camera", "rig", "colour"):
+        assert f"  {step:7s} 20" in status  # each part with when it was made
+    assert main(["rig", "--config", str(cfg), "--archive", str(archive), "capture", str(tmp_path / "s.exr")]) == 0
+    assert read_exr(tmp_path / "s.exr").shape == (64, 64, 3)  # rectified to the texel grid
+    engine = make_engine(url)
+    with Session(engine) as s:
+        assert [r.by for r in s.scalars(select(CalibrationRow))] == ["ana"]
+    engine.dispose()
+    plain = tmp_path / "plain.toml"
+    plain.write_text(cfg.read_text().replace("mode = 'camera'\n", ""))
+    assert main(["calibrate", "all", "--config", str(plain), "--archive", str(archive)]) == 2
+    assert "renders texture space itself" in capsys.readouterr().err
