@@ -82,7 +82,7 @@
     <section class="card" data-testid={`rig-${rig.name}`}>
       <h2>{rig.name} <span class={`state ${rig.state}`} data-testid="rig-state">{rig.state}</span></h2>
       {#if rig.message}<p class={held ? "error" : "muted"}>{rig.message}</p>{/if}
-      <p class="muted">{rig.stage} stage, {rig.camera} camera{rig.worker ? `, worker ${rig.worker}` : ""}</p>
+      <p class="muted">{rig.stage} stage, {rig.camera} camera{rig.camera === "virtual" && rig.needs_calibration ? " (camera mode)" : ""}{rig.worker ? `, worker ${rig.worker}` : ""}</p>
       {#if rig.needs_calibration}
         <p class={rig.calibration || rig.camera === "virtual" ? "muted" : "warn"} data-testid="calibration">
           {calibrationText(rig.name, rig.camera, rig.calibration)}</p>
