@@ -158,21 +158,26 @@ class RealCamera:
         return await self.inner.capture(exposure)
 
 
-def test_a_real_camera_without_a_calibration_does_not_start_a_scan(env: Any) -> None:
+def refused(env: Any, rig: Rig) -> str:
+    """The job's error when `rig` does not start it (and that its scan has no sample)."""
     sessions, archive = env
     job_id = job(sessions)
-    rig = camera_rig()
-    rig.camera = RealCamera(rig.camera)  # type: ignore[arg-type]
     assert asyncio.run(run_job(sessions, rig, archive, job_id)) is JobState.failed
     with sessions() as s:
         j = s.get(Job, job_id)
         assert j is not None
-        assert j.error == (
-            "rig sim is not calibrated (its camera gives raw frames): run `btfscan calibrate all --rig sim` "
-            "with the board, the plate and the chart at hand"
-        )
         assert j.scan is not None
         assert j.scan.samples == []
+        return str(j.error)
+
+
+def test_a_real_camera_without_a_calibration_does_not_start_a_scan(env: Any) -> None:
+    rig = camera_rig()
+    rig.camera = RealCamera(rig.camera)  # type: ignore[arg-type]
+    assert refused(env, rig) == (
+        "rig sim is not calibrated (its camera gives raw frames): run `btfscan calibrate all --rig sim` "
+        "with the board, the plate and the chart at hand"
+    )
 
 
 @pytest.mark.parametrize("db_url", ["sqlite"], indirect=True)
@@ -207,16 +212,10 @@ def test_a_camera_mode_hemisphere_scan_takes_the_points_it_would_if_told_at_once
 
 
 def test_a_calibration_for_other_exposures_does_not_start_a_scan(env: Any, calibrated: Path) -> None:
-    sessions, archive = env
-    with_calibration(archive, calibrated)
-    job_id = job(sessions)
+    with_calibration(env[1], calibrated)
     rig = camera_rig()
     rig.exposures = (0.001, 0.004)
-    assert asyncio.run(run_job(sessions, rig, archive, job_id)) is JobState.failed
-    with sessions() as s:
-        j = s.get(Job, job_id)
-        assert j is not None
-        assert j.error == (
-            "rig sim exposes 1, 4 ms, but its dark frames were taken at 0.25, 1, 4, 16, 64 ms: run "
-            "`btfscan calibrate dark --rig sim` (and flat) again"
-        )
+    assert refused(env, rig) == (
+        "rig sim exposes 1, 4 ms, but its dark frames were taken at 0.25, 1, 4, 16, 64 ms: run "
+        "`btfscan calibrate dark --rig sim` (and flat) again"
+    )
