@@ -51,7 +51,7 @@ from btfscan.imaging import luminance, to_srgb8, white_point
 from btfscan.materials import check_material, material_names
 from btfscan.rig.calibrate import CalibrationError
 from btfscan.rig.errors import RigError
-from btfscan.rig.rectify import RegistrationFailed
+from btfscan.rig.rectify import CalibrationMismatch, RegistrationFailed
 from btfscan.sampling import DEFAULT, STRATEGIES
 from btfscan.simulation import simulate_scan
 from btfscan.store.db import PlaceholderSecret, SchemaOutdated
@@ -422,7 +422,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     except (DatasetError, ValueError) as e:
         print(f"btfscan: error: {e}", file=sys.stderr)
         return 2
-    except (SchemaOutdated, PlaceholderSecret, ClientError, CalibrationError, RegistrationFailed) as e:
+    except (
+        SchemaOutdated,
+        PlaceholderSecret,
+        ClientError,
+        CalibrationError,
+        CalibrationMismatch,
+        RegistrationFailed,
+    ) as e:
         print(f"btfscan: error: {e}", file=sys.stderr)
         return 2
     except RigError as e:

@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import asyncio
 import json
-import math
 from collections.abc import Awaitable, Callable, Sequence
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
@@ -30,7 +29,17 @@ from btfscan.imaging import Image
 from btfscan.rig.camera import RawFrame, merge_hdr
 from btfscan.rig.kinematics import Axes
 from btfscan.rig.optics import Board, Chart, Lens, Plate, Pose, plate_to_camera
-from btfscan.rig.rectify import Calibration, dark_excess, demosaic, marker_detector, project, subtract_dark, to_detect
+from btfscan.rig.rectify import (
+    Calibration,
+    dark_at,
+    dark_excess,
+    demosaic,
+    marker_detector,
+    match_markers,
+    project,
+    subtract_dark,
+    to_detect,
+)
 from btfscan.rig.rig import Rig
 
 STEPS = ("dark", "flat", "camera", "rig", "colour")
@@ -90,20 +99,14 @@ async def _capture(rig: Rig) -> list[RawFrame]:
     return [await rig.camera.capture(e) for e in rig.exposures]
 
 
-def _merged_rgb(frames: Sequence[RawFrame], dark: dict[float, NDArray[np.float32]] | None, flat: Any) -> Image:
-    if dark:
-        frames = [subtract_dark(f, dark_excess(_dark(dark, f.exposure), f.black)) for f in frames]
-    mosaic = merge_hdr(frames)
-    if flat is not None:
-        mosaic = mosaic / flat
-    return demosaic(np.asarray(mosaic, np.float32))
+def _mosaic(frames: Sequence[RawFrame], dark: dict[float, NDArray[np.float32]], flat: Any = None) -> Image:
+    """Dark-subtracted, HDR-merged (and, given one, flat-fielded) raw mosaic, as processing makes it."""
+    mosaic = merge_hdr([subtract_dark(f, dark_excess(dark_at(dark, f.exposure), f.black)) for f in frames])
+    return np.asarray(mosaic if flat is None else mosaic / flat, np.float32)
 
 
-def _dark(dark: dict[float, NDArray[np.float32]], exposure: float) -> NDArray[np.float32]:
-    for e, d in dark.items():
-        if math.isclose(e, exposure, rel_tol=1e-6):
-            return d
-    raise CalibrationError(f"no dark frame for the exposure {exposure * 1000:g} ms; calibrate dark again")
+def _merged_rgb(frames: Sequence[RawFrame], dark: dict[float, NDArray[np.float32]], flat: Any) -> Image:
+    return demosaic(_mosaic(frames, dark, flat))
 
 
 async def dark_frames(rig: Rig, present: Present) -> tuple[dict[float, NDArray[np.float32]], dict[str, Any]]:
@@ -125,11 +128,7 @@ async def flat_field(
     """Relative gain per pixel from a uniformly lit diffuser, each Bayer channel 1 at the image's centre."""
     await present("flat")
     stacks = [await _capture(rig) for _ in range(DARK_FRAMES)]
-
-    def merged(frames: list[RawFrame]) -> Image:
-        return merge_hdr([subtract_dark(f, dark_excess(_dark(dark, f.exposure), f.black)) for f in frames])
-
-    mosaic = np.mean([await asyncio.to_thread(merged, s) for s in stacks], axis=0)
+    mosaic = np.mean([await asyncio.to_thread(_mosaic, s, dark) for s in stacks], axis=0)
     h, w = mosaic.shape
     flat = np.empty_like(mosaic, dtype=np.float32)
     for dy in (0, 1):
@@ -205,17 +204,7 @@ def _plate_view(
 def _plate_points(rgb: Image, plate: Plate) -> tuple[NDArray[np.float64], NDArray[np.float64], int]:
     """The plate's markers found anywhere in the frame (before the rig is calibrated there is no prediction)."""
     corners, ids, _ = marker_detector().detectMarkers(to_detect(rgb[..., 1]))
-    known = {m.id: m for m in plate.markers}
-    objects, pixels = [], []
-    if ids is not None:
-        for c, i in zip(corners, ids.ravel(), strict=True):
-            m = known.get(int(i))
-            if m is not None:
-                objects.append(np.column_stack([m.corners, np.zeros(4)]))
-                pixels.append(c.reshape(4, 2).astype(np.float64))
-    if not objects:
-        return np.zeros((0, 3)), np.zeros((0, 2)), 0
-    return np.concatenate(objects), np.concatenate(pixels), len(objects)
+    return match_markers(corners, ids, plate)
 
 
 def _pose_vector(p: Pose) -> NDArray[np.float64]:

@@ -2,8 +2,7 @@
 camera stands relative to the stage, and the plate's layout (the sample, a frame of ArUco markers and a white
 reference); plus the ChArUco board and the colour chart a lab mounts for calibration.
 
-Contract: `Lens.project(points)` maps camera-frame points (mm) to pixels as `cv2.projectPoints` does;
-`plate_to_camera(kinematics, camera_pose, axes, mount)` is the rigid transform from plate coordinates to the
+Contract: `plate_to_camera(kinematics, camera_pose, axes, mount)` is the rigid transform from plate coordinates to the
 camera frame for a stage position. Plate coordinates: u along the sample's x axis, v along its y axis, in mm,
 from the sample's centre; texel (row r, column c) of an N x N texture lies at u = (c + 0.5 - N/2) p,
 v = (N/2 - r - 0.5) p with p the texel pitch, so a texture array is seen as the sample, not its mirror.
@@ -54,12 +53,6 @@ class Lens:
     def coefficients(self) -> Mat:
         return np.array(self.dist, dtype=np.float64)
 
-    def project(self, points: NDArray[np.floating]) -> NDArray[np.float64]:
-        """Pixels (n, 2) of camera-frame points (n, 3)."""
-        pts = np.asarray(points, dtype=np.float64).reshape(-1, 1, 3)
-        px, _ = cv2.projectPoints(pts, np.zeros(3), np.zeros(3), self.matrix, self.coefficients)
-        return np.asarray(px.reshape(-1, 2), dtype=np.float64)
-
     def cropped(self, box: tuple[int, int, int, int]) -> Lens:
         """The same lens seen through the part (x0, y0, x1, y1) of the frame (the principal point moves)."""
         x0, y0, x1, y1 = box
@@ -90,9 +83,6 @@ class Pose:
         r, _ = cv2.Rodrigues(np.asarray(rotation, dtype=np.float64))
         rv, tv = r.ravel(), np.asarray(translation, dtype=np.float64).ravel()
         return cls((float(rv[0]), float(rv[1]), float(rv[2])), (float(tv[0]), float(tv[1]), float(tv[2])))
-
-    def apply(self, points: NDArray[np.floating]) -> NDArray[np.float64]:
-        return np.asarray(np.asarray(points, dtype=np.float64) @ self.rotation.T + np.asarray(self.tvec))
 
     def to_dict(self) -> dict[str, list[float]]:
         return {"rvec": list(self.rvec), "tvec": list(self.tvec)}
@@ -266,12 +256,6 @@ class Board:
         w, h = (round(s / self.pitch) for s in self.size_mm)
         img = self.charuco.generateImage((w, h), marginSize=0, borderBits=1)
         return np.where(img > 127, self.paper, self.ink).astype(np.float32)
-
-    def board_to_plate(self) -> Pose:
-        """Board coordinates (OpenCV's: x right, y down from the top-left corner, in mm) to plate (u, v)."""
-        w, h = self.size_mm
-        flip = np.diag([1.0, -1.0, -1.0])  # y down -> v up, so z turns too (a rotation, not a mirror)
-        return Pose.of(flip, np.array([-w / 2, h / 2, 0.0]))
 
 
 @dataclass(frozen=True)

@@ -27,6 +27,7 @@ from btfscan.materials import Material
 from btfscan.rig.camera import RawFrame, Sensor, mounted
 from btfscan.rig.kinematics import Axes, Kinematics, Unreachable
 from btfscan.rig.optics import Board, Chart, Lens, Plate, Pose, nominal_camera_pose, plate_to_camera
+from btfscan.rig.rectify import bayer_channels
 from btfscan.rig.stage import Stage
 
 Target = Literal["sample", "board", "chart", "flat", "dark"]
@@ -85,12 +86,6 @@ class BayerSensor(Sensor):
         return gain, offset.astype(np.float32)
 
 
-def bayer_masks(shape: tuple[int, int]) -> NDArray[np.intp]:
-    """The colour channel (0 R, 1 G, 2 B) of every pixel of an RGGB mosaic."""
-    y, x = np.indices(shape)
-    return np.asarray(np.where((y % 2 == 0) & (x % 2 == 0), 0, np.where((y % 2 == 1) & (x % 2 == 1), 2, 1)))
-
-
 class PerspectiveCamera:
     """The fixed camera of a rig, rendering what is presented to it at the stage's true pose."""
 
@@ -113,7 +108,7 @@ class PerspectiveCamera:
         self.rng = np.random.default_rng(seed)
         lens = self.truth.lens
         self.shape = (lens.height, lens.width)
-        self._channel = bayer_masks(self.shape)
+        self._channel = bayer_channels(self.shape)
         self._gain, self._offset = self.sensor.patterns(self.shape)
         self._rays: NDArray[np.float32] | None = None
         self._vignette = _vignetting(lens)

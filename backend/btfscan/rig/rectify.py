@@ -64,13 +64,7 @@ class Calibration:
     )
 
     def dark_for(self, exposure: float) -> NDArray[np.float32]:
-        for e, d in self.dark.items():
-            if math.isclose(e, exposure, rel_tol=1e-6):
-                return d
-        have = ", ".join(f"{e * 1000:g}" for e in sorted(self.dark))
-        raise CalibrationMismatch(
-            f"no dark frame for the exposure {exposure * 1000:g} ms (calibrated: {have} ms): calibrate dark again"
-        )
+        return dark_at(self.dark, exposure)
 
     def excess(self, exposure: float, black: int) -> tuple[NDArray[np.uint16], NDArray[np.uint16]]:
         """The dark frame's whole counts above and below the black level (worked out once per exposure)."""
@@ -78,6 +72,17 @@ class Calibration:
         if key not in self._excess:
             self._excess[key] = dark_excess(self.dark_for(exposure), black)
         return self._excess[key]
+
+
+def dark_at(dark: dict[float, NDArray[np.float32]], exposure: float) -> NDArray[np.float32]:
+    """The dark frame taken at `exposure` (seconds)."""
+    for e, d in dark.items():
+        if math.isclose(e, exposure, rel_tol=1e-6):
+            return d
+    have = ", ".join(f"{e * 1000:g}" for e in sorted(dark))
+    raise CalibrationMismatch(
+        f"no dark frame for the exposure {exposure * 1000:g} ms (calibrated: {have} ms): calibrate dark again"
+    )
 
 
 @dataclass(frozen=True)
@@ -110,12 +115,17 @@ _K_RB = np.array([[1, 2, 1], [2, 4, 2], [1, 2, 1]], np.float32) / 4
 _K_G = np.array([[0, 1, 0], [1, 4, 1], [0, 1, 0]], np.float32) / 4
 
 
+def bayer_channels(shape: tuple[int, int]) -> NDArray[np.intp]:
+    """The colour channel (0 R, 1 G, 2 B) of every pixel of an RGGB mosaic."""
+    y, x = np.indices(shape)
+    return np.asarray(np.where((y % 2 == 0) & (x % 2 == 0), 0, np.where((y % 2 == 1) & (x % 2 == 1), 2, 1)))
+
+
 @cache
 def _masks(shape: tuple[int, int]) -> tuple[NDArray[np.float32], NDArray[np.float32], NDArray[np.float32]]:
-    y, x = np.indices(shape)
-    r = ((y % 2 == 0) & (x % 2 == 0)).astype(np.float32)
-    b = ((y % 2 == 1) & (x % 2 == 1)).astype(np.float32)
-    return r, 1 - r - b, b
+    channel = bayer_channels(shape)
+    r, g, b = ((channel == k).astype(np.float32) for k in range(3))
+    return r, g, b
 
 
 def demosaic_bilinear(mosaic: NDArray[np.float32]) -> Image:
@@ -245,20 +255,29 @@ def find_markers(
     rgb: Image, lens: Lens, predicted: Pose, plate: Plate
 ) -> tuple[NDArray[np.float64], NDArray[np.float64], int]:
     """The plate markers found near where `predicted` puts them: (object points (k, 3), pixels (k, 2), count)."""
-    corners_uv = np.array([[-1.0, -1.0], [1.0, -1.0], [1.0, 1.0], [-1.0, 1.0]]) * (plate.side_texels * plate.pitch / 2)
-    outline = project(lens, predicted, corners_uv[:, 0], corners_uv[:, 1])
-    h, w = rgb.shape[:2]
-    x0, y0 = np.floor(outline.min(axis=0) - 40).astype(int)
-    x1, y1 = np.ceil(outline.max(axis=0) + 40).astype(int)
-    x0, y0, x1, y1 = max(x0, 0), max(y0, 0), min(x1, w), min(y1, h)
-    if x1 - x0 < 16 or y1 - y0 < 16:
-        return np.zeros((0, 3)), np.zeros((0, 2)), 0
+    box = plate_box(lens, predicted, plate, margin=40)
+    if box is None:
+        return match_markers(None, None, plate)
+    x0, y0, x1, y1 = box
     half = plate.sample_mm / 2 + plate.gap_texels * plate.pitch / 2  # the sample and half the gap round it
     sample = project(lens, predicted, np.array([-half, half, half, -half]), np.array([-half, -half, half, half]))
     printed = np.ones((y1 - y0, x1 - x0), np.uint8)
     cv2.fillConvexPoly(printed, np.round(sample - [x0, y0]).astype(np.int32), 0)
     crop = to_detect(rgb[y0:y1, x0:x1, 1], printed.astype(bool))
     corners, ids, _ = marker_detector().detectMarkers(crop)
+    expected = {m.id: project(lens, predicted, m.corners[:, 0], m.corners[:, 1]) for m in plate.markers}
+    return match_markers(corners, ids, plate, (x0, y0), expected)
+
+
+def match_markers(
+    corners: Any,
+    ids: Any,
+    plate: Plate,
+    offset: tuple[int, int] = (0, 0),
+    expected: dict[int, NDArray[np.float64]] | None = None,
+) -> tuple[NDArray[np.float64], NDArray[np.float64], int]:
+    """The detector's markers that are the plate's (and, given where each is `expected`, near it): their
+    corners' plate points (k, 3), pixels (k, 2) in the whole frame (`offset` of the part detected in), count."""
     if ids is None:
         return np.zeros((0, 3)), np.zeros((0, 2)), 0
     known = {m.id: m for m in plate.markers}
@@ -267,9 +286,8 @@ def find_markers(
         marker = known.get(int(i))
         if marker is None:
             continue
-        seen = c.reshape(4, 2).astype(np.float64) + np.array([x0, y0])
-        expected = project(lens, predicted, marker.corners[:, 0], marker.corners[:, 1])
-        if np.abs(seen - expected).max() > 60:  # a false detection, or another marker's id
+        seen = c.reshape(4, 2).astype(np.float64) + np.array(offset)
+        if expected is not None and np.abs(seen - expected[marker.id]).max() > 60:  # a false detection
             continue
         objects.append(np.column_stack([marker.corners, np.zeros(4)]))
         pixels.append(seen)
