@@ -1,10 +1,11 @@
 # The two commands: `make run` and `make test`. Both start with `make setup`, which is idempotent.
 PYTHON ?= python3
+POSTGRES_ADMIN ?= postgresql+psycopg://postgres@127.0.0.1:5432/test
 VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.setup-done
 
-.PHONY: setup run experiment benchmark test check lint typecheck unit bench soak fuzz repeat clean postgres frontend-check e2e browser api
+.PHONY: setup run experiment benchmark benchmark-hemisphere test check lint typecheck unit bench soak fuzz repeat clean postgres frontend-check e2e browser api
 
 FRONT := frontend
 FRONT_STAMP := $(FRONT)/node_modules/.install-done
@@ -34,13 +35,22 @@ run: setup
 	$(BIN)/btfscan keys ensure --role admin --file $(ADMIN_KEY)
 	$(BIN)/btfscan serve --host 127.0.0.1 --port 8000
 
-# the paper's experiment on the four simulated materials (about 5 minutes)
+# the paper's experiment on the four simulated materials (about 5 minutes); its summary is kept for the docs
 experiment: setup
 	$(BIN)/btfscan experiment --out out/experiment
+	cp out/experiment/summary.md bench/results/experiment.md
 
 # the strategies against the greedy oracle on the random family's report seeds (about 4 minutes)
 benchmark: setup
 	$(BIN)/btfscan benchmark-strategies --n 10:60 --out out/benchmark
+	cp out/benchmark/table.md bench/results/strategies.md
+	$(BIN)/btfscan benchmark-strategies --n 10:60 --materials green-resin,stainless-sus2b,beige-fleece,black-velvet --out out/benchmark-named
+	cp out/benchmark-named/table.md bench/results/strategies-named.md
+
+# the strategies on hemisphere scans of the report seeds, scored on the sphere (about 30 minutes)
+benchmark-hemisphere: setup
+	$(BIN)/btfscan benchmark-strategies --plan ubo81 --out out/benchmark-ubo81
+	cp out/benchmark-ubo81/table.md bench/results/strategies-ubo81.md
 
 lint: setup
 	$(BIN)/ruff check backend tests bench migrations
@@ -76,12 +86,14 @@ check: lint typecheck unit frontend-check
 
 test: check e2e
 
+# every benchmark; each writes what it prints to bench/results/NAME.txt (the docs show those files: commit them)
 bench: setup postgres
 	$(BIN)/python bench/run.py
 	$(BIN)/python bench/hemisphere.py
 	$(BIN)/python bench/camera.py --json bench/results/camera.json
 	$(BIN)/python bench/server.py
 	$(BIN)/python bench/soak.py
+	$(BIN)/python bench/soak.py --postgres $(POSTGRES_ADMIN)
 
 # 20 scans on two fault-injecting rigs, workers killed twice (a few minutes); writes bench/results/soak.json
 soak: setup

@@ -31,6 +31,7 @@ from btfscan.rig.optics import plate_to_camera
 from btfscan.rig.perspective import PerspectiveCamera, ground_truth, registration_error
 from btfscan.rig.rig import Rig
 from btfscan.rig.stage import SimulatedStage
+from record import recorded  # bench/record.py: the script's own folder is on sys.path
 
 KIN = Kinematics()
 EXPOSURES = (0.00025, 0.001, 0.004, 0.016, 0.064)
@@ -192,10 +193,11 @@ def main() -> None:
     p.add_argument("--grids", default="512,256,128")
     p.add_argument("--json", type=Path, help="also write the numbers here")
     a = p.parse_args()
-    record, calibration = bench_calibration(rig_of("green-resin", 512))
-    timing = bench_time(record, a.repeat)
-    demosaic = bench_demosaic(record, a.materials.split(","))
-    rows = bench_accuracy(record, a.materials.split(","), [int(g) for g in a.grids.split(",")])
+    with recorded("camera"):
+        record, calibration = bench_calibration(rig_of("green-resin", 512))
+        timing = bench_time(record, a.repeat)
+        demosaic = bench_demosaic(record, a.materials.split(","))
+        rows = bench_accuracy(record, a.materials.split(","), [int(g) for g in a.grids.split(",")])
     if a.json:
         a.json.parent.mkdir(parents=True, exist_ok=True)
         a.json.write_text(

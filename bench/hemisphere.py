@@ -20,6 +20,7 @@ from btfscan.rig.kinematics import Axes, Kinematics
 from btfscan.rig.stage import default_axes
 from btfscan.rig.travel import path_time, poses_of, travel_order
 from btfscan.sampling import sampler_for
+from record import recorded  # bench/record.py: the script's own folder is on sys.path
 
 
 def bench_decisions(material: Material, n: int) -> None:
@@ -94,8 +95,9 @@ def main() -> None:
     p.add_argument("--batch", type=int, default=16)
     a = p.parse_args()
     material = Material(a.material, a.size)
-    bench_decisions(material, 656)
-    bench_travel(material, 0.05, a.batch)
+    with recorded("hemisphere"):
+        bench_decisions(material, 656)
+        bench_travel(material, 0.05, a.batch)
 
 
 if __name__ == "__main__":

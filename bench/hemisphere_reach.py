@@ -22,6 +22,7 @@ from btfscan.imaging import luminance
 from btfscan.materials import Material
 from btfscan.materials.family import peak_width
 from btfscan.sampling.hemisphere import farthest_first
+from record import recorded  # bench/record.py: the script's own folder is on sys.path
 
 SHARES = (0.05, 0.10, 0.20, 0.50)
 VIEWS = (18, 26, 40, 60)
@@ -72,6 +73,11 @@ def main() -> None:
     tasks = [(f"random:{seed}", args.size) for seed in range(first, end)]
     with ProcessPoolExecutor(max_workers=args.jobs) as pool:
         results = list(pool.map(reach, tasks, chunksize=1))
+    with recorded("hemisphere-reach"):
+        report(args, first, end, results)
+
+
+def report(args: argparse.Namespace, first: int, end: int, results: list[tuple[str, float, dict[str, float]]]) -> None:
     widths = np.array([w for _, w, _ in results])
     matte = [r for r in results if r[1] >= np.median(widths)]
     print(

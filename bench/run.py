@@ -19,6 +19,7 @@ from btfscan.exr import read_exr, write_exr
 from btfscan.geometry import InPlanePath
 from btfscan.materials import Material, material_names
 from btfscan.sampling import STRATEGIES, make_sampler
+from record import recorded  # bench/record.py: the script's own folder is on sys.path
 
 
 def timed(fn: Callable[[], object], repeat: int) -> list[float]:
@@ -133,10 +134,11 @@ def main() -> None:
     p.add_argument("--size", type=int, default=512)
     p.add_argument("--repeat", type=int, default=20)
     a = p.parse_args()
-    bench_simulator(a.size, a.repeat)
-    bench_samplers(a.size)
-    bench_exr(a.size, a.repeat)
-    bench_rig(a.size)
+    with recorded("run"):
+        bench_simulator(a.size, a.repeat)
+        bench_samplers(a.size)
+        bench_exr(a.size, a.repeat)
+        bench_rig(a.size)
 
 
 if __name__ == "__main__":

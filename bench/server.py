@@ -48,6 +48,7 @@ from btfscan.store.archive import Archive
 from btfscan.store.db import make_engine, scratch_postgres, upgrade
 from btfscan.store.keys import create_key
 from btfscan.store.models import RigRow, Role, Sample, Scan
+from record import recorded  # bench/record.py: the script's own folder is on sys.path
 
 PG = os.environ.get("BTFSCAN_TEST_POSTGRES", "postgresql+psycopg://postgres@127.0.0.1:5432/test")
 EXE = str(Path(sys.executable).parent / "btfscan")
@@ -393,9 +394,10 @@ def main() -> None:
         "plans": bench_plans,
         "watchers": bench_watchers,
     }
-    for name, bench in benches.items():
-        if a.only in (None, name):
-            bench(kinds)
+    with recorded(f"server-{a.only}" if a.only else "server"):
+        for name, bench in benches.items():
+            if a.only in (None, name):
+                bench(kinds)
 
 
 if __name__ == "__main__":

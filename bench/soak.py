@@ -299,13 +299,14 @@ def main(argv: Iterator[str] | None = None) -> None:
             figures = soak(a.scans, a.kills, a.rate, a.seed, url)
     else:
         figures = soak(a.scans, a.kills, a.rate, a.seed)
-    print(figures.report())
-    out = Path("bench/results")
-    out.mkdir(parents=True, exist_ok=True)
+    from record import RESULTS, recorded  # bench/record.py (imported here: tests import this module as bench.soak)
+
+    kind = "postgresql" if a.postgres else "sqlite"
+    with recorded(f"soak-{kind}"):
+        print(figures.report())
+    out = RESULTS
     summary = {k: v for k, v in vars(figures).items() if k != "reasons"} | {"reasons": dict(figures.reasons)}
-    (out / f"soak-{'postgresql' if a.postgres else 'sqlite'}.json").write_text(
-        json.dumps(summary, indent=1) + "\n", encoding="utf-8"
-    )
+    (out / f"soak-{kind}.json").write_text(json.dumps(summary, indent=1) + "\n", encoding="utf-8")
     sys.exit(1 if figures.problems else 0)
 
 
