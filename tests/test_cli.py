@@ -110,6 +110,11 @@ def test_experiment_reproduces_the_papers_table_on_small_images(tmp_path: Path) 
     summary = (tmp_path / "a/summary.md").read_text()
     assert "| green-resin (green resin) |" in summary
     assert "0.999 | 0.969 |" in summary
+    # the margins over every n asked, and FLIP only where it was measured
+    margins = next(line for line in summary.splitlines() if line.startswith("| green-resin | "))
+    cells = [c.strip() for c in margins.strip("|").split("|")]
+    assert [float(c) for c in (cells[1], cells[2], cells[4], cells[5])]  # signed numbers
+    assert cells[3] in ("29", "30") and cells[6] in ("29", "30") and cells[7] == "not measured"
     data = json.loads((tmp_path / "a/summary.json").read_text())
     assert set(data) == {"green-resin", "black-velvet"}
     assert np.isfinite([s["ssim"] for s in data["green-resin"]["scores"]]).all()

@@ -61,18 +61,28 @@ def summary(evaluations: dict[str, Evaluation]) -> str:
         label, p_adaptive, p_uniform = PAPER_TABLE.get(material, (material, float("nan"), float("nan")))
         ours = [f"{ev.at(st, TABLE_N).ssim:.4f}" for st in STRATEGIES]
         lines.append(f"| {material} ({label}) | {' | '.join(ours)} | {p_adaptive:.3f} | {p_uniform:.3f} |")
-    lines += ["", "Lowest SSIM margin of adaptive over uniform and over paper, across all n:", ""]
+    ns = [n for n, _ in next(iter(evaluations.values())).curve("adaptive")]
     lines += [
-        "| material | min(adaptive - uniform) | at n | min(adaptive - paper) | at n |",
-        "| --- | --- | --- | --- | --- |",
+        "",
+        f"Adaptive against the others over every n from {min(ns)} to {max(ns)} (margins of SSIM; at n: where the"
+        f" lowest is), and FLIP at n = {TABLE_N} (lower is better):",
+        "",
+        "| material | mean(adaptive - uniform) | min(adaptive - uniform) | at n | mean(adaptive - paper) "
+        "| min(adaptive - max(uniform, paper)) | at n | FLIP: adaptive / paper / uniform |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- |",
     ]
     for material, ev in evaluations.items():
-        cols = []
-        for other in ("uniform", "paper"):
-            margins = [(a - o, n) for (n, a), (_, o) in zip(ev.curve("adaptive"), ev.curve(other), strict=True)]
-            worst = min(margins)
-            cols += [f"{worst[0]:+.4f}", str(worst[1])]
-        lines.append(f"| {material} | {' | '.join(cols)} |")
+        a = dict(ev.curve("adaptive"))
+        u, p = dict(ev.curve("uniform")), dict(ev.curve("paper"))
+        over_u = [(a[n] - u[n], n) for n in a]
+        over_best = [(a[n] - max(u[n], p[n]), n) for n in a]
+        flips = [ev.at(st, TABLE_N).flip for st in STRATEGIES]
+        flip = " / ".join(f"{f:.4f}" for f in flips) if all(f is not None for f in flips) else "not measured"
+        lines.append(
+            f"| {material} | {sum(m for m, _ in over_u) / len(a):+.4f} | {min(over_u)[0]:+.4f} | {min(over_u)[1]} "
+            f"| {sum(a[n] - p[n] for n in a) / len(a):+.4f} | {min(over_best)[0]:+.4f} | {min(over_best)[1]} "
+            f"| {flip} |"
+        )
     return "\n".join(lines) + "\n"
 
 
