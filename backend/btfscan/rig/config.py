@@ -44,6 +44,50 @@ CAMERA_KINDS = ("virtual", "replay", "genicam")
 CAMERA_MODES = ("texture", "camera")  # the virtual camera renders texture space, or what a real camera sees
 
 
+# Every key a rig file may hold, table by table, with what it means and its default. The parser accepts exactly
+# these (any other key is an error naming it) and the documentation's reference lists them from here.
+KEYS: dict[str, dict[str, str]] = {
+    "rig": {
+        "name": "the rig's name (unique in the file): what jobs, workers and the dashboard call it",
+        "exposures_ms": "the HDR bracket in milliseconds, merged per sample (default [0.25, 1, 4, 16, 64])",
+        "min_light_to_camera": "degrees the light arm must stay from the camera (default 5.0)",
+        "stage": "the stage controller (table below)",
+        "camera": "the camera (table below)",
+    },
+    "rig.stage": {
+        "kind": "simulated | shot (Sigma Koki SHOT-304GS) | az (Oriental Motor AZ drivers over Modbus)",
+        "url": "shot, az: the controller's port: /dev/ttyUSB0, socket://host:port; az also modbus-tcp://host:port",
+        "baudrate": "shot, az: serial speed (default 9600 for shot, 115200 for az)",
+        "parity": "shot, az: N | E | O (default N for shot, E for az, the drivers' factory setting)",
+        "rtscts": "shot: RTS/CTS hardware flow control (default true)",
+        "timeout": "shot, az: seconds to wait for a reply (default 1.0 for shot, 0.5 for az)",
+        "retries": "shot, az: times a command that is safe to repeat is sent again after a timeout (default 2)",
+        "device_ids": "az: the Modbus device id of each axis, e.g. {pan = 1, tilt = 2, roll = 3, light = 4}",
+        "time_scale": "simulated: motion time relative to real time (1 real, 0 instant; default 1.0)",
+        "axes": "per axis (pan, tilt, roll, light) a table of the keys below; missing ones keep the paper's stage",
+    },
+    "rig.stage.axes.AXIS": {
+        "low": "soft limit, degrees (pan -90, tilt 0; roll and light are endless unless given)",
+        "high": "soft limit, degrees (pan 90, tilt 90)",
+        "pulses_per_degree": "controller pulses per degree (500; tilt 1000)",
+        "speed": "top speed, degrees per second (pan 20, tilt 10, roll 30, light 20)",
+        "accel": "acceleration, degrees per second squared (pan 40, tilt 20, roll 60, light 40)",
+    },
+    "rig.camera": {
+        "kind": "virtual | replay | genicam",
+        "material": "virtual: what it renders for jobs that name no simulated material (a library name or random:SEED)",
+        "mode": "virtual: texture (images in texture space, default) | camera (what a real camera sees: camera mode)",
+        "size": "virtual, genicam: the texel grid's side, 8..4096 (default 512); camera mode rectifies to it",
+        "seed": "virtual: the seed of the material's maps and the sensor noise (default 0)",
+        "dataset": "replay: the dense dataset folder whose images it serves",
+        "cti": "genicam: the GenTL producer file (.cti) of the camera's SDK",
+        "device": "genicam: which device of the producer, from 0 (default 0)",
+        "fetch_timeout": "genicam: seconds to wait for a frame (default 2.0)",
+        "black_level": "genicam: the BlackLevel node's value in counts, set on raw Bayer cameras",
+    },
+}
+
+
 class ConfigError(ValueError):
     """A configuration that cannot describe a rig; names the file, the key and the problem."""
 
@@ -123,15 +167,14 @@ def load_config(path: Path | None) -> list[RigSpec]:
 
 
 def _rig(r: _Reader, obj: dict[str, Any], where: str) -> RigSpec:
-    r.unknown(obj, where, {"name", "stage", "camera", "exposures_ms", "min_light_to_camera"})
+    r.unknown(obj, where, set(KEYS["rig"]))
     name = obj.get("name")
     if not isinstance(name, str) or not name.strip():
         raise r.fail(f"{where}.name", f"must be a non-empty string, got {name!r}")
     stage = r.table(obj.get("stage"), f"{where}.stage")
     camera = r.table(obj.get("camera"), f"{where}.camera")
     kind = r.choice(stage, "kind", f"{where}.stage", STAGE_KINDS)
-    known = {"kind", "axes", "time_scale", "url", "baudrate", "parity", "timeout", "retries", "device_ids", "rtscts"}
-    r.unknown(stage, f"{where}.stage", known)
+    r.unknown(stage, f"{where}.stage", set(KEYS["rig.stage"]))
     if kind != "simulated" and not isinstance(stage.get("url"), str):
         raise r.fail(f"{where}.stage.url", f"a {kind} stage needs the controller's port URL")
     if "time_scale" in stage:
@@ -142,11 +185,7 @@ def _rig(r: _Reader, obj: dict[str, Any], where: str) -> RigSpec:
         raise r.fail(f"{where}.stage.parity", f"must be N, E or O, got {stage['parity']!r}")
     axes = _axes(r, stage.get("axes", {}), f"{where}.stage.axes")
     ckind = r.choice(camera, "kind", f"{where}.camera", CAMERA_KINDS)
-    r.unknown(
-        camera,
-        f"{where}.camera",
-        {"kind", "material", "size", "seed", "dataset", "cti", "device", "fetch_timeout", "mode", "black_level"},
-    )
+    r.unknown(camera, f"{where}.camera", set(KEYS["rig.camera"]))
     if "mode" in camera and (ckind != "virtual" or camera["mode"] not in CAMERA_MODES):
         problem = "only a virtual camera has a mode" if ckind != "virtual" else "must be one of texture, camera"
         raise r.fail(f"{where}.camera.mode", f"{problem}, got {camera['mode']!r}")
@@ -195,7 +234,7 @@ def _axes(r: _Reader, obj: Any, where: str) -> dict[str, AxisConfig]:
     for name, raw in obj.items():
         t = r.table(raw, f"{where}.{name}")
         w = f"{where}.{name}"
-        r.unknown(t, w, {"low", "high", "pulses_per_degree", "speed", "accel"})
+        r.unknown(t, w, set(KEYS["rig.stage.axes.AXIS"]))
         base = out[name]
         low = r.number(t, "low", w, base.low) if ("low" in t or base.low is not None) else None
         high = r.number(t, "high", w, base.high) if ("high" in t or base.high is not None) else None
