@@ -16,18 +16,20 @@ from pydantic_settings import BaseSettings, SettingsConfigDict
 class Settings(BaseSettings):
     model_config = SettingsConfigDict(env_prefix="BTFSCAN_", extra="ignore")
 
-    database_url: str = "sqlite:///btfscan.db"
-    archive: Path = Path("archive")
-    config: Path | None = None  # rig configuration (TOML); None: the embedded simulated rig
-    host: str = "127.0.0.1"
-    port: int = Field(8000, ge=1, le=65535)
-    workers: bool = True  # run one worker per configured rig inside the server process
-    anonymous_read: bool | None = None
-    static: Path | None = None  # the built dashboard (frontend/dist); None: look next to the repository
-    event_poll_s: float = Field(0.05, gt=0, le=5)
-    command_wait_s: float = Field(30.0, gt=0)
-    max_upload_mb: int = Field(2048, gt=0)
-    reconcile: bool = True  # check the archive against the database on start (reads every scan's folder)
+    database_url: str = Field("sqlite:///btfscan.db", description="the archive's database (SQLAlchemy URL)")
+    archive: Path = Field(Path("archive"), description="the archive folder: one dataset folder per scan")
+    config: Path | None = Field(None, description="the rig configuration (TOML); unset: the embedded simulated rig")
+    host: str = Field("127.0.0.1", description="the address to serve on")
+    port: int = Field(8000, ge=1, le=65535, description="the port to serve on")
+    workers: bool = Field(True, description="run one worker per configured rig inside the server process")
+    anonymous_read: bool | None = Field(
+        None, description="let anyone read without a key; unset: only when bound to a loopback address"
+    )
+    static: Path | None = Field(None, description="the built dashboard (frontend/dist); unset: next to the repository")
+    event_poll_s: float = Field(0.05, gt=0, le=5, description="seconds between event polls on SQLite")
+    command_wait_s: float = Field(30.0, gt=0, description="seconds the API waits for a rig command's outcome")
+    max_upload_mb: int = Field(2048, gt=0, description="the largest import upload, in MB (other bodies: 16 MB)")
+    reconcile: bool = Field(True, description="check the archive against the database on start")
 
     def reading_is_open(self) -> bool:
         if self.anonymous_read is not None:
