@@ -27,6 +27,7 @@ PAPER_TABLE = {
 STRATEGIES = ("adaptive", "paper", "uniform")
 PATH = InPlanePath()
 TABLE_N = 30
+MARGINS_FROM = 10  # the margins' table starts where the sampler's design range does (n = 10..60)
 
 Bar = Callable[[str], Callable[[Iterable[Any]], Iterable[Any]]]
 
@@ -62,6 +63,7 @@ def summary(evaluations: dict[str, Evaluation]) -> str:
         ours = [f"{ev.at(st, TABLE_N).ssim:.4f}" for st in STRATEGIES]
         lines.append(f"| {material} ({label}) | {' | '.join(ours)} | {p_adaptive:.3f} | {p_uniform:.3f} |")
     ns = [n for n, _ in next(iter(evaluations.values())).curve("adaptive")]
+    ns = [n for n in ns if n >= MARGINS_FROM] or ns
     lines += [
         "",
         f"Adaptive against the others over every n from {min(ns)} to {max(ns)} (margins of SSIM; at n: where the"
@@ -72,7 +74,7 @@ def summary(evaluations: dict[str, Evaluation]) -> str:
         "| --- | --- | --- | --- | --- | --- | --- | --- |",
     ]
     for material, ev in evaluations.items():
-        a = dict(ev.curve("adaptive"))
+        a = {n: v for n, v in ev.curve("adaptive") if n in ns}
         u, p = dict(ev.curve("uniform")), dict(ev.curve("paper"))
         over_u = [(a[n] - u[n], n) for n in a]
         over_best = [(a[n] - max(u[n], p[n]), n) for n in a]
