@@ -2,7 +2,8 @@
 (stage by stage), what calibration recovers, and registration and rectification accuracy against the truth
 over the in-plane path and a hemisphere set to theta 75, for several materials and texel grids.
 
-Prints numbers (README, "Camera mode"); nothing is asserted. `--json PATH` also writes them.
+Prints numbers (kept in bench/results/camera.txt; the docs: explanation/camera-mode.md); nothing is asserted.
+`--json PATH` also writes them.
 
 .venv/bin/python bench/camera.py [--repeat 10] [--materials green-resin,random:101,...] [--grids 512,256,128]
 """
@@ -136,8 +137,10 @@ def bench_calibration(rig: Rig) -> tuple[Record, dict[str, Any]]:
 def bench_accuracy(record: Record, materials: Sequence[str], grids: Sequence[int]) -> list[dict[str, Any]]:
     rows = []
     cal = record.calibration
-    print("registration (texels of the grid, rms against the truth) and SSIM of the rectified image against")
-    print("the texture-space render, by view angle theta_v (in-plane path, then hemisphere poses):")
+    print("SSIM of the rectified image against the texture-space render by view angle theta_v (the in-plane path,")
+    print("then the lowest over the hemisphere poses), and registration in texels rms against the truth:")
+    print(f"  grid  material        in-plane theta_v: {'  '.join(f'{p[0]:5d}' for p in IN_PLANE)}"
+          "  | hemisphere <= 60 | 75    | registration: markers (pose alone)")  # fmt: skip
     for texels in grids:
         for material in materials:
             rig = rig_of(material, texels)
@@ -150,7 +153,7 @@ def bench_accuracy(record: Record, materials: Sequence[str], grids: Sequence[int
                     r = R.process(frames, axes, cal, KIN, texels)
                 except R.RegistrationFailed as e:
                     rows.append({"grid": texels, "material": material, "theta_v": view.theta, "failed": str(e)})
-                    cells.append(f"{view.theta:4.0f}: failed")
+                    cells.append(" fail")
                     continue
                 refined = registration_error(rig.camera, axes, cal.lens, r.pose)  # type: ignore[arg-type]
                 alone = registration_error(
@@ -159,11 +162,26 @@ def bench_accuracy(record: Record, materials: Sequence[str], grids: Sequence[int
                 score = ssim(r.image, ground_truth(rig.camera, axes))  # type: ignore[arg-type]
                 rows.append({"grid": texels, "material": material, "theta_v": view.theta, "ssim": score,
                              "registration_texels": refined, "pose_only_texels": alone, "markers": r.markers,
-                             "method": r.method})  # fmt: skip
-                cells.append(f"{view.theta:4.0f}: {score:.3f} ({refined:.3f}/{alone:.3f})")
-            print(f"  {texels:3d}^2 {material:14s} " + "  ".join(cells))
-    print("  (each cell: theta_v: SSIM (markers / pose-only registration error in texels))")
+                             "method": r.method, "in_plane": len(cells) < len(IN_PLANE)})  # fmt: skip
+                cells.append(f"{score:5.3f}")
+            in_plane = "  ".join(cells[: len(IN_PLANE)])
+            print(f"  {texels:4d}  {material:14s}  {' ' * 17}{in_plane}  | {summary(rows[-len(cells) :])}")
     return rows
+
+
+def summary(rows: list[dict[str, Any]]) -> str:
+    """The hemisphere's lowest SSIM to 60 and at 75, and registration's mean and max, of one grid and material."""
+    hemi = [r for r in rows if not r.get("in_plane") and "ssim" in r]
+    low = min((r["ssim"] for r in hemi if r["theta_v"] <= 60.5), default=float("nan"))
+    grazing = min((r["ssim"] for r in hemi if r["theta_v"] > 60.5), default=float("nan"))
+    ok = [r for r in rows if "ssim" in r]
+    reg = [r["registration_texels"] for r in ok]
+    alone = [r["pose_only_texels"] for r in ok]
+    failed = len(rows) - len(ok)
+    return (
+        f"{low:5.3f}            | {grazing:5.3f} | mean {np.mean(reg):.3f} ({np.mean(alone):.3f}), "
+        f"max {max(reg):.3f} ({max(alone):.3f})" + (f", {failed} failed" if failed else "")
+    )
 
 
 def bench_demosaic(record: Record, materials: Sequence[str], texels: int = 256) -> dict[str, dict[str, float]]:
