@@ -5,7 +5,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.setup-done
 
-.PHONY: setup run experiment benchmark benchmark-hemisphere test check lint typecheck unit bench soak fuzz repeat clean postgres frontend-check e2e browser api
+.PHONY: setup run docs docs-serve screenshots experiment benchmark benchmark-hemisphere test check lint typecheck unit bench soak fuzz repeat clean postgres frontend-check e2e browser api
 
 FRONT := frontend
 FRONT_STAMP := $(FRONT)/node_modules/.install-done
@@ -35,6 +35,18 @@ run: setup
 	$(BIN)/btfscan keys ensure --role admin --file $(ADMIN_KEY)
 	$(BIN)/btfscan serve --host 127.0.0.1 --port 8000
 
+# the documentation site into out/site (open out/site/index.html); `make test` builds it strictly in tests/test_docs.py
+export NO_MKDOCS_2_WARNING := 1
+docs: setup
+	$(BIN)/mkdocs build --strict --site-dir out/site
+
+docs-serve: setup
+	$(BIN)/mkdocs serve
+
+# the docs' screenshots, as the browser tests take them (frontend/test-results/docs): commit docs/img/screens after
+screenshots: e2e
+	cp frontend/test-results/docs/*.png docs/img/screens/
+
 # the paper's experiment on the four simulated materials (about 5 minutes); its summary is kept for the docs
 experiment: setup
 	$(BIN)/btfscan experiment --out out/experiment
@@ -53,8 +65,8 @@ benchmark-hemisphere: setup
 	cp out/benchmark-ubo81/table.md bench/results/strategies-ubo81.md
 
 lint: setup
-	$(BIN)/ruff check backend tests bench migrations
-	$(BIN)/ruff format --check backend tests bench migrations
+	$(BIN)/ruff check backend tests bench migrations docs
+	$(BIN)/ruff format --check backend tests bench migrations docs
 
 typecheck: setup
 	$(BIN)/mypy
