@@ -43,6 +43,10 @@ async function startServer(work) {
     '[[rig]]', 'name = "vision"', "exposures_ms = [0.25, 1, 4, 16, 64]",
     "[rig.stage]", 'kind = "simulated"', "time_scale = 0",
     "[rig.camera]", 'kind = "virtual"', 'mode = "camera"', 'material = "green-resin"', "size = 64", "",
+    // the tutorial's rig for the docs' screenshots: motion at a fifth of real time, so a scan is seen running
+    '[[rig]]', 'name = "tour"', "exposures_ms = [0.25, 1, 4, 16, 64]",
+    "[rig.stage]", 'kind = "simulated"', "time_scale = 0.2",
+    "[rig.camera]", 'kind = "virtual"', 'material = "green-resin"', "size = 128", "",
   ].join("\n"));
   const port = await freePort();
   const launch = async () => {
@@ -98,6 +102,10 @@ page.on("dialog", (d) => d.accept());
 const sockets = []; // every WebSocket the pages open: none may carry the key in its URL
 page.on("websocket", (ws) => sockets.push(ws.url())); // "Revoke ...?", "Cancel ...?": the steps mean it
 const shot = (name) => page.screenshot({ path: join(results, `${name}.png`), fullPage: true });
+// the docs' screenshots (the tutorial's, the README's): the window as a user sees it; `make screenshots` copies
+// them into docs/img/screens, and tests/test_docs.py checks that every picture there is one taken here
+mkdirSync(join(results, "docs"), { recursive: true });
+const docShot = (name) => page.screenshot({ path: join(results, "docs", `${name}.png`) });
 let failed = false;
 let current = ""; // the step running, for the console errors it causes
 
@@ -613,6 +621,42 @@ await step("axe finds no serious or critical violation in any view, light or dar
   console.log(`     axe over ${views.length} views x 2 themes: ${bad.length} serious or critical, ${minor} moderate or minor` +
     (minor ? ` (${[...new Set(found.filter((v) => !bad.includes(v)).map((v) => `${v.id} on ${v.hash} ${v.scheme}`))].join(", ")})` : ""));
   assert.deepEqual(bad, []);
+});
+
+await step("the tutorial's first scan, as the docs show it: key, form, a scan running and completed, lightbox, archive", async () => {
+  await useKey(keys.operator);
+  await page.getByTestId("role").filter({ hasText: "role operator" }).waitFor();
+  await docShot("keys");
+  await page.goto(`${base}/#/new`);
+  await page.getByTestId("rig").selectOption("tour");
+  await page.getByTestId("material-mode").waitFor();
+  await page.getByTestId("material").selectOption("green-resin");
+  await page.getByRole("button", { name: "the paper's setup" }).click();
+  assert.equal(await page.getByTestId("n").inputValue(), "30");
+  await page.getByTestId("estimate").waitFor();
+  await docShot("new-scan");
+  await page.getByTestId("submit").click();
+  await page.waitForURL(/#\/job\/\d+/);
+  // a few samples in (the placement plot and the newest image filled), well before the end
+  await page.getByTestId("job-done").filter({ hasText: /^(1[0-9]|2[0-8]) \/ 30 samples/ }).waitFor({ timeout: 120000 });
+  await page.getByTestId("cylinder").waitFor();
+  await docShot("scan-running");
+  await page.getByTestId("job-state").filter({ hasText: "completed" }).waitFor({ timeout: 120000 });
+  await page.getByTestId("job-done").filter({ hasText: "30 / 30 samples (100 %)" }).waitFor();
+  await page.waitForFunction(() => document.querySelectorAll('[data-testid="placement"] .scatterlayer .trace:nth-of-type(2) .points path').length === 30);
+  await page.getByTestId("cylinder").waitFor();
+  await page.getByTestId("placement").evaluate((e) => e.scrollIntoView({ block: "start" })); // the plot and the cylinder
+  await docShot("scan-complete");
+  const thumb = page.locator(".thumbs figure").nth(12);
+  await thumb.scrollIntoViewIfNeeded();
+  await thumb.locator("button.thumb").click();
+  await page.getByTestId("lightbox-viewer-caption").waitFor();
+  await page.waitForFunction(() => [...document.querySelectorAll('[data-testid="lightbox"] img')].every((i) => i.complete && i.naturalWidth > 0));
+  await docShot("lightbox");
+  await page.keyboard.press("Escape");
+  await page.goto(`${base}/#/archive`);
+  await page.getByTestId("scans").locator("tbody tr").nth(5).waitFor(); // the scans of the steps before
+  await docShot("archive");
 });
 
 await step("the first load: the entry chunk is small and compressed, plotly comes only with a plot (printed: first paint)", async () => {
