@@ -1,0 +1,186 @@
+"""The documentation site: built with --strict (a broken link, anchor or include fails), every CLI command, rig
+key, setting, BTFSCAN_* variable and API operation in its reference, every TOML example a valid rig file, every
+screenshot one the browser tests take, every benchmark result shown, and the README's tour run against a real
+server."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import re
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import httpx
+import pytest
+
+from btfscan.api.settings import Settings
+from btfscan.cli import build_parser
+from btfscan.rig.config import KEYS, parse_config
+from btfscan.store.db import upgrade
+from tests.api.test_serve import EXE, free_port, run
+
+ROOT = Path(__file__).resolve().parent.parent
+DOCS = ROOT / "docs"
+PAGES = sorted(DOCS.rglob("*.md"))
+
+
+@pytest.fixture(scope="module")
+def site(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    out = tmp_path_factory.mktemp("site")
+    env = {**os.environ, "NO_MKDOCS_2_WARNING": "1"}
+    build = [sys.executable, "-m", "mkdocs", "build", "--strict", "--site-dir", str(out)]
+    r = subprocess.run(build, cwd=ROOT, capture_output=True, text=True, timeout=600, env=env)
+    assert r.returncode == 0, r.stderr[-4000:]
+    assert "WARNING" not in r.stderr, r.stderr
+    return out
+
+
+def html(site: Path, page: str) -> str:
+    return (site / page).read_text(encoding="utf-8")
+
+
+def ids(text: str) -> set[str]:
+    return set(re.findall(r'\bid="([^"]+)"', text))
+
+
+def command_paths(parser: argparse.ArgumentParser, path: tuple[str, ...] = ("btfscan",)) -> Iterator[str]:
+    yield " ".join(path)
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            for name, sub in action.choices.items():
+                yield from command_paths(sub, (*path, name))
+
+
+def test_the_site_builds_strictly_with_every_page_in_the_navigation(site: Path) -> None:
+    for page in PAGES:
+        built = site / page.relative_to(DOCS).with_suffix(".html")
+        assert built.is_file(), f"{page} was not built"
+    assert (site / "reference" / "python.html").stat().st_size > 100_000  # mkdocstrings rendered the modules
+
+
+def test_every_command_has_its_help_in_the_cli_reference(site: Path) -> None:
+    page = html(site, "reference/cli.html")
+    anchors = ids(page)
+    commands = list(command_paths(build_parser()))
+    assert len(commands) > 30
+    for command in commands:
+        assert command.replace(" ", "-") in anchors, f"{command} is not in the CLI reference"
+        assert f"usage: {command}" in page, f"the reference lacks the --help of {command}"
+
+
+def test_every_rig_key_setting_and_variable_is_in_the_configuration_reference(site: Path) -> None:
+    page = html(site, "reference/configuration.html")
+    for table, keys in KEYS.items():
+        for key in keys:
+            assert f"<code>{key}</code>" in page, f"{table}.{key} is not in the configuration reference"
+    for name in Settings.model_fields:
+        assert f"BTFSCAN_{name.upper()}" in page
+    # every BTFSCAN_* variable any code reads, found in the sources themselves
+    sources = [*ROOT.glob("backend/**/*.py"), *ROOT.glob("tests/**/*.py"), *ROOT.glob("bench/*.py")]
+    sources += [ROOT / "frontend" / "e2e" / "run.mjs", ROOT / "docker-compose.yml"]
+    names = {m for f in sources for m in re.findall(r"BTFSCAN_[A-Z][A-Z0-9_]*", f.read_text(encoding="utf-8"))}
+    assert "BTFSCAN_DATABASE_URL" in names
+    for name in sorted(names):
+        assert name in page, f"{name} is read by the code but not in the configuration reference"
+
+
+def test_every_api_operation_and_schema_is_in_the_rest_reference(site: Path) -> None:
+    api = json.loads((ROOT / "frontend/src/lib/openapi.json").read_text(encoding="utf-8"))
+    anchors = ids(html(site, "reference/rest-api.html"))
+    for ops in api["paths"].values():
+        for op in ops.values():
+            assert op["operationId"] in anchors
+    for name in api["components"]["schemas"]:
+        assert f"schema-{name.lower()}" in anchors
+
+
+def toml_blocks() -> Iterator[tuple[str, str]]:
+    for page in [*PAGES, ROOT / "README.md"]:
+        for block in re.findall(r"```toml\n(.*?)```", page.read_text(encoding="utf-8"), re.S):
+            yield str(page.relative_to(ROOT)), block
+
+
+@pytest.mark.parametrize(("page", "block"), list(toml_blocks()))
+def test_every_toml_example_is_a_valid_rig_file(page: str, block: str) -> None:
+    if "[[rig]]" not in block:  # a fragment: one table of a rig
+        assert block.lstrip().startswith("[rig.camera]"), f"{page}: a TOML example that is not a rig file"
+        block = '[[rig]]\nname = "example"\n[rig.stage]\nkind = "simulated"\n' + block
+    assert parse_config(block, page)
+
+
+def test_every_screenshot_in_the_docs_is_one_the_browser_tests_take() -> None:
+    e2e = (ROOT / "frontend" / "e2e" / "run.mjs").read_text(encoding="utf-8")
+    taken = set(re.findall(r'docShot\("([\w-]+)"\)', e2e))
+    shown = set()
+    for page in [*PAGES, ROOT / "README.md"]:
+        shown |= set(re.findall(r"img/screens/([\w-]+)\.png", page.read_text(encoding="utf-8")))
+    assert shown, "the docs show no screenshot"
+    assert shown <= taken, f"pictures no browser test takes: {sorted(shown - taken)}"
+    for name in shown:
+        assert (DOCS / "img" / "screens" / f"{name}.png").is_file(), f"run make screenshots: {name}.png is missing"
+
+
+def test_every_benchmark_result_is_shown_and_no_figure_is_pasted() -> None:
+    text = "\n".join(p.read_text(encoding="utf-8") for p in PAGES)
+    tracked = subprocess.run(["git", "ls-files", "bench/results"], cwd=ROOT, capture_output=True, text=True)
+    results = [Path(line) for line in tracked.stdout.split()] if tracked.returncode == 0 else []
+    assert results, "bench/results holds no committed result"
+    for result in results:  # committed ones: a partial run of one benchmark (--only ...) may leave others
+        if result.suffix in (".txt", ".md"):
+            assert f'"bench/results/{result.name}"' in text, f"bench/results/{result.name} is in no page"
+    # a benchmark's printed lines ("median   12.3 ms") belong in its result file, not in a page
+    pasted = [line for line in text.splitlines() if re.search(r"(median|p95|mean)\s+\d+(\.\d+)? ms", line)]
+    assert pasted == []
+
+
+def python_blocks(page: Path) -> list[str]:
+    return re.findall(r"```python\n(.*?)```", page.read_text(encoding="utf-8"), re.S)
+
+
+@pytest.mark.timeout(600)
+def test_the_readme_tour_and_the_tutorial_work_against_a_real_server(tmp_path: Path) -> None:
+    db = f"sqlite:///{tmp_path / 'tour.db'}"
+    upgrade(db)
+    assert run("keys", "--url", db, "ensure", "--file", str(tmp_path / ".btfscan" / "admin-key")).returncode == 0
+    config = tmp_path / "rigs.toml"
+    config.write_text(
+        '[[rig]]\nname = "sim"\nexposures_ms = [0.25, 1, 4]\n[rig.stage]\nkind = "simulated"\ntime_scale = 0\n'
+        '[rig.camera]\nkind = "virtual"\nmaterial = "green-resin"\nsize = 32\n',
+        encoding="utf-8",
+    )
+    port = free_port()
+    cmd = [EXE, "serve", "--port", str(port), "--url", db, "--archive", str(tmp_path / "archive")]
+    log = open(tmp_path / "server.log", "w+b")  # noqa: SIM115 - closed after the server stops
+    server = subprocess.Popen([*cmd, "--config", str(config), "--log-level", "warning"], stderr=log)
+    try:
+        deadline = time.monotonic() + 60
+        while True:
+            try:
+                if httpx.get(f"http://127.0.0.1:{port}/api/health").json()["workers"]:
+                    break
+            except httpx.HTTPError:
+                pass
+            assert time.monotonic() < deadline, "the server did not come up"
+            time.sleep(0.1)
+        snippets = [*python_blocks(ROOT / "README.md"), *python_blocks(DOCS / "tutorial" / "first-scan.md")]
+        assert len(snippets) == 2
+        for i, snippet in enumerate(snippets):
+            script = tmp_path / f"tour{i}.py"
+            script.write_text(snippet.replace("127.0.0.1:8000", f"127.0.0.1:{port}"), encoding="utf-8")
+            r = subprocess.run([sys.executable, str(script)], cwd=tmp_path, capture_output=True, text=True, timeout=300)
+            assert r.returncode == 0, r.stderr
+            assert "sample 30 of 30" in r.stdout
+        assert len(list((tmp_path / "scans").glob("*/manifest.json"))) == 2  # both downloaded
+    finally:
+        server.send_signal(signal.SIGTERM)
+        server.wait(timeout=60)
+        log.seek(0)
+        err = log.read().decode()
+        log.close()
+    assert "Traceback" not in err
