@@ -1,6 +1,6 @@
 """Benchmarks of hemisphere scans: the 4-D samplers' decisions and memory, and travel-aware order.
 
-Prints numbers (README, "Benchmarks"); nothing is asserted.
+Prints numbers (kept in bench/results/hemisphere.txt; the docs: results/benchmarks.md); nothing is asserted.
 
 .venv/bin/python bench/hemisphere.py [--material random:1000] [--size 64] [--batch 16]
 """

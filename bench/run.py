@@ -1,4 +1,5 @@
-"""Benchmarks of the sampling core; prints numbers (see README, "Benchmarks"). Not a test: nothing is asserted.
+"""Benchmarks of the sampling core; prints numbers, kept in bench/results/run.txt (the docs:
+results/benchmarks.md). Not a test: nothing is asserted.
 
 .venv/bin/python bench/run.py [--size 512] [--repeat 20]
 """

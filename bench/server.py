@@ -1,4 +1,5 @@
-"""Benchmarks of the lab server; prints numbers (see README, "Benchmarks"). Not a test: nothing is asserted.
+"""Benchmarks of the lab server; prints numbers, kept in bench/results/server.txt (the docs:
+results/benchmarks.md). Not a test: nothing is asserted.
 
 .venv/bin/python bench/server.py [--only pipeline|archive|watchers] [--postgres URL]
 

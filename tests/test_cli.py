@@ -114,7 +114,9 @@ def test_experiment_reproduces_the_papers_table_on_small_images(tmp_path: Path) 
     margins = next(line for line in summary.splitlines() if line.startswith("| green-resin | "))
     cells = [c.strip() for c in margins.strip("|").split("|")]
     assert [float(c) for c in (cells[1], cells[2], cells[4], cells[5])]  # signed numbers
-    assert cells[3] in ("29", "30") and cells[6] in ("29", "30") and cells[7] == "not measured"
+    assert cells[3] in ("29", "30")
+    assert cells[6] in ("29", "30")
+    assert cells[7] == "not measured"
     data = json.loads((tmp_path / "a/summary.json").read_text())
     assert set(data) == {"green-resin", "black-velvet"}
     assert np.isfinite([s["ssim"] for s in data["green-resin"]["scores"]]).all()

@@ -1,4 +1,5 @@
-"""Direction sets and hemisphere plans: the sets the README names, the product, what a rig cannot reach."""
+"""Direction sets and hemisphere plans: the sets the docs name (explanation/hemisphere.md), the product, what a
+rig cannot reach."""
 
 from __future__ import annotations
 

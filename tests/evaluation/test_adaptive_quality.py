@@ -1,5 +1,5 @@
 """The default strategy against both baselines: the four named materials and the first eight report seeds
-of the family, 32 px images, n = 10 .. 60 (the benchmark's small version; the README has the full one).
+of the family, 32 px images, n = 10 .. 60 (the benchmark's small version; docs/results/strategies.md has the full one).
 
 What the design promises and this holds it to: from n = 30 on, never below the better of uniform and the
 paper's rule by more than 0.002 SSIM (far below what anyone can see); below that, where a handful of

@@ -1,6 +1,7 @@
 """The benchmark's scorer and oracle, and the command that runs them.
 
-The column-wise SSIM must be the README's score (scikit-image on the rendered cylinder), and the oracle
+The column-wise SSIM must be the evaluation protocol's score
+(docs/explanation/evaluation.md: scikit-image on the rendered cylinder), and the oracle
 must be greedy in that score: each sample it adds is the best single addition there is.
 """
 

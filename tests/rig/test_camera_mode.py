@@ -26,7 +26,8 @@ from btfscan.rig.stage import SimulatedStage
 
 KIN = Kinematics()
 EXPOSURES = (0.00025, 0.001, 0.004, 0.016, 0.064)
-# a material of the random family nobody tuned the pipeline on, at a grid this camera resolves (see README)
+# a material of the random family nobody tuned the pipeline on, at a grid this camera resolves
+# (docs/explanation/camera-mode.md)
 MATERIAL = "random:4242"
 TEXELS = 128
 

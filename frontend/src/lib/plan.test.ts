@@ -41,7 +41,7 @@ describe("hemisphere direction sets", () => {
     const ubo = setDirections("ubo81");
     expect(Array.isArray(ubo) && ubo.length).toBe(81);
     const rings = setDirections({ theta_step: 15, theta_max: 75 });
-    expect(Array.isArray(rings) && rings.length).toBe(80); // 1, 6, 12, 17, 21, 23 as the README says
+    expect(Array.isArray(rings) && rings.length).toBe(80); // 1, 6, 12, 17, 21, 23 as the docs say (explanation/hemisphere.md)
     const small = setDirections({ theta_step: 30, theta_max: 60 });
     expect(small).toContainEqual([60, 36]);
     expect(Array.isArray(small) && small.length).toBe(17);

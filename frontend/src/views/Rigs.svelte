@@ -153,6 +153,6 @@
       {/if}
     </section>
   {:else}
-    {#if loaded}<p class="muted">No rigs are configured on this server (see the README: rigs.toml).</p>{:else if !error}<p class="muted">Loading…</p>{/if}
+    {#if loaded}<p class="muted">No rigs are configured on this server (see the docs: reference/configuration.html, rigs.toml).</p>{:else if !error}<p class="muted">Loading…</p>{/if}
   {/each}
 </div>
