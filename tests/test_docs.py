@@ -9,21 +9,18 @@ import argparse
 import json
 import os
 import re
-import signal
 import subprocess
 import sys
-import time
 from collections.abc import Iterator
 from pathlib import Path
 
-import httpx
 import pytest
 
 from btfscan.api.settings import Settings
 from btfscan.cli import build_parser
 from btfscan.rig.config import KEYS, parse_config
 from btfscan.store.db import upgrade
-from tests.api.test_serve import EXE, free_port, run
+from tests.api.test_serve import run, served
 
 ROOT = Path(__file__).resolve().parent.parent
 DOCS = ROOT / "docs"
@@ -154,33 +151,14 @@ def test_the_readme_tour_and_the_tutorial_work_against_a_real_server(tmp_path: P
         '[rig.camera]\nkind = "virtual"\nmaterial = "green-resin"\nsize = 32\n',
         encoding="utf-8",
     )
-    port = free_port()
-    cmd = [EXE, "serve", "--port", str(port), "--url", db, "--archive", str(tmp_path / "archive")]
-    log = open(tmp_path / "server.log", "w+b")  # noqa: SIM115 - closed after the server stops
-    server = subprocess.Popen([*cmd, "--config", str(config), "--log-level", "warning"], stderr=log)
-    try:
-        deadline = time.monotonic() + 60
-        while True:
-            try:
-                if httpx.get(f"http://127.0.0.1:{port}/api/health").json()["workers"]:
-                    break
-            except httpx.HTTPError:
-                pass
-            assert time.monotonic() < deadline, "the server did not come up"
-            time.sleep(0.1)
+    with served(db, tmp_path, config, log_level="warning") as server:
         snippets = [*python_blocks(ROOT / "README.md"), *python_blocks(DOCS / "tutorial" / "first-scan.md")]
         assert len(snippets) == 2
         for i, snippet in enumerate(snippets):
             script = tmp_path / f"tour{i}.py"
-            script.write_text(snippet.replace("127.0.0.1:8000", f"127.0.0.1:{port}"), encoding="utf-8")
+            script.write_text(snippet.replace("http://127.0.0.1:8000", server.url), encoding="utf-8")
             r = subprocess.run([sys.executable, str(script)], cwd=tmp_path, capture_output=True, text=True, timeout=300)
             assert r.returncode == 0, r.stderr
             assert "sample 30 of 30" in r.stdout
         assert len(list((tmp_path / "scans").glob("*/manifest.json"))) == 2  # both downloaded
-    finally:
-        server.send_signal(signal.SIGTERM)
-        server.wait(timeout=60)
-        log.seek(0)
-        err = log.read().decode()
-        log.close()
-    assert "Traceback" not in err
+    assert "Traceback" not in server.log

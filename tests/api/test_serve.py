@@ -9,6 +9,9 @@ import socket
 import subprocess
 import sys
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass
 from pathlib import Path
 
 import httpx
@@ -30,6 +33,41 @@ def free_port() -> int:
         return int(s.getsockname()[1])
 
 
+@dataclass
+class Served:
+    """A `btfscan serve` process: its URL; once stopped, its exit code and its log."""
+
+    url: str
+    returncode: int | None = None
+    log: str = ""
+
+
+@contextmanager
+def served(db_url: str, tmp_path: Path, config: Path, log_level: str = "info") -> Iterator[Served]:
+    """`btfscan serve` on a free port until its workers are up; stopped with SIGTERM afterwards."""
+    port = free_port()
+    cmd = [EXE, "serve", "--port", str(port), "--url", db_url, "--archive", str(tmp_path / "archive")]
+    result = Served(f"http://127.0.0.1:{port}")
+    with open(tmp_path / "server.log", "w+b") as log:
+        server = subprocess.Popen([*cmd, "--config", str(config), "--log-level", log_level], stderr=log)
+        try:
+            deadline = time.monotonic() + 60
+            while True:
+                try:
+                    if httpx.get(f"{result.url}/api/health").json()["workers"]:
+                        break
+                except httpx.HTTPError:
+                    pass
+                assert time.monotonic() < deadline, "the server did not come up"
+                time.sleep(0.1)
+            yield result
+        finally:
+            server.send_signal(signal.SIGTERM)
+            result.returncode = server.wait(timeout=60)
+            log.seek(0)
+            result.log = log.read().decode()
+
+
 def test_serve_refuses_an_outdated_schema(tmp_path: Path) -> None:
     r = run("serve", "--url", f"sqlite:///{tmp_path / 'new.db'}", "--port", str(free_port()))
     assert r.returncode == 2
@@ -49,22 +87,9 @@ def test_the_server_and_the_command_line_client(db_url: str, tmp_path: Path) -> 
 
     config = tmp_path / "rigs.toml"
     config.write_text(RIGS.format(time_scale=0), encoding="utf-8")
-    port = free_port()
-    server_url = f"http://127.0.0.1:{port}"
-    cmd = [EXE, "serve", "--port", str(port), "--url", db_url, "--archive", str(tmp_path / "archive")]
-    log = open(tmp_path / "server.log", "w+b")  # noqa: SIM115 - closed after the server stops
-    server = subprocess.Popen([*cmd, "--config", str(config), "--log-level", "info"], stderr=log)
-    try:
-        deadline = time.monotonic() + 60
-        while True:
-            try:
-                if httpx.get(f"{server_url}/api/health").json()["workers"] == ["worker-sim"]:
-                    break
-            except httpx.HTTPError:
-                pass
-            assert time.monotonic() < deadline, "the server did not come up"
-            time.sleep(0.1)
-        env = {**os.environ, "BTFSCAN_SERVER": server_url, "BTFSCAN_KEY": operator}
+    with served(db_url, tmp_path, config) as server:
+        assert httpx.get(f"{server.url}/api/health").json()["workers"] == ["worker-sim"]
+        env = {**os.environ, "BTFSCAN_SERVER": server.url, "BTFSCAN_KEY": operator}
         path = ["--start", "-30", "--stop", "30", "--resolution", "2", "--light-offset", "-10"]
         done = run("submit", "--material", "green-resin", "-n", "4", *path, "--tag", "cli", "--wait", env=env)
         assert done.returncode == 0, done.stderr
@@ -91,14 +116,8 @@ def test_the_server_and_the_command_line_client(db_url: str, tmp_path: Path) -> 
         dataset = load_dataset(tmp_path / "down" / "scan000001")
         assert len(dataset.samples) == 4
         assert dataset.material == "green-resin"
-    finally:
-        server.send_signal(signal.SIGTERM)
-        server.wait(timeout=60)
-        log.seek(0)
-        err = log.read().decode()
-        log.close()
-    assert server.returncode in (0, -signal.SIGTERM), err  # uvicorn re-raises the signal once shut down
-    assert "Traceback" not in err
-    assert "WebSocket /api/events?job=1&key=***" in err
-    assert operator not in err  # keys never reach the log
-    assert viewer not in err
+    assert server.returncode in (0, -signal.SIGTERM), server.log  # uvicorn re-raises the signal once shut down
+    assert "Traceback" not in server.log
+    assert "WebSocket /api/events?job=1&key=***" in server.log
+    assert operator not in server.log  # keys never reach the log
+    assert viewer not in server.log
