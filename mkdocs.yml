@@ -30,6 +30,8 @@ theme:
       scheme: slate
       toggle: { icon: material/weather-sunny, name: Light theme }
   font: false # no fonts from Google's servers: a lab's network may not reach them
+extra_css:
+  - stylesheets/extra.css
 markdown_extensions:
   - admonition
   - attr_list
