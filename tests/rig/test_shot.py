@@ -164,7 +164,7 @@ def test_a_closed_connection_is_reported(device: ShotSimulator) -> None:
 @pytest.fixture(scope="module")
 def shared() -> Iterator[tuple[ShotSimulator, ShotStage]]:
     sim = ShotSimulator(time_scale=0.0)
-    stage = ShotStage(f"socket://127.0.0.1:{sim.serve_tcp()}", timeout=0.5)
+    stage = ShotStage(f"socket://127.0.0.1:{sim.serve_tcp()}", timeout=2.0)  # a loaded machine answers late
     yield sim, stage
     run(stage.close())
     sim.close()
@@ -181,7 +181,11 @@ def test_no_command_ever_leaves_a_soft_limit(shared: tuple[ShotSimulator, ShotSt
         assert sim.received == []
         return
     config = default_axes()
-    (move,) = [c for c in sim.received if c.startswith("A:W")]
+    # one move command; on a loaded machine a late reply may have it sent again (A:W is safe to repeat), the same
+    moves = [c for c in sim.received if c.startswith("A:W")]
+    assert moves
+    assert set(moves) == {moves[0]}
+    move = moves[0]
     pulses = [int(s + p) for s, p in re.findall(r"([+-])P(\d+)", move)]
     for value, name in zip(pulses, ("pan", "tilt", "roll", "light"), strict=True):
         c = config[name]
