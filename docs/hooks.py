@@ -83,34 +83,22 @@ def bench_value(name: str, path: str, fmt: str | None, where: str) -> str:
 # ---------------------------------------------------------------- the command line
 
 
-def commands(parser: argparse.ArgumentParser, path: tuple[str, ...] = ("btfscan",)) -> Iterator[tuple[str, ...]]:
-    """Every command path of the parser, depth first: ("btfscan",), ("btfscan", "rig"), ("btfscan", "rig", "move")..."""
-    yield path
-    for _, sub in subcommands(parser):
-        yield from commands(sub, (*path, sub.prog.split()[-1]))
-
-
-def subcommands(parser: argparse.ArgumentParser) -> list[tuple[str, argparse.ArgumentParser]]:
-    """(help line, parser) of each subcommand, in the order they were added."""
-    out = []
+def commands(
+    parser: argparse.ArgumentParser, path: tuple[str, ...] = ("btfscan",), summary: str = ""
+) -> Iterator[tuple[str, argparse.ArgumentParser, str]]:
+    """(command, its parser, its help line) for every command of the parser, depth first."""
+    yield " ".join(path), parser, summary
     for action in parser._actions:
         if isinstance(action, argparse._SubParsersAction):
             helps = {a.dest: a.help or "" for a in action._choices_actions}
-            out += [(helps.get(name, ""), sub) for name, sub in action.choices.items()]
-    return out
-
-
-def parser_of(parser: argparse.ArgumentParser, path: tuple[str, ...]) -> argparse.ArgumentParser:
-    for word in path[1:]:
-        parser = next(sub for _, sub in subcommands(parser) if sub.prog.split()[-1] == word)
-    return parser
+            for name, sub in action.choices.items():
+                yield from commands(sub, (*path, name), helps.get(name, ""))
 
 
 def cli_page() -> str:
     os.environ["COLUMNS"] = "110"  # argparse wraps help to the terminal's width: the same on every machine
     from btfscan.cli import build_parser
 
-    root = build_parser()
     lines = [
         "# Command line",
         "",
@@ -122,15 +110,11 @@ def cli_page() -> str:
         "| command | what it does |",
         "| --- | --- |",
     ]
-    paths = list(commands(root))
-    for path in paths[1:]:
-        parent = parser_of(root, path[:-1])
-        summary = next(h for h, sub in subcommands(parent) if sub.prog.split()[-1] == path[-1])
-        name = " ".join(path)
-        lines.append(f"| [`{name}`](#{anchor(name)}) | {cell(summary or parser_of(root, path).description or '')} |")
-    for path in paths:
-        name = " ".join(path)
-        lines += ["", f"## {name}", "", "```text", parser_of(root, path).format_help().rstrip(), "```"]
+    every = list(commands(build_parser()))
+    for name, parser, summary in every[1:]:
+        lines.append(f"| [`{name}`](#{anchor(name)}) | {cell(summary or parser.description or '')} |")
+    for name, parser, _ in every:
+        lines += ["", f"## {name}", "", "```text", parser.format_help().rstrip(), "```"]
     return "\n".join(lines) + "\n"
 
 
