@@ -11,7 +11,7 @@ import os
 import shutil
 import sys
 import zipfile
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Callable, Iterable, Sequence, Sized
 from pathlib import Path
 from typing import IO, TypeVar
 
@@ -61,10 +61,17 @@ T = TypeVar("T")
 
 
 def _bar(desc: str) -> Callable[[Iterable[T]], Iterable[T]]:
-    """A progress bar on stderr (shown on a terminal only) over a finite iterable."""
+    """A progress bar on stderr (shown on a terminal only) over a finite iterable.
+
+    Items with a length are iterated as they come (the benchmarks' results arrive one material at a time);
+    anything else is listed first, to know the total.
+    """
 
     def wrap(items: Iterable[T]) -> Iterable[T]:
-        bar: Iterable[T] = tqdm(list(items), desc=desc, leave=False, file=sys.stderr, mininterval=0.5, disable=None)
+        sized = items if isinstance(items, Sized) else list(items)
+        bar: Iterable[T] = tqdm(
+            iter(sized), total=len(sized), desc=desc, leave=False, file=sys.stderr, mininterval=0.5, disable=None
+        )
         return bar
 
     return wrap

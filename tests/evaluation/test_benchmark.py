@@ -8,14 +8,22 @@ must be greedy in that score: each sample it adds is the best single addition th
 from __future__ import annotations
 
 import json
+from collections.abc import Iterable, Iterator, Sized
 from functools import cache
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from btfscan.cli import main
-from btfscan.evaluation.benchmark import PATH, Cylinder, MaterialResult, dense_luminance, summary
+from btfscan.cli import _bar, main
+from btfscan.evaluation.benchmark import (
+    PATH,
+    Cylinder,
+    MaterialResult,
+    dense_luminance,
+    run_benchmark,
+    summary,
+)
 from btfscan.evaluation.cylinder import render_cylinder
 from btfscan.evaluation.metrics import ssim
 
@@ -89,6 +97,22 @@ def test_benchmark_strategies_prints_and_writes_its_table(tmp_path: Path, capsys
     (out / "dense" / "random-1000-16.npy").write_bytes(b"not a numpy file")  # a damaged cache is rendered again
     assert main([*args, "--width", "64", "--out", str(out)]) == 0
     assert capsys.readouterr().out.splitlines()[4] == text.splitlines()[4]
+
+
+def test_the_progress_bar_sees_each_material_as_it_is_scored(tmp_path: Path) -> None:
+    materials = ["random:1000", "random:1001", "random:1002"]
+    seen: list[tuple[str, int]] = []
+
+    def progress(results: Iterable[MaterialResult]) -> Iterator[MaterialResult]:
+        assert isinstance(results, Sized)
+        assert len(results) == 3  # the total, before any result is in
+        for r in _bar("materials")(results):
+            seen.append((r.material, len(list(tmp_path.iterdir()))))  # each scored material leaves its cache
+            yield r
+
+    found = run_benchmark(materials, (10,), size=16, cache=tmp_path, width=64, progress=progress)
+    assert [r.material for r in found] == materials
+    assert seen == [("random:1000", 1), ("random:1001", 2), ("random:1002", 3)]
 
 
 @pytest.mark.parametrize(

@@ -18,10 +18,11 @@ import itertools
 import json
 import math
 import os
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict, dataclass
 from pathlib import Path
+from typing import Generic, TypeVar
 
 import numpy as np
 from numpy.typing import NDArray
@@ -45,6 +46,21 @@ GAP_FLOOR = 0.001  # materials whose oracle gains less than this over uniform ca
 LOSS_TOLERANCE = 0.002  # adaptive "loses" where it is below max(uniform, paper) by more than this
 
 Array = NDArray[np.float64]
+R = TypeVar("R")
+
+
+@dataclass
+class Counted(Generic[R]):
+    """Results as they arrive, with how many there will be: a progress bar can show both without waiting."""
+
+    results: Iterator[R]
+    count: int
+
+    def __iter__(self) -> Iterator[R]:
+        return self.results
+
+    def __len__(self) -> int:
+        return self.count
 
 
 def _box_rows(a: Array) -> Array:
@@ -266,9 +282,9 @@ def run_benchmark(
     """Score every material (in `jobs` processes); results in the order of `materials`."""
     tasks = [(m, tuple(ns), size, cache, width) for m in materials]
     if jobs <= 1:
-        return list(progress(map(_score, tasks)))
+        return list(progress(Counted(map(_score, tasks), len(tasks))))
     with ProcessPoolExecutor(max_workers=jobs) as pool:
-        return list(progress(pool.map(_score, tasks, chunksize=1)))
+        return list(progress(Counted(pool.map(_score, tasks, chunksize=1), len(tasks))))
 
 
 def summary(results: Sequence[MaterialResult]) -> tuple[str, dict[str, object]]:
@@ -393,9 +409,9 @@ def run_hemisphere_benchmark(
 ) -> list[HemisphereResult]:
     tasks = [(m, plan, tuple(ns), size) for m in materials]
     if jobs <= 1:
-        return list(progress(map(_score_hemisphere, tasks)))
+        return list(progress(Counted(map(_score_hemisphere, tasks), len(tasks))))
     with ProcessPoolExecutor(max_workers=jobs) as pool:
-        return list(progress(pool.map(_score_hemisphere, tasks, chunksize=1)))
+        return list(progress(Counted(pool.map(_score_hemisphere, tasks, chunksize=1), len(tasks))))
 
 
 def hemisphere_summary(results: Sequence[HemisphereResult], plan: str, pairs: int) -> tuple[str, dict[str, object]]:
