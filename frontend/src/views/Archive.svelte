@@ -3,6 +3,7 @@
   // share), sortable columns, rows that open their scan, and a zip import with its upload's progress.
   import { onMount } from "svelte";
   import { api, apiKey, type ScanPage } from "../lib/api";
+  import { Latest } from "../lib/latest";
   import { denied } from "../lib/session.svelte";
 
   const LIMIT = 25;
@@ -15,6 +16,7 @@
   let page = $state<ScanPage | null>(null);
   let error = $state<string | null>(null);
   let loading = $state(false);
+  const latest = new Latest(); // one filter's answer may arrive after the next one's: the older is dropped
 
   const backwards = $derived(!!f.since && !!f.until && f.since > f.until);
   const offset = $derived(Number(f.offset) || 0);
@@ -23,17 +25,20 @@
   async function load(): Promise<void> {
     if (backwards) return;
     loading = true;
+    const ticket = latest.ticket();
     try {
-      page = await api.scans({
+      const answer = await api.scans({
         q: f.q, material: f.material, tag: f.tag, rig: f.rig, status: f.status, sort: f.sort, limit: LIMIT, offset,
         since: f.since ? `${f.since}T00:00:00Z` : undefined,
         until: f.until ? `${f.until}T23:59:59Z` : undefined,
       });
+      if (!latest.fresh(ticket)) return; // the answer to an older filter, after the newer one's
+      page = answer;
       error = null;
     } catch (e) {
-      error = (e as Error).message;
+      if (latest.fresh(ticket)) error = (e as Error).message;
     } finally {
-      loading = false;
+      if (latest.fresh(ticket)) loading = false;
     }
   }
 

@@ -4,6 +4,7 @@
   import { clockTime, connection, onReconnect } from "../lib/connection.svelte";
   import { EventStream } from "../lib/events";
   import { calibrationText } from "../lib/calibration";
+  import { Latest } from "../lib/latest";
   import { applySample } from "../lib/live";
   import { duration, moved } from "../lib/plan";
   import { denied } from "../lib/session.svelte";
@@ -17,12 +18,15 @@
   let stream: EventStream | null = null;
   let timer: ReturnType<typeof setInterval> | undefined;
   let offReconnect: (() => void) | undefined;
+  const latest = new Latest(); // loads answered out of order (events, the 5 s timer, actions): the older is dropped
 
   async function load(): Promise<void> {
+    const ticket = latest.ticket();
     try {
-      [rigs, jobs] = await Promise.all([api.rigs(), api.jobs({ limit: 200 })]);
-      const entries = await Promise.all(rigs.map(async (r) => [r.name, await api.rigEvents(r.name, 12)] as const));
-      logs = Object.fromEntries(entries);
+      const [rs, js] = await Promise.all([api.rigs(), api.jobs({ limit: 200 })]);
+      const entries = await Promise.all(rs.map(async (r) => [r.name, await api.rigEvents(r.name, 12)] as const));
+      if (!latest.fresh(ticket)) return; // a later load is shown already
+      [rigs, jobs, logs] = [rs, js, Object.fromEntries(entries)];
       loaded = true;
       error = null;
     } catch (e) {

@@ -5,6 +5,7 @@
   import { api, ApiError, type Job, type LogEvent, type Rig, type Scan } from "../lib/api";
   import { clockTime, connection, onReconnect } from "../lib/connection.svelte";
   import { EventStream } from "../lib/events";
+  import { Latest } from "../lib/latest";
   import { duration } from "../lib/plan";
   import { denied } from "../lib/session.svelte";
   import NotFound from "./NotFound.svelte";
@@ -21,20 +22,27 @@
   let version = $state(0); // bumps with every stored sample: the scan view reloads
   let now = $state(Date.now());
   let stream: EventStream | null = null;
+  const latest = new Latest(); // loads and actions answered out of order: the older answer is dropped
   const FINAL = ["completed", "failed", "cancelled"];
 
   async function load(): Promise<void> {
+    const ticket = latest.ticket();
     try {
+      let [j, s] = [job, scan];
       if (jobId !== undefined) {
-        job = await api.job(jobId);
-        if (job.scan_id !== null && scan?.id !== job.scan_id) scan = await api.scan(job.scan_id);
+        j = await api.job(jobId);
+        if (j.scan_id !== null && s?.id !== j.scan_id) s = await api.scan(j.scan_id);
       } else if (scanId !== undefined) {
-        scan = await api.scan(scanId);
-        if (scan.job_id !== null) job = await api.job(scan.job_id);
+        s = await api.scan(scanId);
+        if (s.job_id !== null) j = await api.job(s.job_id);
       }
-      if (job) {
-        [rig, log] = await Promise.all([api.rigs().then((rs) => rs.find((r) => r.name === job!.rig) ?? null), api.jobEvents(job.id)]);
-        if (!stream && !FINAL.includes(job.state)) follow(job.id);
+      if (!latest.fresh(ticket)) return; // a later answer is shown already
+      [job, scan] = [j, s];
+      if (j) {
+        const [r, l] = await Promise.all([api.rigs().then((rs) => rs.find((x) => x.name === j.rig) ?? null), api.jobEvents(j.id)]);
+        if (!latest.fresh(ticket)) return;
+        [rig, log] = [r, l];
+        if (!stream && !FINAL.includes(j.state)) follow(j.id);
       }
       error = null;
     } catch (e) {
@@ -76,8 +84,10 @@
     if (!job) return;
     if (action === "cancel" && !confirm(`Cancel ${scan ? `scan ${scan.id}` : `job ${job.id}`}? The samples taken so far are kept.`)) return;
     acting = action;
+    const ticket = latest.ticket();
     try {
-      job = await api.act(job.id, action);
+      const answer = await api.act(job.id, action);
+      if (latest.fresh(ticket)) job = answer;
       error = null;
       await load();
     } catch (e) {

@@ -5,6 +5,7 @@
   import { api, fileUrl, type Job, type Rig } from "../lib/api";
   import { clockTime, connection, onReconnect } from "../lib/connection.svelte";
   import { EventStream } from "../lib/events";
+  import { Latest } from "../lib/latest";
   import { applySample } from "../lib/live";
   import { duration } from "../lib/plan";
 
@@ -16,10 +17,14 @@
   let timer: ReturnType<typeof setInterval> | undefined;
   let off: (() => void) | undefined;
   let now = $state(Date.now());
+  const latest = new Latest(); // loads answered out of order: the older is dropped
 
   async function load(): Promise<void> {
+    const ticket = latest.ticket();
     try {
-      [rigs, jobs] = await Promise.all([api.rigs(), api.jobs({ limit: 100 })]);
+      const answer = await Promise.all([api.rigs(), api.jobs({ limit: 100 })]);
+      if (!latest.fresh(ticket)) return; // a later load is shown already
+      [rigs, jobs] = answer;
       error = null;
     } catch (e) {
       error = (e as Error).message;
