@@ -64,14 +64,12 @@ def _bar(desc: str) -> Callable[[Iterable[T]], Iterable[T]]:
     """A progress bar on stderr (shown on a terminal only) over a finite iterable.
 
     Items with a length are iterated as they come (the benchmarks' results arrive one material at a time);
-    anything else is listed first, to know the total.
+    anything else is listed first, so that tqdm knows the total.
     """
 
     def wrap(items: Iterable[T]) -> Iterable[T]:
         sized = items if isinstance(items, Sized) else list(items)
-        bar: Iterable[T] = tqdm(
-            iter(sized), total=len(sized), desc=desc, leave=False, file=sys.stderr, mininterval=0.5, disable=None
-        )
+        bar: Iterable[T] = tqdm(sized, desc=desc, leave=False, file=sys.stderr, mininterval=0.5, disable=None)
         return bar
 
     return wrap
