@@ -1,6 +1,7 @@
 """Dataset folders: `manifest.json` plus `images/*.exr`, the format scans are exchanged and archived in.
 
-`load_dataset` validates the manifest and that every image file exists; `Dataset.image` reads one image.
+`load_dataset` validates the manifest and that every image file exists; `Dataset.image` reads one image;
+`DenseScan` holds every image of a dense in-plane dataset (what a replay camera serves and evaluations replay).
 Every problem is a `DatasetError` that names the file and what is wrong with it.
 """
 
@@ -10,7 +11,7 @@ import itertools
 import json
 import math
 import os
-from collections.abc import Iterable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
 from fractions import Fraction
 from functools import reduce
@@ -18,9 +19,9 @@ from pathlib import Path
 from typing import Any
 
 from btfscan.exr import ExrError, read_exr, write_exr
-from btfscan.geometry import Direction, InPlanePath, exact
+from btfscan.geometry import Direction, InPlanePath, Point, exact
 from btfscan.hemisphere import HemispherePlan
-from btfscan.imaging import Image
+from btfscan.imaging import Image, mean_luminance
 
 FORMAT = "btf-scan"
 VERSION = 1
@@ -195,3 +196,39 @@ def infer_path(samples: list[Sample], where: Path) -> InPlanePath:
 def _fraction_gcd(a: Fraction, b: Fraction) -> Fraction:
     den = a.denominator * b.denominator
     return Fraction(math.gcd(a.numerator * b.denominator, b.numerator * a.denominator), den)
+
+
+@dataclass(eq=False)  # compared by identity: evaluation caches what it derives from one (its cylinder)
+class DenseScan:
+    """All images of a dense in-plane scan, keyed by signed view angle t."""
+
+    material: str
+    path: InPlanePath
+    images: dict[float, Image]
+
+    @staticmethod
+    def from_dataset(dataset: Dataset, progress: Callable[[Iterable[int]], Iterable[int]] = iter) -> DenseScan:
+        path = dataset.in_plane_path()
+        images: dict[float, Image] = {}
+        for i in progress(range(len(dataset.samples))):
+            s = dataset.samples[i]
+            try:
+                t = path.t_of(s.light, s.view)
+                path.point(t)
+            except ValueError as e:
+                raise DatasetError(f"{dataset.root}: sample {i} ({s.image}): {e}") from e
+            images[t] = dataset.image(i)
+        shapes = {im.shape for im in images.values()}
+        if len(shapes) != 1:
+            raise DatasetError(f"{dataset.root}: images differ in size: {sorted(shapes)}")
+        return DenseScan(dataset.material, path, images)
+
+    def image_at(self, point: Point) -> Image:
+        t = self.path.t(point)
+        if t not in self.images:
+            nearest = min(self.images, key=lambda s: abs(s - t))
+            raise DatasetError(f"the dense scan has no image at t={t:g}; the nearest is t={nearest:g}")
+        return self.images[t]
+
+    def mean_luminance(self) -> dict[float, float]:
+        return {t: mean_luminance(im) for t, im in sorted(self.images.items())}

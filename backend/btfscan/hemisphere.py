@@ -12,9 +12,10 @@ Direction sets (a JSON spec is the string or the object):
 
 A hemisphere plan `{"kind": "hemisphere", "lights": SET, "views": SET}` is the product of the two sets,
 views outer and lights inner (a fixed camera turns the sample for a new view, the light arm alone for a new
-light). Bound to a rig (`on_rig`), it drops the pairs the rig cannot reach and keeps each with the reason
-its kinematics gives (the light arm too close to the camera, a stage limit). Samplers see the plan's pairs
-as positions 0..m-1 of a one-axis grid, as for an explicit list; 4-D samplers read the directions.
+light). Bound to a rig (`on_rig`), it drops the pairs the rig cannot reach and keeps each with the reason the
+rig's `Reach` gives (the light arm too close to the camera, a stage limit): a plan knows nothing of stages.
+Samplers see the plan's pairs as positions 0..m-1 of a one-axis grid, as for an explicit list; 4-D samplers
+read the directions.
 """
 
 from __future__ import annotations
@@ -23,13 +24,12 @@ import json
 import math
 from dataclasses import dataclass, field
 from functools import cached_property
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 from numpy.typing import NDArray
 
 from btfscan.geometry import Direction, PairSequence
-from btfscan.rig.kinematics import Kinematics
 
 UBO81_RINGS = ((0.0, 1), (15.0, 6), (30.0, 12), (45.0, 18), (60.0, 20), (75.0, 24))
 MAX_DIRECTIONS = 10_000  # a direction set larger than this is a typo, not a scan (ubo81 has 81)
@@ -125,6 +125,17 @@ class DirectionSet:
         return np.array([d.vector() for d in self.directions])
 
 
+class Reach(Protocol):
+    """What a plan needs of a rig (its kinematics provide it): which pairs it cannot reach, and why. Hashable,
+    since bound plans are cached per rig."""
+
+    def unreachable(self, pairs: list[tuple[Direction, Direction]]) -> list[str | None]:
+        """For each (light, view) pair, None if the rig reaches it, else the reason it does not."""
+        ...
+
+    def __hash__(self) -> int: ...
+
+
 @dataclass(frozen=True)
 class Excluded:
     """A pair of the product the rig cannot reach, and why."""
@@ -157,11 +168,11 @@ class HemispherePlan(PairSequence):
     def _index(self) -> dict[tuple[Direction, Direction], int]:
         return {pair: k for k, pair in enumerate(self.pairs)}
 
-    def on_rig(self, kinematics: Kinematics) -> HemispherePlan:
-        """The plan without the pairs `kinematics` cannot reach, each kept in `excluded` with its reason."""
+    def on_rig(self, reach: Reach) -> HemispherePlan:
+        """The plan without the pairs `reach` says the rig cannot reach, each kept in `excluded` with its reason."""
         product = [(light, view) for view in self.views.directions for light in self.lights.directions]
-        _, errors = kinematics.inverse_many(product)  # vectorised: 6,561 pairs in a few ms
-        excluded = [Excluded(light, view, str(e)) for (light, view), e in zip(product, errors, strict=True) if e]
+        reasons = reach.unreachable(product)
+        excluded = [Excluded(light, view, why) for (light, view), why in zip(product, reasons, strict=True) if why]
         plan = HemispherePlan(self.lights, self.views, tuple(excluded))
         if len(plan.pairs) < 2:
             raise ValueError(f"the rig reaches only {len(plan.pairs)} of the plan's {self.size} (light, view) pairs")

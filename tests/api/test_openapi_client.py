@@ -5,7 +5,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from btfscan.cli_server import openapi_schema
+from btfscan.cli.server import openapi_schema
 
 COPY = Path(__file__).resolve().parents[2] / "frontend" / "src" / "lib" / "openapi.json"
 

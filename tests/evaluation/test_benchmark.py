@@ -15,7 +15,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from btfscan.cli import _bar, main
+from btfscan.cli import main
+from btfscan.cli.args import bar as _bar
 from btfscan.evaluation.benchmark import (
     PATH,
     Cylinder,

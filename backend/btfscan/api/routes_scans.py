@@ -44,9 +44,8 @@ from btfscan.api.schemas import (
     has_nul,
 )
 from btfscan.api.zipimport import keep_images, manifest_tags, manifest_text, unpack
-from btfscan.dataset import MANIFEST, Dataset, DatasetError, load_dataset, manifest
+from btfscan.dataset import MANIFEST, Dataset, DatasetError, DenseScan, load_dataset, manifest
 from btfscan.evaluation.cylinder import DEFAULT_WIDTH, render_cylinder
-from btfscan.evaluation.experiment import DenseScan
 from btfscan.evaluation.interpolate import BTFInterpolator
 from btfscan.evaluation.metrics import flip, ssim
 from btfscan.evaluation.report import evaluate

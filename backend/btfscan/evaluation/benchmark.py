@@ -27,8 +27,9 @@ from typing import Generic, TypeVar
 import numpy as np
 from numpy.typing import NDArray
 
+from btfscan.dataset import DenseScan
 from btfscan.evaluation.cylinder import DEFAULT_WIDTH, column_angles
-from btfscan.evaluation.experiment import DenseScan, plan
+from btfscan.evaluation.experiment import plan
 from btfscan.evaluation.sphere import DenseHemisphere, SphereReference, score_samples
 from btfscan.geometry import InPlanePath
 from btfscan.hemisphere import HemispherePlan

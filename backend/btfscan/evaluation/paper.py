@@ -10,8 +10,7 @@ from collections.abc import Callable, Iterable, Sequence
 from pathlib import Path
 from typing import Any
 
-from btfscan.dataset import DatasetError, load_dataset
-from btfscan.evaluation.experiment import DenseScan
+from btfscan.dataset import DatasetError, DenseScan, load_dataset
 from btfscan.evaluation.report import Evaluation, evaluate
 from btfscan.geometry import InPlanePath
 from btfscan.plots import write_curves

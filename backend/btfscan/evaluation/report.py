@@ -11,7 +11,8 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import TypeVar
 
-from btfscan.evaluation.experiment import DenseScan, Score, plan, score
+from btfscan.dataset import DenseScan
+from btfscan.evaluation.experiment import Score, plan, score
 from btfscan.plots import write_curves, write_placement
 
 T = TypeVar("T")

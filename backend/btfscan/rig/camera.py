@@ -14,7 +14,7 @@ from typing import Protocol
 import numpy as np
 from numpy.typing import NDArray
 
-from btfscan.evaluation.experiment import DenseScan
+from btfscan.dataset import DenseScan
 from btfscan.geometry import Direction
 from btfscan.imaging import Image
 from btfscan.materials import Material, check_material

@@ -11,8 +11,7 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
-from btfscan.dataset import load_dataset
-from btfscan.evaluation.experiment import DenseScan
+from btfscan.dataset import DenseScan, load_dataset
 from btfscan.materials import Material, check_material, material_names
 from btfscan.rig.az import AzStage
 from btfscan.rig.camera import ReplayCamera, VirtualCamera

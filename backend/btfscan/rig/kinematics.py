@@ -163,6 +163,12 @@ class Kinematics:
             raise min(failures, key=lambda e: e.excess_deg)
         return min(candidates, key=lambda a: _travel(a, current))
 
+    def unreachable(self, pairs: list[tuple[Direction, Direction]]) -> list[str | None]:
+        """For each (light, view) pair, None if the rig reaches it from the rest pose, else why not (what a
+        hemisphere plan needs of a rig: `btfscan.hemisphere.Reach`; vectorised, 6,561 pairs in a few ms)."""
+        _, errors = self.inverse_many(pairs)
+        return [None if e is None else str(e) for e in errors]
+
     def inverse_many(
         self, pairs: Sequence[tuple[Direction, Direction]], current: Axes | None = None
     ) -> tuple[Mat, list[Unreachable | None]]:

@@ -20,7 +20,7 @@ import numpy as np
 from sqlalchemy.exc import OperationalError
 from sqlalchemy.orm import sessionmaker
 
-from btfscan.cli_db import database_url
+from btfscan.cli.db import database_url
 from btfscan.exr import write_exr
 from btfscan.geometry import Direction
 from btfscan.rig.calibrate import STEPS, CalibrationError, Record, calibrate, latest, load, save

@@ -16,7 +16,7 @@ from typing import Any
 from sqlalchemy import Engine
 from sqlalchemy.orm import Session, sessionmaker
 
-from btfscan.cli_db import database_url
+from btfscan.cli.db import database_url
 from btfscan.rig.config import build_rig, load_config, select_rig
 from btfscan.service.rigs import register_rig
 from btfscan.service.worker import RigWorker

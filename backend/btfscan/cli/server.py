@@ -1,7 +1,6 @@
-"""`btfscan serve`, `btfscan keys`, and the client verbs `submit`, `jobs`, `wait`, `download`.
+"""`btfscan serve`, `btfscan openapi` and `btfscan keys`: the lab server and its keys.
 
-The server's settings come from BTFSCAN_* variables, overridden by the flags given here; the client verbs
-find the server in --server / $BTFSCAN_SERVER and the key in --key / $BTFSCAN_KEY.
+The server's settings come from BTFSCAN_* variables, overridden by the flags given here.
 """
 
 from __future__ import annotations
@@ -15,9 +14,7 @@ from typing import Any
 
 from sqlalchemy.orm import Session
 
-from btfscan.cli_db import database_url
-from btfscan.client import Client
-from btfscan.hemisphere import DirectionSet
+from btfscan.cli.db import database_url
 from btfscan.store.db import check_schema, check_secrets, make_engine
 from btfscan.store.keys import authenticate, create_key, revoke
 from btfscan.store.models import ApiKey, Role
@@ -118,68 +115,6 @@ def ensure_local_key(session: Session, file: Path, role: Role) -> None:
     )
 
 
-def _client(a: argparse.Namespace) -> Client:
-    return Client(a.server, a.key)
-
-
-def cmd_submit(a: argparse.Namespace) -> None:
-    plan: dict[str, object] = {"kind": "in-plane", "start": a.start, "stop": a.stop, "resolution": a.resolution}
-    plan["light_offset"] = a.light_offset
-    if a.plan or a.lights or a.views:  # a hemisphere: the sets as the API spells them (rings as an object)
-        lights = a.lights or a.plan or a.views
-        views = a.views or a.plan or lights
-        plan = {
-            "kind": "hemisphere",
-            "lights": DirectionSet.from_spec(lights, "--lights").to_json(),
-            "views": DirectionSet.from_spec(views, "--views").to_json(),
-        }
-    body = {"rig": a.rig, "material": a.material, "n": a.n, "strategy": a.strategy, "plan": plan}
-    body |= {"notes": a.notes, "tags": a.tag, "priority": a.priority}
-    with _client(a) as c:
-        job = c.submit(**body)
-        print(f"job {job['id']} is {job['state']} on rig {job['rig']} (about {job['eta_s']:.0f} s)")
-        if a.wait:
-            _wait(c, job["id"])
-
-
-def cmd_jobs(a: argparse.Namespace) -> None:
-    with _client(a) as c:
-        for j in reversed(c.jobs(a.rig, a.state, a.limit)):
-            eta = f", ~{j['eta_s']:.0f} s left" if j["eta_s"] else ""
-            print(f"{j['id']:5d}  {j['state']:<9}  {j['rig']:<8}  {j['done']:>3}/{j['n']:<3}  {j['material']}{eta}")
-
-
-def _wait(c: Client, job_id: int) -> None:
-    from tqdm import tqdm
-
-    job = c.job(job_id)
-    bar = tqdm(total=job["n"], initial=job["done"], desc=f"job {job_id}", unit="sample", file=sys.stderr)
-    final = job
-    for event in c.events(job_id):
-        if event["kind"] == "sample":
-            bar.n = event["done"]
-            bar.set_postfix_str(f"eta {event['eta_s']:.0f} s")
-            bar.refresh()
-        elif event["kind"] == "job":
-            final = event
-    bar.close()
-    state = final.get("state")
-    print(f"job {job_id} {state}" + (f": {final['error']}" if final.get("error") else ""))
-    if state != "completed":
-        raise SystemExit(1)
-
-
-def cmd_wait(a: argparse.Namespace) -> None:
-    with _client(a) as c:
-        _wait(c, a.job)
-
-
-def cmd_download(a: argparse.Namespace) -> None:
-    with _client(a) as c:
-        folder = c.download(a.scan, a.out)
-    print(f"scan {a.scan} is in {folder} (checksums verified)")
-
-
 def add_commands(sub: Any) -> None:
     s = sub.add_parser("serve", help="the lab server: REST API, live events, and one worker per configured rig")
     s.add_argument("--host", default=os.environ.get("BTFSCAN_HOST", "127.0.0.1"))
@@ -210,45 +145,3 @@ def add_commands(sub: Any) -> None:
     e.add_argument("--file", type=Path, required=True)
     e.add_argument("--role", default="admin", choices=[r.value for r in Role])
     k.set_defaults(func=cmd_keys)
-
-    def client_args(p: argparse.ArgumentParser) -> None:
-        p.add_argument("--server", help="server address (default: $BTFSCAN_SERVER, else http://127.0.0.1:8000)")
-        p.add_argument("--key", help="API key (default: $BTFSCAN_KEY)")
-
-    s = sub.add_parser("submit", help="queue a scan job on the server")
-    client_args(s)
-    s.add_argument("--rig", default="sim")
-    s.add_argument("--material", required=True)
-    s.add_argument("-n", type=int, default=30)
-    s.add_argument("--strategy", default="adaptive")
-    s.add_argument("--start", type=float, default=-79.0)
-    s.add_argument("--stop", type=float, default=79.0)
-    s.add_argument("--resolution", type=float, default=1.0)
-    s.add_argument("--light-offset", type=float, default=-10.0)
-    sets = "ubo81 or rings:THETA_STEP,THETA_MAX"
-    s.add_argument("--plan", help=f"a hemisphere scan instead of the path: every pair of the set ({sets})")
-    s.add_argument("--lights", help="the hemisphere's light directions (default: --plan's set)")
-    s.add_argument("--views", help="the hemisphere's view directions (default: --plan's set)")
-    s.add_argument("--notes", default="")
-    s.add_argument("--tag", action="append", default=[])
-    s.add_argument("--priority", type=int, default=0)
-    s.add_argument("--wait", action="store_true", help="show progress until the job ends")
-    s.set_defaults(func=cmd_submit)
-
-    j = sub.add_parser("jobs", help="list the server's jobs")
-    client_args(j)
-    j.add_argument("--rig")
-    j.add_argument("--state", action="append")
-    j.add_argument("--limit", type=int, default=50)
-    j.set_defaults(func=cmd_jobs)
-
-    w = sub.add_parser("wait", help="follow a job to its end with a progress bar")
-    client_args(w)
-    w.add_argument("job", type=int)
-    w.set_defaults(func=cmd_wait)
-
-    d = sub.add_parser("download", help="download an archived scan as a dataset folder")
-    client_args(d)
-    d.add_argument("scan", type=int)
-    d.add_argument("--out", type=Path, default=Path("."))
-    d.set_defaults(func=cmd_download)
