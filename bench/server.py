@@ -44,7 +44,7 @@ from btfscan.rig.kinematics import Kinematics
 from btfscan.rig.rig import Rig
 from btfscan.rig.stage import SimulatedStage
 from btfscan.service.jobs import JobRequest, claim, submit
-from btfscan.service.worker import run_job
+from btfscan.service.run import run_job
 from btfscan.store.archive import Archive
 from btfscan.store.db import make_engine, scratch_postgres, upgrade
 from btfscan.store.keys import create_key

@@ -25,7 +25,8 @@ from btfscan.rig.rectify import RegistrationFailed
 from btfscan.rig.rig import Rig
 from btfscan.rig.stage import SimulatedStage
 from btfscan.service.jobs import JobRequest, claim, submit
-from btfscan.service.worker import Visits, run_job
+from btfscan.service.run import run_job
+from btfscan.service.visits import Visits
 from btfscan.store.models import CalibrationRow, Event, Job, JobState
 
 KIN = Kinematics()

@@ -22,7 +22,8 @@ from btfscan.rig.travel import path_time, travel_order
 from btfscan.sampling.hemisphere import UniformHemisphere
 from btfscan.service.eta import RigModel, estimate
 from btfscan.service.jobs import JobInvalid, JobRequest, claim, submit, validate
-from btfscan.service.worker import Visits, run_job
+from btfscan.service.run import run_job
+from btfscan.service.visits import Visits
 from btfscan.store.models import Job, JobState, Sample
 from tests.service.test_worker import Crash, make_rig
 

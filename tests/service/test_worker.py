@@ -24,7 +24,8 @@ from btfscan.rig.rig import Rig
 from btfscan.rig.stage import SimulatedStage
 from btfscan.service.jobs import JobInvalid, JobRequest, claim, submit, transition
 from btfscan.service.rigs import RigTaken, take_rig
-from btfscan.service.worker import RigWorker, run_job
+from btfscan.service.run import run_job
+from btfscan.service.worker import RigWorker
 from btfscan.store.archive import Archive, sha256_file
 from btfscan.store.models import Event, Job, JobState, RigRow, Sample, utcnow
 

@@ -25,7 +25,7 @@ from sqlalchemy import select
 from sqlalchemy.orm import sessionmaker
 
 import btfscan
-from btfscan.api import routes_jobs, routes_scans
+from btfscan.api import routes_evaluations, routes_jobs, routes_previews, routes_scans, routes_transfer
 from btfscan.api.deps import (
     ERROR_RESPONSES,
     MAX_ID,
@@ -147,7 +147,14 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     )
     install_error_handlers(app)
     app.add_middleware(Guard, limits={"/api/scans/import": settings.max_upload_mb << 20})
-    routers = [routes_jobs.router, routes_scans.router, _core_router()]
+    routers = [
+        routes_jobs.router,
+        routes_scans.router,
+        routes_previews.router,
+        routes_transfer.router,
+        routes_evaluations.router,
+        _core_router(),
+    ]
     for router in routers:
         app.include_router(router)
     _mount_frontend(app, settings.static or FRONTEND)

@@ -28,7 +28,7 @@ from starlette.exceptions import HTTPException as StarletteHTTPException
 from starlette.routing import Match
 from starlette.types import Scope
 
-from btfscan.api.schemas import ErrorOut, EvaluationOut
+from btfscan.api.schemas import ErrorOut
 from btfscan.api.settings import Settings
 from btfscan.dataset import DatasetError
 from btfscan.exr import ExrError
@@ -36,9 +36,12 @@ from btfscan.plans import Plan, bind, plan_from_json
 from btfscan.rig.config import RigSpec
 from btfscan.rig.errors import RigError
 from btfscan.rig.kinematics import Unreachable
+from btfscan.service.errors import Invalid, NotPossible, TooLarge
 from btfscan.service.eta import RigModel
+from btfscan.service.evaluations import Evaluations
 from btfscan.service.events import EventHub
 from btfscan.service.jobs import JobInvalid
+from btfscan.service.previews import Previews
 from btfscan.service.rigs import RigBusy
 from btfscan.store.archive import Archive, ArchiveError
 from btfscan.store.keys import allows, authenticate
@@ -91,8 +94,8 @@ class ServerState:
     models: dict[str, RigModel] = field(init=False)  # one per rig, so its plans' travel is computed once
     plans: OrderedDict[int, JobPlan] = field(default_factory=OrderedDict)  # job id -> its plan, most recent last
     plans_lock: threading.Lock = field(default_factory=threading.Lock)
-    evaluations: dict[int, EvaluationOut] = field(default_factory=dict)  # scan id -> running or failed
-    evaluations_lock: threading.Lock = field(default_factory=threading.Lock)
+    evaluations: Evaluations = field(default_factory=Evaluations)  # the running and failed ones
+    previews: Previews = field(default_factory=Previews.make)  # white points, cylinders, spheres
 
     def __post_init__(self) -> None:
         self.models = {name: RigModel.of_spec(spec) for name, spec in self.specs.items()}
@@ -243,6 +246,9 @@ ERRORS: dict[type[Exception], int] = {
     RigBusy: 409,
     RigError: 503,
     ArchiveError: 400,
+    TooLarge: 413,
+    Invalid: 422,
+    NotPossible: 409,
 }
 
 

@@ -20,7 +20,7 @@ from pydantic import (
     field_validator,
 )
 
-from btfscan.service.jobs import MAX_PLAN_POINTS
+from btfscan.service.jobs import MAX_PLAN_POINTS, MAX_TAGS
 from btfscan.store.models import JobState, Role
 
 M = TypeVar("M", bound=BaseModel)
@@ -41,7 +41,6 @@ WholeNumber = Annotated[int, BeforeValidator(_not_a_truth_value)]
 StrategyName = Literal["adaptive", "paper", "uniform"]  # btfscan.sampling.STRATEGIES (a test keeps them equal)
 STRATEGY_NAMES: tuple[StrategyName, ...] = get_args(StrategyName)
 TagText = Annotated[str, Field(max_length=100)]
-MAX_TAGS = 50
 
 _ISO = re.compile(r"^\d{4}-\d{2}-\d{2}([T ]\d{2}:\d{2}(:\d{2}(\.\d{1,6})?)?)?(Z|[+-]\d{2}(:?\d{2})?)?$")
 
@@ -413,28 +412,6 @@ class EvaluationIn(Input):
         description="sample counts (default: 10, 20, 30, 40 in-plane; 2, 5 and 10 % of a hemisphere plan)",
     )
     flip: StrictBool = Field(False, description="in-plane: FLIP beside SSIM")
-
-
-class ScoreOut(BaseModel):
-    strategy: str
-    n: int
-    ssim: float = Field(description="the cylinder's SSIM (in-plane) or the sphere score (hemisphere)")
-    flip: float | None
-    unsampled: float | None = Field(None, description="hemisphere: mean 1 - SSIM of the dense images not sampled")
-    per_light: list[float] | None = Field(None, description="hemisphere: the sphere score per light (0, 45, 70 deg)")
-    samples: list[float] = Field(description="t of each sample (in-plane) or its position in the hemisphere plan")
-
-
-class EvaluationOut(BaseModel):
-    scan_id: int
-    material: str
-    state: Literal["running", "done", "failed"] = "done"
-    score: Literal["cylinder", "sphere"] = "cylinder"
-    done: int = Field(0, description="(strategy, n) pairs scored so far")
-    of: int = Field(0, description="(strategy, n) pairs to score")
-    error: str | None = None
-    scores: list[ScoreOut]
-    created_at: datetime
 
 
 class KeyIn(Input):

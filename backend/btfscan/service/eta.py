@@ -4,6 +4,7 @@ Contract: `estimate` gives the seconds left for `remaining` samples. With at lea
 stored it uses their measured intervals (median of the last ten: move + capture + store on this rig); before
 that, the motion model's travel between the plan's points at the rig's speed plus the rig's measured
 capture time per sample (or the exposures plus a fixed readout allowance when the rig has not measured yet).
+`Pace` keeps a running job's clock: each sample's time, the estimate after it, and its time besides the move.
 """
 
 from __future__ import annotations
@@ -23,7 +24,7 @@ from btfscan.rig.rig import Rig
 from btfscan.rig.stage import AxisConfig, move_time
 from btfscan.rig.travel import BATCH, path_time, travel_order
 from btfscan.sampling.hemisphere import UniformHemisphere
-from btfscan.store.models import aware
+from btfscan.store.models import aware, utcnow
 
 READOUT_S = 0.3  # per sample when nothing is measured yet: readout of the exposures, merge, EXR write
 
@@ -102,3 +103,25 @@ def estimate(
         return remaining * statistics.median(intervals)
     per_capture = capture_s if capture_s is not None else sum(model.exposures) + READOUT_S
     return remaining * (travel_s(model, path, n) / max(n - 1, 1) + per_capture)
+
+
+class Pace:
+    """A running job's clock, from the samples it has stored (`captured`) and the rig's measured time per sample
+    besides the move (`capture_s`, kept on its row for the next job's estimate)."""
+
+    def __init__(
+        self, model: RigModel, path: Plan, n: int, captured: Sequence[datetime], capture_s: float | None
+    ) -> None:
+        self.model, self.path, self.n, self.capture_s = model, path, n, capture_s
+        self.stamps = list(captured)
+        self.last: tuple[float, float] | None = None  # (start, move seconds) of the previous sample
+
+    def measured(self, order: int, started: float, move_s: float) -> tuple[datetime, float, float | None]:
+        """Sample `order` was measured (its move started at `started` on the perf_counter clock and took
+        `move_s`): when, the seconds left after it, and the time the previous sample took besides its move."""
+        captured = utcnow()
+        self.stamps.append(captured)
+        eta = estimate(self.model, self.path, self.n, self.n - order - 1, self.stamps, self.capture_s)
+        spent = None if self.last is None else started - self.last[0] - self.last[1]
+        self.last = (started, move_s)
+        return captured, eta, spent

@@ -26,6 +26,7 @@ from btfscan.store.states import check_transition
 
 QUEUE_ORDER = (Job.priority.desc(), Job.rank, Job.id)
 MAX_PLAN_POINTS = 10_000  # the most points a plan may have: checked before any per-point work
+MAX_TAGS = 50  # the most tags a job or scan may have
 
 
 class JobInvalid(ValueError):

@@ -3,7 +3,7 @@ and commands carried to the worker through the database (wherever it runs).
 
 Contract: `register_rig` writes the rig's configuration (kinds, soft limits, resolution, speeds, exposures);
 `rig_state` is what a client should show (offline when no worker has beaten for `OFFLINE_S`); `command`
-queues an order for the rig's worker and waits for its outcome.
+queues an order for the rig's worker and waits for its outcome; `hold` puts a rig in a state and says why.
 """
 
 from __future__ import annotations
@@ -18,6 +18,7 @@ from sqlalchemy import or_, select, update
 from sqlalchemy.orm import Session, sessionmaker
 
 from btfscan.rig.config import RigSpec
+from btfscan.service.events import publish
 from btfscan.store.models import Job, JobState, RigCommand, RigRow, aware, utcnow
 
 OFFLINE_S = 10.0
@@ -148,3 +149,12 @@ def command(
         )
         s.commit()
     raise RigBusy(f"rig {rig}'s worker did not carry out {kind} within {wait_s:g} s (command {command_id})")
+
+
+def hold(session: Session, rig: str, state: str, message: str) -> None:
+    """Put the rig in `state` (an error, an emergency stop) with the reason, published; committed."""
+    row = session.get(RigRow, rig)
+    if row is not None:
+        row.state, row.message, row.seen_at = state, message, utcnow()
+        publish(session, "rig", {"state": state, "message": message}, None, rig)
+    session.commit()

@@ -1,9 +1,9 @@
 """Dataset zips coming into the archive: unpacked safely, checked, and reduced to what the format defines.
 
-Contract: `unpack` refuses (as `ApiError`, 413 or 422 naming the member) a zip that points outside its folder,
-declares more than the limit or more than `MAX_RATIO` times its packed size, holds more than it declares,
-or has a corrupt member, before or while unpacking, never after; `keep_images` keeps only the manifest's
-images and refuses names the archive keeps for itself.
+Contract: `unpack` refuses (as `TooLarge` or `Invalid`, of the field `file`, naming the member) a zip that
+points outside its folder, declares more than the limit or more than `MAX_RATIO` times its packed size, holds
+more than it declares, or has a corrupt member, before or while unpacking, never after; `keep_images` keeps
+only the manifest's images and refuses names the archive keeps for itself.
 """
 
 from __future__ import annotations
@@ -12,35 +12,34 @@ import shutil
 import zipfile
 import zlib
 from pathlib import Path, PurePosixPath
+from typing import BinaryIO
 
-from fastapi import UploadFile
-
-from btfscan.api.deps import ApiError
-from btfscan.api.schemas import MAX_TAGS
 from btfscan.dataset import MANIFEST, Dataset
+from btfscan.service.errors import Invalid, TooLarge
+from btfscan.service.jobs import MAX_TAGS
 from btfscan.store.archive import Archive, ArchiveError
 from btfscan.ubo import NAME, UboError, folder_entries, import_ubo
 
 MAX_RATIO = 100  # unpacked / packed, per member and in all: EXR is compressed already, so a dataset is ~1
 
 
-def refuse(status: int, detail: str) -> ApiError:
-    return ApiError(status, f"file: {detail}", "file")
+def refuse(status: int, detail: str) -> Invalid:
+    return (TooLarge if status == 413 else Invalid)(f"file: {detail}", "file")
 
 
-def unpack(upload: UploadFile, into: Path, limit: int, material: str | None = None) -> Path:
+def unpack(upload: BinaryIO, filename: str | None, into: Path, limit: int, material: str | None = None) -> Path:
     """Extract a dataset zip safely; returns the dataset root. No absolute paths or '..'; the sizes the zip
     declares are checked before anything is unpacked (in all at most `limit`, and at most `MAX_RATIO` times
     the packed size, per member and in all), and the bytes are counted while unpacking, so a member that holds
     more than it declares is refused as soon as it does. A corrupt member is a 422 naming it."""
     raw = into / "upload.zip"
     with open(raw, "wb") as out:  # the request guard has held the body to the upload limit already
-        shutil.copyfileobj(upload.file, out, 1 << 20)
+        shutil.copyfileobj(upload, out, 1 << 20)
     packed = raw.stat().st_size
     try:
         archive = zipfile.ZipFile(raw)
     except (zipfile.BadZipFile, OSError, ValueError):
-        raise refuse(422, f"{upload.filename!r} is not a zip archive") from None
+        raise refuse(422, f"{filename!r} is not a zip archive") from None
     root = into / "dataset"
     with archive:
         infos = archive.infolist()
@@ -66,7 +65,7 @@ def unpack(upload: UploadFile, into: Path, limit: int, material: str | None = No
     if manifests:
         return manifests[0].parent
     if any(NAME.fullmatch(p.name) for p in root.rglob("*")):  # a Bonn database zip: images named by angles
-        zip_name = upload.filename or "upload.zip"
+        zip_name = filename or "upload.zip"
         try:
             return import_ubo(folder_entries(root), into / "bonn", material or Path(zip_name).stem, zip_name).root
         except UboError as e:

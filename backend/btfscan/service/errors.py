@@ -1,0 +1,21 @@
+"""The errors the archive's services raise for a request they refuse, each mapped to one HTTP status in
+`btfscan.api.deps.ERRORS`: `Invalid` (422, naming the field), `TooLarge` (413), `NotPossible` (409).
+"""
+
+from __future__ import annotations
+
+
+class Invalid(ValueError):
+    """What was sent cannot be used; `field` names the part of the request that is wrong."""
+
+    def __init__(self, detail: str, field: str | None = None) -> None:
+        super().__init__(detail)
+        self.field = field
+
+
+class TooLarge(Invalid):
+    """What was sent is larger than the server takes."""
+
+
+class NotPossible(RuntimeError):
+    """Not possible with the object as it is now (a scan still running, one that is not dense)."""

@@ -1,0 +1,204 @@
+"""Evaluations of archived dense scans in the background: each strategy at each n, scored on the cylinder
+(in-plane) or the sphere (hemisphere), as `btfscan evaluate` does.
+
+Contract: `Evaluations.start` refuses a scan that is still running or not dense, sample counts it cannot
+have, a second evaluation of one scan and more than `MAX_EVALUATIONS` at once (`Invalid`, `NotPossible`), then
+scores on a thread of its own; `get` answers the running or failed evaluation with its progress or error, else
+the stored `evaluation.json` (written whole once done), else None. A failure is kept until the next start.
+The records are the API's bodies too (`EvaluationOut`, `ScoreOut`): what is stored is what is shown.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+from collections.abc import Callable, Iterable, Iterator
+from datetime import datetime
+from pathlib import Path
+from typing import Literal
+
+from pydantic import BaseModel, Field, ValidationError
+
+from btfscan.dataset import Dataset, DatasetError, DenseScan
+from btfscan.evaluation.report import evaluate
+from btfscan.evaluation.sphere import DenseHemisphere, budgets, evaluate_hemisphere
+from btfscan.hemisphere import HemispherePlan
+from btfscan.sampling import STRATEGIES
+from btfscan.service.errors import Invalid, NotPossible
+from btfscan.store.archive import Archive
+from btfscan.store.models import Scan, utcnow
+
+log = logging.getLogger(__name__)
+
+MAX_EVALUATIONS = 2  # running at once on one server: each keeps a core busy for seconds to minutes
+NS = (10, 20, 30, 40)  # an in-plane evaluation's default sample counts
+
+
+class ScoreOut(BaseModel):
+    strategy: str
+    n: int
+    ssim: float = Field(description="the cylinder's SSIM (in-plane) or the sphere score (hemisphere)")
+    flip: float | None
+    unsampled: float | None = Field(None, description="hemisphere: mean 1 - SSIM of the dense images not sampled")
+    per_light: list[float] | None = Field(None, description="hemisphere: the sphere score per light (0, 45, 70 deg)")
+    samples: list[float] = Field(description="t of each sample (in-plane) or its position in the hemisphere plan")
+
+
+class EvaluationOut(BaseModel):
+    scan_id: int
+    material: str
+    state: Literal["running", "done", "failed"] = "done"
+    score: Literal["cylinder", "sphere"] = "cylinder"
+    done: int = Field(0, description="(strategy, n) pairs scored so far")
+    of: int = Field(0, description="(strategy, n) pairs to score")
+    error: str | None = None
+    scores: list[ScoreOut]
+    created_at: datetime
+
+
+def evaluation_file(archive: Archive, scan: Scan) -> Path:
+    """Where a scan's finished evaluation is kept."""
+    return archive.resolve(f"{scan.folder}/evaluation.json")
+
+
+class Evaluations:
+    """One server's evaluations: the running and failed ones by scan id, the finished ones in the archive."""
+
+    def __init__(self) -> None:
+        self.current: dict[int, EvaluationOut] = {}  # scan id -> running or failed
+        self.lock = threading.Lock()
+
+    def start(
+        self, archive: Archive, scan: Scan, strategies: list[str], ns: list[int] | None, with_flip: bool
+    ) -> EvaluationOut:
+        """Check the scan and the request, then score in the background; the evaluation as it starts."""
+        if scan.status in ("running", "paused"):
+            raise NotPossible(f"scan {scan.id} is {scan.status}; evaluate it once it is complete")
+        for st in strategies:
+            if st not in STRATEGIES:
+                raise Invalid(f"strategies: {st!r} is not one of {', '.join(sorted(STRATEGIES))}", "strategies")
+        dataset = archive.dataset(scan)  # from the rows (the images are read in the background)
+        plan = dataset.path
+        if not isinstance(plan, HemispherePlan):
+            try:
+                plan = dataset.in_plane_path()
+            except DatasetError as e:
+                raise NotPossible(f"scan {scan.id} cannot be evaluated: {e}") from None
+        size = len(plan.pairs) if isinstance(plan, HemispherePlan) else plan.grid.size
+        if len(dataset.samples) != size:
+            what = "pairs of its hemisphere plan" if isinstance(plan, HemispherePlan) else "points of its path"
+            raise NotPossible(f"scan {scan.id} is not dense: it has {len(dataset.samples)} of the {size} {what}")
+        default = budgets(plan) if isinstance(plan, HemispherePlan) else NS
+        counts = sorted(set(ns if ns is not None else default))
+        for n in counts:
+            if not 2 <= n <= size:
+                raise Invalid(f"ns: {n} is not between 2 and {size} (the points of the scan)", "ns")
+        kind: Literal["cylinder", "sphere"] = "sphere" if isinstance(plan, HemispherePlan) else "cylinder"
+        started = EvaluationOut(
+            scan_id=scan.id,
+            material=scan.material,
+            state="running",
+            score=kind,
+            done=0,
+            of=len(strategies) * len(counts),
+            scores=[],
+            created_at=utcnow(),
+        )
+        with self.lock:
+            running = {e.scan_id: e for e in self.current.values() if e.state == "running"}
+            if scan.id in running:
+                raise NotPossible(f"scan {scan.id} is being evaluated ({running[scan.id].done} of {started.of} done)")
+            if len(running) >= MAX_EVALUATIONS:
+                busy = ", ".join(str(k) for k in sorted(running))
+                raise NotPossible(f"{len(running)} evaluations are running (scans {busy}); start this one after them")
+            self.current[scan.id] = started
+        threading.Thread(
+            target=self._run, args=(scan.id, dataset, strategies, counts, with_flip, kind), daemon=True
+        ).start()
+        return started
+
+    def get(self, archive: Archive, scan: Scan) -> EvaluationOut | None:
+        """The scan's evaluation: running (with its progress), failed (with the error), done, or None."""
+        with self.lock:
+            current = self.current.get(scan.id)
+        if current is not None:
+            return current
+        file = evaluation_file(archive, scan)
+        if not file.is_file():
+            return None
+        try:
+            return EvaluationOut.model_validate_json(file.read_text(encoding="utf-8"))
+        except (ValidationError, OSError, UnicodeDecodeError) as e:
+            raise NotPossible(
+                f"the stored evaluation of scan {scan.id} cannot be read ({type(e).__name__}); POST to run it again"
+            ) from None
+
+    def _run(
+        self,
+        scan_id: int,
+        dataset: Dataset,
+        strategies: list[str],
+        ns: list[int],
+        with_flip: bool,
+        kind: Literal["cylinder", "sphere"],
+    ) -> None:
+        """The evaluation's work, on its own thread: progress in `current`, the result in the scan folder's
+        evaluation.json (written whole), a failure kept with its message until the next start."""
+
+        def counted(jobs: Iterable[tuple[str, int]]) -> Iterator[tuple[str, int]]:
+            for k, job in enumerate(jobs):
+                with self.lock:
+                    self.current[scan_id] = self.current[scan_id].model_copy(update={"done": k})
+                yield job
+
+        try:
+            if kind == "sphere":
+                scores = _sphere_scores(dataset, strategies, ns, counted)
+            else:
+                evaluation = evaluate(
+                    DenseScan.from_dataset(dataset), strategies, ns, None, with_flip=with_flip, progress=counted
+                )
+                scores = [
+                    ScoreOut(strategy=s.strategy, n=s.n, ssim=s.ssim, flip=s.flip, samples=list(s.samples))
+                    for s in evaluation.scores
+                ]
+            with self.lock:
+                out = self.current[scan_id].model_copy(update={"state": "done", "done": len(scores), "scores": scores})
+            file = dataset.root / "evaluation.json"
+            tmp = file.with_name(".evaluation.json.tmp")
+            tmp.write_text(out.model_dump_json(indent=1), encoding="utf-8")
+            tmp.replace(file)
+            with self.lock:
+                del self.current[scan_id]
+        except Exception as e:  # reported on the evaluation, not lost on a thread: GET shows it
+            log.exception("evaluation of scan %s failed", scan_id)
+            with self.lock:
+                self.current[scan_id] = self.current[scan_id].model_copy(
+                    update={
+                        "state": "failed",
+                        "error": f"{type(e).__name__}: {e}".replace(str(dataset.root), "the scan"),
+                    }
+                )
+
+
+def _sphere_scores(
+    dataset: Dataset,
+    strategies: list[str],
+    ns: list[int],
+    progress: Callable[[Iterable[tuple[str, int]]], Iterable[tuple[str, int]]],
+) -> list[ScoreOut]:
+    result = evaluate_hemisphere(DenseHemisphere.from_dataset(dataset), strategies, ns, progress=progress)
+    rows = result["scores"]
+    assert isinstance(rows, list)
+    return [
+        ScoreOut(
+            strategy=str(r["strategy"]),
+            n=int(r["n"]),
+            ssim=float(r["sphere"]),
+            flip=None,
+            unsampled=float(r["unsampled"]),
+            per_light=[float(x) for x in r["per_light"]],
+            samples=[float(k) for k in r["samples"]],
+        )
+        for r in rows
+    ]

@@ -1,0 +1,206 @@
+"""What the archive shows of a scan besides its images: white points, the cylinder and sphere previews and a
+score against a dense scan, each kept in a small cache the server holds, and the encodings it sends.
+
+Contract: the caches are keyed by archive, scan and what was stored, so a live scan's preview is rebuilt only
+when a sample arrives and two archives never share an entry; a scan that has no such preview (not on an
+in-plane path, not a hemisphere, no samples yet) is `NotPossible` with the reason.
+"""
+
+from __future__ import annotations
+
+import io
+import tempfile
+from collections import OrderedDict
+from dataclasses import dataclass
+from pathlib import Path
+from threading import Lock
+
+from PIL import Image as PILImage
+
+from btfscan.evaluation.cylinder import DEFAULT_WIDTH, render_cylinder
+from btfscan.evaluation.interpolate import BTFInterpolator
+from btfscan.evaluation.metrics import flip, ssim
+from btfscan.evaluation.sphere import render_sphere
+from btfscan.exr import read_exr, write_exr
+from btfscan.hemisphere import HemispherePlan
+from btfscan.imaging import Image, block_mean, luminance, to_srgb8, white_point
+from btfscan.service.errors import NotPossible
+from btfscan.service.scans import position, scan_path, scan_plan
+from btfscan.store.archive import Archive
+from btfscan.store.models import Sample, Scan
+
+
+def png(image: Image, size: int | None = None, white: float | None = None) -> bytes:
+    """The image tone-mapped (gamma 2.2, sRGB, `white` shown as white) as PNG, at most `size` pixels across."""
+    rgb = to_srgb8(image, white)
+    picture = PILImage.fromarray(rgb)
+    if size is not None and max(picture.size) > size:
+        picture.thumbnail((size, size))
+    out = io.BytesIO()
+    picture.save(out, format="PNG")
+    return out.getvalue()
+
+
+def exr_bytes(image: Image) -> bytes:
+    """The image as a linear OpenEXR file's bytes."""
+    with tempfile.TemporaryDirectory() as tmp:
+        write_exr(Path(tmp) / "image.exr", image)
+        return (Path(tmp) / "image.exr").read_bytes()
+
+
+def sample_image(archive: Archive, scan: Scan, sample: Sample) -> Image:
+    return read_exr(archive.resolve(f"{scan.folder}/{sample.image}"))
+
+
+class WhiteCache:
+    """Each sample's own white point (P99.5 of its luminance), keyed by archive, scan, order and checksum: a
+    scan's shared white is the largest of them, and a live scan reads only its new images for it."""
+
+    def __init__(self, size: int = 100_000) -> None:
+        self.items: OrderedDict[tuple[str, int, int, str], float] = OrderedDict()
+        self.size, self.lock = size, Lock()
+
+    def of(self, archive: Archive, scan: Scan, sample: Sample, image: Image | None = None) -> float:
+        key = (str(archive.root), scan.id, sample.order, sample.sha256)
+        with self.lock:
+            if key in self.items:
+                return self.items[key]
+        if image is None:
+            image = sample_image(archive, scan, sample)
+        white = white_point(luminance(image))
+        with self.lock:
+            self.items[key] = white
+            while len(self.items) > self.size:
+                self.items.popitem(last=False)
+        return white
+
+    def shared(self, archive: Archive, scan: Scan) -> float:
+        return max((self.of(archive, scan, s) for s in scan.samples), default=1.0)
+
+
+class CylinderCache:
+    """The last few cylinders, keyed by archive, scan, samples stored and width: a live scan's preview is rebuilt
+    only when a sample arrives (the archive: scan ids are an archive's own)."""
+
+    def __init__(self, size: int = 8) -> None:
+        self.items: OrderedDict[tuple[str, int, int, int], Image] = OrderedDict()
+        self.size, self.lock = size, Lock()
+
+    def get(self, archive: Archive, scan: Scan, width: int) -> Image:
+        key = (str(archive.root), scan.id, len(scan.samples), width)
+        with self.lock:
+            if key in self.items:
+                self.items.move_to_end(key)
+                return self.items[key]
+        path = scan_path(scan)
+        if path is None:
+            raise NotPossible(f"scan {scan.id} is not on an in-plane path; it has no cylinder preview")
+        if not scan.samples:
+            raise NotPossible(f"scan {scan.id} has no samples yet")
+        images: dict[float, Image] = {}
+        for s in scan.samples:
+            t = position(path, s)
+            if t is not None:
+                images[t] = sample_image(archive, scan, s)
+        cylinder = render_cylinder(path, images, width)
+        with self.lock:
+            self.items[key] = cylinder
+            while len(self.items) > self.size:
+                self.items.popitem(last=False)
+        return cylinder
+
+
+class SphereCache:
+    """A hemisphere scan's sphere previews. The samples' images are kept per scan at the preview's texture
+    size (each read once, a live scan's new ones as they arrive; the few most recent scans), and the last
+    renders keyed by samples stored, light and size."""
+
+    TEXTURE = 128  # the texture the preview samples: the sphere shows each texel about once at 128 px
+    SCANS = 2
+
+    def __init__(self) -> None:
+        self.images: OrderedDict[tuple[str, int], dict[int, Image]] = OrderedDict()  # (archive, scan) -> order -> image
+        self.renders: OrderedDict[tuple[str, int, int, float, float, int], Image] = OrderedDict()
+        self.lock = Lock()
+
+    def get(self, archive: Archive, scan: Scan, light: tuple[float, float], size: int) -> Image:
+        which = (str(archive.root), scan.id)  # scan ids are an archive's own
+        key = (*which, len(scan.samples), *light, size)
+        with self.lock:
+            if key in self.renders:
+                self.renders.move_to_end(key)
+                return self.renders[key]
+        plan = scan_plan(scan)
+        if not isinstance(plan, HemispherePlan):
+            raise NotPossible(f"scan {scan.id} is not a hemisphere scan; it has no sphere preview")
+        if not scan.samples:
+            raise NotPossible(f"scan {scan.id} has no samples yet")
+        with self.lock:
+            known = dict(self.images.get(which, {}))
+        for s in scan.samples:
+            if s.order not in known:
+                image = sample_image(archive, scan, s)
+                known[s.order] = block_mean(image, max(1, min(image.shape[:2]) // self.TEXTURE))
+        samples = sorted(scan.samples, key=lambda s: s.order)
+        btf = BTFInterpolator([s.directions() for s in samples], [known[s.order] for s in samples])
+        sphere = render_sphere(btf, light, size)
+        with self.lock:
+            self.images[which] = known
+            self.images.move_to_end(which)
+            while len(self.images) > self.SCANS:
+                self.images.popitem(last=False)
+            self.renders[key] = sphere
+            while len(self.renders) > 16:
+                self.renders.popitem(last=False)
+        return sphere
+
+
+@dataclass(frozen=True)
+class Previews:
+    """The caches one server keeps."""
+
+    whites: WhiteCache
+    cylinders: CylinderCache
+    spheres: SphereCache
+
+    @staticmethod
+    def make() -> Previews:
+        return Previews(WhiteCache(), CylinderCache(), SphereCache())
+
+
+@dataclass(frozen=True)
+class Score:
+    """How well a scan's samples stand in for a dense scan, on its cylinder."""
+
+    samples: int
+    ssim: float
+    flip: float | None
+
+
+def cylinder_score(archive: Archive, cylinders: CylinderCache, scan: Scan, dense: Scan) -> Score:
+    """The cylinder interpolated from `scan`'s samples against `dense`'s own (SSIM, and FLIP where it is
+    installed), over the dense scan's path. In-plane scans only; `NotPossible` says why not."""
+    ref_path = scan_path(dense)
+    if ref_path is None or scan_path(scan) is None:
+        raise NotPossible("scores compare in-plane scans (the cylinder); a hemisphere's sphere score is its evaluation")
+    if len(dense.samples) != ref_path.grid.size:
+        raise NotPossible(
+            f"scan {dense.id} is not dense: {len(dense.samples)} of its path's {ref_path.grid.size} points"
+        )
+    if not scan.samples:
+        raise NotPossible(f"scan {scan.id} has no samples yet")
+    images: dict[float, Image] = {}
+    for s in scan.samples:
+        t = position(ref_path, s)
+        if t is None:
+            light, view = s.directions()
+            where = f"light {light.theta:g}/{light.phi:g} deg, view {view.theta:g}/{view.phi:g} deg"
+            raise NotPossible(f"sample {s.order} of scan {scan.id} ({where}) is not on scan {dense.id}'s path")
+        images[t] = sample_image(archive, scan, s)
+    # the dense scan's own cylinder is the one its page shows: cached, so scoring A and B reads it once
+    first = sample_image(archive, dense, dense.samples[0])
+    shapes = {im.shape for im in (*images.values(), first)}
+    if len(shapes) != 1:
+        raise NotPossible(f"the two scans' images differ in size: {sorted(shapes)}")
+    ours, theirs = render_cylinder(ref_path, images), cylinders.get(archive, dense, DEFAULT_WIDTH)
+    return Score(len(images), ssim(theirs, ours), flip(theirs, ours))

@@ -1,0 +1,228 @@
+"""One job on its rig: ask the sampler, move, capture, store, tell, publish; resumable after any crash.
+
+Contract: `run_job` runs one claimed job to its end (or to a pause or cancel at a sample boundary) and returns
+its state. Each image is on disk before its row is committed, its event is committed with the row, and a
+fresh sampler is told the stored samples first, so a worker killed at any moment resumes with no sample lost
+and none repeated. A retryable rig fault is retried (`samples.measure`) before the job fails; a rig fault holds
+the rig in error until an operator resets it.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import time
+
+from sqlalchemy.orm import Session, sessionmaker
+
+from btfscan.geometry import Point
+from btfscan.plans import Plan, bind, plan_from_json
+from btfscan.rig.calibrate import CalibrationError
+from btfscan.rig.errors import RigError
+from btfscan.rig.rig import Measurement, Rig
+from btfscan.service.calibration import calibration_for
+from btfscan.service.camera_mode import Developing, SampleFailed
+from btfscan.service.eta import Pace, RigModel
+from btfscan.service.jobs import finish_scan, set_state
+from btfscan.service.rigs import hold
+from btfscan.service.samples import Taken, landed, measure, store
+from btfscan.service.visits import Visits, resumed
+from btfscan.store.archive import Archive, ArchiveError
+from btfscan.store.models import Job, JobState, RigRow, Scan, utcnow
+
+
+def _scan_for(session: Session, job: Job, archive: Archive) -> Scan:
+    """The job's scan: the one it began, or a new one (its folder named once it has an id)."""
+    if job.scan is not None:
+        return job.scan
+    scan = Scan(
+        job=job,
+        rig=job.rig,
+        material=job.material,
+        notes=job.notes,
+        tags=list(job.tags),
+        operator=job.operator,
+        plan=job.plan,
+        strategy=job.strategy,
+        n=job.n,
+        status="running",
+        folder=f"pending-{job.id}",
+        started_at=utcnow(),
+    )
+    session.add(scan)
+    session.flush()
+    scan.folder = archive.scan_folder(scan.id)
+    session.commit()
+    return scan
+
+
+async def run_job(
+    sessions: sessionmaker[Session], rig: Rig, archive: Archive, job_id: int, retries: int = 2
+) -> JobState:
+    with sessions() as session:
+        job = session.get(Job, job_id)
+        if job is None:
+            raise ValueError(f"no job {job_id}")
+        run = _Run(sessions, session, rig, archive, job, _scan_for(session, job, archive), retries)
+        if not await run.prepare():
+            return job.state
+        return await run.samples()
+
+
+class _Run:
+    """A job being run: its scan, plan and sampler, the sample being stored and those not yet told."""
+
+    def __init__(
+        self,
+        sessions: sessionmaker[Session],
+        session: Session,
+        rig: Rig,
+        archive: Archive,
+        job: Job,
+        scan: Scan,
+        retries: int,
+    ) -> None:
+        self.sessions, self.session, self.rig, self.archive = sessions, session, rig, archive
+        self.job, self.scan, self.retries = job, scan, retries
+        self.pending: asyncio.Task[None] | None = None  # the previous sample's store
+        self.untold: list[tuple[Point, asyncio.Future[Measurement]]] = []  # measured, not yet told to the sampler
+        self.lock = asyncio.Lock()  # the rig: a sample measured again (camera mode) and the next move take turns
+        self.developing = Developing(rig, self.lock, session, job, retries) if rig.raw else None
+
+    def fail(self, message: str) -> JobState:
+        set_state(self.session, self.job, JobState.failed, message)
+        finish_scan(self.session, self.scan, "failed", self.archive)
+        return self.job.state
+
+    async def prepare(self) -> bool:
+        """The plan as this rig runs it, the sampler told the stored samples, the camera ready; False if the
+        job failed on the way (the reason is on it)."""
+        session, job, scan, rig = self.session, self.job, self.scan, self.rig
+        self.path: Plan = bind(plan_from_json(job.plan), rig.kinematics)
+        path = self.path
+        try:
+            stored = [(path.point(path.t_of(*s.directions())), s) for s in scan.samples]
+        except ValueError as e:  # the rig's limits changed since the samples were taken
+            self.fail(f"stored sample not on the plan as rig {rig.name} runs it: {e}")
+            return False
+        # building the sampler reads every stored image and compares them: off the event loop, so heartbeats
+        # and the emergency stop are not kept waiting behind it
+        self.visits: Visits = await asyncio.to_thread(
+            resumed, job.strategy, path, job.n, rig, self.archive, scan.folder, stored
+        )
+        mount = getattr(rig.camera, "mount", None)  # a virtual camera renders the job's simulated material
+        if mount is not None:
+            mount(job.material)
+        if rig.raw:  # camera mode: the rig's calibration makes the images
+            try:
+                scan.processing = await calibration_for(self.sessions, rig, self.archive)
+            except (CalibrationError, RigError) as e:
+                session.refresh(job)
+                self.fail(str(e))
+                return False
+            session.commit()
+        self.order = len(scan.samples)
+        rig_row = session.get(RigRow, rig.name)
+        capture_s = rig_row.sample_s if rig_row is not None else None
+        self.pace = Pace(RigModel.of_rig(rig), path, job.n, [s.captured_at for s in scan.samples], capture_s)
+        return True
+
+    async def samples(self) -> JobState:
+        """Sample after sample until the plan or the budget is done, or the job is paused or cancelled."""
+        session, job, scan = self.session, self.job, self.scan
+        try:
+            while True:
+                stopped = await self._at_boundary()
+                if stopped is not None:
+                    return stopped
+                point = await asyncio.to_thread(self.visits.next)
+                if point is None:
+                    break
+                failed = await self._take(point)
+                if failed is not None:
+                    return failed
+            await landed(self.pending)
+        except SampleFailed as e:
+            with contextlib.suppress(SampleFailed):
+                await landed(self.pending)
+            session.rollback()
+            session.refresh(job)
+            if job.state in (JobState.running, JobState.paused):
+                set_state(session, job, JobState.failed, f"rig {self.rig.name}: {e}")
+            finish_scan(session, scan, "failed", self.archive)
+            return job.state
+        except (OSError, ArchiveError) as e:  # the archive cannot take the image (disk full, permissions)
+            session.rollback()
+            session.refresh(job)
+            if job.state in (JobState.running, JobState.paused):  # not if it failed already, and this is why
+                set_state(session, job, JobState.failed, f"archive: storing sample {self.order} failed: {e}")
+            finish_scan(session, scan, "failed", self.archive)
+            return job.state
+        finally:
+            if self.pending is not None and not self.pending.done():
+                await asyncio.shield(self.pending)
+        set_state(session, job, JobState.completed)
+        finish_scan(session, scan, "completed", self.archive)
+        return job.state
+
+    async def _at_boundary(self) -> JobState | None:
+        """A sample boundary: the job's state if it was paused or cancelled (the scan says so too), else None."""
+        session, job, scan = self.session, self.job, self.scan
+        session.refresh(job, ["state"])  # not the plan: the per-sample path is independent of its length
+        if job.state is not JobState.running:
+            await landed(self.pending)
+            if job.state is JobState.cancelled:
+                finish_scan(session, scan, "cancelled", self.archive)
+            elif scan.status != "paused":
+                scan.status = "paused"
+                session.commit()
+            return job.state
+        if scan.status != "running":
+            scan.status = "running"
+            session.commit()
+        return None
+
+    async def _take(self, point: Point) -> JobState | None:
+        """Measure `point` and set its store going (the next batch decided meanwhile, if this point ends one);
+        the job's state if the rig failed, else None."""
+        visits, path, rig = self.visits, self.path, self.rig
+        if visits.ends_batch():
+            await self._tell_all()  # the next batch is decided from every sample before this one
+        deciding = asyncio.to_thread(visits.decide_next, point) if visits.ends_batch() else None
+        next_batch = asyncio.ensure_future(deciding) if deciding is not None else None  # while it is measured
+        t = path.t(point)
+        light, view = path.directions(t)
+        started = time.perf_counter()
+        try:
+            async with self.lock:
+                m = await measure(self.session, rig, self.job, light, view, self.retries, self.developing is not None)
+        except RigError as e:
+            await landed(self.pending)
+            self.session.refresh(self.job)
+            set_state(self.session, self.job, JobState.failed, f"rig {rig.name}: {e}")
+            hold(self.session, rig.name, "error", f"{type(e).__name__}: {e}")
+            finish_scan(self.session, self.scan, "failed", self.archive)
+            return self.job.state
+        await landed(self.pending)  # rows commit in order, each after its image is on disk
+        captured, eta, spent = self.pace.measured(self.order, started, m.move_s)
+        taken = Taken(self.order, t, light, view, m, captured, eta, spent)
+        done: asyncio.Future[Measurement]
+        if self.developing is not None:
+            done = self.developing.start(self.order, m)
+        else:
+            done = asyncio.get_running_loop().create_future()
+            done.set_result(m)
+        self.pending = asyncio.create_task(store(self.sessions, self.scan, self.job, taken, done, self.archive))
+        self.untold.append((point, done))
+        self.order += 1
+        if next_batch is not None:
+            await next_batch  # the sampler is not to be told while it decides
+        if not visits.can_defer():  # the next point depends on what this sample showed
+            await self._tell_all()
+        return None
+
+    async def _tell_all(self) -> None:
+        for p, fut in self.untold:
+            told = await fut
+            await asyncio.to_thread(self.visits.tell, p, told.image, told.axes)
+        self.untold.clear()

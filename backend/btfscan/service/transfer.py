@@ -1,0 +1,138 @@
+"""Scans in and out of the archive as zips: the dataset format both ways, the Bonn database layout out.
+
+Contract: an export is a temporary zip file the caller sends and removes (made from the rows, so a scan still
+running exports what it has). `import_zip` unpacks safely (`zipimport`), reads every image, then puts the
+scan's folder in place before its rows commit: a refused or failed import leaves neither rows nor files
+behind, and names what is wrong inside the zip, never where the server unpacked it.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+import tempfile
+import zipfile
+from pathlib import Path
+from typing import BinaryIO, Literal
+
+from sqlalchemy.orm import Session
+
+from btfscan.dataset import MANIFEST, DatasetError, load_dataset, manifest
+from btfscan.imaging import mean_luminance
+from btfscan.service.errors import Invalid, NotPossible
+from btfscan.service.zipimport import keep_images, manifest_tags, manifest_text, unpack
+from btfscan.store.archive import Archive, sha256_file
+from btfscan.store.models import Sample, Scan, utcnow
+from btfscan.ubo import UboError, export_ubo
+
+
+def _temporary_zip() -> Path:
+    handle = tempfile.NamedTemporaryFile(suffix=".zip", delete=False)  # noqa: SIM115 - the caller removes it
+    handle.close()
+    return Path(handle.name)
+
+
+def export_dataset(archive: Archive, scan: Scan) -> Path:
+    """The scan folder as a zip in the dataset format (the manifest made from the rows)."""
+    root = f"scan{scan.id:06d}"
+    file = _temporary_zip()
+    with zipfile.ZipFile(file, "w", zipfile.ZIP_STORED) as z:  # EXRs are compressed already
+        z.writestr(f"{root}/{MANIFEST}", json.dumps(manifest(archive.dataset(scan)), indent=1) + "\n")
+        for s in scan.samples:
+            z.write(archive.resolve(f"{scan.folder}/{s.image}"), f"{root}/{s.image}")
+    return file
+
+
+def export_bonn(archive: Archive, scan: Scan, images: Literal["exr", "jpeg"]) -> Path:
+    """The scan as a zip in the Bonn BTF database layout; `NotPossible` if two samples round to one name."""
+    file = _temporary_zip()
+    try:
+        with open(file, "wb") as out:
+            export_ubo(archive.dataset(scan), out, images, folder=f"scan{scan.id:06d}")
+    except UboError as e:
+        file.unlink(missing_ok=True)
+        raise NotPossible(f"scan {scan.id} cannot be named in the Bonn layout: {e}") from None
+    except BaseException:
+        file.unlink(missing_ok=True)
+        raise
+    return file
+
+
+def import_zip(
+    archive: Archive,
+    session: Session,
+    upload: BinaryIO,
+    filename: str | None,
+    limit: int,
+    operator: str,
+    material: str | None = None,
+    notes: str = "",
+    tags: list[str] | None = None,
+) -> Scan:
+    """A dataset folder zip (or a Bonn database zip, as a dense hemisphere scan) as a new archived scan,
+    committed. At most `limit` bytes unpacked; `material`, `notes` and `tags` (checked by the caller) replace
+    the manifest's."""
+    incoming = archive.resolve("incoming")
+    incoming.mkdir(exist_ok=True)
+    with tempfile.TemporaryDirectory(dir=incoming) as tmp:
+        root = unpack(upload, filename, Path(tmp), limit, material)  # a Bonn zip: converted
+        try:
+            dataset = load_dataset(root)
+            if not dataset.samples:
+                raise DatasetError(f"{root / MANIFEST}: the dataset has no samples")
+            lums = [mean_luminance(image) for image in dataset.images()]  # every image must read
+        except DatasetError as e:  # named inside the zip, not by where the server unpacked it
+            raise Invalid(f"file: {str(e).replace(str(root), filename or 'the zip')}", "file") from None
+        path = dataset.path
+        if path is None:
+            try:
+                path = dataset.in_plane_path()
+            except DatasetError:
+                path = None
+        clean = keep_images(archive, dataset, root, Path(tmp) / "clean")  # only what the format defines
+        scan = Scan(
+            rig=None,
+            material=material or manifest_text(dataset.material, "material", 200),
+            notes=notes or manifest_text(dataset.extra.get("notes", ""), "notes", 10_000),
+            tags=tags or manifest_tags(dataset.extra.get("tags", [])),
+            operator=operator,
+            plan=path.to_json() if path is not None else {},
+            strategy=manifest_text(dataset.extra.get("strategy", "imported"), "strategy", 100),
+            n=len(dataset.samples),
+            status="imported",
+            folder=f"pending-import-{Path(tmp).name}",
+            started_at=utcnow(),
+            finished_at=utcnow(),
+        )
+        session.add(scan)
+        session.flush()
+        scan.folder = archive.scan_folder(scan.id)
+        target = archive.resolve(scan.folder)
+        if target.exists():
+            raise NotPossible(f"the archive already has a folder {scan.folder}; run the start-up reconciliation")
+        target.parent.mkdir(parents=True, exist_ok=True)
+        for i, (s, lum) in enumerate(zip(dataset.samples, lums, strict=True)):
+            session.add(
+                Sample(
+                    scan_id=scan.id,
+                    order=i,
+                    theta_l=s.light.theta,
+                    phi_l=s.light.phi,
+                    theta_v=s.view.theta,
+                    phi_v=s.view.phi,
+                    axes=s.extra.get("axes", {}) if isinstance(s.extra.get("axes"), dict) else {},
+                    exposures=s.extra.get("exposures", []) if isinstance(s.extra.get("exposures"), list) else [],
+                    mean_luminance=lum,
+                    image=s.image,
+                    sha256=sha256_file(clean / s.image),
+                )
+            )
+        shutil.move(clean, target)  # the folder is in place before its rows commit
+        try:
+            session.commit()
+        except Exception:
+            shutil.rmtree(target, ignore_errors=True)
+            raise
+    session.refresh(scan)
+    archive.write_manifest(scan)
+    return scan
