@@ -1,6 +1,7 @@
 // The dashboard's API client: typed by schema.d.ts, which openapi-typescript generates from the server's
 // OpenAPI schema (src/lib/openapi.json, written by `btfscan openapi`); a test fails when either is stale.
 import { answered, unanswered } from "./connection.svelte";
+import { apiKey } from "./key";
 import type { components } from "./schema";
 
 type S = components["schemas"];
@@ -19,17 +20,6 @@ export type JobPlan = S["JobPlanOut"];
 export type LogEvent = S["EventOut"];
 export type ApiKeyRow = S["KeyOut"];
 export type NewKey = S["NewKeyOut"];
-
-const KEY = "btfscan-key";
-
-export function apiKey(): string {
-  return globalThis.localStorage?.getItem(KEY) ?? "";
-}
-
-export function setApiKey(key: string): void {
-  if (key) localStorage.setItem(KEY, key.trim());
-  else localStorage.removeItem(KEY);
-}
 
 /** The server's refusal: its message, the HTTP status and the request field at fault. */
 export class ApiError extends Error {

@@ -1,6 +1,6 @@
 // Live events from /api/events: reconnects by itself (1 s, doubling to 15 s) after the server goes away,
 // and asks for what it missed (`after` = the last event id it saw), so a restart loses nothing.
-import { apiKey } from "./api";
+import { apiKey } from "./key";
 
 export interface ServerEvent {
   id: number;

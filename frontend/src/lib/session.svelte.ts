@@ -1,7 +1,8 @@
 // Who the dashboard is (the key in this browser's storage) and what that role may do. A key the server
 // refuses is said so once and dropped from use: the dashboard then reads without a key where the server
 // lets anyone read.
-import { afterKeyCheck, api, apiKey, ApiError, setApiKey, whenKeyRefused, type Me } from "./api";
+import { afterKeyCheck, api, ApiError, whenKeyRefused, type Me } from "./api";
+import { apiKey, setApiKey } from "./key";
 
 export const session = $state<{ me: Me | null; error: string | null; refused: string | null }>({
   me: null,

@@ -2,7 +2,8 @@
   // The archive: filters that apply as they change and live in the address (a filtered list is a link to
   // share), sortable columns, rows that open their scan, and a zip import with its upload's progress.
   import { onMount } from "svelte";
-  import { api, apiKey, type ScanPage } from "../lib/api";
+  import { api, type ScanPage } from "../lib/api";
+  import { apiKey } from "../lib/key";
   import { Latest } from "../lib/latest";
   import { denied } from "../lib/session.svelte";
 

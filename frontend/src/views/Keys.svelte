@@ -1,5 +1,6 @@
 <script lang="ts">
-  import { api, apiKey, type ApiKeyRow, type NewKey } from "../lib/api";
+  import { api, type ApiKeyRow, type NewKey } from "../lib/api";
+  import { apiKey } from "../lib/key";
   import { clockTime, watch } from "../lib/connection.svelte";
   import { denied, session, useKey } from "../lib/session.svelte";
 
