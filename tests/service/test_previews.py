@@ -1,0 +1,120 @@
+"""The previews a server keeps of its scans: white points, cylinders and spheres, cached per archive, scan and
+what was stored, and the score of a scan against a dense one (transient rows: no database is needed)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from btfscan.hemisphere import HemispherePlan
+from btfscan.imaging import luminance, white_point
+from btfscan.service.errors import NotPossible
+from btfscan.service.previews import CylinderCache, SphereCache, WhiteCache, cylinder_score, exr_bytes, png
+from btfscan.store.archive import Archive
+from btfscan.store.models import Scan
+from tests.service.archived import PATH, add, in_plane, picture, scan_of
+
+
+@pytest.fixture
+def archive(tmp_path: Path) -> Archive:
+    return Archive(tmp_path / "archive")
+
+
+def test_a_white_point_is_the_samples_own_and_read_once(archive: Archive) -> None:
+    scan = in_plane(archive, 1, [-20.0, 0.0, 20.0])
+    whites = WhiteCache()
+    first = scan.samples[0]
+    image = picture(1.0 + 20 / 10)
+    assert whites.of(archive, scan, first) == pytest.approx(white_point(luminance(image)))
+    archive.resolve(f"{scan.folder}/{first.image}").unlink()  # known now: not read again
+    assert whites.of(archive, scan, first) == pytest.approx(white_point(luminance(image)))
+    assert whites.shared(archive, scan) == max(whites.of(archive, scan, s) for s in scan.samples)
+    assert whites.shared(archive, Scan(id=2, folder="scans/000002", plan={}, samples=[])) == 1.0
+
+
+def test_a_white_point_is_measured_again_for_another_image_under_the_same_order(archive: Archive) -> None:
+    scan = in_plane(archive, 1, [0.0])
+    whites = WhiteCache()
+    before = whites.of(archive, scan, scan.samples[0])
+    scan.samples.clear()
+    again = add(archive, scan, 0, *PATH.directions(0.0), picture(5.0))  # the same order, a new checksum
+    assert whites.of(archive, scan, again) == pytest.approx(5 * before, rel=0.2)
+
+
+def test_a_cylinder_is_rebuilt_only_when_a_sample_arrives(archive: Archive) -> None:
+    scan = in_plane(archive, 1, [-20.0, 20.0])
+    cylinders = CylinderCache()
+    first = cylinders.get(archive, scan, 64)
+    assert first.shape[1] == 64
+    assert cylinders.get(archive, scan, 64) is first
+    add(archive, scan, 2, *PATH.directions(0.0), picture(9.0))
+    grown = cylinders.get(archive, scan, 64)
+    assert grown is not first
+    assert not np.allclose(grown, first)  # the new sample shows
+    assert cylinders.get(archive, scan, 32).shape[1] == 32
+
+
+def test_cylinders_of_two_archives_are_not_confused(tmp_path: Path) -> None:
+    one, two = Archive(tmp_path / "one"), Archive(tmp_path / "two")
+    a, b = in_plane(one, 1, [-20.0, 20.0]), scan_of(two, 1, PATH, [PATH.directions(0.0)] * 2, [7.0, 7.0])
+    cylinders = CylinderCache()
+    assert not np.allclose(cylinders.get(one, a, 32), cylinders.get(two, b, 32))
+
+
+def test_the_cylinder_cache_keeps_the_last_few(archive: Archive) -> None:
+    cylinders = CylinderCache(size=2)
+    scans = [in_plane(archive, k, [-20.0, 20.0]) for k in (1, 2, 3)]
+    made = [cylinders.get(archive, s, 32) for s in scans]
+    assert cylinders.get(archive, scans[2], 32) is made[2]
+    assert cylinders.get(archive, scans[0], 32) is not made[0]  # dropped, made again
+
+
+def test_a_scan_without_a_cylinder_says_why(archive: Archive) -> None:
+    cylinders = CylinderCache()
+    plan = HemispherePlan.of("rings:45,45")
+    with pytest.raises(NotPossible, match="not on an in-plane path"):
+        cylinders.get(archive, scan_of(archive, 1, plan, list(plan.pairs[:2]), [1.0, 2.0]), 32)
+    with pytest.raises(NotPossible, match="has no samples yet"):
+        cylinders.get(archive, Scan(id=2, folder="scans/000002", plan=PATH.to_json(), samples=[]), 32)
+
+
+def test_a_sphere_is_rendered_from_a_hemisphere_scan_and_kept(archive: Archive) -> None:
+    plan = HemispherePlan.of("rings:45,45")
+    pairs = list(plan.pairs)
+    scan = scan_of(archive, 1, plan, pairs, [1.0 + k / len(pairs) for k in range(len(pairs))])
+    spheres = SphereCache()
+    sphere = spheres.get(archive, scan, (45.0, 0.0), 48)
+    assert sphere.shape[:2] == (48, 48)
+    assert float(sphere.max()) > 0
+    assert spheres.get(archive, scan, (45.0, 0.0), 48) is sphere
+    assert spheres.get(archive, scan, (10.0, 90.0), 48) is not sphere  # another light: rendered
+    with pytest.raises(NotPossible, match="not a hemisphere scan"):
+        spheres.get(archive, in_plane(archive, 2, [0.0]), (45.0, 0.0), 48)
+
+
+def test_a_scan_of_the_dense_scans_every_point_scores_one(archive: Archive) -> None:
+    ts = [PATH.axis.value(k) for k in range(PATH.grid.size)]
+    dense = in_plane(archive, 1, ts)
+    same = in_plane(archive, 2, ts)
+    few = in_plane(archive, 3, ts[::4])
+    cylinders = CylinderCache()
+    assert cylinder_score(archive, cylinders, same, dense).ssim == pytest.approx(1.0)
+    score = cylinder_score(archive, cylinders, few, dense)
+    assert score.samples == 3
+    assert 0.0 < score.ssim < 1.0
+
+
+def test_a_score_against_a_scan_that_is_not_dense_says_so(archive: Archive) -> None:
+    cylinders = CylinderCache()
+    partial, other = in_plane(archive, 1, [-20.0, 0.0]), in_plane(archive, 2, [0.0])
+    with pytest.raises(NotPossible, match="scan 1 is not dense: 2 of its path's 9 points"):
+        cylinder_score(archive, cylinders, other, partial)
+
+
+def test_the_encodings_are_a_png_and_an_exr() -> None:
+    image = picture(1.0, 40)
+    assert png(image).startswith(b"\x89PNG")
+    assert png(image, size=20) != png(image)
+    assert exr_bytes(image)[:4] == b"\x76\x2f\x31\x01"  # OpenEXR's magic number
