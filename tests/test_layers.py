@@ -5,6 +5,7 @@ A lower room needs something of a higher one only as a callable or Protocol hand
 from __future__ import annotations
 
 import ast
+import re
 from pathlib import Path
 
 import btfscan
@@ -100,3 +101,27 @@ def test_relative_and_function_level_imports_are_read() -> None:
     found = imports(PACKAGE / "cli" / "server.py")
     assert "btfscan.api.app" in found  # imported inside cmd_serve, so that `btfscan --help` stays fast
     assert "btfscan.cli.db" in found
+
+
+DEVELOPMENT = PACKAGE.parents[1] / "docs" / "development.md"
+
+
+def layout_section() -> str:
+    text = DEVELOPMENT.read_text(encoding="utf-8")
+    return text[text.index("## Layout") :]
+
+
+def test_the_development_page_draws_these_layers() -> None:
+    drawn: dict[int, set[str]] = {}
+    for match in re.finditer(r"^\| (\d+) \| ([^|]+) \|", layout_section(), re.M):
+        rooms = re.findall(r"`([a-z_]+)(?:/|\.py)`", match.group(2))
+        drawn[int(match.group(1))] = set(rooms)
+    assert drawn == dict(enumerate(LAYERS))
+
+
+def test_the_development_page_names_every_module() -> None:
+    section = layout_section()
+    modules = sorted(p.stem for p in PACKAGE.rglob("*.py") if p.stem not in ("__init__", "__main__"))
+    assert len(modules) > 80
+    missing = [m for m in modules if not re.search(rf"(?<![\w.]){m}(?![\w])", section)]
+    assert missing == []
