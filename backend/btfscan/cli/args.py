@@ -46,26 +46,24 @@ def whole_numbers(text: str) -> list[int]:
     return list(range(parts[0], parts[1] + 1, parts[2] if len(parts) == 3 else 1))
 
 
+def _whole_numbers_of(text: str, flag: str, form: str, least: int, rule: str) -> list[int]:
+    try:
+        values = whole_numbers(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{flag} {text!r}: expected {form}") from None
+    if not values or min(values) < least:
+        raise argparse.ArgumentTypeError(f"{flag} {text!r}: {rule}")
+    return values
+
+
 def parse_ns(text: str) -> list[int]:
     """'30', '10,20,30', '5:60' (inclusive) or '5:60:5'."""
-    try:
-        ns = whole_numbers(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"--n {text!r}: expected N, N,M,... or A:B[:STEP]") from None
-    if not ns or min(ns) < 1:
-        raise argparse.ArgumentTypeError(f"--n {text!r}: sample counts must be at least 1")
-    return ns
+    return _whole_numbers_of(text, "--n", "N, N,M,... or A:B[:STEP]", 1, "sample counts must be at least 1")
 
 
 def parse_seeds(text: str) -> list[int]:
     """'1000:1199' (inclusive) or '3,17,40': seeds of the random family."""
-    try:
-        seeds = whole_numbers(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"--seeds {text!r}: expected A:B or S,T,...") from None
-    if not seeds or min(seeds) < 0:
-        raise argparse.ArgumentTypeError(f"--seeds {text!r}: seeds are whole numbers from 0")
-    return seeds
+    return _whole_numbers_of(text, "--seeds", "A:B or S,T,...", 0, "seeds are whole numbers from 0")
 
 
 def material_arg(text: str) -> str:
