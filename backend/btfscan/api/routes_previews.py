@@ -71,8 +71,6 @@ def _light(text: str) -> tuple[float, float]:
 
 
 LightQuery = Annotated[str, Query(max_length=40, description="THETA,PHI in degrees, from the view")]
-
-
 SphereSize = Annotated[int, Query(ge=16, le=1024, description="pixels across")]
 
 

@@ -42,11 +42,7 @@ def _binary(media: str, description: str) -> dict[int | str, dict[str, Any]]:
 
 
 PNG = _binary("image/png", "PNG, tone-mapped sRGB")
-
-
 EXR = _binary("image/x-exr", "OpenEXR, linear float32 RGB")
-
-
 ZIP = _binary("application/zip", "the scan folder in the dataset format")
 
 
