@@ -102,8 +102,7 @@ def test_a_wrong_kinematics_shows_up_in_the_pictures() -> None:
 
 
 def test_the_replay_camera_serves_the_dataset_and_names_the_nearest_pose(tmp_path: Path) -> None:
-    from btfscan.dataset import load_dataset
-    from btfscan.evaluation.experiment import DenseScan
+    from btfscan.dataset import DenseScan, load_dataset
 
     simulate_scan("beige-fleece", tmp_path / "ds", 16, path=InPlanePath(-20, 20, 2, -10))
     scan = DenseScan.from_dataset(load_dataset(tmp_path / "ds"))
