@@ -95,7 +95,7 @@ class ServerState:
     plans: OrderedDict[int, JobPlan] = field(default_factory=OrderedDict)  # job id -> its plan, most recent last
     plans_lock: threading.Lock = field(default_factory=threading.Lock)
     evaluations: Evaluations = field(default_factory=Evaluations)  # the running and failed ones
-    previews: Previews = field(default_factory=Previews.make)  # white points, cylinders, spheres
+    previews: Previews = field(default_factory=Previews)  # white points, cylinders, spheres
 
     def __post_init__(self) -> None:
         self.models = {name: RigModel.of_spec(spec) for name, spec in self.specs.items()}

@@ -20,7 +20,7 @@ from sqlalchemy.orm import Session
 from btfscan.api.deps import MAX_ID, ApiError, Db, DbId, Operator, Order, State, Viewer
 from btfscan.api.schemas import ExposureOut, IsoTime, SampleOut, ScanOut, ScanPage, ScanPatch, build
 from btfscan.service.evaluations import evaluation_file
-from btfscan.service.previews import png, sample_image
+from btfscan.service.previews import png
 from btfscan.service.scans import position, scan_plan
 from btfscan.store.models import Sample, Scan
 
@@ -192,7 +192,7 @@ def sample_png(
 ) -> Response:
     """The sample tone-mapped for display (gamma 2.2, sRGB) at the exposure asked for."""
     scan, sample = sample_row(session, scan_id, order)
-    image = sample_image(state.archive, scan, sample)
+    image = state.archive.read_image(scan.folder, sample.image)
     if white == "own":
         level = state.previews.whites.of(state.archive, scan, sample, image)
     elif white == "scan":

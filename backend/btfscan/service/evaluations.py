@@ -113,7 +113,9 @@ class Evaluations:
                 raise NotPossible(f"{len(running)} evaluations are running (scans {busy}); start this one after them")
             self.current[scan.id] = started
         threading.Thread(
-            target=self._run, args=(scan.id, dataset, strategies, counts, with_flip, kind), daemon=True
+            target=self._run,
+            args=(scan.id, dataset, evaluation_file(archive, scan), strategies, counts, with_flip, kind),
+            daemon=True,
         ).start()
         return started
 
@@ -137,6 +139,7 @@ class Evaluations:
         self,
         scan_id: int,
         dataset: Dataset,
+        file: Path,
         strategies: list[str],
         ns: list[int],
         with_flip: bool,
@@ -164,7 +167,6 @@ class Evaluations:
                 ]
             with self.lock:
                 out = self.current[scan_id].model_copy(update={"state": "done", "done": len(scores), "scores": scores})
-            file = dataset.root / "evaluation.json"
             tmp = file.with_name(".evaluation.json.tmp")
             tmp.write_text(out.model_dump_json(indent=1), encoding="utf-8")
             tmp.replace(file)

@@ -11,7 +11,7 @@ from __future__ import annotations
 import io
 import tempfile
 from collections import OrderedDict
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from threading import Lock
 
@@ -21,7 +21,7 @@ from btfscan.evaluation.cylinder import DEFAULT_WIDTH, render_cylinder
 from btfscan.evaluation.interpolate import BTFInterpolator
 from btfscan.evaluation.metrics import flip, ssim
 from btfscan.evaluation.sphere import render_sphere
-from btfscan.exr import read_exr, write_exr
+from btfscan.exr import write_exr
 from btfscan.hemisphere import HemispherePlan
 from btfscan.imaging import Image, block_mean, luminance, to_srgb8, white_point
 from btfscan.service.errors import NotPossible
@@ -48,10 +48,6 @@ def exr_bytes(image: Image) -> bytes:
         return (Path(tmp) / "image.exr").read_bytes()
 
 
-def sample_image(archive: Archive, scan: Scan, sample: Sample) -> Image:
-    return read_exr(archive.resolve(f"{scan.folder}/{sample.image}"))
-
-
 class WhiteCache:
     """Each sample's own white point (P99.5 of its luminance), keyed by archive, scan, order and checksum: a
     scan's shared white is the largest of them, and a live scan reads only its new images for it."""
@@ -66,7 +62,7 @@ class WhiteCache:
             if key in self.items:
                 return self.items[key]
         if image is None:
-            image = sample_image(archive, scan, sample)
+            image = archive.read_image(scan.folder, sample.image)
         white = white_point(luminance(image))
         with self.lock:
             self.items[key] = white
@@ -101,7 +97,7 @@ class CylinderCache:
         for s in scan.samples:
             t = position(path, s)
             if t is not None:
-                images[t] = sample_image(archive, scan, s)
+                images[t] = archive.read_image(scan.folder, s.image)
         cylinder = render_cylinder(path, images, width)
         with self.lock:
             self.items[key] = cylinder
@@ -139,7 +135,7 @@ class SphereCache:
             known = dict(self.images.get(which, {}))
         for s in scan.samples:
             if s.order not in known:
-                image = sample_image(archive, scan, s)
+                image = archive.read_image(scan.folder, s.image)
                 known[s.order] = block_mean(image, max(1, min(image.shape[:2]) // self.TEXTURE))
         samples = sorted(scan.samples, key=lambda s: s.order)
         btf = BTFInterpolator([s.directions() for s in samples], [known[s.order] for s in samples])
@@ -159,13 +155,9 @@ class SphereCache:
 class Previews:
     """The caches one server keeps."""
 
-    whites: WhiteCache
-    cylinders: CylinderCache
-    spheres: SphereCache
-
-    @staticmethod
-    def make() -> Previews:
-        return Previews(WhiteCache(), CylinderCache(), SphereCache())
+    whites: WhiteCache = field(default_factory=WhiteCache)
+    cylinders: CylinderCache = field(default_factory=CylinderCache)
+    spheres: SphereCache = field(default_factory=SphereCache)
 
 
 @dataclass(frozen=True)
@@ -196,9 +188,9 @@ def cylinder_score(archive: Archive, cylinders: CylinderCache, scan: Scan, dense
             light, view = s.directions()
             where = f"light {light.theta:g}/{light.phi:g} deg, view {view.theta:g}/{view.phi:g} deg"
             raise NotPossible(f"sample {s.order} of scan {scan.id} ({where}) is not on scan {dense.id}'s path")
-        images[t] = sample_image(archive, scan, s)
+        images[t] = archive.read_image(scan.folder, s.image)
     # the dense scan's own cylinder is the one its page shows: cached, so scoring A and B reads it once
-    first = sample_image(archive, dense, dense.samples[0])
+    first = archive.read_image(dense.folder, dense.samples[0].image)
     shapes = {im.shape for im in (*images.values(), first)}
     if len(shapes) != 1:
         raise NotPossible(f"the two scans' images differ in size: {sorted(shapes)}")

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
-from btfscan.exr import read_exr
 from btfscan.geometry import Point
 from btfscan.imaging import Image
 from btfscan.plans import Plan
@@ -110,5 +109,5 @@ def resumed(
     strategy: str, path: Plan, n: int, rig: Rig, archive: Archive, folder: str, stored: list[tuple[Point, Sample]]
 ) -> Visits:
     """What to visit next, from the stored samples (their images read back from the archive)."""
-    told = [(p, read_exr(archive.resolve(f"{folder}/{s.image}")), Axes(**s.axes)) for p, s in stored]
+    told = [(p, archive.read_image(folder, s.image), Axes(**s.axes)) for p, s in stored]
     return Visits(strategy, path, n, rig.kinematics, rig.stage.config, told)

@@ -23,8 +23,8 @@ from btfscan.ubo import NAME, UboError, folder_entries, import_ubo
 MAX_RATIO = 100  # unpacked / packed, per member and in all: EXR is compressed already, so a dataset is ~1
 
 
-def refuse(status: int, detail: str) -> Invalid:
-    return (TooLarge if status == 413 else Invalid)(f"file: {detail}", "file")
+def refuse(detail: str) -> Invalid:
+    return Invalid(f"file: {detail}", "file")
 
 
 def unpack(upload: BinaryIO, filename: str | None, into: Path, limit: int, material: str | None = None) -> Path:
@@ -39,7 +39,7 @@ def unpack(upload: BinaryIO, filename: str | None, into: Path, limit: int, mater
     try:
         archive = zipfile.ZipFile(raw)
     except (zipfile.BadZipFile, OSError, ValueError):
-        raise refuse(422, f"{filename!r} is not a zip archive") from None
+        raise refuse(f"{filename!r} is not a zip archive") from None
     root = into / "dataset"
     with archive:
         infos = archive.infolist()
@@ -47,18 +47,18 @@ def unpack(upload: BinaryIO, filename: str | None, into: Path, limit: int, mater
         for info in infos:
             name = PurePosixPath(info.filename)
             if name.is_absolute() or ".." in name.parts or "\\" in info.filename or "\x00" in info.filename:
-                raise refuse(422, f"the zip member {info.filename!r} points outside the dataset")
+                raise refuse(f"the zip member {info.filename!r} points outside the dataset")
             if info.file_size > MAX_RATIO * max(info.compress_size, 1) + 4096:
                 raise refuse(
-                    422,
                     f"the zip member {info.filename!r} would unpack {info.compress_size:,} bytes to "
                     f"{info.file_size:,}, more than {MAX_RATIO} times",
                 )
             declared += info.file_size
         if declared > limit:
-            raise refuse(413, f"the zip unpacks to {declared:,} bytes, more than the limit of {limit >> 20} MB")
+            too_much = f"the zip unpacks to {declared:,} bytes, more than the limit of {limit >> 20} MB"
+            raise TooLarge(f"file: {too_much}", "file")
         if declared > MAX_RATIO * packed + 4096:
-            raise refuse(422, f"the zip unpacks to more than {MAX_RATIO} times its {packed:,} bytes")
+            raise refuse(f"the zip unpacks to more than {MAX_RATIO} times its {packed:,} bytes")
         for info in infos:
             extract_member(archive, info, root)
     manifests = sorted(root.rglob(MANIFEST), key=lambda p: len(p.parts))
@@ -69,9 +69,8 @@ def unpack(upload: BinaryIO, filename: str | None, into: Path, limit: int, mater
         try:
             return import_ubo(folder_entries(root), into / "bonn", material or Path(zip_name).stem, zip_name).root
         except UboError as e:
-            raise refuse(422, str(e)) from None
+            raise refuse(str(e)) from None
     raise refuse(
-        422,
         f"the zip holds no {MANIFEST} (a dataset folder has one at its top) and no Bonn database images "
         "(named tlTTT plPPP tvTTT pvPPP.jpg)",
     )
@@ -90,30 +89,27 @@ def extract_member(archive: zipfile.ZipFile, info: zipfile.ZipInfo, root: Path) 
                 written += len(block)
                 if written > info.file_size:
                     raise refuse(
-                        422,
                         f"the zip member {info.filename!r} holds more than the {info.file_size:,} "
                         "bytes its header declares",
                     )
                 out.write(block)
     except (zipfile.BadZipFile, zlib.error, EOFError) as e:  # a bad CRC, a false size, a truncated stream
-        raise refuse(422, f"the zip member {info.filename!r} is corrupt ({e})") from None
-    except NotImplementedError as e:  # zipfile's error for a compression method it has no decoder for (99, AES)
-        raise refuse(
-            422, f"the zip member {info.filename!r} uses a compression this server cannot read ({e})"
-        ) from None
+        raise refuse(f"the zip member {info.filename!r} is corrupt ({e})") from None
+    except NotImplementedError as e:  # zipfile has no decoder for the member's method (e.g. 99, WinZip AES)
+        raise refuse(f"the zip member {info.filename!r} uses a compression this server cannot read ({e})") from None
     except RuntimeError as e:  # zipfile's word for an encrypted member: there is no password to give it
-        raise refuse(422, f"the zip member {info.filename!r} is encrypted ({e})") from None
+        raise refuse(f"the zip member {info.filename!r} is encrypted ({e})") from None
 
 
 def manifest_text(value: object, what: str, most: int) -> str:
     if not isinstance(value, str) or len(value) > most or "\x00" in value:
-        raise refuse(422, f"the manifest's {what} must be text of at most {most:,} characters, without NUL")
+        raise refuse(f"the manifest's {what} must be text of at most {most:,} characters, without NUL")
     return value
 
 
 def manifest_tags(value: object) -> list[str]:
     if not isinstance(value, list) or len(value) > MAX_TAGS:
-        raise refuse(422, f"the manifest's tags must be a list of at most {MAX_TAGS}")
+        raise refuse(f"the manifest's tags must be a list of at most {MAX_TAGS}")
     return [manifest_text(t, "tags", 100).strip() for t in value if str(t).strip()]
 
 
@@ -125,7 +121,7 @@ def keep_images(archive: Archive, dataset: Dataset, root: Path, clean: Path) -> 
         try:
             archive.check_sample_name(s.image)
         except ArchiveError as e:
-            raise refuse(422, f"sample {i}: {e}") from None
+            raise refuse(f"sample {i}: {e}") from None
         target = clean / s.image
         if not target.exists():  # two samples may share an image; the unpacked copy is discarded anyway
             target.parent.mkdir(parents=True, exist_ok=True)

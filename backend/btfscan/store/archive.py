@@ -19,7 +19,7 @@ from sqlalchemy.orm import Session, selectinload
 
 from btfscan.dataset import Dataset, save_manifest
 from btfscan.dataset import Sample as DatasetSample
-from btfscan.exr import write_exr
+from btfscan.exr import read_exr, write_exr
 from btfscan.geometry import DirectionList, InPlanePath
 from btfscan.hemisphere import HemispherePlan
 from btfscan.imaging import Image
@@ -98,6 +98,10 @@ class Archive:
         target = self.resolve(f"{folder}/{name}")
         write_exr(target, image)
         return name, sha256_file(target)
+
+    def read_image(self, folder: str, name: str) -> Image:
+        """The image `name` (relative to the scan folder `folder`), as `write_image` stored it."""
+        return read_exr(self.resolve(f"{folder}/{name}"))
 
     def write_manifest(self, scan: Scan) -> None:
         """The scan folder's manifest.json from its rows, so an archived scan is a dataset folder (a scan
