@@ -5,7 +5,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.setup-done
 
-.PHONY: setup run docs docs-serve screenshots experiment benchmark benchmark-hemisphere test check lint typecheck unit bench soak fuzz repeat clean postgres frontend-check e2e browser api
+.PHONY: setup run docs docs-serve screenshots experiment benchmark benchmark-hemisphere prior test check lint typecheck unit bench soak fuzz repeat clean postgres frontend-check e2e browser api
 
 FRONT := frontend
 FRONT_STAMP := $(FRONT)/node_modules/.install-done
@@ -63,6 +63,11 @@ benchmark: setup
 benchmark-hemisphere: setup
 	$(BIN)/btfscan benchmark-strategies --plan ubo81 --out out/benchmark-ubo81
 	cp out/benchmark-ubo81/table.md bench/results/strategies-ubo81.md
+
+# the learned prior of `btfscan reconstruct` from the random family's design seeds 0-199 (about 6 minutes on 2 cores);
+# commit the .npz and its provenance .json after
+prior: setup
+	$(BIN)/btfscan train-prior
 
 lint: setup
 	$(BIN)/ruff check backend tests bench migrations docs

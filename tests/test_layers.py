@@ -17,6 +17,7 @@ LAYERS: list[set[str]] = [
     {"geometry", "imaging"},
     {"exr", "hemisphere", "materials", "plots"},
     {"plans", "dataset"},
+    {"reconstruction"},
     {"sampling", "simulation", "ubo"},
     {"evaluation", "rig"},
     {"store"},
@@ -91,9 +92,9 @@ def test_an_import_that_reaches_up_or_sideways_is_named() -> None:
         "btfscan.evaluation.sphere": {"btfscan.rig.kinematics"},
     }
     assert upward(edges) == [
-        "btfscan.evaluation.sphere imports btfscan.rig.kinematics (evaluation: layer 4, rig: layer 4)",
-        "btfscan.hemisphere imports btfscan.rig.kinematics (hemisphere: layer 1, rig: layer 4)",
-        "btfscan.rig.camera imports btfscan.evaluation.experiment (rig: layer 4, evaluation: layer 4)",
+        "btfscan.evaluation.sphere imports btfscan.rig.kinematics (evaluation: layer 5, rig: layer 5)",
+        "btfscan.hemisphere imports btfscan.rig.kinematics (hemisphere: layer 1, rig: layer 5)",
+        "btfscan.rig.camera imports btfscan.evaluation.experiment (rig: layer 5, evaluation: layer 5)",
     ]
 
 

@@ -20,7 +20,7 @@ from typing import Any
 
 from btfscan.exr import ExrError, read_exr, write_exr
 from btfscan.geometry import Direction, InPlanePath, Point, exact
-from btfscan.hemisphere import HemispherePlan
+from btfscan.hemisphere import Excluded, HemispherePlan
 from btfscan.imaging import Image, mean_luminance
 
 FORMAT = "btf-scan"
@@ -137,8 +137,34 @@ def load_dataset(root: Path) -> Dataset:
             path = HemispherePlan.from_json(obj["path"]) if kind == "hemisphere" else InPlanePath.from_json(obj["path"])
         except ValueError as e:
             raise DatasetError(f"{manifest}: path: {e}") from e
-    extra = {k: v for k, v in obj.items() if k not in ("format", "version", "material", "samples", "path")}
+    if isinstance(path, HemispherePlan) and obj.get("left_out") is not None:
+        path = HemispherePlan(path.lights, path.views, _left_out(obj["left_out"], path, manifest))
+    extra = {k: v for k, v in obj.items() if k not in ("format", "version", "material", "samples", "path", "left_out")}
     return Dataset(root, material, samples, path, extra)
+
+
+def _left_out(obj: object, plan: HemispherePlan, manifest: Path) -> tuple[Excluded, ...]:
+    """The manifest's `left_out`: the plan's pairs its rig cannot reach, each with the reason."""
+    if not isinstance(obj, list):
+        raise DatasetError(f"{manifest}: left_out must be a list of pairs, got {type(obj).__name__}")
+    product = {(light, view) for view in plan.views.directions for light in plan.lights.directions}
+    out = []
+    for i, e in enumerate(obj):
+        where = f"{manifest}: left_out[{i}]"
+        if not isinstance(e, dict):
+            raise DatasetError(f"{where} must be an object, got {type(e).__name__}")
+        try:
+            light = Direction(_number(e, "theta_l", where), _number(e, "phi_l", where) % 360.0)
+            view = Direction(_number(e, "theta_v", where), _number(e, "phi_v", where) % 360.0)
+        except ValueError as err:
+            raise DatasetError(f"{where}: {err}") from err
+        if (light, view) not in product:
+            raise DatasetError(f"{where}: light {light} and view {view} are not a pair of the plan")
+        reason = e.get("reason")
+        if not isinstance(reason, str) or not reason:
+            raise DatasetError(f"{where}: reason must be a non-empty string, got {reason!r}")
+        out.append(Excluded(light, view, reason))
+    return tuple(out)
 
 
 def write_dataset(
@@ -165,7 +191,18 @@ def manifest(dataset: Dataset) -> dict[str, Any]:
     obj: dict[str, Any] = {"format": FORMAT, "version": VERSION, "material": dataset.material}
     if dataset.path is not None:
         obj["path"] = dataset.path.to_json()
-    obj.update(dataset.extra)
+    if isinstance(dataset.path, HemispherePlan) and dataset.path.excluded:
+        obj["left_out"] = [
+            {
+                "theta_l": e.light.theta,
+                "phi_l": e.light.phi,
+                "theta_v": e.view.theta,
+                "phi_v": e.view.phi,
+                "reason": e.reason,
+            }
+            for e in dataset.path.excluded
+        ]
+    obj.update({k: v for k, v in dataset.extra.items() if k != "left_out"})
     obj["samples"] = [{**s.angles(), "image": s.image, **s.extra} for s in dataset.samples]
     return obj
 

@@ -165,6 +165,15 @@ class HemispherePlan(PairSequence):
         )
 
     @cached_property
+    def light_vectors(self) -> NDArray[np.float64]:
+        """Each pair's light as a unit vector (pairs, 3)."""
+        return np.array([light.vector() for light, _ in self.pairs]).reshape(-1, 3)
+
+    @cached_property
+    def view_vectors(self) -> NDArray[np.float64]:
+        return np.array([view.vector() for _, view in self.pairs]).reshape(-1, 3)
+
+    @cached_property
     def _index(self) -> dict[tuple[Direction, Direction], int]:
         return {pair: k for k, pair in enumerate(self.pairs)}
 

@@ -149,9 +149,11 @@ def test_benchmark_strategies_on_a_hemisphere_plan(tmp_path: Path, capsys: pytes
     data = json.loads((out / "results.json").read_text(encoding="utf-8"))
     assert [m["material"] for m in data["materials"]] == ["random:1000", "random:1001"]
     for m in data["materials"]:
-        assert set(m["scores"]) == {"uniform", "paper", "adaptive"}
-        assert all(-1.0 <= v <= 1.0 for v in m["scores"]["adaptive"])
+        assert set(m["scores"]) == {"uniform interpolation", "paper interpolation", "adaptive interpolation"}
+        assert all(-1.0 <= v <= 1.0 for v in m["scores"]["adaptive interpolation"])
         assert m["peak_width"] > 0
+    assert main([*args, "--n", "10", "--methods", "prior", "--out", str(out)]) == 2  # the prior is ubo81's
+    assert "covers 6561 pairs of ubo81 x ubo81" in capsys.readouterr().err
     assert main([*args, "--n", "2"]) == 2
     assert "sample counts must be in 3..256 on rings:40,80" in capsys.readouterr().err
     assert main(["benchmark-strategies", "--plan", "rings:40", "--seeds", "1000"]) == 2

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from btfscan.cli import main
-from btfscan.dataset import load_dataset
+from btfscan.dataset import DatasetError, load_dataset
 from btfscan.evaluation.sphere import DenseHemisphere, score_samples, sphere_pixels
 from btfscan.exr import read_exr
 
@@ -99,3 +99,48 @@ def test_evaluate_and_render_work_on_a_hemisphere_scan(
     assert "must end in .png or .exr" in capsys.readouterr().err
     assert main(["evaluate", str(dense), "--n", "300"]) == 2
     assert "at most the plan's 256 pairs" in capsys.readouterr().err
+
+
+@pytest.fixture(scope="module")
+def on_rig(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    out = tmp_path_factory.mktemp("rig") / "dense"
+    assert main(["simulate", "random:1003", str(out), "--plan", "ubo81", "--size", "8", "--on-rig"]) == 0
+    return out
+
+
+def test_a_dense_scan_is_every_pair_its_rig_reaches(on_rig: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    manifest = json.loads((on_rig / "manifest.json").read_text(encoding="utf-8"))
+    assert len(manifest["samples"]) == 6480
+    assert len(manifest["left_out"]) == 81  # light = view: the light arm would block the camera
+    assert all(e["theta_l"] == e["theta_v"] and e["phi_l"] == e["phi_v"] for e in manifest["left_out"])
+    assert all("camera" in e["reason"] for e in manifest["left_out"])
+    scan = DenseHemisphere.from_dataset(load_dataset(on_rig))
+    assert len(scan.plan.pairs) == 6480
+    assert scan.plan.size == 6561
+    capsys.readouterr()
+    assert main(["plan", str(on_rig), "--strategy", "adaptive", "-n", "40", "--json"]) == 0
+    planned = json.loads(capsys.readouterr().out)["samples"]
+    assert len(planned) == 40
+    assert not any((s["theta_l"], s["phi_l"]) == (s["theta_v"], s["phi_v"]) for s in planned)
+    score = score_samples(scan, scan.replay("uniform", 131), method="interpolation", unsampled=False)
+    assert 0.0 < score.sphere < 1.0
+
+
+def test_left_out_pairs_that_are_not_the_plans_are_refused(on_rig: Path, tmp_path: Path) -> None:
+    import shutil
+
+    copy = tmp_path / "copy"
+    shutil.copytree(on_rig, copy)
+    manifest = json.loads((copy / "manifest.json").read_text(encoding="utf-8"))
+    manifest["left_out"][3] = {"theta_l": 10, "phi_l": 0, "theta_v": 0, "phi_v": 0, "reason": "x"}
+    (copy / "manifest.json").write_text(json.dumps(manifest), encoding="utf-8")
+    with pytest.raises(DatasetError, match=r"left_out\[3\]: light .* are not a pair of the plan"):
+        load_dataset(copy)
+    manifest["left_out"][3] = {"theta_l": 0, "phi_l": 0, "theta_v": 0, "phi_v": 0}
+    (copy / "manifest.json").write_text(json.dumps(manifest), encoding="utf-8")
+    with pytest.raises(DatasetError, match=r"left_out\[3\]: reason must be a non-empty string"):
+        load_dataset(copy)
+    del manifest["left_out"]  # without it the 81 pairs are missing: not dense, and said so
+    (copy / "manifest.json").write_text(json.dumps(manifest), encoding="utf-8")
+    with pytest.raises(DatasetError, match="81 of the plan's 6561 pairs have no image"):
+        DenseHemisphere.from_dataset(load_dataset(copy))

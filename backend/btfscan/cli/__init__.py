@@ -9,7 +9,7 @@ import argparse
 import sys
 from collections.abc import Sequence
 
-from btfscan.cli import datasets, db, evaluation, remote, rig, server, worker
+from btfscan.cli import datasets, db, evaluation, reconstruction, remote, rig, server, worker
 from btfscan.client import ClientError
 from btfscan.dataset import DatasetError
 from btfscan.rig.calibrate import CalibrationError
@@ -27,6 +27,7 @@ def build_parser() -> argparse.ArgumentParser:
         evaluation.add_evaluate,
         evaluation.add_render,
         evaluation.add_cylinder,
+        reconstruction.add_commands,
         evaluation.add_benchmark,
         datasets.add_import_ubo,
         datasets.add_export,

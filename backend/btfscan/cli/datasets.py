@@ -13,6 +13,7 @@ from btfscan.dataset import MANIFEST, Dataset, load_dataset
 from btfscan.geometry import InPlanePath
 from btfscan.hemisphere import HemispherePlan
 from btfscan.materials import material_names
+from btfscan.rig.kinematics import Kinematics
 from btfscan.simulation import simulate_scan
 from btfscan.ubo import UboError, export_ubo, import_ubo, zip_entries
 
@@ -22,10 +23,17 @@ def cmd_simulate(a: argparse.Namespace) -> None:
     if a.plan or a.lights or a.views:
         lights = a.lights or a.plan or a.views
         path = HemispherePlan.of(lights, a.views or a.plan or lights)
+        if a.on_rig:
+            path = path.on_rig(Kinematics())
     else:
         path = InPlanePath(a.start, a.stop, a.resolution, a.light_offset)
     simulate_scan(a.material, a.out_dir, a.size, a.seed, path, bar(f"simulate {a.material}"))
-    print(f"wrote {path.axis.steps + 1} images of {a.material} to {a.out_dir}")
+    left = (
+        f" ({len(path.excluded)} pairs the rig cannot reach left out)"
+        if isinstance(path, HemispherePlan) and path.excluded
+        else ""
+    )
+    print(f"wrote {path.axis.steps + 1} images of {a.material} to {a.out_dir}{left}")
 
 
 def cmd_import_ubo(a: argparse.Namespace) -> None:
@@ -86,6 +94,11 @@ def add_simulate(sub: Any) -> None:
     s.add_argument("--plan", help=f"a hemisphere scan instead of the path: every pair of the set ({sets})")
     s.add_argument("--lights", help="the hemisphere plan's light directions (default: --plan's set)")
     s.add_argument("--views", help="the hemisphere plan's view directions (default: --plan's set)")
+    s.add_argument(
+        "--on-rig",
+        action="store_true",
+        help="hemisphere: only the pairs the paper's rig reaches (the manifest's left_out names the others, and why)",
+    )
     s.set_defaults(func=cmd_simulate)
 
 

@@ -14,13 +14,14 @@ from PIL import Image as PILImage
 
 from btfscan.cli.args import bar, light_arg, material_list, parse_ns, parse_seeds, parse_strategies
 from btfscan.dataset import DenseScan, load_dataset
-from btfscan.evaluation.benchmark import PATH as BENCH_PATH
 from btfscan.evaluation.benchmark import (
+    HEMISPHERE_METHODS,
     run_benchmark,
     run_hemisphere_benchmark,
     write_hemisphere_report,
     write_report,
 )
+from btfscan.evaluation.benchmark import PATH as BENCH_PATH
 from btfscan.evaluation.cylinder import DEFAULT_WIDTH, render_cylinder
 from btfscan.evaluation.experiment import plan, reference
 from btfscan.evaluation.metrics import flip_available
@@ -37,6 +38,9 @@ from btfscan.exr import write_exr
 from btfscan.hemisphere import HemispherePlan
 from btfscan.imaging import luminance, to_srgb8, white_point
 from btfscan.materials import material_names
+from btfscan.reconstruction.methods import DEFAULT as DEFAULT_METHOD
+from btfscan.reconstruction.methods import METHODS
+from btfscan.reconstruction.prior import PriorError, shipped
 from btfscan.sampling import DEFAULT, STRATEGIES
 
 
@@ -80,7 +84,7 @@ def cmd_evaluate(a: argparse.Namespace) -> None:
         ns = a.n or budgets(dense.plan)
         if max(ns) > len(dense.plan.pairs):
             raise ValueError(f"--n: at most the plan's {len(dense.plan.pairs)} pairs")
-        data = evaluate_hemisphere(dense, a.strategies, ns, not a.no_unsampled, bar("evaluate"))
+        data = evaluate_hemisphere(dense, a.strategies, ns, not a.no_unsampled, bar("evaluate"), a.method)
         out.mkdir(parents=True, exist_ok=True)
         (out / "scores.json").write_text(json.dumps(data, indent=1) + "\n", encoding="utf-8")
         table = hemisphere_table(data)
@@ -127,7 +131,7 @@ def cmd_render(a: argparse.Namespace) -> None:
     image = dense
     if a.strategy:
         chosen = scan.replay(a.strategy, a.n or budgets(scan.plan, (0.05,))[0])
-        image = render_sphere(scan.interpolator(chosen), a.light, a.size)
+        image = render_sphere(scan.reconstruction(chosen, a.method).btf(), a.light, a.size)
     if kind == ".exr":
         write_exr(a.out, image)
     else:
@@ -153,7 +157,8 @@ def cmd_benchmark(a: argparse.Namespace) -> None:
     if a.jobs < 1:
         raise ValueError("--jobs: at least one process")
     if hemisphere is not None:
-        found = run_hemisphere_benchmark(materials, a.plan, ns, a.size, a.jobs, bar("materials"))
+        methods = a.methods or applicable(hemisphere)
+        found = run_hemisphere_benchmark(materials, a.plan, ns, a.size, a.jobs, bar("materials"), methods)
         print(write_hemisphere_report(a.out, found, a.plan, len(hemisphere.pairs)), end="")
         print(f"table and results.json in {a.out}/")
         return
@@ -165,6 +170,28 @@ def cmd_benchmark(a: argparse.Namespace) -> None:
 
 def cmd_experiment(a: argparse.Namespace) -> None:
     run_experiment(a.out, a.size, a.n, a.materials, not a.no_flip and flip_available(), bar, a.datasets)
+
+
+METHOD_HELP = f"hemisphere: the reconstructor ({', '.join(METHODS)}; default {DEFAULT_METHOD})"
+
+
+def parse_methods(text: str) -> list[str]:
+    names = [t.strip() for t in text.split(",") if t.strip()]
+    unknown = [n for n in names if n not in METHODS]
+    if unknown or not names:
+        raise argparse.ArgumentTypeError(
+            f"unknown reconstructor {unknown[0] if unknown else text!r}; known: {', '.join(METHODS)}"
+        )
+    return list(dict.fromkeys(names))
+
+
+def applicable(plan: HemispherePlan) -> list[str]:
+    """The benchmark's reconstructors that can reconstruct `plan` (the prior's only if it covers its pairs)."""
+    try:
+        shipped().rows_for(plan)
+    except PriorError:
+        return ["interpolation"]
+    return list(HEMISPHERE_METHODS)
 
 
 def add_plan(sub: Any) -> None:
@@ -187,6 +214,7 @@ def add_evaluate(sub: Any) -> None:
     s.add_argument("--placement-n", type=int, default=30, help="n of the sample-placement plot")
     s.add_argument("--no-flip", action="store_true", help="skip the FLIP second opinion")
     s.add_argument("--no-unsampled", action="store_true", help="hemisphere: skip the unsampled images' error")
+    s.add_argument("--method", choices=list(METHODS), default=DEFAULT_METHOD, help=METHOD_HELP)
     s.set_defaults(func=cmd_evaluate)
 
 
@@ -199,6 +227,7 @@ def add_render(sub: Any) -> None:
     s.add_argument("--strategy", choices=sorted(STRATEGIES), help="from this strategy's samples, not all")
     s.add_argument("-n", type=int, help="samples of --strategy (default 5 %% of the plan)")
     s.add_argument("--size", type=int, help="pixels across (default: the images' size)")
+    s.add_argument("--method", choices=list(METHODS), default=DEFAULT_METHOD, help=METHOD_HELP)
     s.set_defaults(func=cmd_render)
 
 
@@ -228,6 +257,12 @@ def add_benchmark(sub: Any) -> None:
     s.add_argument("--out", type=Path, default=Path("out/benchmark"))
     s.add_argument("--cache", type=Path, help="dense scans kept here (default OUT/dense)")
     s.add_argument("--no-cache", action="store_true", help="render every dense scan afresh, keep none")
+    s.add_argument(
+        "--methods",
+        type=parse_methods,
+        help=f"with --plan: reconstructors, comma-separated (default {','.join(HEMISPHERE_METHODS)}, those of them "
+        "that reach the plan: the shipped prior covers ubo81's pairs)",
+    )
     s.set_defaults(func=cmd_benchmark)
 
 

@@ -365,38 +365,52 @@ def write_report(out: Path, results: Sequence[MaterialResult]) -> str:
 
 
 HEMISPHERE_STRATEGIES = ("uniform", "paper", "adaptive")
+HEMISPHERE_METHODS = ("interpolation", "prior", "auto")
 NEAR_DENSE = 0.01  # "within 0.01 of the dense scan's own score" (which is 1: the dense scan is the reference)
+
+
+def column(strategy: str, method: str) -> str:
+    return f"{strategy} {method}"
 
 
 @dataclass(frozen=True)
 class HemisphereResult:
     material: str
     ns: tuple[int, ...]
-    scores: dict[str, tuple[float, ...]]  # strategy -> sphere score per n
+    scores: dict[str, tuple[float, ...]]  # "strategy method" -> sphere score per n
     peak_width: float  # of the in-plane mean luminance (degrees): the narrower half of the family is the glossy one
+    methods: tuple[str, ...] = ("interpolation",)
 
-    def margin(self) -> NDArray[np.float64]:
-        s = {k: np.array(v) for k, v in self.scores.items()}
+    def margin(self, method: str | None = None) -> NDArray[np.float64]:
+        """adaptive - max(uniform, paper), all reconstructed by `method` (the first of `methods` if None)."""
+        m = method or self.methods[0]
+        s = {k: np.array(self.scores[column(k, m)]) for k in HEMISPHERE_STRATEGIES}
         return np.asarray(s["adaptive"] - np.maximum(s["uniform"], s["paper"]))
 
 
-def score_hemisphere(material: str, plan: str, ns: Sequence[int], size: int) -> HemisphereResult:
-    """Every strategy's sphere score at every n on the dense hemisphere scan of `material` (rendered here)."""
+def score_hemisphere(
+    material: str, plan: str, ns: Sequence[int], size: int, methods: Sequence[str] = ("interpolation",)
+) -> HemisphereResult:
+    """Every strategy's sphere score at every n, reconstructed by each of `methods`, on the dense hemisphere
+    scan of `material` (rendered here)."""
     hemisphere = HemispherePlan.of(plan)
     m = Material(material, size)
     y = np.stack([luminance(m.render(light, view)) for light, view in hemisphere.pairs])
     dense = DenseHemisphere(material, hemisphere, np.broadcast_to(y[..., None], (*y.shape, 3)))  # grey, no copy
     reference = SphereReference.of(dense)
-    scores = {
-        s: tuple(score_samples(dense, dense.replay(s, n), reference=reference, unsampled=False).sphere for n in ns)
-        for s in HEMISPHERE_STRATEGIES
-    }
+    scores: dict[str, tuple[float, ...]] = {}
+    for s in HEMISPHERE_STRATEGIES:
+        chosen = [dense.replay(s, n) for n in ns]
+        for method in methods:
+            scores[column(s, method)] = tuple(
+                score_samples(dense, c, reference=reference, unsampled=False, method=method).sphere for c in chosen
+            )
     line = dense_luminance(material, size, None).mean(axis=(1, 2))
     ts = np.array([PATH.axis.value(k) for k in range(PATH.axis.steps + 1)])
-    return HemisphereResult(material, tuple(ns), scores, peak_width(ts, line))
+    return HemisphereResult(material, tuple(ns), scores, peak_width(ts, line), tuple(methods))
 
 
-def _score_hemisphere(args: tuple[str, str, tuple[int, ...], int]) -> HemisphereResult:
+def _score_hemisphere(args: tuple[str, str, tuple[int, ...], int, tuple[str, ...]]) -> HemisphereResult:
     return score_hemisphere(*args)
 
 
@@ -407,8 +421,9 @@ def run_hemisphere_benchmark(
     size: int = 64,
     jobs: int = 1,
     progress: Callable[[Iterable[HemisphereResult]], Iterable[HemisphereResult]] = iter,
+    methods: Sequence[str] = ("interpolation",),
 ) -> list[HemisphereResult]:
-    tasks = [(m, plan, tuple(ns), size) for m in materials]
+    tasks = [(m, plan, tuple(ns), size, tuple(methods)) for m in materials]
     if jobs <= 1:
         return list(progress(Counted(map(_score_hemisphere, tasks), len(tasks))))
     with ProcessPoolExecutor(max_workers=jobs) as pool:
@@ -416,42 +431,62 @@ def run_hemisphere_benchmark(
 
 
 def hemisphere_summary(results: Sequence[HemisphereResult], plan: str, pairs: int) -> tuple[str, dict[str, object]]:
-    """Per n: the mean sphere score of each strategy, adaptive's worst margin against max(uniform, paper), the
-    materials behind by more than LOSS_TOLERANCE, and how many of the non-glossy half are within NEAR_DENSE of 1."""
+    """Per n: the mean sphere score of each strategy with each reconstructor; per reconstructor adaptive's worst
+    margin against max(uniform, paper), the materials behind by more than LOSS_TOLERANCE, and how many of the
+    non-glossy half are within NEAR_DENSE of 1; and each column's worst loss against uniform interpolation."""
     ns = results[0].ns
-    margins = np.array([r.margin() for r in results])
+    methods = results[0].methods
+    columns = list(results[0].scores)
     widths = np.array([r.peak_width for r in results])
     matte = widths >= np.median(widths)
-    scores = {s: np.array([r.scores[s] for r in results]) for s in HEMISPHERE_STRATEGIES}
+    scores = {c: np.array([r.scores[c] for r in results]) for c in columns}
+    base = column("uniform", "interpolation")
     lines = [
         f"{len(results)} materials; plan {plan} x {plan} ({pairs} pairs); sphere score (SSIM against the dense "
-        f"scan's renders); margin = adaptive - max(uniform, paper); non-glossy: the {int(matte.sum())} with the "
-        f"wider in-plane peak.",
+        f"scan's renders) per strategy and reconstructor; non-glossy: the {int(matte.sum())} with the wider "
+        "in-plane peak.",
         "",
-        "| n | share | uniform | paper | adaptive | worst margin | (material) | behind by > 0.002 "
-        "| non-glossy >= 0.99 |",
-        "| --- | --- | --- | --- | --- | --- | --- | --- | --- |",
+        "| n | share | " + " | ".join(columns) + " |",
+        "| --- | --- |" + " --- |" * len(columns),
     ]
     rows = []
     for i, n in enumerate(ns):
-        worst = int(np.argmin(margins[:, i]))
-        losers = [results[int(j)].material for j in np.flatnonzero(margins[:, i] < -LOSS_TOLERANCE)]
-        near = int((scores["adaptive"][matte, i] >= 1.0 - NEAR_DENSE).sum())
-        rows.append(
-            {
-                "n": n,
-                "mean": {s: float(v[:, i].mean()) for s, v in scores.items()},
+        row: dict[str, object] = {"n": n, "mean": {c: float(v[:, i].mean()) for c, v in scores.items()}}
+        per_method = {}
+        for method in methods:
+            margins = np.array([r.margin(method) for r in results])
+            worst = int(np.argmin(margins[:, i]))
+            per_method[method] = {
                 "worst_margin": float(margins[worst, i]),
                 "worst_material": results[worst].material,
-                "losses": losers,
-                "non_glossy_near_dense": near,
+                "losses": [results[int(j)].material for j in np.flatnonzero(margins[:, i] < -LOSS_TOLERANCE)],
+                "non_glossy_near_dense": int((scores[column("adaptive", method)][matte, i] >= 1 - NEAR_DENSE).sum()),
+                "p10": float(np.percentile(scores[column("adaptive", method)][:, i], 10)),
             }
-        )
-        means = " | ".join(f"{scores[s][:, i].mean():.4f}" for s in HEMISPHERE_STRATEGIES)
+        row["methods"] = per_method
+        if base in scores:
+            row["worst_against_uniform_interpolation"] = {
+                c: float((v[:, i] - scores[base][:, i]).min()) for c, v in scores.items()
+            }
+        rows.append(row)
         lines.append(
-            f"| {n} | {n / pairs:.1%} | {means} | {margins[worst, i]:+.4f} | {results[worst].material} | "
-            f"{len(losers)} | {near} of {int(matte.sum())} |"
+            f"| {n} | {n / pairs:.1%} | " + " | ".join(f"{scores[c][:, i].mean():.4f}" for c in columns) + " |"
         )
+    lines += [
+        "",
+        "Adaptive per reconstructor: worst margin against max(uniform, paper) with the same reconstructor, "
+        f"materials behind by more than {LOSS_TOLERANCE}, non-glossy within {NEAR_DENSE} of 1.",
+        "",
+        "| n | reconstructor | worst margin | (material) | behind | non-glossy >= 0.99 |",
+        "| --- | --- | --- | --- | --- | --- |",
+    ]
+    for row in rows:
+        assert isinstance(row["methods"], dict)
+        for method, m in row["methods"].items():
+            lines.append(
+                f"| {row['n']} | {method} | {m['worst_margin']:+.4f} | {m['worst_material']} | {len(m['losses'])} | "
+                f"{m['non_glossy_near_dense']} of {int(matte.sum())} |"
+            )
     data = {"plan": plan, "pairs": pairs, "rows": rows, "materials": [asdict(r) for r in results]}
     return "\n".join(lines) + "\n", data
 

@@ -6,8 +6,9 @@ The camera looks at a unit sphere along -z (view vector +z for every pixel). A p
 the camera's and a light in the x-z plane has local phi = 0, as on the in-plane path. The local light and
 view directions are the world ones in that frame; the texel is N's (x, y) mapped onto the texture (an
 orthographic decal: the texture is seen whole, once). The pixel shows the BTF interpolated there
-(`interpolate.BTFInterpolator`), as the cylinder's columns show the BTF at their angle; a pixel whose local
-light is below its horizon is in shadow and black.
+(`reconstruction.interpolate.BTFInterpolator`, over the measured pairs or over every pair a reconstruction
+made), as the cylinder's columns show the BTF at their angle; a pixel whose local light is below its
+horizon is in shadow and black.
 
 A light is given relative to the camera: THETA from the view direction, PHI about it (0 = towards +x,
 90 = up). The score uses three (SCORE_LIGHTS): frontal (0), 45 and grazing 70 deg, all towards +x.
@@ -16,7 +17,7 @@ Score: the SSIM (scikit-image's, on luminance tone-mapped with the dense render'
 of each render against the same render from the dense scan, averaged over the lit pixels of the disk (the
 background and the shadow are black in both and would only pull every score towards 1), then over the
 three lights. Alongside it, the error in the scan itself: the mean 1 - SSIM over the dense images not
-sampled, each interpolated from the samples.
+sampled, each reconstructed from the samples.
 """
 
 from __future__ import annotations
@@ -29,11 +30,13 @@ from numpy.typing import NDArray
 from skimage.metrics import structural_similarity
 
 from btfscan.dataset import Dataset, DatasetError
-from btfscan.evaluation.interpolate import BTFInterpolator, unit
 from btfscan.evaluation.metrics import ssim
 from btfscan.geometry import Direction, Point
 from btfscan.hemisphere import HemispherePlan
 from btfscan.imaging import Image, luminance, tone_map, white_point
+from btfscan.reconstruction.base import Reconstruction
+from btfscan.reconstruction.interpolate import BTFInterpolator, unit
+from btfscan.reconstruction.methods import DEFAULT, reconstruct
 from btfscan.sampling import sampler_for
 
 SCORE_LIGHTS = ((0.0, 0.0), (45.0, 0.0), (70.0, 0.0))  # (theta, phi) from the view: frontal, 45, grazing
@@ -87,6 +90,10 @@ class DenseHemisphere:
             sampler.tell(point, self.image_at(point))
             order.append(point[0])
         return order
+
+    def reconstruction(self, chosen: Sequence[int], method: str = DEFAULT) -> Reconstruction:
+        """Every pair from the samples `chosen` (plan positions) by the reconstructor `method`."""
+        return reconstruct(method, self.plan, chosen, self.images[list(chosen)])
 
     def interpolator(self, chosen: Sequence[int] | None = None) -> BTFInterpolator:
         if chosen is None:
@@ -194,23 +201,33 @@ def score_samples(
     size: int | None = None,
     reference: SphereReference | None = None,
     unsampled: bool = True,
+    method: str = DEFAULT,
 ) -> SphereScore:
-    """The sphere score of the samples `chosen` (plan positions) against the dense scan (`reference`: its
-    renders, if already made; `size` only matters without them)."""
+    """The sphere score of the samples `chosen` (plan positions), reconstructed by `method`, against the dense
+    scan (`reference`: its renders, if already made; `size` only matters without them)."""
     if not chosen:
         raise ValueError("no samples to score")
-    btf = dense.interpolator(chosen)
-    ref = reference or SphereReference.of(dense, size)
+    return score_reconstruction(
+        dense, dense.reconstruction(chosen, method), reference or SphereReference.of(dense, size), unsampled
+    )
+
+
+def score_reconstruction(
+    dense: DenseHemisphere, rec: Reconstruction, reference: SphereReference, unsampled: bool = True
+) -> SphereScore:
+    """The sphere score of a reconstruction of `dense` from some of its pairs (`score_samples`)."""
+    btf = rec.btf()
     per_light = [
         masked_ssim(render, render_sphere(btf, light, pixels=px), lit)
-        for light, px, render, lit in zip(SCORE_LIGHTS, ref.pixels, ref.renders, ref.lit, strict=True)
+        for light, px, render, lit in zip(SCORE_LIGHTS, reference.pixels, reference.renders, reference.lit, strict=True)
     ]
     error = float("nan")
     if unsampled:
-        told = set(chosen)
+        told = set(rec.measured)
         rest = [k for k in range(len(dense.plan.pairs)) if k not in told]
         if rest:
-            errors = [1.0 - ssim(dense.images[k], btf.image(*dense.plan.pairs[k])) for k in rest]
+            guess = rec.at(rest)
+            errors = [1.0 - ssim(dense.images[k], guess[i]) for i, k in enumerate(rest)]
             error = float(np.mean(errors))
         else:
             error = 0.0
@@ -238,16 +255,19 @@ def evaluate_hemisphere(
     ns: Sequence[int],
     unsampled: bool = True,
     progress: Callable[[Iterable[tuple[str, int]]], Iterable[tuple[str, int]]] = iter,
+    method: str = DEFAULT,
 ) -> dict[str, object]:
-    """Every strategy at every n: the sphere score, per light, the unsampled error, and the samples."""
+    """Every strategy at every n: the sphere score (reconstructed by `method`), per light, the unsampled error,
+    and the samples."""
     reference = SphereReference.of(dense)
     rows = []
     for strategy, n in progress([(s, n) for s in strategies for n in ns]):
         chosen = dense.replay(strategy, n)
-        score = score_samples(dense, chosen, reference=reference, unsampled=unsampled)
+        score = score_samples(dense, chosen, reference=reference, unsampled=unsampled, method=method)
         rows.append(
             {
                 "strategy": strategy,
+                "method": method,
                 "n": n,
                 "sphere": score.sphere,
                 "per_light": list(score.per_light),
@@ -255,7 +275,13 @@ def evaluate_hemisphere(
                 "samples": chosen,
             }
         )
-    return {"material": dense.material, "plan": dense.plan.to_json(), "pairs": len(dense.plan.pairs), "scores": rows}
+    return {
+        "material": dense.material,
+        "plan": dense.plan.to_json(),
+        "pairs": len(dense.plan.pairs),
+        "method": method,
+        "scores": rows,
+    }
 
 
 def hemisphere_table(result: dict[str, object]) -> str:

@@ -1,6 +1,6 @@
 """Samplers over a hemisphere plan (4-D: light and view), behind the same ask/tell contract as the 1-D ones.
 
-The renderer's interpolation (`evaluation.interpolate`) blends views first and then, within each view, the
+The renderer's interpolation (`reconstruction.interpolate`) blends views first and then, within each view, the
 lights sampled with it. That fixes what a good set of n samples looks like: a subset of V views, each with
 its own lights, and not n pairs scattered over the 4-D product (a view with one or two lights is constant in
 the light). The error of such a set is the views' interpolation error plus the lights', which fall with the

@@ -18,12 +18,12 @@ from threading import Lock
 from PIL import Image as PILImage
 
 from btfscan.evaluation.cylinder import DEFAULT_WIDTH, render_cylinder
-from btfscan.evaluation.interpolate import BTFInterpolator
 from btfscan.evaluation.metrics import flip, ssim
 from btfscan.evaluation.sphere import render_sphere
 from btfscan.exr import write_exr
 from btfscan.hemisphere import HemispherePlan
 from btfscan.imaging import Image, block_mean, luminance, to_srgb8, white_point
+from btfscan.reconstruction.interpolate import BTFInterpolator
 from btfscan.service.errors import NotPossible
 from btfscan.service.scans import position, scan_path, scan_plan
 from btfscan.store.archive import Archive

@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from btfscan.evaluation.interpolate import BTFInterpolator, SphereTriangulation, unit
 from btfscan.geometry import Direction
 from btfscan.hemisphere import DirectionSet
+from btfscan.reconstruction.interpolate import BTFInterpolator, SphereTriangulation, unit
 
 UBO = DirectionSet.from_spec("ubo81")
 
