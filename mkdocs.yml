@@ -77,6 +77,7 @@ nav:
       - The samplers, and why: explanation/samplers.md
       - The evaluation protocol: explanation/evaluation.md
       - Hemisphere scans: explanation/hemisphere.md
+      - Reconstruction: explanation/reconstruction.md
       - Rig control: explanation/rig-control.md
       - Camera mode: explanation/camera-mode.md
       - The lab server: explanation/server.md

@@ -126,3 +126,31 @@ def test_a_stored_evaluation_that_cannot_be_read_says_to_run_it_again(archive: A
     evaluation_file(archive, dense).write_text("{not json", encoding="utf-8")
     with pytest.raises(NotPossible, match=r"cannot be read .*POST to run it again"):
         Evaluations().get(archive, dense)
+
+
+def test_a_hemisphere_evaluation_names_its_reconstructor(archive: Archive) -> None:
+    plan = HemispherePlan.of("rings:40,40")  # not within ubo81: the shipped prior does not cover it
+    dense = scan_of(archive, 5, plan, list(plan.pairs), [1.0 + k / 10 for k in range(len(plan.pairs))])
+    evaluations = Evaluations()
+    with pytest.raises(Invalid, match=r"method: the prior prior-ubo81@\w+ covers 6561 pairs") as refused:
+        evaluations.start(archive, dense, ["uniform"], [3], False, "prior")
+    assert refused.value.field == "method"
+    with pytest.raises(Invalid, match="method: 'magic' is not one of auto, interpolation, prior"):
+        evaluations.start(archive, dense, ["uniform"], [3], False, "magic")
+    started = evaluations.start(archive, dense, ["uniform"], [3], False, "interpolation")
+    assert (started.score, started.method) == ("sphere", "interpolation")
+    done = finished(evaluations, archive, dense)
+    assert done.state == "done"
+    assert done.method == "interpolation"
+    assert len(done.scores) == 1
+    in_plane_scan = in_plane(archive, 6, EVERY_T)
+    assert evaluations.start(archive, in_plane_scan, ["uniform"], [3], False).method is None  # no reconstruction
+
+
+def test_the_api_names_every_reconstructor() -> None:
+    from typing import get_args
+
+    from btfscan.api.schemas import MethodName
+    from btfscan.reconstruction.methods import METHODS
+
+    assert get_args(MethodName) == tuple(METHODS)

@@ -402,6 +402,9 @@ class ScanPatch(Input):
     tags: list[TagText] | None = Field(None, max_length=MAX_TAGS)
 
 
+MethodName = Literal["auto", "interpolation", "prior"]  # btfscan.reconstruction.methods.METHODS (a test checks)
+
+
 class EvaluationIn(Input):
     model_config = ConfigDict(extra="forbid")
     strategies: list[StrategyName] = Field(default_factory=lambda: list(STRATEGY_NAMES), min_length=1, max_length=3)
@@ -412,6 +415,9 @@ class EvaluationIn(Input):
         description="sample counts (default: 10, 20, 30, 40 in-plane; 2, 5 and 10 % of a hemisphere plan)",
     )
     flip: StrictBool = Field(False, description="in-plane: FLIP beside SSIM")
+    method: MethodName = Field(
+        "auto", description="hemisphere: the reconstructor of the pairs not sampled (auto: chosen per scan)"
+    )
 
 
 class KeyIn(Input):

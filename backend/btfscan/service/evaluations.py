@@ -23,6 +23,9 @@ from btfscan.dataset import Dataset, DatasetError, DenseScan
 from btfscan.evaluation.report import evaluate
 from btfscan.evaluation.sphere import DenseHemisphere, budgets, evaluate_hemisphere
 from btfscan.hemisphere import HemispherePlan
+from btfscan.reconstruction.methods import DEFAULT as DEFAULT_METHOD
+from btfscan.reconstruction.methods import METHODS
+from btfscan.reconstruction.prior import PriorError, shipped
 from btfscan.sampling import STRATEGIES
 from btfscan.service.errors import Invalid, NotPossible
 from btfscan.store.archive import Archive
@@ -49,6 +52,7 @@ class EvaluationOut(BaseModel):
     material: str
     state: Literal["running", "done", "failed"] = "done"
     score: Literal["cylinder", "sphere"] = "cylinder"
+    method: str | None = Field(None, description="hemisphere: the reconstructor of the pairs not sampled")
     done: int = Field(0, description="(strategy, n) pairs scored so far")
     of: int = Field(0, description="(strategy, n) pairs to score")
     error: str | None = None
@@ -69,7 +73,13 @@ class Evaluations:
         self.lock = threading.Lock()
 
     def start(
-        self, archive: Archive, scan: Scan, strategies: list[str], ns: list[int] | None, with_flip: bool
+        self,
+        archive: Archive,
+        scan: Scan,
+        strategies: list[str],
+        ns: list[int] | None,
+        with_flip: bool,
+        method: str = DEFAULT_METHOD,
     ) -> EvaluationOut:
         """Check the scan and the request, then score in the background; the evaluation as it starts."""
         if scan.status in ("running", "paused"):
@@ -94,11 +104,19 @@ class Evaluations:
             if not 2 <= n <= size:
                 raise Invalid(f"ns: {n} is not between 2 and {size} (the points of the scan)", "ns")
         kind: Literal["cylinder", "sphere"] = "sphere" if isinstance(plan, HemispherePlan) else "cylinder"
+        if method not in METHODS:
+            raise Invalid(f"method: {method!r} is not one of {', '.join(METHODS)}", "method")
+        if isinstance(plan, HemispherePlan) and method == "prior":
+            try:
+                shipped().rows_for(plan)
+            except PriorError as e:
+                raise Invalid(f"method: {e}", "method") from None
         started = EvaluationOut(
             scan_id=scan.id,
             material=scan.material,
             state="running",
             score=kind,
+            method=method if kind == "sphere" else None,
             done=0,
             of=len(strategies) * len(counts),
             scores=[],
@@ -114,7 +132,7 @@ class Evaluations:
             self.current[scan.id] = started
         threading.Thread(
             target=self._run,
-            args=(scan.id, dataset, evaluation_file(archive, scan), strategies, counts, with_flip, kind),
+            args=(scan.id, dataset, evaluation_file(archive, scan), strategies, counts, with_flip, kind, method),
             daemon=True,
         ).start()
         return started
@@ -144,6 +162,7 @@ class Evaluations:
         ns: list[int],
         with_flip: bool,
         kind: Literal["cylinder", "sphere"],
+        method: str,
     ) -> None:
         """The evaluation's work, on its own thread: progress in `current`, the result in the scan folder's
         evaluation.json (written whole), a failure kept with its message until the next start."""
@@ -156,7 +175,7 @@ class Evaluations:
 
         try:
             if kind == "sphere":
-                scores = _sphere_scores(dataset, strategies, ns, counted)
+                scores = _sphere_scores(dataset, strategies, ns, counted, method)
             else:
                 evaluation = evaluate(
                     DenseScan.from_dataset(dataset), strategies, ns, None, with_flip=with_flip, progress=counted
@@ -188,8 +207,11 @@ def _sphere_scores(
     strategies: list[str],
     ns: list[int],
     progress: Callable[[Iterable[tuple[str, int]]], Iterable[tuple[str, int]]],
+    method: str,
 ) -> list[ScoreOut]:
-    result = evaluate_hemisphere(DenseHemisphere.from_dataset(dataset), strategies, ns, progress=progress)
+    result = evaluate_hemisphere(
+        DenseHemisphere.from_dataset(dataset), strategies, ns, progress=progress, method=method
+    )
     rows = result["scores"]
     assert isinstance(rows, list)
     return [

@@ -856,6 +856,13 @@ export interface components {
              */
             flip: boolean;
             /**
+             * Method
+             * @description hemisphere: the reconstructor of the pairs not sampled (auto: chosen per scan)
+             * @default auto
+             * @enum {string}
+             */
+            method: "auto" | "interpolation" | "prior";
+            /**
              * Ns
              * @description sample counts (default: 10, 20, 30, 40 in-plane; 2, 5 and 10 % of a hemisphere plan)
              */
@@ -880,6 +887,11 @@ export interface components {
             error?: string | null;
             /** Material */
             material: string;
+            /**
+             * Method
+             * @description hemisphere: the reconstructor of the pairs not sampled
+             */
+            method?: string | null;
             /**
              * Of
              * @description (strategy, n) pairs to score
