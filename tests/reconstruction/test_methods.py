@@ -259,3 +259,18 @@ def test_train_prior_refuses_report_seeds(tmp_path: Path, capsys: pytest.Capture
     assert main(["train-prior", "--seeds", "990:1005", "--out", str(tmp_path / "p.npz")]) == 2
     assert "design seeds (below 1000)" in capsys.readouterr().err
     assert not (tmp_path / "p.npz").exists()
+
+
+@pytest.mark.parametrize("grey", [False, True])
+def test_a_sphere_from_the_prior_looks_up_only_the_texels_it_shows(prior: Prior, truth: np.ndarray, grey: bool) -> None:
+    from btfscan.evaluation.sphere import render_from, render_sphere
+
+    images = np.repeat(truth.mean(axis=-1, keepdims=True), 3, axis=-1) if grey else truth
+    measured = some(70, seed=8)
+    for light in ((0.0, 0.0), (45.0, 30.0), (70.0, 180.0)):
+        fit = PriorFit(PLAN, measured, images[measured], prior)
+        looked_up = render_from(fit, light, 24)
+        assert "_dense" not in fit.__dict__  # no pair's whole image was made
+        whole = render_sphere(fit.btf(), light, 24)
+        assert np.allclose(looked_up, whole, rtol=2e-4, atol=1e-6)
+        assert looked_up.max() > 0

@@ -10,7 +10,7 @@ import pytest
 
 from btfscan.hemisphere import HemispherePlan
 from btfscan.imaging import luminance, white_point
-from btfscan.service.errors import NotPossible
+from btfscan.service.errors import Invalid, NotPossible
 from btfscan.service.previews import CylinderCache, SphereCache, WhiteCache, cylinder_score, exr_bytes, png
 from btfscan.store.archive import Archive
 from btfscan.store.models import Scan
@@ -118,3 +118,25 @@ def test_the_encodings_are_a_png_and_an_exr() -> None:
     assert png(image).startswith(b"\x89PNG")
     assert png(image, size=20) != png(image)
     assert exr_bytes(image)[:4] == b"\x76\x2f\x31\x01"  # OpenEXR's magic number
+
+
+def test_a_sphere_names_its_reconstructor_and_keeps_the_reconstruction(archive: Archive) -> None:
+    plan = HemispherePlan.of("rings:30,60")  # its pairs are ubo81's: the shipped prior covers it
+    pairs = list(plan.pairs)[::5]
+    scan = scan_of(archive, 1, plan, pairs, [1.0 + (k % 7) / 3 for k in range(len(pairs))])
+    spheres = SphereCache()
+    made = {m: spheres.get(archive, scan, (45.0, 0.0), 32, m) for m in ("interpolation", "prior", "auto")}
+    assert all(float(s.max()) > 0 for s in made.values())
+    assert not np.array_equal(made["interpolation"], made["prior"])
+    assert len(spheres.reconstructions) == 2  # prior and auto's, kept for the other lights
+    kept = dict(spheres.reconstructions)
+    spheres.get(archive, scan, (70.0, 90.0), 32, "prior")
+    assert dict(spheres.reconstructions) == kept  # another light: rendered again, not reconstructed
+    with pytest.raises(Invalid, match="method: 'magic' is not one of auto, interpolation, prior"):
+        spheres.get(archive, scan, (45.0, 0.0), 32, "magic")
+    other = HemispherePlan.of("rings:40,40")
+    elsewhere = scan_of(archive, 2, other, list(other.pairs), [1.0] * len(other.pairs))
+    with pytest.raises(Invalid, match=r"method: the prior \S+ covers 6561 pairs") as refused:
+        spheres.get(archive, elsewhere, (45.0, 0.0), 32, "prior")
+    assert refused.value.field == "method"
+    assert float(spheres.get(archive, elsewhere, (45.0, 0.0), 32, "auto").max()) > 0  # auto: the interpolation

@@ -11,7 +11,7 @@ from fastapi.responses import Response
 
 from btfscan.api.deps import MAX_ID, ApiError, Db, DbId, State, Viewer
 from btfscan.api.routes_scans import EXR, PNG, scan_row
-from btfscan.api.schemas import ScanScoreOut
+from btfscan.api.schemas import MethodName, ScanScoreOut
 from btfscan.evaluation.sphere import parse_light
 from btfscan.imaging import Image
 from btfscan.service.previews import cylinder_score, exr_bytes, png
@@ -72,21 +72,37 @@ def _light(text: str) -> tuple[float, float]:
 
 LightQuery = Annotated[str, Query(max_length=40, description="THETA,PHI in degrees, from the view")]
 SphereSize = Annotated[int, Query(ge=16, le=1024, description="pixels across")]
+MethodQuery = Annotated[
+    MethodName, Query(description="the reconstructor of the pairs not measured (auto: chosen per scan)")
+]
 
 
 @router.get("/scans/{scan_id:id}/sphere.png", response_class=Response, responses=PNG)
 def sphere_png(
-    scan_id: DbId, _: Viewer, state: State, session: Db, light: LightQuery = "45,0", size: SphereSize = 256
+    scan_id: DbId,
+    _: Viewer,
+    state: State,
+    session: Db,
+    light: LightQuery = "45,0",
+    size: SphereSize = 256,
+    method: MethodQuery = "auto",
 ) -> Response:
-    """A hemisphere scan's sphere, lit from `light`, rendered from the samples stored so far, tone-mapped."""
-    image = state.previews.spheres.get(state.archive, scan_row(session, scan_id), _light(light), size)
+    """A hemisphere scan's sphere, lit from `light`, rendered from the samples stored so far (the pairs not
+    measured made by the reconstructor `method`), tone-mapped."""
+    image = state.previews.spheres.get(state.archive, scan_row(session, scan_id), _light(light), size, method)
     return Response(png(image), media_type="image/png")
 
 
 @router.get("/scans/{scan_id:id}/sphere.exr", response_class=Response, responses=EXR)
 def sphere_exr(
-    scan_id: DbId, _: Viewer, state: State, session: Db, light: LightQuery = "45,0", size: SphereSize = 256
+    scan_id: DbId,
+    _: Viewer,
+    state: State,
+    session: Db,
+    light: LightQuery = "45,0",
+    size: SphereSize = 256,
+    method: MethodQuery = "auto",
 ) -> Response:
     """The sphere as linear radiance."""
-    image = state.previews.spheres.get(state.archive, scan_row(session, scan_id), _light(light), size)
+    image = state.previews.spheres.get(state.archive, scan_row(session, scan_id), _light(light), size, method)
     return exr_response(image, f"scan{scan_id:06d}-sphere.exr")

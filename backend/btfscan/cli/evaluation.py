@@ -32,6 +32,7 @@ from btfscan.evaluation.sphere import (
     budgets,
     evaluate_hemisphere,
     hemisphere_table,
+    render_from,
     render_sphere,
 )
 from btfscan.exr import write_exr
@@ -131,7 +132,7 @@ def cmd_render(a: argparse.Namespace) -> None:
     image = dense
     if a.strategy:
         chosen = scan.replay(a.strategy, a.n or budgets(scan.plan, (0.05,))[0])
-        image = render_sphere(scan.reconstruction(chosen, a.method).btf(), a.light, a.size)
+        image = render_from(scan.reconstruction(chosen, a.method), a.light, a.size)
     if kind == ".exr":
         write_exr(a.out, image)
     else:

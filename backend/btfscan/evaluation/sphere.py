@@ -34,9 +34,9 @@ from btfscan.evaluation.metrics import ssim
 from btfscan.geometry import Direction, Point
 from btfscan.hemisphere import HemispherePlan
 from btfscan.imaging import Image, luminance, tone_map, white_point
-from btfscan.reconstruction.base import Reconstruction
+from btfscan.reconstruction.base import Interpolation, Reconstruction, plan_mesh
 from btfscan.reconstruction.interpolate import BTFInterpolator, unit
-from btfscan.reconstruction.methods import DEFAULT, reconstruct
+from btfscan.reconstruction.methods import DEFAULT, Auto, reconstruct
 from btfscan.sampling import sampler_for
 
 SCORE_LIGHTS = ((0.0, 0.0), (45.0, 0.0), (70.0, 0.0))  # (theta, phi) from the view: frontal, 45, grazing
@@ -155,6 +155,23 @@ def render_sphere(
     return out
 
 
+def render_from(
+    rec: Reconstruction, light: tuple[float, float], size: int | None = None, pixels: SpherePixels | None = None
+) -> Image:
+    """The sphere rendered from a reconstruction: the interpolation blends its measured pairs as
+    `render_sphere`; any other blends every plan pair, looking up only the texels the pixels show."""
+    made = rec.chosen if isinstance(rec, Auto) else rec
+    if isinstance(made, Interpolation):
+        return render_sphere(made.btf(), light, size, pixels)
+    texture = made.images.shape[1:3]
+    px = pixels or sphere_pixels(size or texture[0], light, texture)
+    index, weight = plan_mesh(made.plan).weights(px.lights, px.views)
+    texels = made.texels(index, px.texel_rows, px.texel_cols)  # (p, 9, c)
+    out = np.zeros((px.disk.shape[0], px.disk.shape[1], texels.shape[-1]), dtype=np.float32)
+    out[px.rows, px.cols] = np.einsum("pk,pkc->pc", weight, texels)
+    return out
+
+
 def masked_ssim(reference: Image, test: Image, mask: NDArray[np.bool_]) -> float:
     """SSIM of the tone-mapped luminances (white from `reference`), averaged over the pixels of `mask`."""
     y = luminance(reference)
@@ -216,9 +233,8 @@ def score_reconstruction(
     dense: DenseHemisphere, rec: Reconstruction, reference: SphereReference, unsampled: bool = True
 ) -> SphereScore:
     """The sphere score of a reconstruction of `dense` from some of its pairs (`score_samples`)."""
-    btf = rec.btf()
     per_light = [
-        masked_ssim(render, render_sphere(btf, light, pixels=px), lit)
+        masked_ssim(render, render_from(rec, light, pixels=px), lit)
         for light, px, render, lit in zip(SCORE_LIGHTS, reference.pixels, reference.renders, reference.lit, strict=True)
     ]
     error = float("nan")

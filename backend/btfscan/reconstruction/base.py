@@ -16,7 +16,7 @@ from __future__ import annotations
 
 from abc import ABC, abstractmethod
 from collections.abc import Sequence
-from functools import cached_property
+from functools import cached_property, lru_cache
 
 import numpy as np
 from numpy.typing import NDArray
@@ -88,6 +88,12 @@ class Reconstruction(ABC):
     def uncertainty(self) -> NDArray[np.float64]:
         """Per plan pair: the expected relative error of its image; 0 at the measured pairs."""
 
+    def texels(self, pairs: NDArray[np.intp], rows: NDArray[np.intp], cols: NDArray[np.intp]) -> Stack:
+        """The values (q, m, channels) at plan pairs (q, m) of the texels (rows[q], cols[q]) (a renderer's
+        lookup; here from every pair's image, a reconstructor may do it without them)."""
+        dense = self.dense()
+        return np.asarray(dense[pairs, rows[:, None], cols[:, None]], dtype=np.float32)
+
 
 class Interpolation(Reconstruction):
     """The renderer's barycentric blend between the measured pairs (views, then lights within each view)."""
@@ -113,6 +119,12 @@ class Interpolation(Reconstruction):
     def uncertainty(self) -> NDArray[np.float64]:
         """The 4-D angle (degrees) to the nearest measured pair over 90: the blend's error grows with it."""
         return nearest_angle(self.plan, self.measured) / 90.0
+
+
+@lru_cache(maxsize=4)
+def plan_mesh(plan: HemispherePlan) -> BTFInterpolator:
+    """The renderer's blend over every pair of a plan (its weights only: the images are a placeholder)."""
+    return BTFInterpolator(plan.pairs, np.zeros((len(plan.pairs), 1, 1, 1), dtype=np.float32))
 
 
 def keep_measured(out: Stack, rows: Sequence[int], measured: Sequence[int], images: Stack) -> Stack:

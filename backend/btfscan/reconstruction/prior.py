@@ -44,6 +44,7 @@ EPSILON = 0.05  # of the texel's mean: the encoding is log-like above it, linear
 ALPHAS = tuple(float(a) for a in np.logspace(-4, 1, 11))  # prior strengths tried per scan by leave-one-out
 SHIPPED = "prior-ubo81"
 FLOOR = 1e-8  # a column's scale below this is black: reconstructed as black
+ALPHA_COLUMNS = 4096  # columns the leave-one-out choice of alpha looks at (evenly spaced): one alpha per scan
 
 
 class PriorError(ReconstructionError):
@@ -169,6 +170,18 @@ class Ridge:
         return float(np.mean(residual**2))
 
 
+@dataclass(frozen=True)
+class Fitted:
+    """One scan's fit: coefficients (K + 1, columns), each column's scale, the residuals at the measured pairs
+    (n, columns) and the prior's mean at every plan pair; columns are the image's (h, w, c) flattened."""
+
+    coef: NDArray[np.float64]
+    scale: NDArray[np.float64]
+    residual: NDArray[np.float64]
+    mu: NDArray[np.float64]
+    shape: tuple[int, ...]
+
+
 class PriorFit(Reconstruction):
     """Every pair from the measured ones with the learned prior (module docstring)."""
 
@@ -187,10 +200,12 @@ class PriorFit(Reconstruction):
         self.alpha = ALPHAS[0]
         self.sigma = 0.0
 
-    def _predict(self, images: Stack, at: list[int] | None = None) -> Stack:
+    @cached_property
+    def fitted(self) -> Fitted:
+        """The fit to the measured images (one channel of a grey scan)."""
+        images = self.images[..., :1] if self.grey else self.images
         n = len(self.measured)
-        wanted = list(range(len(self.plan.pairs))) if at is None else at
-        columns = images.reshape(n, -1).astype(np.float64)
+        columns = np.asarray(images, dtype=np.float64).reshape(n, -1)
         scale = np.maximum(columns.mean(axis=0), FLOOR)
         z = encode(columns, scale).astype(np.float64)
         mu = self.prior.mean[self.rows].astype(np.float64)
@@ -199,22 +214,60 @@ class PriorFit(Reconstruction):
         shared_alpha = min(ALPHAS, key=lambda alpha: self.ridge.loo(alpha, curve))
         shared, _ = self.ridge.solve(shared_alpha, curve)
         own = target - self.ridge.design @ shared  # what each column departs from the material's shape
-        errors = [self.ridge.loo(alpha, own) for alpha in ALPHAS]
+        probe = own[:, :: max(1, own.shape[1] // ALPHA_COLUMNS)]  # alpha is one for the scan: from a sample
+        errors = [self.ridge.loo(alpha, probe) for alpha in ALPHAS]
         self.alpha = ALPHAS[int(np.argmin(errors))]
         self.sigma = float(np.sqrt(min(errors)))
         coef, self._inverse = self.ridge.solve(self.alpha, own)
         coef += shared
-        residual = target - self.ridge.design @ coef  # at the measured pairs, blended to the others below
+        residual = target - self.ridge.design @ coef  # at the measured pairs, blended to the others
+        return Fitted(coef, scale, residual, mu, images.shape[1:])
+
+    def _predict(self, images: Stack, at: list[int] | None = None) -> Stack:
+        fit = self.fitted
+        wanted = list(range(len(self.plan.pairs))) if at is None else at
         basis = self.prior.basis[self.rows[wanted]]
         blend_index, blend_weight = self._blend(wanted)
-        out = np.empty((len(wanted), columns.shape[1]), dtype=np.float32)
+        out = np.empty((len(wanted), fit.coef.shape[1]), dtype=np.float32)
         for s in range(0, len(out), 512):
             rows = slice(s, s + 512)
-            zz = mu[wanted][rows, None] + coef[0] + basis[rows].astype(np.float64) @ coef[1:]
-            zz += np.einsum("qk,qkc->qc", blend_weight[rows], residual[blend_index[rows]])
-            out[rows] = decode(zz, scale)
-        shaped = out.reshape(len(wanted), *images.shape[1:])
+            zz = fit.mu[wanted][rows, None] + fit.coef[0] + basis[rows].astype(np.float64) @ fit.coef[1:]
+            zz += np.einsum("qk,qkc->qc", blend_weight[rows], fit.residual[blend_index[rows]])
+            out[rows] = decode(zz, fit.scale)
+        shaped = out.reshape(len(wanted), *fit.shape)
         return keep_measured(shaped, wanted, self.measured, images)
+
+    def texels(self, pairs: NDArray[np.intp], rows: NDArray[np.intp], cols: NDArray[np.intp]) -> Stack:
+        """The image values (q, m, channels) at plan pairs (q, m) of texels (rows[q], cols[q]), from the fit's
+        coefficients (no pair's whole image is made: what a sphere render needs)."""
+        fit = self.fitted
+        _, w, c = fit.shape
+        channels = self.images.shape[-1]
+        blend_index, blend_weight = self._blend_all
+        where = np.full(len(self.plan.pairs), -1, dtype=np.intp)
+        where[list(self.measured)] = np.arange(len(self.measured))
+        out = np.empty((*pairs.shape, c), dtype=np.float32)
+        b = self.prior.basis[self.rows].astype(np.float64)
+        for s in range(0, len(pairs), 4096):
+            q = slice(s, s + 4096)
+            k = pairs[q]  # (p, m)
+            col = ((rows[q] * w + cols[q]) * c)[:, None] + np.arange(c)  # (p, c)
+            coef = fit.coef[:, col]  # (K + 1, p, c)
+            z = fit.mu[k][..., None] + coef[0][:, None, :] + np.einsum("pmk,kpc->pmc", b[k], coef[1:])
+            near = blend_index[k]  # (p, m, 9)
+            z += np.einsum("pmj,pmjc->pmc", blend_weight[k], fit.residual[near[..., None], col[:, None, None, :]])
+            value = decode(z, fit.scale[col][:, None, :])
+            told = where[k] >= 0
+            if told.any():  # a measured pair's texel as measured
+                pi, mi = np.nonzero(told)
+                flat = np.asarray(self.images[..., :c]).reshape(len(self.measured), -1)
+                value[pi, mi] = flat[where[k][pi, mi][:, None], col[pi]]
+            out[q] = value
+        return np.broadcast_to(out, (*pairs.shape, channels)) if c != channels else out
+
+    @cached_property
+    def _blend_all(self) -> tuple[NDArray[np.intp], NDArray[np.float64]]:
+        return self._blend(list(range(len(self.plan.pairs))))
 
     def _blend(self, wanted: list[int]) -> tuple[NDArray[np.intp], NDArray[np.float64]]:
         """Each wanted plan pair's barycentric weights over the measured pairs (the renderer's blend)."""
@@ -224,7 +277,7 @@ class PriorFit(Reconstruction):
 
     @cached_property
     def _variance(self) -> NDArray[np.float64]:
-        self.dense()  # the fit sets alpha, sigma and the inverse
+        _ = self.fitted  # sets alpha, sigma and the inverse
         b = np.concatenate([np.ones((len(self.rows), 1)), self.prior.basis[self.rows].astype(np.float64)], axis=1)
         return np.asarray(np.einsum("pk,kl,pl->p", b, self._inverse, b))
 

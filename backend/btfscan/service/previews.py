@@ -15,16 +15,20 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from threading import Lock
 
+import numpy as np
 from PIL import Image as PILImage
 
 from btfscan.evaluation.cylinder import DEFAULT_WIDTH, render_cylinder
 from btfscan.evaluation.metrics import flip, ssim
-from btfscan.evaluation.sphere import render_sphere
+from btfscan.evaluation.sphere import render_from, render_sphere
 from btfscan.exr import write_exr
 from btfscan.hemisphere import HemispherePlan
 from btfscan.imaging import Image, block_mean, luminance, to_srgb8, white_point
+from btfscan.reconstruction.base import Reconstruction, ReconstructionError
 from btfscan.reconstruction.interpolate import BTFInterpolator
-from btfscan.service.errors import NotPossible
+from btfscan.reconstruction.methods import METHODS, reconstruct
+from btfscan.reconstruction.prior import PriorError
+from btfscan.service.errors import Invalid, NotPossible
 from btfscan.service.scans import position, scan_path, scan_plan
 from btfscan.store.archive import Archive
 from btfscan.store.models import Sample, Scan
@@ -116,12 +120,17 @@ class SphereCache:
 
     def __init__(self) -> None:
         self.images: OrderedDict[tuple[str, int], dict[int, Image]] = OrderedDict()  # (archive, scan) -> order -> image
-        self.renders: OrderedDict[tuple[str, int, int, float, float, int], Image] = OrderedDict()
+        self.renders: OrderedDict[tuple[str, int, int, float, float, int, str], Image] = OrderedDict()
+        self.reconstructions: OrderedDict[tuple[str, int, int, str], Reconstruction] = OrderedDict()
         self.lock = Lock()
 
-    def get(self, archive: Archive, scan: Scan, light: tuple[float, float], size: int) -> Image:
+    def get(
+        self, archive: Archive, scan: Scan, light: tuple[float, float], size: int, method: str = "interpolation"
+    ) -> Image:
+        """The sphere lit from `light`, `size` px across, from the samples stored so far, the pairs not measured
+        made by the reconstructor `method` (its reconstruction kept for the other lights and sizes)."""
         which = (str(archive.root), scan.id)  # scan ids are an archive's own
-        key = (*which, len(scan.samples), *light, size)
+        key = (*which, len(scan.samples), *light, size, method)
         with self.lock:
             if key in self.renders:
                 self.renders.move_to_end(key)
@@ -131,6 +140,8 @@ class SphereCache:
             raise NotPossible(f"scan {scan.id} is not a hemisphere scan; it has no sphere preview")
         if not scan.samples:
             raise NotPossible(f"scan {scan.id} has no samples yet")
+        if method not in METHODS:
+            raise Invalid(f"method: {method!r} is not one of {', '.join(METHODS)}", "method")
         with self.lock:
             known = dict(self.images.get(which, {}))
         for s in scan.samples:
@@ -138,8 +149,11 @@ class SphereCache:
                 image = archive.read_image(scan.folder, s.image)
                 known[s.order] = block_mean(image, max(1, min(image.shape[:2]) // self.TEXTURE))
         samples = sorted(scan.samples, key=lambda s: s.order)
-        btf = BTFInterpolator([s.directions() for s in samples], [known[s.order] for s in samples])
-        sphere = render_sphere(btf, light, size)
+        if method == "interpolation":
+            btf = BTFInterpolator([s.directions() for s in samples], [known[s.order] for s in samples])
+            sphere = render_sphere(btf, light, size)
+        else:
+            sphere = render_from(self._reconstruction(which, plan, samples, known, method), light, size)
         with self.lock:
             self.images[which] = known
             self.images.move_to_end(which)
@@ -149,6 +163,32 @@ class SphereCache:
             while len(self.renders) > 16:
                 self.renders.popitem(last=False)
         return sphere
+
+    def _reconstruction(
+        self,
+        which: tuple[str, int],
+        plan: HemispherePlan,
+        samples: list[Sample],
+        known: dict[int, Image],
+        method: str,
+    ) -> Reconstruction:
+        key = (*which, len(samples), method)
+        with self.lock:
+            if key in self.reconstructions:
+                return self.reconstructions[key]
+        try:
+            positions = [int(plan.t_of(*s.directions())) for s in samples]
+            rec = reconstruct(method, plan, positions, np.stack([known[s.order] for s in samples]))
+            render_from(rec, (0.0, 0.0), 16)  # the fit, and auto's choice, here: errors are the request's
+        except PriorError as e:
+            raise Invalid(f"method: {e}", "method") from None
+        except (ValueError, ReconstructionError) as e:
+            raise NotPossible(f"the scan's samples cannot be reconstructed by {method}: {e}") from None
+        with self.lock:
+            self.reconstructions[key] = rec
+            while len(self.reconstructions) > self.SCANS:
+                self.reconstructions.popitem(last=False)
+        return rec
 
 
 @dataclass(frozen=True)

@@ -693,7 +693,8 @@ export interface paths {
         };
         /**
          * Sphere Png
-         * @description A hemisphere scan's sphere, lit from `light`, rendered from the samples stored so far, tone-mapped.
+         * @description A hemisphere scan's sphere, lit from `light`, rendered from the samples stored so far (the pairs not
+         *     measured made by the reconstructor `method`), tone-mapped.
          */
         get: operations["sphere_png_api_scans__scan_id__sphere_png_get"];
         put?: never;
@@ -5359,6 +5360,8 @@ export interface operations {
                 light?: string;
                 /** @description pixels across */
                 size?: number;
+                /** @description the reconstructor of the pairs not measured (auto: chosen per scan) */
+                method?: "auto" | "interpolation" | "prior";
             };
             header?: never;
             path: {
@@ -5459,6 +5462,8 @@ export interface operations {
                 light?: string;
                 /** @description pixels across */
                 size?: number;
+                /** @description the reconstructor of the pairs not measured (auto: chosen per scan) */
+                method?: "auto" | "interpolation" | "prior";
             };
             header?: never;
             path: {
