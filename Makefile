@@ -5,7 +5,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.setup-done
 
-.PHONY: setup run docs docs-serve screenshots experiment benchmark benchmark-hemisphere prior test check lint typecheck unit bench soak fuzz repeat clean postgres frontend-check e2e browser api
+.PHONY: setup run docs docs-serve screenshots experiment benchmark benchmark-hemisphere benchmark-hemisphere-32 benchmark-prior-kinds prior test check lint typecheck unit bench soak fuzz repeat clean postgres frontend-check e2e browser api
 
 FRONT := frontend
 FRONT_STAMP := $(FRONT)/node_modules/.install-done
@@ -59,10 +59,19 @@ benchmark: setup
 	$(BIN)/btfscan benchmark-strategies --n 10:60 --materials green-resin,stainless-sus2b,beige-fleece,black-velvet --out out/benchmark-named
 	cp out/benchmark-named/table.md bench/results/strategies-named.md
 
-# the strategies on hemisphere scans of the report seeds, scored on the sphere (about 30 minutes)
+# the strategies x reconstructors on hemisphere scans of the report seeds, scored on the sphere (64 px, 200 seeds:
+# hours on 2 cores; bench/results/strategies-ubo81-32px.md is the 32 px run on 40 of them, about 20 minutes)
 benchmark-hemisphere: setup
-	$(BIN)/btfscan benchmark-strategies --plan ubo81 --out out/benchmark-ubo81
+	$(BIN)/btfscan benchmark-strategies --plan ubo81 --n 66,131,328,656 --out out/benchmark-ubo81
 	cp out/benchmark-ubo81/table.md bench/results/strategies-ubo81.md
+
+benchmark-hemisphere-32: setup
+	$(BIN)/btfscan benchmark-strategies --plan ubo81 --seeds 1000:1039 --size 32 --n 66,131,328,656 --out out/benchmark-ubo81-32
+	cp out/benchmark-ubo81-32/table.md bench/results/strategies-ubo81-32px.md
+
+# the learned prior without each kind of the family, tested on that kind (about 10 minutes)
+benchmark-prior-kinds: setup
+	$(BIN)/python bench/prior_kinds.py
 
 # the learned prior of `btfscan reconstruct` from the random family's design seeds 0-199 (about 6 minutes on 2 cores);
 # commit the .npz and its provenance .json after
@@ -107,6 +116,7 @@ test: check e2e
 bench: setup postgres
 	$(BIN)/python bench/run.py
 	$(BIN)/python bench/hemisphere.py
+	$(BIN)/python bench/reconstruction.py
 	$(BIN)/python bench/camera.py --json bench/results/camera.json
 	$(BIN)/python bench/server.py
 	$(BIN)/python bench/soak.py

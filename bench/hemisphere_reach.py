@@ -5,7 +5,7 @@ Issue 11 asks that, at 5 % of ubo81 x ubo81, each strategy's sphere score be wit
 at least the non-glossy half of the family. This prints, for the non-glossy half of the seeds given, how many
 reach 0.99 with each of these much larger sets. Prints numbers (bench/results/hemisphere-reach.txt); nothing asserted.
 
-.venv/bin/python bench/hemisphere_reach.py [--seeds 1000:1040] [--size 64] [--jobs 2]
+.venv/bin/python bench/hemisphere_reach.py [--seeds 1000:1040] [--size 64] [--jobs 2] [--method interpolation]
 """
 
 from __future__ import annotations
@@ -42,8 +42,8 @@ def sets(plan: HemispherePlan) -> dict[str, list[int]]:
     }
 
 
-def reach(args: tuple[str, int]) -> tuple[str, float, dict[str, float]]:
-    material, size = args
+def reach(args: tuple[str, int, str]) -> tuple[str, float, dict[str, float]]:
+    material, size, method = args
     plan = HemispherePlan.of("ubo81")
     m = Material(material, size)
     y = np.stack([luminance(m.render(light, view)) for light, view in plan.pairs])
@@ -51,7 +51,7 @@ def reach(args: tuple[str, int]) -> tuple[str, float, dict[str, float]]:
     reference = SphereReference.of(dense)
 
     def score(chosen: list[int]) -> float:
-        return score_samples(dense, chosen, reference=reference, unsampled=False).sphere
+        return score_samples(dense, chosen, reference=reference, unsampled=False, method=method).sphere
 
     n5 = round(0.05 * len(plan.pairs))
     out = {"best of the three at 5%": max(score(dense.replay(s, n5)) for s in ("uniform", "paper", "adaptive"))}
@@ -68,12 +68,13 @@ def main() -> None:
     parser.add_argument("--seeds", default="1000:1040", help="FIRST:END of the family seeds (END excluded)")
     parser.add_argument("--size", type=int, default=64)
     parser.add_argument("--jobs", type=int, default=2)
+    parser.add_argument("--method", default="interpolation", help="the reconstructor (interpolation, prior, auto)")
     args = parser.parse_args()
     first, end = (int(p) for p in args.seeds.split(":"))
-    tasks = [(f"random:{seed}", args.size) for seed in range(first, end)]
+    tasks = [(f"random:{seed}", args.size, args.method) for seed in range(first, end)]
     with ProcessPoolExecutor(max_workers=args.jobs) as pool:
         results = list(pool.map(reach, tasks, chunksize=1))
-    with recorded("hemisphere-reach"):
+    with recorded("hemisphere-reach" if args.method == "interpolation" else f"hemisphere-reach-{args.method}"):
         report(args, first, end, results)
 
 
@@ -81,7 +82,8 @@ def report(args: argparse.Namespace, first: int, end: int, results: list[tuple[s
     widths = np.array([w for _, w, _ in results])
     matte = [r for r in results if r[1] >= np.median(widths)]
     print(
-        f"random:{first}..{end - 1} at {args.size} px, ubo81 x ubo81: the {len(matte)} non-glossy (wider in-plane "
+        f"random:{first}..{end - 1} at {args.size} px, ubo81 x ubo81, reconstructed by {args.method}: the "
+        f"{len(matte)} non-glossy (wider in-plane "
         f"peak); issue 11 asks for >= {NEAR_DENSE} on at least half of them ({(len(matte) + 1) // 2}) at 5%"
     )
     for name in results[0][2]:
