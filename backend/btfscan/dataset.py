@@ -82,13 +82,19 @@ def _number(obj: dict[str, Any], key: str, where: str) -> float:
     return float(v)
 
 
+def _pair(obj: dict[str, Any], where: str) -> tuple[Direction, Direction]:
+    """The (light, view) of a manifest entry's four angles; ValueError (DatasetError for a non-number)."""
+    light = Direction(_number(obj, "theta_l", where), _number(obj, "phi_l", where) % 360.0)
+    view = Direction(_number(obj, "theta_v", where), _number(obj, "phi_v", where) % 360.0)
+    return light, view
+
+
 def _parse_sample(obj: object, i: int, root: Path, manifest: Path) -> Sample:
     where = f"{manifest}: samples[{i}]"
     if not isinstance(obj, dict):
         raise DatasetError(f"{where} must be an object, got {type(obj).__name__}")
     try:
-        light = Direction(_number(obj, "theta_l", where), _number(obj, "phi_l", where) % 360.0)
-        view = Direction(_number(obj, "theta_v", where), _number(obj, "phi_v", where) % 360.0)
+        light, view = _pair(obj, where)
         for key in ("phi_l", "phi_v"):
             if not 0.0 <= obj[key] <= 360.0:
                 raise ValueError(f"{key} must be in [0, 360) degrees, got {obj[key]}")
@@ -154,8 +160,7 @@ def _left_out(obj: object, plan: HemispherePlan, manifest: Path) -> tuple[Exclud
         if not isinstance(e, dict):
             raise DatasetError(f"{where} must be an object, got {type(e).__name__}")
         try:
-            light = Direction(_number(e, "theta_l", where), _number(e, "phi_l", where) % 360.0)
-            view = Direction(_number(e, "theta_v", where), _number(e, "phi_v", where) % 360.0)
+            light, view = _pair(e, where)
         except ValueError as err:
             raise DatasetError(f"{where}: {err}") from err
         if (light, view) not in product:

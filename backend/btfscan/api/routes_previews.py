@@ -63,6 +63,10 @@ def exr_response(image: Image, filename: str) -> Response:
     )
 
 
+def _sphere(state: State, session: Db, scan_id: int, light: str, size: int, method: str) -> Image:
+    return state.previews.spheres.get(state.archive, scan_row(session, scan_id), _light(light), size, method)
+
+
 def _light(text: str) -> tuple[float, float]:
     try:
         return parse_light(text)
@@ -89,8 +93,7 @@ def sphere_png(
 ) -> Response:
     """A hemisphere scan's sphere, lit from `light`, rendered from the samples stored so far (the pairs not
     measured made by the reconstructor `method`), tone-mapped."""
-    image = state.previews.spheres.get(state.archive, scan_row(session, scan_id), _light(light), size, method)
-    return Response(png(image), media_type="image/png")
+    return Response(png(_sphere(state, session, scan_id, light, size, method)), media_type="image/png")
 
 
 @router.get("/scans/{scan_id:id}/sphere.exr", response_class=Response, responses=EXR)
@@ -104,5 +107,5 @@ def sphere_exr(
     method: MethodQuery = "auto",
 ) -> Response:
     """The sphere as linear radiance."""
-    image = state.previews.spheres.get(state.archive, scan_row(session, scan_id), _light(light), size, method)
+    image = _sphere(state, session, scan_id, light, size, method)
     return exr_response(image, f"scan{scan_id:06d}-sphere.exr")

@@ -101,7 +101,7 @@ class Auto(Reconstruction):
         return self.chosen.btf()
 
     def _predict(self, images: Stack, at: list[int] | None = None) -> Stack:
-        raise NotImplementedError  # never called: dense, at and btf are the chosen one's
+        return self.chosen._predict(images, at)
 
     def uncertainty(self) -> NDArray[np.float64]:
         return self.chosen.uncertainty()
