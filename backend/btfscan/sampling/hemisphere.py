@@ -12,22 +12,22 @@ choice of views (farthest-point on the view set, from the normal); they differ i
 - `paper`: the paper's rule on each view's light sphere: first a stratified seed of SEED_LIGHTS, then split
   the neighbouring pair of told lights (each told light's NEIGHBOURS nearest) whose mean luminances differ
   most, at the plan light nearest their midpoint, over all views at once;
-- `adaptive`: the 1-D design carried to the light sphere. After the seed, each untold light c of a chosen
-  view is scored by the solid angle it stands for (r(c)^2, r = angle to the nearest told light) times the
-  interpolation error expected there: the largest display difference among its nearest told lights, times
-  how step-like the appearance has proven near them. Step-likeness is measured on each told sample m: its
-  departure from the blend of its nearest told lights as they were before m, over their difference; so each
-  new sample checks the estimate and corrects it (where blends turn out right, differences stop attracting
-  samples). Features are luminance thumbnails (THUMBNAIL px), compared as displayed (white at the largest
-  P99.5 told, rounded to a quarter stop; gamma 2.2), as the 1-D adaptive does.
+- `adaptive`: the paper's splits, each scored by the difference it splits times the learned prior's
+  uncertainty at the split point (the standard deviation of its encoded value given every pair taken,
+  `PriorDesign`): a split the prior can already predict from the pairs taken elsewhere is worth less than
+  one it cannot, and a difference the photographs show is what makes a split worth taking at all. The prior
+  thus decides where the rig looks among the places the images say change; alone (an optimal design from the
+  prior's basis without the images) it did worse than uniform (docs/results/strategies.md). Where the shipped
+  prior does not cover the plan, every weight is 1: the paper's rule.
 
 Every sampler's state is the set told (a fresh one told the same samples asks the same point), it never asks
-a point twice, and every point it asks is on the plan. Features are thumbnails, not images, so memory grows
-with n, not with the image size.
+a point twice, and every point it asks is on the plan. What a sampler keeps of an image is its mean
+luminance, so memory grows with n, not with the image size.
 """
 
 from __future__ import annotations
 
+import bisect
 import math
 from abc import ABC, abstractmethod
 from collections.abc import Callable, Sequence
@@ -38,12 +38,12 @@ from numpy.typing import NDArray
 
 from btfscan.geometry import Direction, Grid, Point
 from btfscan.hemisphere import HemispherePlan
-from btfscan.imaging import DISPLAY_GAMMA, Image, block_mean, luminance, mean_luminance
+from btfscan.imaging import Image, mean_luminance
+from btfscan.reconstruction.prior import PriorError, shipped
 
-THUMBNAIL = 16  # pixels on the short side of the thumbnails the adaptive choice compares
 SEED_LIGHTS = 3  # lights per view before any is placed by its images: the fewest that span a triangle
 NEIGHBOURS = 4  # told lights a light's estimate looks at: 2 per dimension of the light sphere, as in 1-D
-WHITE_STEPS = 4
+DESIGN_ALPHA = 0.01  # the prior strength the design ranks pairs at: one of the fit's ALPHAS, not tuned
 TIE = 1e-12
 
 
@@ -88,6 +88,10 @@ class HemisphereSampler(ABC):
             views.setdefault(view, []).append(k)
         self.view_dirs = list(views)
         self.view_points = [np.array(ks) for ks in views.values()]  # per view: plan positions, plan order
+        self.view_of = np.empty(len(plan.pairs), dtype=np.intp)  # plan position -> its view
+        for v, ks in enumerate(self.view_points):
+            self.view_of[ks] = v
+        self._told_by_view: dict[int, list[int]] = {}  # view -> its told plan positions, ascending
         self.light_vectors = np.array([light.vector() for light, _ in plan.pairs])
         self.layout = self._layout()
         self.told: dict[int, float] = {}  # plan position -> mean luminance
@@ -147,16 +151,18 @@ class HemisphereSampler(ABC):
         if k in self.told:
             raise ValueError(f"point {point} was already told")
         self.told[k] = mean_luminance(image)
+        bisect.insort(self._told_by_view.setdefault(int(self.view_of[k]), []), k)
 
     @abstractmethod
     def next_point(self) -> int | None:
         """The next plan position (not told or reserved), or None if the strategy has nothing left to take."""
 
     def told_in(self, view: int) -> list[int]:
-        return [int(k) for k in self.view_points[view] if int(k) in self.told]
+        """The view's told plan positions, ascending."""
+        return list(self._told_by_view.get(view, ()))
 
     def reserved_in(self, view: int) -> list[int]:
-        return [int(k) for k in self.view_points[view] if int(k) in self.reserved]
+        return sorted(k for k in self.reserved if self.view_of[k] == view)
 
     def free_in(self, view: int) -> list[int]:
         return [int(k) for k in self.view_points[view] if int(k) not in self.told and int(k) not in self.reserved]
@@ -236,95 +242,96 @@ class PaperHemisphere(HemisphereSampler):
         return best
 
 
-class AdaptiveHemisphere(HemisphereSampler):
-    """Stratified seed per view, then each light where r^2 x expected error is largest (module docstring)."""
+class AdaptiveHemisphere(PaperHemisphere):
+    """The paper's splits, each weighted by how unsure the learned prior is there (module docstring)."""
 
     def __init__(self, plan: HemispherePlan, n: int) -> None:
         super().__init__(plan, n)
-        self._thumbs: dict[int, NDArray[np.float32]] = {}
-        self._brightest = 0.0
-        self._scores: dict[tuple[int, int, int, float], tuple[float, int] | None] = {}  # per view and state
+        self.design = PriorDesign.of(plan)
+        self._splits: dict[tuple[int, int], list[tuple[float, int]]] = {}  # per view and told set
 
     def tell(self, point: Point, image: Image) -> None:
         super().tell(point, image)
-        (k,) = point
-        y = luminance(image)
-        thumb = block_mean(y, max(1, min(y.shape) // THUMBNAIL))
-        self._thumbs[k] = thumb
-        self._brightest = max(self._brightest, float(np.percentile(thumb, 99.5)))
+        if self.design is not None:
+            self.design.add(point[0])
 
     def next_point(self) -> int | None:
         seed = self.seed_point(SEED_LIGHTS)
         if seed is not None:
             return seed
-        white = _rounded_white(self._brightest)
-        best: tuple[float, int] | None = None
-        for v, room in self.room().items():
-            if room <= 0:
-                continue
-            told = self.told_in(v)
-            key = (v, len(told), len(self.reserved_in(v)), white)  # within one sampler's life, that names the sets
-            if key not in self._scores:
-                self._scores[key] = self._best_light(v, told, white)
-            c = self._scores[key]
-            if c is not None and (best is None or c[0] > best[0] or (c[0] == best[0] and c[1] < best[1])):
-                best = c
-        return None if best is None else best[1]
+        candidates = [
+            (d, k)
+            for v, room in self.room().items()
+            if room > 0
+            for d, k in self.splits_in(v)
+            if k not in self.reserved
+        ]
+        if not candidates:
+            return self.seed_point(len(self.light_vectors))  # nothing left to split: fill the budget stratified
+        points = [k for _, k in candidates]
+        weight = self.design.spread(points, sorted(self.reserved)) if self.design is not None else np.ones(len(points))
+        score = np.array([d for d, _ in candidates]) * np.sqrt(np.maximum(weight, 0.0))
+        best = np.flatnonzero(score >= score.max() - TIE * max(float(score.max()), 1.0))
+        return min(points[i] for i in best)  # ties: the smallest plan position
 
-    def _best_light(self, view: int, told: list[int], white: float) -> tuple[float, int] | None:
-        """(loss, plan position) of the view's untold light with the largest r^2 x expected error."""
-        shown = {j: _display(self._thumbs[j], white) for j in told}
-        steplike: dict[int, float] = {}
-        curvature: dict[int, float] = {}
-        for m in told:  # each told light checked against the blend of the others nearest it
-            near = self._nearest(m, [j for j in told if j != m])
-            if len(near) < 2:
-                continue
-            miss = _rms(shown[m], _display(self._blend(m, near), white))
-            delta = _spread([shown[j] for j in near])
-            steplike[m] = miss / delta if delta > 0 else 0.0
-            r1, r2 = np.maximum(_angle(self.light_vectors[near[:2]], self.light_vectors[m]), 1e-6)
-            curvature[m] = 2.0 * miss / float(r1 * r2)
-        best: tuple[float, int] | None = None
-        taken = self.light_vectors[told + self.reserved_in(view)]
-        for k in self.free_in(view):
-            near = self._nearest(k, told)
-            r = float(np.min(_angle(taken, self.light_vectors[k])))  # the solid angle it stands for: ~ r^2
-            bends = r * r / 2.0 * max((curvature.get(j, 0.0) for j in near), default=0.0)
-            steps = max((steplike.get(j, 0.0) for j in near), default=0.0) * _spread([shown[j] for j in near])
-            loss = r * r * (max(bends, steps) + TIE)
-            if best is None or loss > best[0]:
-                best = (loss, k)
-        return best
+    def splits_in(self, view: int) -> list[tuple[float, int]]:
+        """Every split the paper's rule could make among the view's told lights: (largest difference it splits,
+        plan position); a batch's reserved points are left out by the caller (the prior's weight is low next to
+        them), so the splits change only when the told set does."""
+        told = self.told_in(view)
+        key = (view, len(told))  # within one sampler's life, that names the set
+        if key not in self._splits:
+            self._splits[key] = self._all_splits(told, view)
+        return self._splits[key]
 
-    def _nearest(self, k: int, among: list[int]) -> list[int]:
-        vec = self.light_vectors[k]
-        return sorted(among, key=lambda j: (-float(self.light_vectors[j] @ vec), j))[:NEIGHBOURS]
-
-    def _blend(self, k: int, near: list[int]) -> NDArray[np.float32]:
-        """Inverse-angle weighted blend of the thumbnails of `near` (linear radiance), at plan position k."""
-        d = np.maximum(_angle(self.light_vectors[near], self.light_vectors[k]), 1e-6)
-        w = (1.0 / d) / (1.0 / d).sum()
-        return np.asarray(np.tensordot(w, np.stack([self._thumbs[j] for j in near]), axes=1), dtype=np.float32)
+    def _all_splits(self, told: list[int], view: int) -> list[tuple[float, int]]:
+        free = [int(k) for k in self.view_points[view] if int(k) not in self.told]
+        if not free or len(told) < 2:
+            return []
+        tv, fv = self.light_vectors[told], self.light_vectors[free]
+        near = np.argsort(-(tv @ tv.T), axis=1, kind="stable")[:, 1 : NEIGHBOURS + 1]
+        best: dict[int, float] = {}
+        for i, a in enumerate(told):
+            for j in (int(j) for j in near[i]):
+                middle = (tv[i] + tv[j]) / np.linalg.norm(tv[i] + tv[j])
+                at = int(np.argmax(fv @ middle))
+                if float(_angle(fv[at : at + 1], middle)[0]) < 0.5 * float(_angle(tv[i : i + 1], tv[j])[0]):
+                    d = abs(self.told[a] - self.told[told[j]])
+                    best[free[at]] = max(best.get(free[at], -1.0), d)
+        return [(d, k) for k, d in sorted(best.items())]
 
 
-def _display(y: NDArray[np.float32], white: float) -> NDArray[np.float32]:
-    return np.asarray(np.clip(y / white, 0.0, 1.0) ** (1.0 / DISPLAY_GAMMA), dtype=np.float32)
+class PriorDesign:
+    """How much a pair's image is still unknown to the learned prior, given the pairs taken: the posterior
+    variance b^T (A^T A + alpha R)^-1 b of its encoded value (`reconstruction.prior`), at a fixed DESIGN_ALPHA
+    (the fit chooses its own per scan from the images; the design only ranks pairs). A^T A is kept as a sum over
+    the pairs told, so a decision costs one (K + 1)-square inverse and a product per candidate."""
 
+    def __init__(self, rows: NDArray[np.float64], penalty: NDArray[np.float64]) -> None:
+        self.rows = rows  # (pairs, K + 1): 1 and the basis at each plan pair
+        self.penalty = np.diag(DESIGN_ALPHA * penalty)
+        self.gram = np.zeros_like(self.penalty)
 
-def _rms(a: NDArray[np.float32], b: NDArray[np.float32]) -> float:
-    return float(np.sqrt(np.mean(np.square(a - b), dtype=np.float64)))
+    @staticmethod
+    def of(plan: HemispherePlan) -> PriorDesign | None:
+        """The design for the shipped prior, or None if it does not cover the plan (then the paper's rule)."""
+        try:
+            prior = shipped()
+            rows = prior.rows_for(plan)
+        except PriorError:
+            return None
+        b = np.concatenate([np.ones((len(rows), 1)), prior.basis[rows].astype(np.float64)], axis=1)
+        return PriorDesign(b, np.concatenate([[0.0], 1.0 / np.maximum(prior.variance.astype(np.float64), 1e-12)]))
 
+    def add(self, k: int) -> None:
+        self.gram += np.outer(self.rows[k], self.rows[k])
 
-def _spread(shown: list[NDArray[np.float32]]) -> float:
-    """The largest display difference between any two of `shown`."""
-    return max((_rms(a, b) for i, a in enumerate(shown) for b in shown[i + 1 :]), default=0.0)
-
-
-def _rounded_white(white: float) -> float:
-    if not white > 0:
-        return 1.0
-    return float(2.0 ** (math.ceil(WHITE_STEPS * math.log2(white)) / WHITE_STEPS))
+    def spread(self, candidates: list[int], reserved: list[int]) -> NDArray[np.float64]:
+        """The posterior variance at each candidate, the reserved pairs taken as told."""
+        extra = self.rows[reserved]
+        inverse = np.linalg.inv(self.gram + extra.T @ extra + self.penalty)
+        b = self.rows[candidates]
+        return np.asarray(((b @ inverse) * b).sum(axis=1))
 
 
 HEMISPHERE_STRATEGIES: dict[str, Callable[[HemispherePlan, int], HemisphereSampler]] = {
