@@ -394,6 +394,32 @@ await step("submit a hemisphere scan through the form and watch both polar plots
   assert.deepEqual(pairs(again), pairs(samples));
 });
 
+await step("a hemisphere scan with a quality target stops at the batch whose estimate reaches it, and its page says so", async () => {
+  await page.goto(`${base}/#/new`);
+  await page.getByTestId("material-mode").selectOption("random");
+  await page.getByTestId("material-seed").fill("5");
+  await page.getByTestId("plan-kind").selectOption("hemisphere");
+  for (const which of ["light", "view"]) {
+    await page.getByTestId(`${which}-set`).selectOption("rings");
+    await page.getByTestId(`${which}-step`).fill("30");
+    await page.getByTestId(`${which}-top`).fill("60");
+  }
+  await page.getByTestId("n").fill("80");
+  await page.getByTestId("until-on").check();
+  await page.getByTestId("until").fill("1.5");
+  await page.getByTestId("error-until").filter({ hasText: /sphere score above 0, at most 1/i }).waitFor(); // the form's own check
+  assert.equal(await page.getByTestId("submit").isDisabled(), true);
+  await page.getByTestId("until").fill("0.05"); // any estimate reaches it: the first one stops the scan
+  await page.getByTestId("submit").click();
+  await page.waitForURL(/#\/job\/\d+/);
+  await page.getByTestId("job-state").filter({ hasText: "completed" }).waitFor({ timeout: 60000 });
+  await page.getByTestId("quality").filter({ hasText: /stops at an estimated sphere score of 0\.05: [01]\.\d{3} after 31 samples \((interpolation|prior)\), reached/ }).waitFor();
+  const scan = await (await page.request.get(`${base}/api/scans/${await scanIdOf(page)}`, { headers: { Authorization: `Bearer ${keys.operator}` } })).json();
+  assert.equal(scan.samples, 32); // the batch in flight is finished, nothing more is measured
+  assert.equal(scan.until, 0.05);
+  assert.equal(scan.estimates.length, 1);
+});
+
 await step("a hemisphere scan is paused and resumed from its page", async () => {
   // every one of the 272 reachable pairs: seconds of work even at time scale 0, so the pause lands well before
   // the end

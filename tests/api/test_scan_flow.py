@@ -439,3 +439,25 @@ def test_a_scan_is_scored_against_a_dense_scan_of_its_material(api: Api, tmp_pat
     assert off.status_code == 409
     assert f"is not on scan {dense}'s path" in off.json()["detail"]
     assert "deg, view" in off.json()["detail"]  # the sample named by its angles
+
+
+def test_a_quality_target_through_the_api_is_kept_and_refused_where_it_cannot_apply(api: Api) -> None:
+    path = api.submit(until=0.98)
+    assert path.status_code == 422
+    assert path.json()["field"] == "until"
+    assert "only with a hemisphere plan" in path.json()["detail"]
+    for bad in (0, 1.5, "high"):
+        r = api.submit(until=bad)
+        assert r.status_code == 422, r.text
+        assert "until" in r.text
+    rings = {"theta_step": 30.0, "theta_max": 60.0}
+    hemisphere = {"kind": "hemisphere", "lights": rings, "views": rings}
+    r = api.submit(plan=hemisphere, n=24, until=1.0)  # never reached: the whole n, an estimate after each batch
+    assert r.status_code == 201, r.text
+    assert r.json()["until"] == 1.0
+    done = api.wait(r.json()["id"], "completed")
+    scan = api.client.get(f"/api/scans/{done['scan_id']}", headers=api.auth("viewer")).json()
+    assert scan["samples"] == 24
+    assert scan["until"] == 1.0
+    assert [e["samples"] for e in scan["estimates"]] == [23]  # from the samples before the last batch's last
+    assert set(scan["estimates"][0]) == {"samples", "sphere", "method"}

@@ -101,6 +101,9 @@ def test_the_server_and_the_command_line_client(db_url: str, tmp_path: Path) -> 
         done = run("submit", "--material", "green-resin", "-n", "5", *hemisphere, "--wait", env=env)
         assert done.returncode == 0, done.stderr
         assert "job 2 completed" in done.stdout
+        bad = run("submit", "--material", "x", "-n", "5", "--until", "0.98", *path, env=env)
+        assert bad.returncode == 2
+        assert "until: 0.98 is not allowed; only with a hemisphere plan" in bad.stderr
         bad = run("submit", "--material", "x", "-n", "5", "--plan", "rings:30", env=env)
         assert bad.returncode == 2
         assert "--lights: 'rings:30' is not rings:THETA_STEP,THETA_MAX" in bad.stderr

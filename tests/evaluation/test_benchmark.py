@@ -158,3 +158,21 @@ def test_benchmark_strategies_on_a_hemisphere_plan(tmp_path: Path, capsys: pytes
     assert "sample counts must be in 3..256 on rings:40,80" in capsys.readouterr().err
     assert main(["benchmark-strategies", "--plan", "rings:40", "--seeds", "1000"]) == 2
     assert "'rings:40' is not rings:THETA_STEP,THETA_MAX" in capsys.readouterr().err
+
+
+def test_the_benchmark_scores_autos_own_estimate_and_scans_that_stop_when_good_enough() -> None:
+    from btfscan.evaluation.benchmark import BATCH, UNTIL_TARGETS, score_hemisphere
+    from btfscan.rig.travel import BATCH as WORKER_BATCH
+
+    assert BATCH == WORKER_BATCH  # the benchmark stops where the worker would
+    result = score_hemisphere("random:1000", "rings:40,80", (10, 40), 16, ("interpolation", "auto"))
+    assert set(result.estimates) == {"uniform", "paper", "adaptive"}
+    for per_n in result.estimates.values():
+        assert np.isnan(per_n[0])  # 10 samples: too few to estimate from
+        assert 0.0 < per_n[1] <= 1.0
+    assert set(result.until) == {f"{t:g}" for t in UNTIL_TARGETS}
+    for target, (taken, estimate, true) in result.until.items():
+        assert taken in (32, 40)  # the first batch end with an estimate (from 31 samples), or the ceiling
+        assert 0.0 < estimate <= 1.0
+        assert -1.0 <= true <= 1.0
+        assert estimate >= float(target) or taken == 40  # stopped because reached, or at the ceiling

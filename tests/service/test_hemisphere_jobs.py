@@ -188,3 +188,45 @@ def test_the_worker_reads_a_jobs_state_not_its_plan_each_sample(env: Any, monkey
     assert asyncio.run(run_job(sessions, make_rig(), archive, job_id)) is JobState.completed
     assert refreshed.count(["state"]) == 7  # before each of the 6 samples, and before learning there is no 7th
     assert refreshed.count(None) <= 1  # a whole job (its plan) once at most, not per sample
+
+
+def test_a_quality_target_is_only_for_a_hemisphere_plan(env: Any) -> None:
+    sessions, _ = env
+    in_plane = {"kind": "in-plane", "start": -60.0, "stop": 60.0, "resolution": 1.0}
+    with sessions() as s, pytest.raises(JobInvalid, match=r"until: 0\.9 is not allowed; only with a hemisphere plan"):
+        submit(s, request(plan=in_plane, until=0.9), KIN)
+    with sessions() as s, pytest.raises(JobInvalid, match=r"until: 1\.5 is not allowed; a sphere score in \(0, 1\]"):
+        submit(s, request(until=1.5), KIN)
+
+
+def _scan_with_target(env: Any, until: float, n: int) -> tuple[Any, list[int]]:
+    sessions, archive = env
+    with sessions() as s:
+        job_id = submit(s, request(n=n, until=until), KIN).id
+        claim(s, "sim")
+    assert asyncio.run(run_job(sessions, make_rig(), archive, job_id)) is JobState.completed
+    with sessions() as s:
+        job = s.get(Job, job_id)
+        assert job is not None
+        assert job.scan is not None
+        orders = [x.order for x in job.scan.samples]
+        return (job.scan.until, list(job.scan.estimates or [])), orders
+
+
+def test_a_scan_with_a_target_it_reaches_stops_at_the_batch_that_reached_it(env: Any) -> None:
+    (until, estimates), orders = _scan_with_target(env, 0.01, 80)
+    assert until == 0.01
+    # the first estimate is made at the end of the first batch with enough samples (MIN_SAMPLES = 20): the
+    # second, from its 31 samples before the last, while the last is measured; then nothing more is measured
+    assert [e["samples"] for e in estimates] == [31]
+    assert estimates[0]["sphere"] >= 0.01
+    assert estimates[0]["method"] in ("interpolation", "prior")
+    assert orders == list(range(32))
+
+
+def test_a_scan_whose_target_is_not_reached_takes_n_and_records_each_batchs_estimate(env: Any) -> None:
+    (until, estimates), orders = _scan_with_target(env, 1.0, 48)
+    assert until == 1.0
+    assert [e["samples"] for e in estimates] == [31, 47]
+    assert all(0.0 <= e["sphere"] < 1.0 for e in estimates)
+    assert orders == list(range(48))

@@ -203,6 +203,7 @@ def _request(body: JobIn, operator: str) -> JobRequest:
         plan=body.plan.model_dump(),
         strategy=body.strategy,
         n=body.n,
+        until=body.until,
         material=body.material,
         notes=body.notes,
         priority=body.priority,

@@ -189,6 +189,12 @@ class JobIn(Input):
     ] = Field(default_factory=lambda: PlanIn())
     strategy: StrategyName = "adaptive"
     n: WholeNumber = Field(30, ge=1, le=MAX_PLAN_POINTS)
+    until: float | None = Field(
+        None,
+        gt=0.0,
+        le=1.0,
+        description="a hemisphere plan: stop when the scan's estimate of its sphere score reaches this (n the ceiling)",
+    )
     material: str = Field(min_length=1, max_length=200)
     notes: str = Field("", max_length=10_000)
     tags: list[TagText] = Field(default_factory=list, max_length=MAX_TAGS)
@@ -234,6 +240,7 @@ class JobOut(BaseModel):
     )
     strategy: str
     n: int
+    until: float | None = Field(None, description="the quality target it stops at, if any")
     material: str
     notes: str
     tags: list[str]
@@ -351,6 +358,12 @@ class SampleOut(BaseModel):
     )
 
 
+class QualityOut(BaseModel):
+    samples: int = Field(description="the measured pairs it was made from")
+    sphere: float = Field(description="the estimated sphere score of the scan's reconstruction (1: as the dense scan)")
+    method: str = Field(description="the reconstructor it is of: the one that cross-validates best")
+
+
 class ScanOut(BaseModel):
     id: int
     job_id: int | None
@@ -362,6 +375,10 @@ class ScanOut(BaseModel):
     plan: dict[str, Any]
     strategy: str
     n: int
+    until: float | None = Field(None, description="the quality target the scan stops at, if any")
+    estimates: list[QualityOut] | None = Field(
+        None, description="a scan with a target: each estimate of its sphere score, at each batch's end, oldest first"
+    )
     status: str
     created_at: datetime
     started_at: datetime | None

@@ -31,6 +31,8 @@ def cmd_submit(a: argparse.Namespace) -> None:
         }
     body = {"rig": a.rig, "material": a.material, "n": a.n, "strategy": a.strategy, "plan": plan}
     body |= {"notes": a.notes, "tags": a.tag, "priority": a.priority}
+    if a.until is not None:
+        body["until"] = a.until
     with _client(a) as c:
         job = c.submit(**body)
         print(f"job {job['id']} is {job['state']} on rig {job['rig']} (about {job['eta_s']:.0f} s)")
@@ -55,6 +57,9 @@ def _wait(c: Client, job_id: int) -> None:
         if event["kind"] == "sample":
             bar.n = event["done"]
             bar.set_postfix_str(f"eta {event['eta_s']:.0f} s")
+            bar.refresh()
+        elif event["kind"] == "job" and "estimate" in event:
+            bar.set_postfix_str(f"estimate {event['estimate']['sphere']:.3f} of {event['until']:g}")
             bar.refresh()
         elif event["kind"] == "job":
             final = event
@@ -85,8 +90,14 @@ def add_commands(sub: Any) -> None:
     client_args(s)
     s.add_argument("--rig", default="sim")
     s.add_argument("--material", required=True)
-    s.add_argument("-n", type=int, default=30)
+    s.add_argument("-n", type=int, default=30, help="samples (with --until: at most)")
     s.add_argument("--strategy", default="adaptive")
+    s.add_argument(
+        "--until",
+        type=float,
+        metavar="SCORE",
+        help="a hemisphere scan: stop when its estimated sphere score reaches SCORE (e.g. 0.98), n the ceiling",
+    )
     s.add_argument("--start", type=float, default=-79.0)
     s.add_argument("--stop", type=float, default=79.0)
     s.add_argument("--resolution", type=float, default=1.0)

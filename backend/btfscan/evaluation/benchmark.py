@@ -20,7 +20,7 @@ import math
 import os
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from concurrent.futures import ProcessPoolExecutor
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Generic, TypeVar
 
@@ -30,13 +30,16 @@ from numpy.typing import NDArray
 from btfscan.dataset import DenseScan
 from btfscan.evaluation.cylinder import DEFAULT_WIDTH, column_angles
 from btfscan.evaluation.experiment import plan
-from btfscan.evaluation.sphere import DenseHemisphere, SphereReference, score_samples
+from btfscan.evaluation.sphere import DenseHemisphere, SphereReference, score_reconstruction
 from btfscan.geometry import InPlanePath
 from btfscan.hemisphere import HemispherePlan
 from btfscan.imaging import luminance, tone_map, white_point
 from btfscan.materials import Material
 from btfscan.materials.family import peak_width
 from btfscan.plots import write_curves
+from btfscan.reconstruction.base import Reconstruction
+from btfscan.reconstruction.methods import Auto
+from btfscan.reconstruction.quality import MIN_SAMPLES, estimate, thumbnail
 
 PATH = InPlanePath()
 STRATEGIES = ("uniform", "paper", "adaptive")
@@ -45,6 +48,8 @@ C1, C2 = 0.01**2, 0.03**2
 COV_NORM = WIN * WIN / (WIN * WIN - 1.0)  # sample covariance, as scikit-image
 GAP_FLOOR = 0.001  # materials whose oracle gains less than this over uniform carry no gap share
 LOSS_TOLERANCE = 0.002  # adaptive "loses" where it is below max(uniform, paper) by more than this
+UNTIL_TARGETS = (0.95, 0.98)  # the quality targets of the stop-when-good-enough scans
+BATCH = 16  # the worker's batch (rig.travel.BATCH, a layer above; a test holds them equal)
 
 Array = NDArray[np.float64]
 R = TypeVar("R")
@@ -380,6 +385,8 @@ class HemisphereResult:
     scores: dict[str, tuple[float, ...]]  # "strategy method" -> sphere score per n
     peak_width: float  # of the in-plane mean luminance (degrees): the narrower half of the family is the glossy one
     methods: tuple[str, ...] = ("interpolation",)
+    estimates: dict[str, tuple[float, ...]] = field(default_factory=dict)  # strategy -> auto's own estimate per n
+    until: dict[str, tuple[int, float, float]] = field(default_factory=dict)  # target -> taken, estimate, true
 
     def margin(self, method: str | None = None) -> NDArray[np.float64]:
         """adaptive - max(uniform, paper), all reconstructed by `method` (the first of `methods` if None)."""
@@ -392,22 +399,73 @@ def score_hemisphere(
     material: str, plan: str, ns: Sequence[int], size: int, methods: Sequence[str] = ("interpolation",)
 ) -> HemisphereResult:
     """Every strategy's sphere score at every n, reconstructed by each of `methods`, on the dense hemisphere
-    scan of `material` (rendered here)."""
+    scan of `material` (rendered here); with `auto` among them, its own estimate of each score and the scans
+    that stop when good enough (`until_scans`)."""
     hemisphere = HemispherePlan.of(plan)
     m = Material(material, size)
     y = np.stack([luminance(m.render(light, view)) for light, view in hemisphere.pairs])
     dense = DenseHemisphere(material, hemisphere, np.broadcast_to(y[..., None], (*y.shape, 3)))  # grey, no copy
     reference = SphereReference.of(dense)
     scores: dict[str, tuple[float, ...]] = {}
+    estimates: dict[str, tuple[float, ...]] = {}
     for s in HEMISPHERE_STRATEGIES:
         chosen = [dense.replay(s, n) for n in ns]
         for method in methods:
+            recs = [dense.reconstruction(c, method) for c in chosen]
             scores[column(s, method)] = tuple(
-                score_samples(dense, c, reference=reference, unsampled=False, method=method).sphere for c in chosen
+                score_reconstruction(dense, rec, reference, unsampled=False).sphere for rec in recs
             )
+            if method == "auto":
+                estimates[s] = tuple(_own_estimate(dense, rec) for rec in recs)
+    until = until_scans(dense, reference, max(ns)) if "auto" in methods else {}
     line = dense_luminance(material, size, None).mean(axis=(1, 2))
     ts = np.array([PATH.axis.value(k) for k in range(PATH.axis.steps + 1)])
-    return HemisphereResult(material, tuple(ns), scores, peak_width(ts, line), tuple(methods))
+    return HemisphereResult(material, tuple(ns), scores, peak_width(ts, line), tuple(methods), estimates, until)
+
+
+def _own_estimate(dense: DenseHemisphere, rec: Reconstruction) -> float:
+    """What `--until` would estimate for these samples: auto's cross-validation, where it made one (the same
+    values: a benchmark's images are luminance at thumbnail size), else `quality.estimate`; NaN if too few."""
+    if isinstance(rec, Auto) and rec.estimates:
+        return max(rec.estimates.values())
+    if len(rec.measured) < MIN_SAMPLES:
+        return math.nan
+    measured = list(rec.measured)
+    return estimate(dense.plan, measured, np.stack([thumbnail(dense.images[k]) for k in measured])).sphere
+
+
+def until_scans(
+    dense: DenseHemisphere, reference: SphereReference, ceiling: int, targets: Sequence[float] = UNTIL_TARGETS
+) -> dict[str, tuple[int, float, float]]:
+    """Adaptive scans with a quality target and `ceiling` as n, as the worker runs them: after each batch of
+    BATCH the estimate (`reconstruction.quality`, from the samples before the batch's last) and a stop once it
+    reaches the target. Per target: photographs taken, the estimate that stopped it, the true sphere score of
+    the scan reconstructed by auto. The first batch that reaches a target is found by bisection over the
+    batches (the estimate rises with n; where it does not, the bisection may stop where the worker would not)."""
+    order = dense.replay("adaptive", ceiling)
+    ends = [b for b in range(BATCH, len(order) + BATCH, BATCH) if min(b, len(order)) - 1 >= MIN_SAMPLES]
+    thumbs = np.stack([thumbnail(dense.images[k]) for k in order])
+    seen: dict[int, float] = {}
+
+    def judged(end: int) -> float:
+        if end not in seen:
+            told = min(end, len(order)) - 1
+            seen[end] = estimate(dense.plan, order[:told], thumbs[:told]).sphere
+        return seen[end]
+
+    out: dict[str, tuple[int, float, float]] = {}
+    for target in targets:
+        lo, hi = 0, len(ends) - 1  # the first end whose estimate reaches the target, else the last
+        while lo < hi:
+            mid = (lo + hi) // 2
+            if judged(ends[mid]) >= target:
+                hi = mid
+            else:
+                lo = mid + 1
+        taken = min(ends[lo], len(order))
+        true = score_reconstruction(dense, dense.reconstruction(order[:taken], "auto"), reference, False).sphere
+        out[f"{target:g}"] = (taken, judged(ends[lo]), true)
+    return out
 
 
 def _score_hemisphere(args: tuple[str, str, tuple[int, ...], int, tuple[str, ...]]) -> HemisphereResult:
@@ -487,8 +545,52 @@ def hemisphere_summary(results: Sequence[HemisphereResult], plan: str, pairs: in
                 f"| {row['n']} | {method} | {m['worst_margin']:+.4f} | {m['worst_material']} | {len(m['losses'])} | "
                 f"{m['non_glossy_near_dense']} of {int(matte.sum())} |"
             )
+    lines += _estimate_lines(results, scores)
     data = {"plan": plan, "pairs": pairs, "rows": rows, "materials": [asdict(r) for r in results]}
     return "\n".join(lines) + "\n", data
+
+
+def _estimate_lines(results: Sequence[HemisphereResult], scores: dict[str, NDArray[np.float64]]) -> list[str]:
+    """The tables of auto's own estimate against its true score, and of the scans that stop when good enough."""
+    if not results[0].estimates:
+        return []
+    ns = results[0].ns
+    lines = [
+        "",
+        "Auto's estimate of its own sphere score (cross-validation over the measured pairs) against the true one: "
+        "mean and P90 of |estimate - true|, and the mean of estimate - true (positive: optimistic).",
+        "",
+        "| n | strategy | mean abs | P90 abs | mean signed |",
+        "| --- | --- | --- | --- | --- |",
+    ]
+    for i, n in enumerate(ns):
+        for strategy in results[0].estimates:
+            est = np.array([r.estimates[strategy][i] for r in results])
+            err = est - scores[column(strategy, "auto")][:, i]
+            err = err[np.isfinite(err)]
+            if len(err):
+                lines.append(
+                    f"| {n} | {strategy} | {np.abs(err).mean():.4f} | {np.percentile(np.abs(err), 90):.4f} | "
+                    f"{err.mean():+.4f} |"
+                )
+    if results[0].until:
+        lines += [
+            "",
+            f"Adaptive scans that stop when good enough (n = {max(ns)} the ceiling, an estimate after each batch): "
+            "photographs taken, the true score reached (auto), materials whose true score reached the target.",
+            "",
+            "| target | photographs (mean) | (min - max) | true score (mean) | true >= target | mean abs est - true |",
+            "| --- | --- | --- | --- | --- | --- |",
+        ]
+        for target in results[0].until:
+            taken = np.array([r.until[target][0] for r in results])
+            est = np.array([r.until[target][1] for r in results])
+            true = np.array([r.until[target][2] for r in results])
+            lines.append(
+                f"| {target} | {taken.mean():.0f} | {taken.min()} - {taken.max()} | {true.mean():.4f} | "
+                f"{int((true >= float(target)).sum())} of {len(results)} | {np.abs(est - true).mean():.4f} |"
+            )
+    return lines
 
 
 def write_hemisphere_report(out: Path, results: Sequence[HemisphereResult], plan: str, pairs: int) -> str:

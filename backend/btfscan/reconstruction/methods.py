@@ -38,17 +38,22 @@ def cross_validate(make: Maker, plan: HemispherePlan, measured: Sequence[int], i
     folds = min(FOLDS, len(m) // MIN_FOLD)
     if folds < 2:
         raise ReconstructionError(f"{len(m)} measured pairs are too few to cross-validate")
-    y = luminance(images)
+    y = _luminance(images)
     white = white_point(y)
     scores: list[float] = []
     for f in range(folds):
         out = list(range(f, len(m), folds))
         keep = [i for i in range(len(m)) if i % folds != f]
         guess = make(plan, [m[i] for i in keep], images[keep]).at([m[i] for i in out])
-        g = luminance(guess)
+        g = _luminance(guess)
         for j, i in enumerate(out):
             scores.append(_ssim(tone_map(y[i], white), tone_map(g[j], white)))
     return float(np.mean(scores))
+
+
+def _luminance(images: Stack) -> Stack:
+    """Luminance of colour images; a one-channel stack is luminance already."""
+    return np.asarray(images[..., 0]) if images.shape[-1] == 1 else luminance(images)
 
 
 def _ssim(a: NDArray[np.floating], b: NDArray[np.floating]) -> float:

@@ -49,6 +49,7 @@ class JobRequest:
     n: int
     material: str
     notes: str = ""
+    until: float | None = None
     priority: int = 0
     operator: str = ""
     tags: tuple[str, ...] = ()
@@ -92,6 +93,13 @@ def validate(request: JobRequest, kinematics: Kinematics) -> Plan:
         for t, problem in zip(ts, errors, strict=True):
             if problem is not None:
                 raise JobInvalid("plan", request.plan, f"t = {t:g} is unreachable on rig {request.rig}: {problem}")
+    if request.until is not None:
+        if not isinstance(path, HemispherePlan):
+            raise JobInvalid(
+                "until", request.until, "only with a hemisphere plan (the estimate is of its reconstruction's sphere)"
+            )
+        if not 0.0 < request.until <= 1.0:
+            raise JobInvalid("until", request.until, "a sphere score in (0, 1]")
     if not 1 <= request.n <= size:
         what = (
             "the pairs of this plan the rig reaches" if isinstance(path, HemispherePlan) else "the points of this plan"
@@ -112,6 +120,7 @@ def submit(session: Session, request: JobRequest, kinematics: Kinematics) -> Job
         plan=request.plan,
         strategy=request.strategy,
         n=request.n,
+        until=request.until,
         material=request.material,
         notes=request.notes,
         priority=request.priority,

@@ -17,12 +17,14 @@ from sqlalchemy.orm import Session, sessionmaker
 
 from btfscan.geometry import Point
 from btfscan.plans import Plan, bind, plan_from_json
+from btfscan.reconstruction.quality import Estimate
 from btfscan.rig.calibrate import CalibrationError
 from btfscan.rig.errors import RigError
 from btfscan.rig.rig import Measurement, Rig
 from btfscan.service.calibration import calibration_for
 from btfscan.service.camera_mode import Developing, SampleFailed
 from btfscan.service.eta import Pace, RigModel
+from btfscan.service.events import publish
 from btfscan.service.jobs import finish_scan, set_state
 from btfscan.service.rigs import hold
 from btfscan.service.samples import Taken, landed, measure, store
@@ -45,6 +47,8 @@ def _scan_for(session: Session, job: Job, archive: Archive) -> Scan:
         plan=job.plan,
         strategy=job.strategy,
         n=job.n,
+        until=job.until,
+        estimates=[] if job.until is not None else None,
         status="running",
         folder=f"pending-{job.id}",
         started_at=utcnow(),
@@ -88,6 +92,7 @@ class _Run:
         self.untold: list[tuple[Point, asyncio.Future[Measurement]]] = []  # measured, not yet told to the sampler
         self.lock = asyncio.Lock()  # the rig: a sample measured again (camera mode) and the next move take turns
         self.developing = Developing(rig, self.lock, session, job, retries) if rig.raw else None
+        self.reached: Estimate | None = None  # with a quality target: the estimate that reached it
 
     def fail(self, message: str) -> JobState:
         set_state(self.session, self.job, JobState.failed, message)
@@ -108,7 +113,7 @@ class _Run:
         # building the sampler reads every stored image and compares them: off the event loop, so heartbeats
         # and the emergency stop are not kept waiting behind it
         self.visits: Visits = await asyncio.to_thread(
-            resumed, job.strategy, path, job.n, rig, self.archive, scan.folder, stored
+            resumed, job.strategy, path, job.n, rig, self.archive, scan.folder, stored, job.until
         )
         mount = getattr(rig.camera, "mount", None)  # a virtual camera renders the job's simulated material
         if mount is not None:
@@ -141,6 +146,8 @@ class _Run:
                 failed = await self._take(point)
                 if failed is not None:
                     return failed
+                if self.reached is not None:
+                    break  # good enough: the point in flight is stored, nothing more is measured
             await landed(self.pending)
         except SampleFailed as e:
             with contextlib.suppress(SampleFailed):
@@ -190,6 +197,8 @@ class _Run:
             await self._tell_all()  # the next batch is decided from every sample before this one
         deciding = asyncio.to_thread(visits.decide_next, point) if visits.ends_batch() else None
         next_batch = asyncio.ensure_future(deciding) if deciding is not None else None  # while it is measured
+        judging = asyncio.to_thread(visits.estimate) if visits.ends_batch() and self.job.until is not None else None
+        quality = asyncio.ensure_future(judging) if judging is not None else None  # likewise
         t = path.t(point)
         light, view = path.directions(t)
         started = time.perf_counter()
@@ -217,9 +226,24 @@ class _Run:
         self.order += 1
         if next_batch is not None:
             await next_batch  # the sampler is not to be told while it decides
+        if quality is not None:
+            self._judged(await quality)
         if not visits.can_defer():  # the next point depends on what this sample showed
             await self._tell_all()
         return None
+
+    def _judged(self, estimate: Estimate | None) -> None:
+        """Record a batch's estimate on the scan (and say so); the target reached stops the scan after the point
+        in flight."""
+        until = self.job.until
+        if estimate is None or until is None:
+            return
+        self.scan.estimates = [*(self.scan.estimates or []), estimate.as_json()]
+        payload = {"state": self.job.state.value, "estimate": estimate.as_json(), "until": until}
+        publish(self.session, "job", payload, self.job.id, self.job.rig)
+        self.session.commit()
+        if estimate.sphere >= until:
+            self.reached = estimate
 
     async def _tell_all(self) -> None:
         for p, fut in self.untold:

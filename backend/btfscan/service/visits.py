@@ -9,9 +9,13 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
+import numpy as np
+
 from btfscan.geometry import Point
+from btfscan.hemisphere import HemispherePlan
 from btfscan.imaging import Image
 from btfscan.plans import Plan
+from btfscan.reconstruction.quality import MIN_SAMPLES, Estimate, estimate, thumbnail
 from btfscan.rig.kinematics import Axes, Kinematics
 from btfscan.rig.rig import Rig
 from btfscan.rig.stage import AxisConfig
@@ -44,8 +48,11 @@ class Visits:
         config: dict[str, AxisConfig],
         stored: Sequence[tuple[Point, Image, Axes]] = (),
         batch: int = BATCH,
+        until: float | None = None,
     ) -> None:
         self.path, self.sampler = path, sampler_for(strategy, path, n)
+        self.until = until
+        self.thumbs: dict[int, Image] = {}  # with a quality target: plan position -> its thumbnail, in told order
         self.kinematics, self.config = kinematics, config
         self.batched = self.sampler if isinstance(self.sampler, HemisphereSampler) and batch > 1 else None
         self.batch = batch
@@ -103,11 +110,28 @@ class Visits:
     def tell(self, point: Point, image: Image, axes: Axes) -> None:
         self.sampler.tell(point, image)
         self.here = axes
+        if self.until is not None and self.batched is not None:
+            self.thumbs[point[0]] = thumbnail(image)
+
+    def estimate(self) -> Estimate | None:
+        """With a quality target: the scan's estimate of its sphere score from the samples told so far (None
+        while they are too few, `reconstruction.quality`)."""
+        if self.until is None or len(self.thumbs) < MIN_SAMPLES:
+            return None
+        assert isinstance(self.path, HemispherePlan)
+        return estimate(self.path, list(self.thumbs), np.stack(list(self.thumbs.values())))
 
 
 def resumed(
-    strategy: str, path: Plan, n: int, rig: Rig, archive: Archive, folder: str, stored: list[tuple[Point, Sample]]
+    strategy: str,
+    path: Plan,
+    n: int,
+    rig: Rig,
+    archive: Archive,
+    folder: str,
+    stored: list[tuple[Point, Sample]],
+    until: float | None = None,
 ) -> Visits:
     """What to visit next, from the stored samples (their images read back from the archive)."""
     told = [(p, archive.read_image(folder, s.image), Axes(**s.axes)) for p, s in stored]
-    return Visits(strategy, path, n, rig.kinematics, rig.stage.config, told)
+    return Visits(strategy, path, n, rig.kinematics, rig.stage.config, told, until=until)

@@ -110,6 +110,7 @@ class Job(Base):
     plan: Mapped[dict[str, Any]] = mapped_column(deferred=True)  # thousands of pairs: loaded only when read
     strategy: Mapped[str] = mapped_column(String(40))
     n: Mapped[int]
+    until: Mapped[float | None] = mapped_column(Float)  # stop when the estimated sphere score reaches it (n: ceiling)
     material: Mapped[str] = mapped_column(String(200))
     notes: Mapped[str] = mapped_column(Text, default="")
     error: Mapped[str | None] = mapped_column(Text)
@@ -134,6 +135,9 @@ class Scan(Base):
     plan: Mapped[dict[str, Any]] = mapped_column(default=dict)
     strategy: Mapped[str] = mapped_column(String(40), default="")
     n: Mapped[int] = mapped_column(default=0)
+    until: Mapped[float | None] = mapped_column(Float)
+    # a scan with a quality target: each estimate of its sphere score ({samples, sphere, method}), oldest first
+    estimates: Mapped[list[Any] | None] = mapped_column(JSON)
     status: Mapped[str] = mapped_column(String(16), index=True)
     folder: Mapped[str] = mapped_column(String(300), unique=True)  # relative to the archive root
     search: Mapped[str] = mapped_column(Text, default="")  # lower-cased material, notes and tags, kept by `_searchable`

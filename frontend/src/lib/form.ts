@@ -11,6 +11,7 @@ const LABELS: Record<string, string> = {
   rig: "the rig",
   material: "the material",
   n: "n (samples)",
+  until: "the quality target",
   priority: "the priority",
   strategy: "the strategy",
   plan: "the plan",

@@ -1041,6 +1041,11 @@ export interface components {
             strategy: "adaptive" | "paper" | "uniform";
             /** Tags */
             tags?: string[];
+            /**
+             * Until
+             * @description a hemisphere plan: stop when the scan's estimate of its sphere score reaches this (n the ceiling)
+             */
+            until?: number | null;
         };
         /** JobOut */
         JobOut: {
@@ -1098,6 +1103,11 @@ export interface components {
             strategy: string;
             /** Tags */
             tags: string[];
+            /**
+             * Until
+             * @description the quality target it stops at, if any
+             */
+            until?: number | null;
         };
         /** JobPatch */
         JobPatch: {
@@ -1237,6 +1247,24 @@ export interface components {
              * @default 79
              */
             stop: number;
+        };
+        /** QualityOut */
+        QualityOut: {
+            /**
+             * Method
+             * @description the reconstructor it is of: the one that cross-validates best
+             */
+            method: string;
+            /**
+             * Samples
+             * @description the measured pairs it was made from
+             */
+            samples: number;
+            /**
+             * Sphere
+             * @description the estimated sphere score of the scan's reconstruction (1: as the dense scan)
+             */
+            sphere: number;
         };
         /** QueueIn */
         QueueIn: {
@@ -1384,6 +1412,11 @@ export interface components {
              */
             created_at: string;
             /**
+             * Estimates
+             * @description a scan with a target: each estimate of its sphere score, at each batch's end, oldest first
+             */
+            estimates?: components["schemas"]["QualityOut"][] | null;
+            /**
              * Evaluated
              * @description an evaluation of this (dense) scan is stored: GET .../evaluation
              */
@@ -1425,6 +1458,11 @@ export interface components {
             strategy: string;
             /** Tags */
             tags: string[];
+            /**
+             * Until
+             * @description the quality target the scan stops at, if any
+             */
+            until?: number | null;
         };
         /** ScanPage */
         ScanPage: {

@@ -19,6 +19,8 @@
   let priority = $state(0);
   let strategy = $state<JobIn["strategy"]>("adaptive");
   let n = $state(30);
+  let untilOn = $state(false); // a hemisphere scan: stop when good enough, n the ceiling
+  let until = $state(0.98);
   let start = $state(PAPER.start ?? -79);
   let stop = $state(PAPER.stop ?? 79);
   let resolution = $state(PAPER.resolution ?? 1);
@@ -65,7 +67,7 @@
     }
   });
 
-  /** Fill the form from an archived scan: its rig, material, strategy, n, plan, priority 0, notes, tags. */
+  /** Fill the form from an archived scan: its rig, material, strategy, n, quality target, plan, priority 0, notes, tags. */
   function duplicate(scan: Scan): void {
     from = scan;
     if (scan.rig && rigs.some((r) => r.name === scan.rig)) rig = scan.rig;
@@ -76,6 +78,7 @@
     else [materialMode, typed] = ["other", scan.material];
     if (scan.strategy === "adaptive" || scan.strategy === "paper" || scan.strategy === "uniform") strategy = scan.strategy;
     n = scan.n;
+    [untilOn, until] = scan.until != null ? [true, scan.until] : [false, until];
     notes = scan.notes;
     tags = scan.tags.join(", ");
     const p = scan.plan as Record<string, unknown>;
@@ -139,6 +142,7 @@
     if (!material) out.material = simulated && materialMode === "list" ? "choose a material" : "give the material's name";
     if (!Number.isInteger(priority) || priority < -100 || priority > 100) out.priority = "a whole number from -100 to 100";
     if (!rig) out.rig = rigs.length ? "choose a rig" : "this server has no rig to run it";
+    if (kind === "hemisphere" && untilOn && !(until > 0 && until <= 1)) out.until = "a sphere score above 0, at most 1";
     return out;
   });
   const body = $derived<JobIn>({
@@ -147,6 +151,7 @@
     notes,
     strategy,
     n,
+    ...(kind === "hemisphere" && untilOn ? { until } : {}),
     plan,
     priority,
     tags: tags.split(",").map((t) => t.trim()).filter(Boolean),
@@ -159,7 +164,7 @@
     return JSON.stringify(sub && top && typeof top === "object" ? (top as Record<string, unknown>)[sub] : top);
   }
   const refusal = $derived(server && valueOf(server.field ?? "") === server.value ? server : null);
-  const FIELDS = ["rig", "material", "n", "priority", "strategy", "plan", "plan.start", "plan.stop", "plan.resolution",
+  const FIELDS = ["rig", "material", "n", "until", "priority", "strategy", "plan", "plan.start", "plan.stop", "plan.resolution",
     "plan.light_offset", "plan.lights", "plan.views", "plan.directions", "tags", "notes"];
   function problem(field: string): string | null {
     if (refusal?.field === field) return refusal.message;
@@ -338,6 +343,15 @@
     <label>n (samples) <input type="number" data-testid="n" bind:value={n} oninput={touch("n")} aria-invalid={!!problem("n")} />{@render error("n")}</label>
     <span class="muted">{"points" in points ? `${points.points} ${kind === "in-plane" ? "points on the path" : "pairs in the plan"}` : ""}</span>
   </div>
+  {#if kind === "hemisphere"}
+    <div class="row">
+      <label><input type="checkbox" data-testid="until-on" bind:checked={untilOn} /> Stop when good enough</label>
+      {#if untilOn}
+        <label>at an estimated sphere score of <input type="number" step="0.005" min="0" max="1" data-testid="until" bind:value={until} oninput={touch("until")} aria-invalid={!!problem("until")} />{@render error("until")}</label>
+        <span class="muted">n is then the most it takes</span>
+      {/if}
+    </div>
+  {/if}
   <p aria-live="polite">
     {#if checking}<span data-testid="checking">Checking the plan with the server…</span>
       <button onclick={stopChecking}>stop checking</button>

@@ -103,6 +103,7 @@
     `${s.order + 1}: light ${s.theta_l.toFixed(1)}°/${s.phi_l.toFixed(0)}°, view ${s.theta_v.toFixed(1)}°/${s.phi_v.toFixed(0)}°`;
 
   const kind = $derived((scan?.plan?.kind as string | undefined) ?? "in-plane");
+  const latest = $derived(scan?.estimates?.length ? scan.estimates[scan.estimates.length - 1] : null);
   const inPlane = $derived(kind === "in-plane");
   const hemisphere = $derived(kind === "hemisphere");
   let sphereLight = $state("45,0");
@@ -261,6 +262,9 @@
     {#if !embedded}<h2>Scan {scan.id}: {scan.material} <span class={`state ${scan.status}`} data-testid="scan-status">{scan.status}</span></h2>{/if}
     <p class="muted" data-testid="scan-status-line">archive status <span class={`state ${scan.status}`} data-testid={embedded ? "scan-status" : undefined}>{scan.status}</span>
       · {scan.samples} of n = {scan.n} samples{scan.rig ? ` · rig ${scan.rig}` : ""}
+      {#if scan.until != null}
+        <span data-testid="quality"> · stops at an estimated sphere score of {scan.until}{#if latest}: {latest.sphere.toFixed(3)} after {latest.samples} samples ({latest.method}){#if latest.sphere >= scan.until}, reached{/if}{:else}: no estimate yet (one after each batch of 16, from 20 samples){/if}</span>
+      {/if}
       {#if scan.tags.length}· tags {scan.tags.join(", ")}{/if}</p>
     {#if editing}
       <form class="edit" onsubmit={(e) => { e.preventDefault(); saveEdit(); }}>
