@@ -51,6 +51,29 @@ def bench_decisions(material: Material, n: int) -> None:
         )
 
 
+def bench_batches(material: Material, batch: int) -> None:
+    """The worker's decision: a batch of `batch` asked at once (adaptive weighs each split by the prior)."""
+    plan = HemispherePlan.of("ubo81")
+    print(f"adaptive batches of {batch} on ubo81 x ubo81 ({len(plan.pairs)} pairs), {material.shape[0]} px images:")
+    images: dict[int, np.ndarray] = {}
+    for share in (0.02, 0.05, 0.10):
+        n = round(share * len(plan.pairs))
+        sampler = sampler_for("adaptive", plan, n)
+        spent: list[float] = []
+        while True:
+            t0 = time.perf_counter()
+            points = sampler.ask_batch(batch)  # type: ignore[attr-defined]
+            spent.append(time.perf_counter() - t0)
+            if not points:
+                break
+            for point in points:
+                sampler.tell(point, images.setdefault(point[0], material.render(*plan.pairs[point[0]])))
+        print(
+            f"  n = {n:4d} ({share:.0%}): per batch mean {1000 * statistics.mean(spent):6.1f} ms"
+            f"   max {1000 * max(spent):6.1f} ms   ({len(spent) - 1} batches)"
+        )
+
+
 def bench_travel(material: Material, share: float, batch: int) -> None:
     kinematics, config = Kinematics(), default_axes()
     plan = HemispherePlan.of("ubo81").on_rig(kinematics)
@@ -97,6 +120,7 @@ def main() -> None:
     material = Material(a.material, a.size)
     with recorded("hemisphere"):
         bench_decisions(material, 656)
+        bench_batches(material, a.batch)
         bench_travel(material, 0.05, a.batch)
 
 

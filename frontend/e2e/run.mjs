@@ -394,7 +394,7 @@ await step("submit a hemisphere scan through the form and watch both polar plots
   assert.deepEqual(pairs(again), pairs(samples));
 });
 
-await step("a hemisphere scan with a quality target stops at the batch whose estimate reaches it, and its page says so", async () => {
+await step("a hemisphere scan with a quality target stops at the batch whose estimate reaches it, its page says so, and it is reconstructed whole", async () => {
   await page.goto(`${base}/#/new`);
   await page.getByTestId("material-mode").selectOption("random");
   await page.getByTestId("material-seed").fill("5");
@@ -418,6 +418,11 @@ await step("a hemisphere scan with a quality target stops at the batch whose est
   assert.equal(scan.samples, 32); // the batch in flight is finished, nothing more is measured
   assert.equal(scan.until, 0.05);
   assert.equal(scan.estimates.length, 1);
+  // the whole BTF from its 32 samples, made on the server and offered for download
+  await page.getByTestId("reconstruct").click();
+  await page.getByTestId("reconstruction").filter({ hasText: /289 pairs from 32 samples, made by (interpolation|prior) \(auto\)/ }).waitFor({ timeout: 60000 });
+  const [whole] = await Promise.all([page.waitForEvent("download"), page.getByTestId("download-reconstruction").click()]);
+  assert.match(whole.suggestedFilename(), /^scan\d{6}-reconstructed\.zip$/);
 });
 
 await step("a hemisphere scan is paused and resumed from its page", async () => {

@@ -236,11 +236,14 @@ def test_an_upload_over_the_limit_is_refused_by_its_declared_length(db_url: str,
 
 def test_an_import_keeps_only_what_the_format_defines(api: Api, tmp_path: Path) -> None:
     forged = json.dumps({"scan_id": 1, "material": "x", "scores": "not a list", "created_at": "now"}).encode()
-    r = _upload(api, _dataset_zip(tmp_path, {"evaluation.json": forged, "notes.txt": b"hello"}))
+    files = {"evaluation.json": forged, "reconstruction.json": forged, "notes.txt": b"hello"}
+    r = _upload(api, _dataset_zip(tmp_path, files))
     assert r.status_code == 201, r.text
     scan = r.json()
     assert scan["evaluated"] is False
+    assert scan["reconstructed"] is False
     assert api.client.get(f"/api/scans/{scan['id']}/evaluation", headers=api.auth("viewer")).status_code == 404
+    assert api.client.get(f"/api/scans/{scan['id']}/reconstruction", headers=api.auth("viewer")).status_code == 404
     folder = api.settings.archive / "scans" / f"{scan['id']:06d}"
     assert sorted(p.name for p in folder.iterdir()) == ["images", "manifest.json"]
 

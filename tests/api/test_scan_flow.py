@@ -461,3 +461,69 @@ def test_a_quality_target_through_the_api_is_kept_and_refused_where_it_cannot_ap
     assert scan["until"] == 1.0
     assert [e["samples"] for e in scan["estimates"]] == [23]  # from the samples before the last batch's last
     assert set(scan["estimates"][0]) == {"samples", "sphere", "method"}
+
+
+def _until_done(api: Api, scan_id: int, timeout: float = 120.0) -> dict[str, Any]:
+    deadline = time.monotonic() + timeout
+    while True:
+        r = api.client.get(f"/api/scans/{scan_id}/reconstruction", headers=api.auth("viewer"))
+        assert r.status_code == 200, r.text
+        if r.json()["state"] != "running":
+            return dict(r.json())
+        assert time.monotonic() < deadline, "the reconstruction did not end"
+        time.sleep(0.1)
+
+
+def test_a_hemisphere_scan_is_reconstructed_in_the_background_and_downloaded_whole(api: Api) -> None:
+    op, viewer = api.auth("operator"), api.auth("viewer")
+    rings = {"theta_step": 30.0, "theta_max": 60.0}
+    r = api.submit(plan={"kind": "hemisphere", "lights": rings, "views": rings}, n=30)
+    scan_id = api.wait(r.json()["id"], "completed")["scan_id"]
+    url = f"/api/scans/{scan_id}/reconstruction"
+    assert api.client.get(url, headers=viewer).status_code == 404  # not made yet, and says how
+    assert api.client.get(f"{url}/export", headers=viewer).status_code == 409
+    assert api.client.post(url, json={"method": "auto"}, headers=viewer).status_code == 403
+    started = api.client.post(url, json={}, headers=op)
+    assert started.status_code == 202, started.text
+    assert started.json()["state"] == "running"
+    assert (started.json()["samples"], started.json()["pairs"]) == (30, 289)  # every plan pair, the 17 unreachable too
+    done = _until_done(api, scan_id)
+    assert done["state"] == "done", done
+    assert api.client.get(f"/api/scans/{scan_id}", headers=viewer).json()["reconstructed"] is True
+    assert done["made_by"] in ("interpolation", "prior")  # these rings are ubo81 directions: the prior covers them
+    assert done["done"] == 289
+
+    got = api.client.get(f"{url}/export", headers=viewer)
+    assert got.status_code == 200
+    with zipfile.ZipFile(io.BytesIO(got.content)) as z:
+        root = f"scan{scan_id:06d}-reconstructed"
+        manifest = json.loads(z.read(f"{root}/manifest.json"))
+        assert len(manifest["samples"]) == 289
+        assert sum(s["measured"] for s in manifest["samples"]) == 30
+        assert manifest["reconstruction"]["made_by"] == done["made_by"]
+        assert len([n for n in z.namelist() if n.endswith(".exr")]) == 289
+    bonn = api.client.get(f"{url}/export?format=ubo2003&images=jpeg", headers=viewer)
+    assert bonn.status_code == 200
+    with zipfile.ZipFile(io.BytesIO(bonn.content)) as z:
+        assert len([n for n in z.namelist() if n.endswith(".jpg")]) == 289
+    # the scan itself is as it was: its own samples, and its own export
+    assert api.client.get(f"/api/scans/{scan_id}", headers=viewer).json()["samples"] == 30
+    with zipfile.ZipFile(io.BytesIO(api.client.get(f"/api/scans/{scan_id}/export.zip", headers=viewer).content)) as z:
+        assert len([n for n in z.namelist() if n.endswith(".exr")]) == 30
+
+
+def test_a_reconstruction_is_refused_where_there_is_nothing_to_reconstruct(api: Api) -> None:
+    op = api.auth("operator")
+    scan_id = api.wait(api.submit().json()["id"], "completed")["scan_id"]  # the in-plane path
+    r = api.client.post(f"/api/scans/{scan_id}/reconstruction", json={}, headers=op)
+    assert r.status_code == 409
+    assert "not a hemisphere scan" in r.json()["detail"]
+    bad = api.client.post(f"/api/scans/{scan_id}/reconstruction", json={"method": "nearest"}, headers=op)
+    assert bad.status_code == 422
+    rings = {"theta_step": 20.0, "theta_max": 40.0}  # 20 and 40 degrees are not ubo81's: the prior cannot
+    r = api.submit(plan={"kind": "hemisphere", "lights": rings, "views": rings}, n=5)
+    scan_id = api.wait(r.json()["id"], "completed")["scan_id"]
+    prior = api.client.post(f"/api/scans/{scan_id}/reconstruction", json={"method": "prior"}, headers=op)
+    assert prior.status_code == 422
+    assert prior.json()["field"] == "method"
+    assert "is not one of them" in prior.json()["detail"]

@@ -16,6 +16,7 @@ from btfscan.hemisphere import HemispherePlan
 from btfscan.reconstruction.base import Interpolation, ReconstructionError
 from btfscan.reconstruction.interpolate import BTFInterpolator
 from btfscan.reconstruction.methods import METHODS, Auto, cross_validate, reconstruct
+from btfscan.reconstruction.output import describe
 from btfscan.reconstruction.prior import Prior, PriorError, PriorFit, shipped, shipped_path
 from btfscan.reconstruction.train import provenance, train
 
@@ -190,6 +191,7 @@ def test_auto_falls_back_to_the_interpolation_where_the_prior_does_not_reach() -
     assert rec.estimates == {}
     assert "prior" in rec.skipped
     assert "covers 6561 pairs" in rec.skipped["prior"]
+    assert describe(rec)["skipped"] == rec.skipped  # the manifest says why the prior was not a candidate
 
 
 def test_every_method_has_a_name() -> None:

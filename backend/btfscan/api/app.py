@@ -25,7 +25,14 @@ from sqlalchemy import select
 from sqlalchemy.orm import sessionmaker
 
 import btfscan
-from btfscan.api import routes_evaluations, routes_jobs, routes_previews, routes_scans, routes_transfer
+from btfscan.api import (
+    routes_evaluations,
+    routes_jobs,
+    routes_previews,
+    routes_reconstructions,
+    routes_scans,
+    routes_transfer,
+)
 from btfscan.api.deps import (
     ERROR_RESPONSES,
     MAX_ID,
@@ -153,6 +160,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         routes_previews.router,
         routes_transfer.router,
         routes_evaluations.router,
+        routes_reconstructions.router,
         _core_router(),
     ]
     for router in routers:

@@ -42,6 +42,7 @@ from btfscan.service.evaluations import Evaluations
 from btfscan.service.events import EventHub
 from btfscan.service.jobs import JobInvalid
 from btfscan.service.previews import Previews
+from btfscan.service.reconstructions import Reconstructions
 from btfscan.service.rigs import RigBusy
 from btfscan.store.archive import Archive, ArchiveError
 from btfscan.store.keys import allows, authenticate
@@ -95,6 +96,7 @@ class ServerState:
     plans: OrderedDict[int, JobPlan] = field(default_factory=OrderedDict)  # job id -> its plan, most recent last
     plans_lock: threading.Lock = field(default_factory=threading.Lock)
     evaluations: Evaluations = field(default_factory=Evaluations)  # the running and failed ones
+    reconstructions: Reconstructions = field(default_factory=Reconstructions)  # likewise
     previews: Previews = field(default_factory=Previews)  # white points, cylinders, spheres
 
     def __post_init__(self) -> None:

@@ -21,6 +21,7 @@ from btfscan.api.deps import MAX_ID, ApiError, Db, DbId, Operator, Order, State,
 from btfscan.api.schemas import ExposureOut, IsoTime, SampleOut, ScanOut, ScanPage, ScanPatch, build
 from btfscan.service.evaluations import evaluation_file
 from btfscan.service.previews import png
+from btfscan.service.reconstructions import reconstruction_record
 from btfscan.service.scans import position, scan_plan
 from btfscan.store.models import Sample, Scan
 
@@ -60,6 +61,7 @@ def scan_outs(state: State, session: Session, scans: list[Scan]) -> list[ScanOut
             tags=list(s.tags),
             samples=int(counts.get(s.id, 0)),
             evaluated=evaluation_file(state.archive, s).is_file(),
+            reconstructed=reconstruction_record(state.archive, s).is_file(),
         )
         for s in scans
     ]

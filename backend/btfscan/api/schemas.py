@@ -385,6 +385,9 @@ class ScanOut(BaseModel):
     finished_at: datetime | None
     samples: int
     evaluated: bool = Field(description="an evaluation of this (dense) scan is stored: GET .../evaluation")
+    reconstructed: bool = Field(
+        False, description="a reconstruction of this (hemisphere) scan is stored: GET .../reconstruction"
+    )
     processing: dict[str, Any] | None = Field(
         None,
         description="camera mode: the calibration its images were made with, their unit (reflectance factor), "
@@ -435,6 +438,11 @@ class EvaluationIn(Input):
     method: MethodName = Field(
         "auto", description="hemisphere: the reconstructor of the pairs not sampled (auto: chosen per scan)"
     )
+
+
+class ReconstructionIn(Input):
+    model_config = ConfigDict(extra="forbid")
+    method: MethodName = Field("auto", description="the reconstructor (auto: the one that cross-validates best)")
 
 
 class KeyIn(Input):

@@ -63,6 +63,8 @@ def describe(rec: Reconstruction) -> dict[str, Any]:
     out: dict[str, Any] = {"method": rec.method, "made_by": chosen.method, "measured": list(rec.measured)}
     if isinstance(rec, Auto):
         out["estimates"] = rec.estimates
+        if rec.skipped:
+            out["skipped"] = rec.skipped  # the candidates that cannot reconstruct this plan, and why
     if isinstance(chosen, PriorFit):
         out["prior"] = chosen.prior.version
         out["alpha"] = chosen.alpha

@@ -309,7 +309,7 @@ class PriorDesign:
 
     def __init__(self, rows: NDArray[np.float64], penalty: NDArray[np.float64]) -> None:
         self.rows = rows  # (pairs, K + 1): 1 and the basis at each plan pair
-        self.penalty = np.diag(DESIGN_ALPHA * penalty)
+        self.penalty = np.diag(DESIGN_ALPHA * penalty + 1e-9)  # 1e-9: defined before any pair is taken
         self.gram = np.zeros_like(self.penalty)
 
     @staticmethod

@@ -43,12 +43,27 @@ def export_dataset(archive: Archive, scan: Scan) -> Path:
     return file
 
 
-def export_bonn(archive: Archive, scan: Scan, images: Literal["exr", "jpeg"]) -> Path:
-    """The scan as a zip in the Bonn BTF database layout; `NotPossible` if two samples round to one name."""
+def export_folder(folder: Path, root: str) -> Path:
+    """A dataset folder on disk (a reconstruction) as a zip in the dataset format, under `root/`."""
+    dataset = load_dataset(folder)
+    file = _temporary_zip()
+    with zipfile.ZipFile(file, "w", zipfile.ZIP_STORED) as z:
+        z.write(folder / MANIFEST, f"{root}/{MANIFEST}")
+        for s in dataset.samples:
+            z.write(folder / s.image, f"{root}/{s.image}")
+    return file
+
+
+def export_bonn(
+    archive: Archive, scan: Scan, images: Literal["exr", "jpeg"], folder: Path | None = None, root: str = ""
+) -> Path:
+    """The scan (or the dataset folder `folder`, a reconstruction of it) as a zip in the Bonn BTF database
+    layout; `NotPossible` if two samples round to one name."""
     file = _temporary_zip()
     try:
         with open(file, "wb") as out:
-            export_ubo(archive.dataset(scan), out, images, folder=f"scan{scan.id:06d}")
+            dataset = load_dataset(folder) if folder is not None else archive.dataset(scan)
+            export_ubo(dataset, out, images, folder=root or f"scan{scan.id:06d}")
     except UboError as e:
         file.unlink(missing_ok=True)
         raise NotPossible(f"scan {scan.id} cannot be named in the Bonn layout: {e}") from None

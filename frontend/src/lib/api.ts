@@ -15,6 +15,7 @@ export type Me = S["MeOut"];
 export type Estimate = S["EstimateOut"];
 export type Command = S["CommandOut"];
 export type Evaluation = S["EvaluationOut"];
+export type Reconstruction = S["ReconstructionOut"];
 export type Plan = S["PlanIn"];
 export type JobPlan = S["JobPlanOut"];
 export type LogEvent = S["EventOut"];
@@ -111,6 +112,10 @@ export const api = {
   score: (id: number, reference: number) => call<S["ScanScoreOut"]>("GET", `/api/scans/${id}/score${query({ reference })}`),
   exposure: (id: number) => call<S["ExposureOut"]>("GET", `/api/scans/${id}/exposure`),
   evaluation: (id: number) => call<Evaluation>("GET", `/api/scans/${id}/evaluation`),
+  reconstruction: (id: number) => call<Reconstruction>("GET", `/api/scans/${id}/reconstruction`),
+  /** Starts the whole BTF's reconstruction in the background; poll `reconstruction`. */
+  reconstruct: (id: number, method: "auto" | "prior" | "interpolation") =>
+    call<Reconstruction>("POST", `/api/scans/${id}/reconstruction`, { method }),
   /** Starts an evaluation in the background (ns: the server's defaults when not given); poll `evaluation`. */
   evaluate: (id: number, ns?: number[]) =>
     call<Evaluation>("POST", `/api/scans/${id}/evaluation`, { strategies: ["adaptive", "paper", "uniform"], ...(ns ? { ns } : {}) }),

@@ -589,6 +589,53 @@ export interface paths {
         patch?: never;
         trace?: never;
     };
+    "/api/scans/{scan_id}/reconstruction": {
+        parameters: {
+            query?: never;
+            header?: never;
+            path?: never;
+            cookie?: never;
+        };
+        /**
+         * Get Reconstruction
+         * @description The scan's reconstruction: running (with its progress), failed (with the error), or done.
+         */
+        get: operations["get_reconstruction_api_scans__scan_id__reconstruction_get"];
+        put?: never;
+        /**
+         * Run Reconstruction
+         * @description Start `btfscan reconstruct` on an archived hemisphere scan, in the background: every pair of its plan
+         *     from its samples. Answers at once (202) with the reconstruction running; GET this address for its progress,
+         *     then `.../reconstruction/export` for the reconstructed BTF.
+         */
+        post: operations["run_reconstruction_api_scans__scan_id__reconstruction_post"];
+        delete?: never;
+        options?: never;
+        head?: never;
+        patch?: never;
+        trace?: never;
+    };
+    "/api/scans/{scan_id}/reconstruction/export": {
+        parameters: {
+            query?: never;
+            header?: never;
+            path?: never;
+            cookie?: never;
+        };
+        /**
+         * Export Reconstruction
+         * @description The reconstructed BTF (every plan pair; the manifest says which were measured and by what the others were
+         *     made) as a zip in the dataset format or the Bonn layout.
+         */
+        get: operations["export_reconstruction_api_scans__scan_id__reconstruction_export_get"];
+        put?: never;
+        post?: never;
+        delete?: never;
+        options?: never;
+        head?: never;
+        patch?: never;
+        trace?: never;
+    };
     "/api/scans/{scan_id}/samples": {
         parameters: {
             query?: never;
@@ -1274,6 +1321,60 @@ export interface components {
              */
             order: number[];
         };
+        /** ReconstructionIn */
+        ReconstructionIn: {
+            /**
+             * Method
+             * @description the reconstructor (auto: the one that cross-validates best)
+             * @default auto
+             * @enum {string}
+             */
+            method: "auto" | "interpolation" | "prior";
+        };
+        /** ReconstructionOut */
+        ReconstructionOut: {
+            /**
+             * Created At
+             * Format: date-time
+             */
+            created_at: string;
+            /**
+             * Done
+             * @description pairs written so far
+             * @default 0
+             */
+            done: number;
+            /** Error */
+            error?: string | null;
+            /**
+             * Made By
+             * @description the reconstructor that made the pairs (auto's choice)
+             */
+            made_by?: string | null;
+            /**
+             * Method
+             * @description the method asked for
+             */
+            method: string;
+            /**
+             * Pairs
+             * @description the plan's pairs: what the reconstructed BTF holds
+             */
+            pairs: number;
+            /**
+             * Samples
+             * @description the measured samples it is made from
+             */
+            samples: number;
+            /** Scan Id */
+            scan_id: number;
+            /**
+             * State
+             * @default done
+             * @enum {string}
+             */
+            state: "running" | "done" | "failed";
+        };
         /** RegistrationOut */
         RegistrationOut: {
             /**
@@ -1446,6 +1547,12 @@ export interface components {
             processing?: {
                 [key: string]: unknown;
             } | null;
+            /**
+             * Reconstructed
+             * @description a reconstruction of this (hemisphere) scan is stored: GET .../reconstruction
+             * @default false
+             */
+            reconstructed: boolean;
             /** Rig */
             rig: string | null;
             /** Samples */
@@ -4922,6 +5029,300 @@ export interface operations {
                 };
                 content: {
                     "application/json": components["schemas"]["ExposureOut"];
+                };
+            };
+            /** @description bad request */
+            400: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorOut"];
+                };
+            };
+            /** @description no key, or a key that is not valid */
+            401: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorOut"];
+                };
+            };
+            /** @description the key's role does not allow this */
+            403: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorOut"];
+                };
+            };
+            /** @description no such object */
+            404: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorOut"];
+                };
+            };
+            /** @description not possible in the object's current state */
+            409: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorOut"];
+                };
+            };
+            /** @description the request body is larger than the server takes */
+            413: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorOut"];
+                };
+            };
+            /** @description the request is invalid; `field` names what */
+            422: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorOut"];
+                };
+            };
+            /** @description the rig reported a fault */
+            503: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorOut"];
+                };
+            };
+        };
+    };
+    get_reconstruction_api_scans__scan_id__reconstruction_get: {
+        parameters: {
+            query?: never;
+            header?: never;
+            path: {
+                /** @description an id of the archive (1 .. 2^31 - 1) */
+                scan_id: number;
+            };
+            cookie?: never;
+        };
+        requestBody?: never;
+        responses: {
+            /** @description Successful Response */
+            200: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ReconstructionOut"];
+                };
+            };
+            /** @description bad request */
+            400: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorOut"];
+                };
+            };
+            /** @description no key, or a key that is not valid */
+            401: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorOut"];
+                };
+            };
+            /** @description the key's role does not allow this */
+            403: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorOut"];
+                };
+            };
+            /** @description no such object */
+            404: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorOut"];
+                };
+            };
+            /** @description not possible in the object's current state */
+            409: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorOut"];
+                };
+            };
+            /** @description the request body is larger than the server takes */
+            413: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorOut"];
+                };
+            };
+            /** @description the request is invalid; `field` names what */
+            422: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorOut"];
+                };
+            };
+            /** @description the rig reported a fault */
+            503: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorOut"];
+                };
+            };
+        };
+    };
+    run_reconstruction_api_scans__scan_id__reconstruction_post: {
+        parameters: {
+            query?: never;
+            header?: never;
+            path: {
+                /** @description an id of the archive (1 .. 2^31 - 1) */
+                scan_id: number;
+            };
+            cookie?: never;
+        };
+        requestBody: {
+            content: {
+                "application/json": components["schemas"]["ReconstructionIn"];
+            };
+        };
+        responses: {
+            /** @description Successful Response */
+            202: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ReconstructionOut"];
+                };
+            };
+            /** @description bad request */
+            400: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorOut"];
+                };
+            };
+            /** @description no key, or a key that is not valid */
+            401: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorOut"];
+                };
+            };
+            /** @description the key's role does not allow this */
+            403: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorOut"];
+                };
+            };
+            /** @description no such object */
+            404: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorOut"];
+                };
+            };
+            /** @description not possible in the object's current state */
+            409: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorOut"];
+                };
+            };
+            /** @description the request body is larger than the server takes */
+            413: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorOut"];
+                };
+            };
+            /** @description the request is invalid; `field` names what */
+            422: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorOut"];
+                };
+            };
+            /** @description the rig reported a fault */
+            503: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorOut"];
+                };
+            };
+        };
+    };
+    export_reconstruction_api_scans__scan_id__reconstruction_export_get: {
+        parameters: {
+            query?: {
+                /** @description our dataset format or the Bonn layout */
+                format?: "dataset" | "ubo2003";
+                /** @description ubo2003: linear EXR or 8-bit sRGB JPEG */
+                images?: "exr" | "jpeg";
+            };
+            header?: never;
+            path: {
+                /** @description an id of the archive (1 .. 2^31 - 1) */
+                scan_id: number;
+            };
+            cookie?: never;
+        };
+        requestBody?: never;
+        responses: {
+            /** @description the scan folder in the dataset format */
+            200: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/zip": string;
                 };
             };
             /** @description bad request */

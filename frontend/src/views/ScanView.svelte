@@ -1,5 +1,5 @@
 <script lang="ts">
-  import { api, fileUrl, type Evaluation, type JobPlan, type Sample, type Scan } from "../lib/api";
+  import { api, fileUrl, type Evaluation, type JobPlan, type Reconstruction, type Sample, type Scan } from "../lib/api";
   import Plot, { type Clicked } from "../lib/Plot.svelte";
   import { fromXY, polarLayout, xy } from "../lib/polar";
   import { theme } from "../lib/theme.svelte";
@@ -222,6 +222,32 @@
     if (dense && scan?.evaluated) api.evaluation(scanId).then((e) => (evaluation = e), () => (evaluation = null));
   });
 
+  // the whole BTF of a hemisphere scan, reconstructed on the server: the stored one, or one being made
+  let rebuilt = $state<Reconstruction | null>(null);
+  let rebuilding = $state(false);
+  let rebuildMethod = $state<"auto" | "prior" | "interpolation">("auto");
+  const ended = $derived(!!scan && scan.status !== "running" && scan.status !== "paused");
+  $effect(() => {
+    if (hemisphere && ended && scan?.reconstructed) api.reconstruction(scanId).then((r) => (rebuilt = r), () => (rebuilt = null));
+  });
+  async function rebuild(): Promise<void> {
+    rebuilding = true;
+    try {
+      let current = await api.reconstruct(scanId, rebuildMethod);
+      rebuilt = current;
+      while (current.state === "running") {
+        await new Promise((r) => setTimeout(r, 500));
+        current = await api.reconstruction(scanId);
+        rebuilt = current;
+      }
+      if (current.state === "failed") error = `the reconstruction failed: ${current.error}`;
+    } catch (e) {
+      error = (e as Error).message;
+    } finally {
+      rebuilding = false;
+    }
+  }
+
   async function evaluate(): Promise<void> {
     evaluating = true;
     try {
@@ -343,6 +369,32 @@
       {/if}
     </section>
   </div>
+  {#if hemisphere && ended}
+    <section class="card" aria-label="the whole BTF">
+      <h2 class="h3">The whole BTF</h2>
+      <p class="muted">Every pair of the plan from this scan's {scan.samples} samples, made on the server; the manifest says which pairs were measured.</p>
+      <div class="row">
+        <label>Reconstructor
+          <select data-testid="reconstruct-method" bind:value={rebuildMethod}>
+            <option value="auto">auto (the one that cross-validates best)</option>
+            <option value="prior">the learned prior</option>
+            <option value="interpolation">interpolation</option>
+          </select></label>
+        <button data-testid="reconstruct" disabled={rebuilding || !!denied("submit")} title={denied("submit") ?? "reconstruct every pair in the background"} onclick={rebuild}>
+          {rebuilding ? "reconstructing…" : rebuilt?.state === "done" ? "reconstruct again" : "reconstruct every pair"}</button>
+      </div>
+      {#if rebuilt}
+        <p data-testid="reconstruction" aria-live="polite">
+          {#if rebuilt.state === "running"}{rebuilt.done} of {rebuilt.pairs} pairs written
+          {:else if rebuilt.state === "failed"}failed: {rebuilt.error}
+          {:else}{rebuilt.pairs} pairs from {rebuilt.samples} samples, made by {rebuilt.made_by} ({rebuilt.method}):
+            <a href={fileUrl(`/api/scans/${scan.id}/reconstruction/export`)} download data-testid="download-reconstruction">dataset (zip)</a>
+            <a href={fileUrl(`/api/scans/${scan.id}/reconstruction/export`, { format: "ubo2003" })} download data-testid="download-reconstruction-ubo">Bonn layout (EXR)</a>
+          {/if}
+        </p>
+      {/if}
+    </section>
+  {/if}
   {#if dense}
     <section class="card">
       <h2 class="h3">Strategy comparison on this dense scan {inPlane ? "(the paper's Figure 6)" : "(the sphere score)"}</h2>
