@@ -238,7 +238,8 @@ class _Run:
         until = self.job.until
         if estimate is None or until is None:
             return
-        self.scan.estimates = [*(self.scan.estimates or []), estimate.as_json()]
+        kept = [e for e in self.scan.estimates or [] if e.get("samples") != estimate.samples]  # resumed: once each
+        self.scan.estimates = [*kept, estimate.as_json()]
         payload = {"state": self.job.state.value, "estimate": estimate.as_json(), "until": until}
         publish(self.session, "job", payload, self.job.id, self.job.rig)
         self.session.commit()
