@@ -230,3 +230,16 @@ def test_a_scan_whose_target_is_not_reached_takes_n_and_records_each_batchs_esti
     assert [e["samples"] for e in estimates] == [31, 47]
     assert all(0.0 <= e["sphere"] < 1.0 for e in estimates)
     assert orders == list(range(48))
+
+
+def test_a_scan_whose_estimate_cannot_be_made_goes_on_to_its_ceiling(env: Any, monkeypatch: pytest.MonkeyPatch) -> None:
+    import btfscan.service.visits as visits_module
+    from btfscan.reconstruction.base import ReconstructionError
+
+    def broken(*_: Any) -> Any:
+        raise ReconstructionError("no estimate today")
+
+    monkeypatch.setattr(visits_module, "estimate", broken)
+    (_, estimates), orders = _scan_with_target(env, 0.01, 40)
+    assert estimates == []  # none made, none recorded
+    assert orders == list(range(40))

@@ -7,6 +7,7 @@ job resumed after a crash takes the same points in the same order as one never s
 
 from __future__ import annotations
 
+import logging
 from collections.abc import Sequence
 
 import numpy as np
@@ -15,6 +16,7 @@ from btfscan.geometry import Point
 from btfscan.hemisphere import HemispherePlan
 from btfscan.imaging import Image
 from btfscan.plans import Plan
+from btfscan.reconstruction.base import ReconstructionError
 from btfscan.reconstruction.quality import MIN_SAMPLES, Estimate, estimate, thumbnail
 from btfscan.rig.kinematics import Axes, Kinematics
 from btfscan.rig.rig import Rig
@@ -24,6 +26,8 @@ from btfscan.sampling import sampler_for
 from btfscan.sampling.hemisphere import HemisphereSampler
 from btfscan.store.archive import Archive
 from btfscan.store.models import Sample
+
+log = logging.getLogger(__name__)
 
 
 class Visits:
@@ -119,7 +123,11 @@ class Visits:
         if self.until is None or len(self.thumbs) < MIN_SAMPLES:
             return None
         assert isinstance(self.path, HemispherePlan)
-        return estimate(self.path, list(self.thumbs), np.stack(list(self.thumbs.values())))
+        try:
+            return estimate(self.path, list(self.thumbs), np.stack(list(self.thumbs.values())))
+        except (ReconstructionError, np.linalg.LinAlgError) as e:  # no estimate: the scan goes on to its ceiling
+            log.warning("no quality estimate from %d samples: %s", len(self.thumbs), e)
+            return None
 
 
 def resumed(
