@@ -23,6 +23,7 @@ from btfscan.evaluation.benchmark import (
     MaterialResult,
     dense_luminance,
     run_benchmark,
+    run_hemisphere_benchmark,
     summary,
 )
 from btfscan.evaluation.cylinder import render_cylinder
@@ -152,6 +153,8 @@ def test_benchmark_strategies_on_a_hemisphere_plan(tmp_path: Path, capsys: pytes
         assert set(m["scores"]) == {"uniform interpolation", "paper interpolation", "adaptive interpolation"}
         assert all(-1.0 <= v <= 1.0 for v in m["scores"]["adaptive interpolation"])
         assert m["peak_width"] > 0
+    kept = [json.loads(line)["result"]["material"] for line in (out / "materials.jsonl").read_text().splitlines()]
+    assert sorted(kept) == ["random:1000", "random:1001"]  # kept as made, for a run that stops to go on
     assert main([*args, "--n", "10", "--methods", "prior", "--out", str(out)]) == 2  # the prior is ubo81's
     assert "covers 6561 pairs of ubo81 x ubo81" in capsys.readouterr().err
     assert main([*args, "--n", "2"]) == 2
@@ -176,3 +179,37 @@ def test_the_benchmark_scores_autos_own_estimate_and_scans_that_stop_when_good_e
         assert 0.0 < estimate <= 1.0
         assert -1.0 <= true <= 1.0
         assert estimate >= float(target) or taken == 40  # stopped because reached, or at the ceiling
+
+
+def test_a_hemisphere_benchmark_goes_on_from_the_results_it_kept(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from btfscan.evaluation import benchmark
+
+    kept = tmp_path / "materials.jsonl"
+    materials = ["random:1000", "random:1001"]
+    first = run_hemisphere_benchmark(materials[:1], "rings:40,80", (10, 40), 16, methods=("interpolation",), kept=kept)
+    with kept.open("a", encoding="utf-8") as f:
+        f.write('{"key": {"plan": "rings:40,80"}, "result": {"material": "random:1001"')  # a run killed mid-line
+    scored: list[str] = []
+    score = benchmark._score_hemisphere
+
+    def counting(args: tuple[str, str, tuple[int, ...], int, tuple[str, ...]]) -> benchmark.HemisphereResult:
+        scored.append(args[0])
+        return score(args)
+
+    monkeypatch.setattr(benchmark, "_score_hemisphere", counting)
+    both = run_hemisphere_benchmark(materials, "rings:40,80", (10, 40), 16, methods=("interpolation",), kept=kept)
+    assert scored == ["random:1001"]  # the kept one is not scored again, the one cut short is
+    assert [r.material for r in both] == materials
+    assert both[0] == first[0]  # read back as made
+    lines = kept.read_text(encoding="utf-8").splitlines()
+    assert len(lines) == 3
+    assert json.loads(lines[2])["result"]["material"] == "random:1001"  # on a line of its own, after the cut one
+    scored.clear()
+    run_hemisphere_benchmark(materials[:1], "rings:40,80", (10,), 16, methods=("interpolation",), kept=kept)
+    assert scored == ["random:1000"]  # other settings: made afresh
+    monkeypatch.setattr(benchmark, "scoring_code", lambda: "other code")
+    scored.clear()
+    run_hemisphere_benchmark(materials, "rings:40,80", (10, 40), 16, methods=("interpolation",), kept=kept)
+    assert scored == materials  # made by other code: made afresh

@@ -159,7 +159,8 @@ def cmd_benchmark(a: argparse.Namespace) -> None:
         raise ValueError("--jobs: at least one process")
     if hemisphere is not None:
         methods = a.methods or applicable(hemisphere)
-        found = run_hemisphere_benchmark(materials, a.plan, ns, a.size, a.jobs, bar("materials"), methods)
+        kept = a.kept or a.out / "materials.jsonl"
+        found = run_hemisphere_benchmark(materials, a.plan, ns, a.size, a.jobs, bar("materials"), methods, kept)
         print(write_hemisphere_report(a.out, found, a.plan, len(hemisphere.pairs)), end="")
         print(f"table and results.json in {a.out}/")
         return
@@ -258,6 +259,12 @@ def add_benchmark(sub: Any) -> None:
     s.add_argument("--out", type=Path, default=Path("out/benchmark"))
     s.add_argument("--cache", type=Path, help="dense scans kept here (default OUT/dense)")
     s.add_argument("--no-cache", action="store_true", help="render every dense scan afresh, keep none")
+    s.add_argument(
+        "--kept",
+        type=Path,
+        help="with --plan: each material's scores appended here as made, and taken from here when made before "
+        "with the same settings and code, so a stopped run goes on (default OUT/materials.jsonl)",
+    )
     s.add_argument(
         "--methods",
         type=parse_methods,

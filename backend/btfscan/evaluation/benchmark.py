@@ -14,12 +14,14 @@ data_range 1, borders cropped) to rounding; a test holds it to that.
 
 from __future__ import annotations
 
+import functools
+import hashlib
 import itertools
 import json
 import math
 import os
 from collections.abc import Callable, Iterable, Iterator, Sequence
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Generic, TypeVar
@@ -480,12 +482,108 @@ def run_hemisphere_benchmark(
     jobs: int = 1,
     progress: Callable[[Iterable[HemisphereResult]], Iterable[HemisphereResult]] = iter,
     methods: Sequence[str] = ("interpolation",),
+    kept: Path | None = None,
 ) -> list[HemisphereResult]:
-    tasks = [(m, plan, tuple(ns), size, tuple(methods)) for m in materials]
-    if jobs <= 1:
-        return list(progress(Counted(map(_score_hemisphere, tasks), len(tasks))))
-    with ProcessPoolExecutor(max_workers=jobs) as pool:
-        return list(progress(Counted(pool.map(_score_hemisphere, tasks, chunksize=1), len(tasks))))
+    """Each material's `score_hemisphere`, in `materials`' order. With `kept` (a JSON-lines file), each result
+    is appended to it as it is made, and one made before with the same settings by the same scoring code is
+    taken from it instead: a run of hours can stop and go on (`Kept`)."""
+    store = Kept(kept, plan, ns, size, methods) if kept is not None else None
+    done = store.read() if store is not None else {}
+    tasks = [(m, plan, tuple(ns), size, tuple(methods)) for m in materials if m not in done]
+
+    def made() -> Iterator[HemisphereResult]:
+        yield from (done[m] for m in materials if m in done)
+        if jobs <= 1 or len(tasks) <= 1:
+            fresh: Iterable[HemisphereResult] = map(_score_hemisphere, tasks)
+            for r in fresh:
+                yield _kept(store, r)
+            return
+        with ProcessPoolExecutor(max_workers=jobs) as pool:
+            for future in as_completed([pool.submit(_score_hemisphere, t) for t in tasks]):
+                yield _kept(store, future.result())
+
+    found = {r.material: r for r in progress(Counted(made(), len(done) + len(tasks)))}
+    return [found[m] for m in materials]
+
+
+def _kept(store: Kept | None, result: HemisphereResult) -> HemisphereResult:
+    if store is not None:
+        store.append(result)
+    return result
+
+
+@functools.cache
+def scoring_code() -> str:
+    """A checksum of the code and data a hemisphere score depends on: every module of the package but the
+    server's, the command line's and the store's, and the shipped prior. A kept result made by other code is
+    not reused."""
+    root = Path(__file__).resolve().parents[1]
+    outside = {"api", "service", "cli", "store"}
+    digest = hashlib.sha256()
+    for f in sorted(root.rglob("*")):
+        rel = f.relative_to(root)
+        if f.is_file() and rel.parts[0] not in outside and f.suffix in {".py", ".npz", ".json"}:
+            digest.update(str(rel).encode() + b"\0" + f.read_bytes())
+    return digest.hexdigest()[:16]
+
+
+@dataclass(frozen=True)
+class Kept:
+    """A hemisphere benchmark's results as JSON lines, one per material, with the settings and the scoring
+    code's checksum they were made with. A line with other settings or code, or one cut short (a run killed
+    while writing), is passed over: its material is scored again."""
+
+    path: Path
+    plan: str
+    ns: Sequence[int]
+    size: int
+    methods: Sequence[str]
+
+    def key(self) -> dict[str, object]:
+        return {
+            "plan": self.plan,
+            "ns": list(self.ns),
+            "size": self.size,
+            "methods": list(self.methods),
+            "code": scoring_code(),
+        }
+
+    def read(self) -> dict[str, HemisphereResult]:
+        if not self.path.exists():
+            return {}
+        key = self.key()
+        found: dict[str, HemisphereResult] = {}
+        for line in self.path.read_text(encoding="utf-8").splitlines():
+            try:
+                entry = json.loads(line)
+                if entry.get("key") != key:
+                    continue
+                r = entry["result"]
+                found[r["material"]] = HemisphereResult(
+                    r["material"],
+                    tuple(r["ns"]),
+                    {k: tuple(float(x) for x in v) for k, v in r["scores"].items()},
+                    float(r["peak_width"]),
+                    tuple(r["methods"]),
+                    {k: tuple(float(x) for x in v) for k, v in r["estimates"].items()},
+                    {k: (int(v[0]), float(v[1]), float(v[2])) for k, v in r["until"].items()},
+                )
+            except (ValueError, KeyError, TypeError, IndexError, AttributeError):
+                continue  # cut short or not ours: scored again
+        return found
+
+    def append(self, result: HemisphereResult) -> None:
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        line = json.dumps({"key": self.key(), "result": asdict(result)}, allow_nan=True)
+        with self.path.open("a+b") as f:
+            f.seek(0, os.SEEK_END)
+            if f.tell() > 0:
+                f.seek(-1, os.SEEK_END)
+                if f.read(1) != b"\n":
+                    f.write(b"\n")  # a line cut short stays alone, passed over on reading
+            f.write(line.encode("utf-8") + b"\n")
+            f.flush()
+            os.fsync(f.fileno())
 
 
 def hemisphere_summary(results: Sequence[HemisphereResult], plan: str, pairs: int) -> tuple[str, dict[str, object]]:
