@@ -78,7 +78,7 @@ def test_what_cannot_be_evaluated_is_refused_before_any_work(archive: Archive) -
     sparse = scan_of(archive, 3, plan, list(plan.pairs[:3]), [1.0, 2.0, 3.0])
     with pytest.raises(NotPossible, match=f"it has 3 of the {len(plan.pairs)} pairs of its hemisphere plan"):
         evaluations.start(archive, sparse, ["uniform"], [2], False)
-    assert evaluations.current == {}
+    assert evaluations.tasks.current == {}
     assert evaluations.get(archive, dense) is None
 
 

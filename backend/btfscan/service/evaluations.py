@@ -17,7 +17,7 @@ from datetime import datetime
 from pathlib import Path
 from typing import Literal
 
-from pydantic import BaseModel, Field, ValidationError
+from pydantic import BaseModel, Field
 
 from btfscan.dataset import Dataset, DatasetError, DenseScan
 from btfscan.evaluation.report import evaluate
@@ -25,8 +25,8 @@ from btfscan.evaluation.sphere import DenseHemisphere, budgets, evaluate_hemisph
 from btfscan.hemisphere import HemispherePlan
 from btfscan.reconstruction.methods import DEFAULT as DEFAULT_METHOD
 from btfscan.reconstruction.methods import METHODS
-from btfscan.reconstruction.prior import PriorError, shipped
 from btfscan.sampling import STRATEGIES
+from btfscan.service.background import Tasks, check_prior
 from btfscan.service.errors import Invalid, NotPossible
 from btfscan.store.archive import Archive
 from btfscan.store.models import Scan, utcnow
@@ -69,8 +69,7 @@ class Evaluations:
     """One server's evaluations: the running and failed ones by scan id, the finished ones in the archive."""
 
     def __init__(self) -> None:
-        self.current: dict[int, EvaluationOut] = {}  # scan id -> running or failed
-        self.lock = threading.Lock()
+        self.tasks = Tasks(EvaluationOut, "evaluation", "evaluated", MAX_EVALUATIONS)
 
     def start(
         self,
@@ -106,11 +105,8 @@ class Evaluations:
         kind: Literal["cylinder", "sphere"] = "sphere" if isinstance(plan, HemispherePlan) else "cylinder"
         if method not in METHODS:
             raise Invalid(f"method: {method!r} is not one of {', '.join(METHODS)}", "method")
-        if isinstance(plan, HemispherePlan) and method == "prior":
-            try:
-                shipped().rows_for(plan)
-            except PriorError as e:
-                raise Invalid(f"method: {e}", "method") from None
+        if isinstance(plan, HemispherePlan):
+            check_prior(plan, method)
         started = EvaluationOut(
             scan_id=scan.id,
             material=scan.material,
@@ -122,14 +118,14 @@ class Evaluations:
             scores=[],
             created_at=utcnow(),
         )
-        with self.lock:
-            running = {e.scan_id: e for e in self.current.values() if e.state == "running"}
-            if scan.id in running:
-                raise NotPossible(f"scan {scan.id} is being evaluated ({running[scan.id].done} of {started.of} done)")
-            if len(running) >= MAX_EVALUATIONS:
-                busy = ", ".join(str(k) for k in sorted(running))
-                raise NotPossible(f"{len(running)} evaluations are running (scans {busy}); start this one after them")
-            self.current[scan.id] = started
+        self.tasks.claim(
+            scan.id,
+            started,
+            lambda e: f"{e.done} of {started.of} done",
+            lambda busy: (
+                f"{len(busy)} evaluations are running (scans {', '.join(map(str, busy))}); start this one after them"
+            ),
+        )
         threading.Thread(
             target=self._run,
             args=(scan.id, dataset, evaluation_file(archive, scan), strategies, counts, with_flip, kind, method),
@@ -139,19 +135,7 @@ class Evaluations:
 
     def get(self, archive: Archive, scan: Scan) -> EvaluationOut | None:
         """The scan's evaluation: running (with its progress), failed (with the error), done, or None."""
-        with self.lock:
-            current = self.current.get(scan.id)
-        if current is not None:
-            return current
-        file = evaluation_file(archive, scan)
-        if not file.is_file():
-            return None
-        try:
-            return EvaluationOut.model_validate_json(file.read_text(encoding="utf-8"))
-        except (ValidationError, OSError, UnicodeDecodeError) as e:
-            raise NotPossible(
-                f"the stored evaluation of scan {scan.id} cannot be read ({type(e).__name__}); POST to run it again"
-            ) from None
+        return self.tasks.get(scan.id, evaluation_file(archive, scan), "POST to run it again")
 
     def _run(
         self,
@@ -169,8 +153,7 @@ class Evaluations:
 
         def counted(jobs: Iterable[tuple[str, int]]) -> Iterator[tuple[str, int]]:
             for k, job in enumerate(jobs):
-                with self.lock:
-                    self.current[scan_id] = self.current[scan_id].model_copy(update={"done": k})
+                self.tasks.update(scan_id, done=k)
                 yield job
 
         try:
@@ -184,22 +167,11 @@ class Evaluations:
                     ScoreOut(strategy=s.strategy, n=s.n, ssim=s.ssim, flip=s.flip, samples=list(s.samples))
                     for s in evaluation.scores
                 ]
-            with self.lock:
-                out = self.current[scan_id].model_copy(update={"state": "done", "done": len(scores), "scores": scores})
-            tmp = file.with_name(".evaluation.json.tmp")
-            tmp.write_text(out.model_dump_json(indent=1), encoding="utf-8")
-            tmp.replace(file)
-            with self.lock:
-                del self.current[scan_id]
+            out = self.tasks.update(scan_id, state="done", done=len(scores), scores=scores)
+            self.tasks.finish(scan_id, out, file)
         except Exception as e:  # reported on the evaluation, not lost on a thread: GET shows it
             log.exception("evaluation of scan %s failed", scan_id)
-            with self.lock:
-                self.current[scan_id] = self.current[scan_id].model_copy(
-                    update={
-                        "state": "failed",
-                        "error": f"{type(e).__name__}: {e}".replace(str(dataset.root), "the scan"),
-                    }
-                )
+            self.tasks.fail(scan_id, e, dataset.root)
 
 
 def _sphere_scores(

@@ -20,14 +20,14 @@ from datetime import datetime
 from pathlib import Path
 from typing import Literal
 
-from pydantic import BaseModel, Field, ValidationError
+from pydantic import BaseModel, Field
 
 from btfscan.dataset import load_dataset
 from btfscan.hemisphere import HemispherePlan
 from btfscan.reconstruction.methods import DEFAULT as DEFAULT_METHOD
 from btfscan.reconstruction.methods import METHODS
 from btfscan.reconstruction.output import reconstruct_dataset
-from btfscan.reconstruction.prior import PriorError, shipped
+from btfscan.service.background import Tasks, check_prior
 from btfscan.service.errors import Invalid, NotPossible
 from btfscan.store.archive import Archive
 from btfscan.store.models import Scan, utcnow
@@ -62,8 +62,9 @@ class Reconstructions:
     """One server's reconstructions: the running and failed ones by scan id, the finished ones in the archive."""
 
     def __init__(self) -> None:
-        self.current: dict[int, ReconstructionOut] = {}
-        self.lock = threading.Lock()
+        self.tasks: Tasks[ReconstructionOut] = Tasks(
+            ReconstructionOut, "reconstruction", "reconstructed", MAX_RECONSTRUCTIONS
+        )
 
     def start(self, archive: Archive, scan: Scan, method: str = DEFAULT_METHOD) -> ReconstructionOut:
         """Check the scan and the method, then reconstruct in the background; the reconstruction as it starts."""
@@ -77,11 +78,7 @@ class Reconstructions:
             raise NotPossible(f"scan {scan.id} is not a hemisphere scan: there is nothing to reconstruct")
         if not dataset.samples:
             raise NotPossible(f"scan {scan.id} has no samples to reconstruct from")
-        if method == "prior":
-            try:
-                shipped().rows_for(plan)
-            except PriorError as e:
-                raise Invalid(f"method: {e}", "method") from None
+        check_prior(plan, method)
         started = ReconstructionOut(
             scan_id=scan.id,
             state="running",
@@ -90,14 +87,12 @@ class Reconstructions:
             pairs=len(plan.pairs),
             created_at=utcnow(),
         )
-        with self.lock:
-            running = {k: r for k, r in self.current.items() if r.state == "running"}
-            if scan.id in running:
-                raise NotPossible(f"scan {scan.id} is being reconstructed ({running[scan.id].done} of its pairs done)")
-            if len(running) >= MAX_RECONSTRUCTIONS:
-                busy = ", ".join(str(k) for k in sorted(running))
-                raise NotPossible(f"scan {busy} is being reconstructed; start this one after it")
-            self.current[scan.id] = started
+        self.tasks.claim(
+            scan.id,
+            started,
+            lambda r: f"{r.done} of its pairs done",
+            lambda busy: f"scan {', '.join(map(str, busy))} is being reconstructed; start this one after it",
+        )
         archive.write_manifest(scan)  # the folder's manifest as the rows say (what the reconstruction reads)
         root = archive.resolve(scan.folder)
         threading.Thread(
@@ -109,19 +104,7 @@ class Reconstructions:
 
     def get(self, archive: Archive, scan: Scan) -> ReconstructionOut | None:
         """The scan's reconstruction: running (with its progress), failed (with the error), done, or None."""
-        with self.lock:
-            current = self.current.get(scan.id)
-        if current is not None:
-            return current
-        file = reconstruction_record(archive, scan)
-        if not file.is_file():
-            return None
-        try:
-            return ReconstructionOut.model_validate_json(file.read_text(encoding="utf-8"))
-        except (ValidationError, OSError, UnicodeDecodeError) as e:
-            raise NotPossible(
-                f"the stored reconstruction of scan {scan.id} cannot be read ({type(e).__name__}); POST to remake it"
-            ) from None
+        return self.tasks.get(scan.id, reconstruction_record(archive, scan), "POST to remake it")
 
     def done(self, archive: Archive, scan: Scan) -> Path:
         """The finished reconstruction's dataset folder; `NotPossible` (saying why) if there is none."""
@@ -138,8 +121,7 @@ class Reconstructions:
         def counted(pairs: Iterable[int]) -> Iterator[int]:
             for k, pair in enumerate(pairs):
                 if k % 64 == 0:
-                    with self.lock:
-                        self.current[scan_id] = self.current[scan_id].model_copy(update={"done": k})
+                    self.tasks.update(scan_id, done=k)
                 yield pair
 
         hidden = folder.with_name(f".{FOLDER}.tmp")
@@ -147,28 +129,18 @@ class Reconstructions:
             shutil.rmtree(hidden, ignore_errors=True)  # a crashed run's leftovers
             written = reconstruct_dataset(root, hidden, method, counted)
             load_dataset(hidden)  # what is offered reads back
-            with self.lock:
-                out = self.current[scan_id].model_copy(
-                    update={"state": "done", "done": written.pairs, "made_by": written.method}
-                )
+            out = self.tasks.update(scan_id, state="done", done=written.pairs, made_by=written.method)
             old = folder.with_name(f".{FOLDER}.old")
             shutil.rmtree(old, ignore_errors=True)
             if folder.exists():
                 folder.rename(old)
             hidden.rename(folder)
-            tmp = record.with_name(f".{record.name}.tmp")
-            tmp.write_text(out.model_dump_json(indent=1), encoding="utf-8")
-            tmp.replace(record)
+            self.tasks.finish(scan_id, out, record)
             shutil.rmtree(old, ignore_errors=True)
-            with self.lock:
-                del self.current[scan_id]
         except Exception as e:  # reported on the reconstruction, not lost on a thread: GET shows it
             log.exception("reconstruction of scan %s failed", scan_id)
             shutil.rmtree(hidden, ignore_errors=True)
-            with self.lock:
-                self.current[scan_id] = self.current[scan_id].model_copy(
-                    update={"state": "failed", "error": f"{type(e).__name__}: {e}".replace(str(root), "the scan")}
-                )
+            self.tasks.fail(scan_id, e, root)
 
 
 def _reason(found: ReconstructionOut) -> str:
