@@ -3,7 +3,8 @@ V views with every light (perfect light interpolation: what is left is the views
 
 Issue 11 asks that, at 5 % of ubo81 x ubo81, each strategy's sphere score be within 0.01 of the dense scan's on
 at least the non-glossy half of the family. This prints, for the non-glossy half of the seeds given, how many
-reach 0.99 with each of these much larger sets. Prints numbers (bench/results/hemisphere-reach.txt); nothing asserted.
+reach 0.99 with each of these much larger sets. Prints numbers (bench/results/hemisphere-reach.txt, with --method prior
+hemisphere-reach-prior.txt); nothing asserted.
 
 .venv/bin/python bench/hemisphere_reach.py [--seeds 1000:1040] [--size 64] [--jobs 2] [--method interpolation]
 """
