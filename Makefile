@@ -62,7 +62,7 @@ benchmark: setup
 # the strategies x reconstructors on hemisphere scans of the report seeds, scored on the sphere (64 px, 200 seeds:
 # about 3.5 hours on 2 cores; bench/results/strategies-ubo81-32px.md is the 32 px run on 40 of them, 40 minutes).
 # Each material's scores are kept in bench/results/strategies-ubo81.jsonl as made: stopped, it goes on from there
-# (commit the file; a change to the scoring code makes every material again)
+# (commit the file; a change to evaluation/ or a room below it makes every material again)
 benchmark-hemisphere: setup
 	$(BIN)/btfscan benchmark-strategies --plan ubo81 --n 66,131,328,656 --out out/benchmark-ubo81 --kept bench/results/strategies-ubo81.jsonl
 	cp out/benchmark-ubo81/table.md bench/results/strategies-ubo81.md

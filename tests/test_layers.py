@@ -126,3 +126,10 @@ def test_the_development_page_names_every_module() -> None:
     assert len(modules) > 80
     missing = [m for m in modules if not re.search(rf"(?<![\w.]){m}(?![\w])", section)]
     assert missing == []
+
+
+def test_a_kept_benchmark_result_is_checked_against_every_room_a_score_is_made_in() -> None:
+    from btfscan.evaluation.benchmark import SCORING_ROOMS
+
+    below = {room for rooms in LAYERS[: LAYER["evaluation"]] for room in rooms}
+    assert below | {"evaluation", "__init__"} == SCORING_ROOMS  # a new room below: add it, or a change there is missed

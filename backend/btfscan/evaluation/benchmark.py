@@ -426,8 +426,10 @@ def score_hemisphere(
 
 
 def _own_estimate(dense: DenseHemisphere, rec: Reconstruction) -> float:
-    """What `--until` would estimate for these samples: auto's cross-validation, where it made one (the same
-    values: a benchmark's images are luminance at thumbnail size), else `quality.estimate`; NaN if too few."""
+    """Auto's own estimate of its sphere score for these samples: its cross-validation on the benchmark's images,
+    where it made one (at 32 px the very values `--until` sees, its thumbnails being the images themselves; at
+    64 px the full images, where the worker's estimate uses 32 px thumbnails: `until_scans` is the worker's),
+    else `quality.estimate`; NaN if too few samples."""
     if isinstance(rec, Auto) and rec.estimates:
         return max(rec.estimates.values())
     if len(rec.measured) < MIN_SAMPLES:
@@ -512,17 +514,24 @@ def _kept(store: Kept | None, result: HemisphereResult) -> HemisphereResult:
     return result
 
 
+# the rooms a hemisphere score is made in: evaluation and every room below its layer (imports point down, so
+# nothing else can change a score; tests/test_layers.py holds this to the layers)
+SCORING_ROOMS = frozenset(
+    {"evaluation", "sampling", "simulation", "ubo", "reconstruction", "plans", "dataset"}
+    | {"hemisphere", "exr", "materials", "plots", "geometry", "imaging", "__init__"}
+)
+
+
 @functools.cache
 def scoring_code() -> str:
-    """A checksum of the code and data a hemisphere score depends on: every module of the package but the
-    server's, the command line's and the store's, and the shipped prior. A kept result made by other code is
-    not reused."""
+    """A checksum of the code and data a hemisphere score depends on: the modules of SCORING_ROOMS and the
+    shipped prior. A kept result made by other code is not reused."""
     root = Path(__file__).resolve().parents[1]
-    outside = {"api", "service", "cli", "store"}
     digest = hashlib.sha256()
     for f in sorted(root.rglob("*")):
         rel = f.relative_to(root)
-        if f.is_file() and rel.parts[0] not in outside and f.suffix in {".py", ".npz", ".json"}:
+        room = rel.parts[0].removesuffix(".py")
+        if f.is_file() and room in SCORING_ROOMS and f.suffix in {".py", ".npz", ".json"}:
             digest.update(str(rel).encode() + b"\0" + f.read_bytes())
     return digest.hexdigest()[:16]
 
