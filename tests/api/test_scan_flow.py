@@ -460,7 +460,7 @@ def test_a_quality_target_through_the_api_is_kept_and_refused_where_it_cannot_ap
     assert scan["samples"] == 24
     assert scan["until"] == 1.0
     assert [e["samples"] for e in scan["estimates"]] == [23]  # from the samples before the last batch's last
-    assert set(scan["estimates"][0]) == {"samples", "sphere", "method"}
+    assert set(scan["estimates"][0]) == {"samples", "sphere", "method", "views_measured"}
 
 
 def _until_done(api: Api, scan_id: int, timeout: float = 120.0) -> dict[str, Any]:

@@ -43,7 +43,7 @@ def test_the_estimate_is_the_best_cross_validation_of_the_reconstructors_that_re
     assert e.sphere == e.validated[e.method] == cross_validate(CANDIDATES[e.method], UBO, chosen, thumbs)
     assert 0.0 < e.sphere <= 1.0
     assert e.samples == 60
-    assert e.as_json() == {"samples": 60, "sphere": round(e.sphere, 5), "method": e.method}
+    assert e.as_json() == {"samples": 60, "sphere": round(e.sphere, 5), "method": e.method, "views_measured": True}
     rings = HemispherePlan.of("rings:40,80")  # not ubo81's: the interpolation alone
     chosen, thumbs = _scan(30, rings)
     assert set(estimate(rings, chosen, thumbs).validated) == {"interpolation"}

@@ -9,7 +9,7 @@ from btfscan.geometry import Point
 from btfscan.hemisphere import HemispherePlan
 from btfscan.rig.kinematics import Kinematics
 from btfscan.sampling import sampler_for
-from btfscan.sampling.hemisphere import HEMISPHERE_STRATEGIES, farthest_first
+from btfscan.sampling.hemisphere import HEMISPHERE_STRATEGIES, HemisphereSampler, farthest_first
 
 PLAN = HemispherePlan.of("rings:30,60", "rings:30,60").on_rig(Kinematics())  # 19 x 19 minus the 19 coincident
 STRATEGIES = sorted(HEMISPHERE_STRATEGIES)
@@ -80,6 +80,18 @@ def test_the_layout_balances_views_and_lights_per_view() -> None:
         assert max(layout.budget) - min(layout.budget) <= 1
     tall = HemispherePlan.of("rings:15,75", "rings:45,45")  # 80 lights, 7 views
     assert len(sampler_for("uniform", tall, 100).layout.views) == 3  # type: ignore[attr-defined]
+
+
+@pytest.mark.parametrize("strategy", STRATEGIES)
+def test_the_layout_is_covered_once_each_of_its_views_has_a_sample(strategy: str) -> None:
+    sampler = sampler_for(strategy, PLAN, 120)
+    assert isinstance(sampler, HemisphereSampler)
+    views = sampler.layout.views
+    asked = run(strategy, 120)
+    first = [next(i for i, (k,) in enumerate(asked) if sampler.view_of[k] == v) for v in views]  # each view's first
+    assert not sampler.covers_layout([k for (k,) in asked[: max(first)]])  # one view has none yet
+    assert sampler.covers_layout([k for (k,) in asked[: max(first) + 1]])
+    assert sampler.covers_layout([int(sampler.view_points[v][0]) for v in views])  # any pair of each view counts
 
 
 def test_farthest_first_starts_at_the_normal_and_spreads() -> None:

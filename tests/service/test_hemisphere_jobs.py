@@ -224,6 +224,14 @@ def test_a_scan_with_a_target_it_reaches_stops_at_the_batch_that_reached_it(env:
     assert orders == list(range(32))
 
 
+def test_a_scan_does_not_stop_on_an_estimate_made_before_every_view_of_its_layout_has_a_sample(env: Any) -> None:
+    (_, estimates), orders = _scan_with_target(env, 0.01, 200)  # 14 views of 3 seed lights each: 42 samples
+    assert [e["samples"] for e in estimates] == [31, 47]
+    assert estimates[0]["sphere"] >= 0.01  # reached, but 31 samples show 10 of the 14 views: on it goes
+    assert [e["views_measured"] for e in estimates] == [False, True]
+    assert orders == list(range(48))
+
+
 def test_a_scan_whose_target_is_not_reached_takes_n_and_records_each_batchs_estimate(env: Any) -> None:
     (until, estimates), orders = _scan_with_target(env, 1.0, 48)
     assert until == 1.0

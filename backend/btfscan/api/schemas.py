@@ -362,6 +362,11 @@ class QualityOut(BaseModel):
     samples: int = Field(description="the measured pairs it was made from")
     sphere: float = Field(description="the estimated sphere score of the scan's reconstruction (1: as the dense scan)")
     method: str = Field(description="the reconstructor it is of: the one that cross-validates best")
+    views_measured: bool = Field(
+        True,
+        description="every view of the scan's layout had a sample: before that the scan does not stop on the "
+        "estimate (it cannot see the views not measured yet)",
+    )
 
 
 class ScanOut(BaseModel):

@@ -59,7 +59,9 @@ def _wait(c: Client, job_id: int) -> None:
             bar.set_postfix_str(f"eta {event['eta_s']:.0f} s")
             bar.refresh()
         elif event["kind"] == "job" and "estimate" in event:
-            bar.set_postfix_str(f"estimate {event['estimate']['sphere']:.3f} of {event['until']:g}")
+            e = event["estimate"]
+            wait = "" if e.get("views_measured", True) else " (not before every view has a sample)"
+            bar.set_postfix_str(f"estimate {e['sphere']:.3f} of {event['until']:g}{wait}")
             bar.refresh()
         elif event["kind"] == "job":
             final = event

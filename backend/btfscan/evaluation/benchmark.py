@@ -42,6 +42,7 @@ from btfscan.plots import write_curves
 from btfscan.reconstruction.base import Reconstruction
 from btfscan.reconstruction.methods import Auto
 from btfscan.reconstruction.quality import MIN_SAMPLES, estimate, thumbnail
+from btfscan.sampling.hemisphere import UniformHemisphere
 
 PATH = InPlanePath()
 STRATEGIES = ("uniform", "paper", "adaptive")
@@ -443,11 +444,17 @@ def until_scans(
 ) -> dict[str, tuple[int, float, float]]:
     """Adaptive scans with a quality target and `ceiling` as n, as the worker runs them: after each batch of
     BATCH the estimate (`reconstruction.quality`, from the samples before the batch's last) and a stop once it
-    reaches the target. Per target: photographs taken, the estimate that stopped it, the true sphere score of
-    the scan reconstructed by auto. The first batch that reaches a target is found by bisection over the
-    batches (the estimate rises with n; where it does not, the bisection may stop where the worker would not)."""
+    reaches the target and every view of the layout has a sample. Per target: photographs taken, the estimate
+    that stopped it, the true sphere score of the scan reconstructed by auto. The first batch that reaches a
+    target is found by bisection over the batches (the estimate rises with n; where it does not, the bisection
+    may stop where the worker would not)."""
     order = dense.replay("adaptive", ceiling)
-    ends = [b for b in range(BATCH, len(order) + BATCH, BATCH) if min(b, len(order)) - 1 >= MIN_SAMPLES]
+    layout = UniformHemisphere(dense.plan, ceiling)  # the layout every strategy shares, adaptive's too
+    ends = [
+        b
+        for b in range(BATCH, len(order) + BATCH, BATCH)
+        if min(b, len(order)) - 1 >= MIN_SAMPLES and layout.covers_layout(order[: min(b, len(order)) - 1])
+    ] or [len(order)]
     thumbs = np.stack([thumbnail(dense.images[k]) for k in order])
     seen: dict[int, float] = {}
 

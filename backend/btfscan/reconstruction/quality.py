@@ -43,9 +43,15 @@ class Estimate:
     method: str  # the reconstructor it is of: the one cross-validating best
     validated: dict[str, float]  # each reconstructor's cross-validated SSIM
     samples: int
+    views_measured: bool = True  # every view of the scan's layout has a sample: a scan may stop on it (the sampler's)
 
     def as_json(self) -> dict[str, object]:
-        return {"samples": self.samples, "sphere": round(self.sphere, 5), "method": self.method}
+        return {
+            "samples": self.samples,
+            "sphere": round(self.sphere, 5),
+            "method": self.method,
+            "views_measured": self.views_measured,
+        }
 
 
 def estimate(plan: HemispherePlan, measured: Sequence[int], thumbs: Stack) -> Estimate:

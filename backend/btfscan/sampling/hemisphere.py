@@ -30,7 +30,7 @@ from __future__ import annotations
 import bisect
 import math
 from abc import ABC, abstractmethod
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -180,6 +180,13 @@ class HemisphereSampler(ABC):
             points = self.view_points[view]
             self._fps[view] = [int(points[i]) for i in farthest_first(self.light_vectors[points])]
         return self._fps[view]
+
+    def covers_layout(self, measured: Iterable[int]) -> bool:
+        """Whether every view of the layout has one of the plan positions `measured`. Before that, most of the
+        sphere lies in views no measured pair shows, which a cross-validation over the measured pairs cannot
+        see: its estimate is optimistic, and a scan with a quality target does not stop on it."""
+        seen = {int(self.view_of[k]) for k in measured}
+        return all(v in seen for v in self.layout.views)
 
     def room(self) -> dict[int, int]:
         """Chosen view -> lights it may still take."""

@@ -233,8 +233,8 @@ class _Run:
         return None
 
     def _judged(self, estimate: Estimate | None) -> None:
-        """Record a batch's estimate on the scan (and say so); the target reached stops the scan after the point
-        in flight."""
+        """Record a batch's estimate on the scan (and say so); the target reached, once every view of the layout
+        has a sample, stops the scan after the point in flight."""
         until = self.job.until
         if estimate is None or until is None:
             return
@@ -243,7 +243,7 @@ class _Run:
         payload = {"state": self.job.state.value, "estimate": estimate.as_json(), "until": until}
         publish(self.session, "job", payload, self.job.id, self.job.rig)
         self.session.commit()
-        if estimate.sphere >= until:
+        if estimate.sphere >= until and estimate.views_measured:
             self.reached = estimate
 
     async def _tell_all(self) -> None:

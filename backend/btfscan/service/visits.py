@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import logging
 from collections.abc import Sequence
+from dataclasses import replace
 
 import numpy as np
 
@@ -119,12 +120,16 @@ class Visits:
 
     def estimate(self) -> Estimate | None:
         """With a quality target: the scan's estimate of its sphere score from the samples told so far (None
-        while they are too few, `reconstruction.quality`)."""
+        while they are too few, `reconstruction.quality`), and whether every view of the layout has a sample
+        (`HemisphereSampler.covers_layout`: before that the scan does not stop on it)."""
         if self.until is None or len(self.thumbs) < MIN_SAMPLES:
             return None
         assert isinstance(self.path, HemispherePlan)
+        assert self.batched is not None
+        measured = list(self.thumbs)
         try:
-            return estimate(self.path, list(self.thumbs), np.stack(list(self.thumbs.values())))
+            found = estimate(self.path, measured, np.stack(list(self.thumbs.values())))
+            return replace(found, views_measured=self.batched.covers_layout(measured))
         except (ReconstructionError, np.linalg.LinAlgError) as e:  # no estimate: the scan goes on to its ceiling
             log.warning("no quality estimate from %d samples: %s", len(self.thumbs), e)
             return None

@@ -1312,6 +1312,12 @@ export interface components {
              * @description the estimated sphere score of the scan's reconstruction (1: as the dense scan)
              */
             sphere: number;
+            /**
+             * Views Measured
+             * @description every view of the scan's layout had a sample: before that the scan does not stop on the estimate (it cannot see the views not measured yet)
+             * @default true
+             */
+            views_measured: boolean;
         };
         /** QueueIn */
         QueueIn: {

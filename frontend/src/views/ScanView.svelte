@@ -289,7 +289,7 @@
     <p class="muted" data-testid="scan-status-line">archive status <span class={`state ${scan.status}`} data-testid={embedded ? "scan-status" : undefined}>{scan.status}</span>
       · {scan.samples} of n = {scan.n} samples{scan.rig ? ` · rig ${scan.rig}` : ""}
       {#if scan.until != null}
-        <span data-testid="quality"> · stops at an estimated sphere score of {scan.until}{#if latest}: {latest.sphere.toFixed(3)} after {latest.samples} samples ({latest.method}){#if latest.sphere >= scan.until}, reached{/if}{:else}: no estimate yet (one after each batch of 16, from 20 samples){/if}</span>
+        <span data-testid="quality"> · stops at an estimated sphere score of {scan.until}{#if latest}: {latest.sphere.toFixed(3)} after {latest.samples} samples ({latest.method}){#if latest.sphere >= scan.until}{#if latest.views_measured === false}, not stopping before every view of its layout has a sample{:else}, reached{/if}{/if}{:else}: no estimate yet (one after each batch of 16, from 20 samples){/if}</span>
       {/if}
       {#if scan.tags.length}· tags {scan.tags.join(", ")}{/if}</p>
     {#if editing}
