@@ -315,6 +315,17 @@ def test_a_plan_too_fine_to_check_is_refused_at_once(idle_api: Api) -> None:
     assert len(r.json()["detail"]) < 400  # the plan is named, not repeated back
 
 
+@pytest.mark.parametrize("material", ["random:null", "random:-4", "random:1.5", "random:", "random:99999999999999"])
+def test_a_family_name_that_is_none_of_the_family_is_refused(idle_api: Api, material: str) -> None:
+    body = {"rig": "sim", "material": material, "n": 10, "plan": PLAN}
+    for path in ("/api/jobs/estimate", "/api/jobs"):
+        r = idle_api.client.post(path, json=body, headers=idle_api.auth("operator"))
+        assert r.status_code == 422, r.text
+        assert r.json()["field"] == "material"
+        assert "random:SEED" in r.json()["detail"]
+    assert idle_api.client.get("/api/jobs", headers=idle_api.auth("viewer")).json() == []
+
+
 def test_method_and_auth_errors_carry_their_headers(idle_api: Api) -> None:
     r = idle_api.client.post("/api/health")
     assert r.status_code == 405

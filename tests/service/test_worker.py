@@ -81,6 +81,11 @@ def new_job(sessions: sessionmaker[Session], n: int = 8, priority: int = 0, stra
         ({"plan": {"kind": "in-plane", "start": -30, "stop": 30, "resolution": 7}}, "plan", "whole number"),
         ({"plan": InPlanePath(-30, 30, 2, -3).to_json()}, "plan", "must stay 5 deg from the camera"),
         ({"rig": "other"}, "rig", "the name of a configured rig"),
+        *(
+            ({"material": name}, "material", "SEED of random:SEED must be a whole number 0..4294967295")
+            for name in ("random:null", "random:-4", "random:1.5", "random:", "random:99999999999999", "random: 7")
+        ),
+        ({"material": "random:007"}, "material", "written random:7, without leading zeros"),
     ],
 )
 def test_impossible_jobs_are_refused_naming_the_field(
@@ -391,3 +396,20 @@ def test_a_virtual_camera_renders_the_jobs_material_when_it_names_a_simulated_on
         }
         assert off[rendered] < 0.1, f"sample {i}: {off}"
         assert all(off[rendered] < v / 3 for k, v in off.items() if k != rendered), f"sample {i}: {off}"
+
+
+def test_a_queued_job_whose_family_name_is_none_of_the_family_fails_with_the_reason(env: Any) -> None:
+    sessions, archive = env
+    with sessions() as s:  # queued before names were checked: the row as an older server wrote it
+        job = Job(rig="sim", plan=PLAN, strategy="uniform", n=3, material="random:-4")
+        s.add(job)
+        s.commit()
+        job_id = job.id
+        claim(s, "sim")
+    assert asyncio.run(run_job(sessions, make_rig(), archive, job_id)) is JobState.failed
+    with sessions() as s:
+        job = s.get(Job, job_id)
+        assert job is not None
+        assert job.scan is not None
+        assert "SEED of random:SEED must be a whole number" in (job.error or "")
+        assert job.scan.samples == []  # nothing rendered under that label

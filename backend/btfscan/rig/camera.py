@@ -18,6 +18,7 @@ from btfscan.dataset import DenseScan
 from btfscan.geometry import Direction
 from btfscan.imaging import Image
 from btfscan.materials import Material, check_material
+from btfscan.materials.family import PREFIX as FAMILY_PREFIX
 from btfscan.rig.errors import DeviceError
 from btfscan.rig.kinematics import Kinematics, Unreachable
 from btfscan.rig.stage import Stage
@@ -159,10 +160,13 @@ class VirtualCamera:
 def mounted(name: str, current: Material, configured: Material) -> Material:
     """The material a virtual camera renders for a job's `name`: that simulated material (the one rendered now
     if it is the same; the configured one keeps its maps; another is built, once per job that names it), or
-    the configured one for a name that is no simulated material."""
+    the configured one for a name that is no simulated material. A name of the family's form that is not one of
+    it (`random:-4`) is a ValueError, not the configured material under that label."""
     try:
         check_material(name)
     except ValueError:
+        if name.startswith(FAMILY_PREFIX):
+            raise
         name = configured.name
     if name == current.name:
         return current

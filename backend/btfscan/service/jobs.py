@@ -16,6 +16,7 @@ from sqlalchemy.orm import Session, selectinload
 
 from btfscan.geometry import DirectionList, InPlanePath
 from btfscan.hemisphere import HemispherePlan
+from btfscan.materials.family import PREFIX, family_seed
 from btfscan.plans import Plan, bind, plan_from_json
 from btfscan.rig.kinematics import AXIS_NAMES, Kinematics
 from btfscan.sampling import STRATEGIES
@@ -108,7 +109,21 @@ def validate(request: JobRequest, kinematics: Kinematics) -> Plan:
     for name, value in (("rig", request.rig), ("material", request.material)):
         if not value.strip():
             raise JobInvalid(name, value, "a non-empty name")
+    check_family_name(request.material)
     return path
+
+
+def check_family_name(material: str) -> None:
+    """`random:` names the simulated family: a name with that prefix must be `random:SEED` as the family writes
+    it, else `JobInvalid` (a simulated camera would otherwise render another material under this label)."""
+    if not material.startswith(PREFIX):
+        return
+    try:
+        seed = family_seed(material)
+    except ValueError as e:
+        raise JobInvalid("material", material, str(e).removeprefix(f"material {material!r}: ")) from None
+    if f"{PREFIX}{seed}" != material:
+        raise JobInvalid("material", material, f"written {PREFIX}{seed}, without leading zeros")
 
 
 def submit(session: Session, request: JobRequest, kinematics: Kinematics) -> Job:

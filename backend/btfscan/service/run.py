@@ -117,7 +117,11 @@ class _Run:
         )
         mount = getattr(rig.camera, "mount", None)  # a virtual camera renders the job's simulated material
         if mount is not None:
-            mount(job.material)
+            try:
+                mount(job.material)
+            except ValueError as e:  # a family name that is none of it (a job queued before names were checked)
+                self.fail(str(e))
+                return False
         if rig.raw:  # camera mode: the rig's calibration makes the images
             try:
                 scan.processing = await calibration_for(self.sessions, rig, self.archive)
