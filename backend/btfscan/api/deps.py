@@ -40,7 +40,7 @@ from btfscan.service.errors import Invalid, NotPossible, TooLarge
 from btfscan.service.eta import RigModel
 from btfscan.service.evaluations import Evaluations
 from btfscan.service.events import EventHub
-from btfscan.service.jobs import JobInvalid
+from btfscan.service.jobs import JobInvalid, JobMoved
 from btfscan.service.previews import Previews
 from btfscan.service.reconstructions import Reconstructions
 from btfscan.service.rigs import RigBusy
@@ -245,6 +245,7 @@ ERRORS: dict[type[Exception], int] = {
     ExrError: 422,
     Unreachable: 422,
     IllegalTransition: 409,
+    JobMoved: 409,
     RigBusy: 409,
     RigError: 503,
     ArchiveError: 400,

@@ -34,7 +34,7 @@ from btfscan.rig.config import RigSpec
 from btfscan.rig.kinematics import Axes
 from btfscan.service.eta import estimate
 from btfscan.service.events import as_message, describe
-from btfscan.service.jobs import JobInvalid, JobRequest, finish_scan, queue, reorder, set_state, submit, validate
+from btfscan.service.jobs import JobInvalid, JobRequest, act, queue, reorder, submit, validate
 from btfscan.service.rigs import HELD, command, rig_state
 from btfscan.store.models import CalibrationRow, Event, Job, JobState, RigCommand, RigRow, Sample
 
@@ -379,11 +379,7 @@ def _act(state: State, session: Session, job_id: int, wanted: JobState, who: Pri
         row = session.get(RigRow, job.rig)
         if row is not None and row.state in HELD:
             raise ApiError(409, f"rig {job.rig} is {row.state} ({row.message}); reset it before resuming job {job_id}")
-    was = job.state
-    set_state(session, job, wanted, by=who.who)
-    if wanted is JobState.cancelled and was is JobState.paused and job.scan is not None:
-        finish_scan(session, job.scan, "cancelled", state.archive)  # no worker holds it: close the scan here
-    session.commit()
+    job = act(session, job_id, wanted, who.who, state.archive)
     return job_outs(state, session, [job])[0]
 
 

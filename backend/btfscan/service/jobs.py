@@ -3,15 +3,17 @@
 Contract: `submit` refuses an impossible job with `JobInvalid` naming the field, the value and what is allowed,
 never queueing it to fail later; `claim` hands the next queued job of a rig to exactly one worker
 (`FOR UPDATE SKIP LOCKED` on PostgreSQL; SQLite serialises writers); `transition` follows the state table.
+`set_state` writes a state only over the one it was read in (compare and set): a cancel and a claim, or a
+pause and a completion, that meet are one transition after the other, never one written over the other.
 """
 
 from __future__ import annotations
 
 import itertools
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, cast
 
-from sqlalchemy import select
+from sqlalchemy import CursorResult, select, update
 from sqlalchemy.orm import Session, selectinload
 
 from btfscan.geometry import DirectionList, InPlanePath
@@ -23,7 +25,7 @@ from btfscan.sampling import STRATEGIES
 from btfscan.service.events import publish
 from btfscan.store.archive import Archive
 from btfscan.store.models import Job, JobState, RigRow, Scan, utcnow
-from btfscan.store.states import check_transition
+from btfscan.store.states import FINAL, check_transition
 
 QUEUE_ORDER = (Job.priority.desc(), Job.rank, Job.id)
 MAX_PLAN_POINTS = 10_000  # the most points a plan may have: checked before any per-point work
@@ -40,6 +42,18 @@ class JobInvalid(ValueError):
                 shown = f"{shown[:100]}... ({len(shown):,} characters)"
             super().__init__(f"{field}: {shown} is not allowed; {allowed}")
         self.field = field
+
+
+class JobMoved(RuntimeError):
+    """A job's state changed between reading it and writing the next one (another request, or its worker)."""
+
+    def __init__(self, job_id: int, was: JobState, wanted: JobState, now: JobState) -> None:
+        super().__init__(f"job {job_id} became {now} while it was being made {wanted} from {was}; nothing was changed")
+        self.job_id, self.was, self.wanted, self.now = job_id, was, wanted, now
+
+
+CLAIM_TRIES = 5  # claims that lose a race to a cancel before the worker waits for its next poll
+ACT_TRIES = 5  # an operator's action that meets a moving job reads it again this often before giving up
 
 
 @dataclass(frozen=True)
@@ -162,20 +176,67 @@ def claim(session: Session, rig: str) -> Job | None:
     )
     if session.get_bind().dialect.name == "postgresql":
         query = query.with_for_update(skip_locked=True)
-    job = session.scalars(query).first()
-    if job is None or job.state is JobState.paused:
-        session.rollback()
-        return None
-    if job.state is JobState.queued:
-        set_state(session, job, JobState.running)
-    session.commit()
-    return job
+    for _ in range(CLAIM_TRIES):
+        job = session.scalars(query).first()
+        if job is None or job.state is JobState.paused:
+            session.rollback()
+            return None
+        if job.state is JobState.queued:
+            try:
+                set_state(session, job, JobState.running)
+            except JobMoved:  # cancelled (or claimed) between the read and the write: look again
+                continue
+        session.commit()
+        return job
+    return None  # the queue kept moving under us: the next poll tries again
+
+
+def act(session: Session, job_id: int, wanted: JobState, by: str, archive: Archive) -> Job:
+    """An operator's pause, resume or cancel of job `job_id`, one transition from the state the job is in when
+    it is written: a worker's claim or end that meets it comes first, and this goes on from there (a cancel of a
+    job just claimed stops it at its next sample boundary). A cancel of a paused job closes its scan here: no
+    worker holds it. `JobMoved` if the job kept changing under it."""
+    moved: JobMoved | None = None
+    for _ in range(ACT_TRIES):
+        job = session.get(Job, job_id)
+        if job is None:
+            raise ValueError(f"no job {job_id}")
+        was = job.state
+        try:
+            set_state(session, job, wanted, by=by)
+        except JobMoved as e:
+            moved = e
+            continue
+        if wanted is JobState.cancelled and was is JobState.paused and job.scan is not None:
+            finish_scan(session, job.scan, "cancelled", archive)
+        session.commit()
+        return job
+    assert moved is not None
+    raise moved
 
 
 def set_state(session: Session, job: Job, wanted: JobState, error: str | None = None, by: str | None = None) -> None:
     """`transition` plus the event that tells the watchers (and keeps the job's history: its events), in the
-    caller's transaction. `by`: the key that asked for it, when a person did."""
-    transition(job, wanted, error)
+    caller's transaction. `by`: the key that asked for it, when a person did.
+
+    The row changes only if its state is still the one `job` was read with; else the caller's transaction is
+    rolled back (nothing of it kept, `job` expired) and `JobMoved` says what the job became."""
+    was = job.state
+    check_transition(was, wanted, job.id)
+    values: dict[Any, Any] = {Job.state: wanted, Job.error: error}
+    if wanted is JobState.running and job.started_at is None:
+        values[Job.started_at] = utcnow()
+    if wanted in FINAL:
+        values[Job.finished_at] = utcnow()
+    # the WHERE is evaluated on the newest row: PostgreSQL re-checks it after waiting for a concurrent writer,
+    # and SQLite's write lock is held from this statement to the commit
+    moved = cast(
+        CursorResult[Any], session.execute(update(Job).where(Job.id == job.id, Job.state == was).values(values))
+    )
+    if moved.rowcount != 1:
+        session.rollback()
+        session.refresh(job, ["state"])
+        raise JobMoved(job.id, was, wanted, job.state)
     payload: dict[str, Any] = {"state": wanted.value}
     if error is not None:
         payload["error"] = error

@@ -25,12 +25,13 @@ from btfscan.service.calibration import calibration_for
 from btfscan.service.camera_mode import Developing, SampleFailed
 from btfscan.service.eta import Pace, RigModel
 from btfscan.service.events import publish
-from btfscan.service.jobs import finish_scan, set_state
+from btfscan.service.jobs import JobMoved, finish_scan, set_state
 from btfscan.service.rigs import hold
 from btfscan.service.samples import Taken, landed, measure, store
 from btfscan.service.visits import Visits, resumed
 from btfscan.store.archive import Archive, ArchiveError
 from btfscan.store.models import Job, JobState, RigRow, Scan, utcnow
+from btfscan.store.states import FINAL
 
 
 def _scan_for(session: Session, job: Job, archive: Archive) -> Scan:
@@ -95,9 +96,20 @@ class _Run:
         self.reached: Estimate | None = None  # with a quality target: the estimate that reached it
 
     def fail(self, message: str) -> JobState:
-        set_state(self.session, self.job, JobState.failed, message)
+        self.fail_job(message)
         finish_scan(self.session, self.scan, "failed", self.archive)
         return self.job.state
+
+    def fail_job(self, message: str) -> None:
+        """The job failed with `message`, unless it ended meanwhile (an operator's cancel stands)."""
+        for _ in range(3):
+            self.session.refresh(self.job)
+            if self.job.state in FINAL:
+                return
+            with contextlib.suppress(JobMoved):  # paused or cancelled under us: read it again
+                set_state(self.session, self.job, JobState.failed, message)
+                return
+        raise JobMoved(self.job.id, self.job.state, JobState.failed, self.job.state)
 
     async def prepare(self) -> bool:
         """The plan as this rig runs it, the sampler told the stored samples, the camera ready; False if the
@@ -157,22 +169,25 @@ class _Run:
             with contextlib.suppress(SampleFailed):
                 await landed(self.pending)
             session.rollback()
-            session.refresh(job)
-            if job.state in (JobState.running, JobState.paused):
-                set_state(session, job, JobState.failed, f"rig {self.rig.name}: {e}")
+            self.fail_job(f"rig {self.rig.name}: {e}")
             finish_scan(session, scan, "failed", self.archive)
             return job.state
         except (OSError, ArchiveError) as e:  # the archive cannot take the image (disk full, permissions)
             session.rollback()
-            session.refresh(job)
-            if job.state in (JobState.running, JobState.paused):  # not if it failed already, and this is why
-                set_state(session, job, JobState.failed, f"archive: storing sample {self.order} failed: {e}")
+            self.fail_job(f"archive: storing sample {self.order} failed: {e}")  # not if it failed already
             finish_scan(session, scan, "failed", self.archive)
             return job.state
         finally:
             if self.pending is not None and not self.pending.done():
                 await asyncio.shield(self.pending)
-        set_state(session, job, JobState.completed)
+        while True:
+            try:
+                set_state(session, job, JobState.completed)
+                break
+            except JobMoved:  # paused or cancelled as the last sample landed: that, at this boundary
+                stopped = await self._at_boundary()
+                if stopped is not None:
+                    return stopped
         finish_scan(session, scan, "completed", self.archive)
         return job.state
 
@@ -211,8 +226,7 @@ class _Run:
                 m = await measure(self.session, rig, self.job, light, view, self.retries, self.developing is not None)
         except RigError as e:
             await landed(self.pending)
-            self.session.refresh(self.job)
-            set_state(self.session, self.job, JobState.failed, f"rig {rig.name}: {e}")
+            self.fail_job(f"rig {rig.name}: {e}")
             hold(self.session, rig.name, "error", f"{type(e).__name__}: {e}")
             finish_scan(self.session, self.scan, "failed", self.archive)
             return self.job.state

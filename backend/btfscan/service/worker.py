@@ -24,7 +24,7 @@ from btfscan.rig.errors import RigError
 from btfscan.rig.kinematics import Axes, Unreachable
 from btfscan.rig.rig import Rig
 from btfscan.service.events import publish
-from btfscan.service.jobs import claim, close_cancelled, set_state
+from btfscan.service.jobs import JobMoved, claim, close_cancelled, set_state
 from btfscan.service.rigs import HELD, beat, hold, take_rig
 from btfscan.service.run import run_job
 from btfscan.store.archive import Archive
@@ -259,9 +259,12 @@ class RigWorker:
                 if job_id is not None:
                     job = s.get(Job, job_id)
                     if job is not None and job.state is JobState.running:
-                        set_state(s, job, JobState.paused, f"{note}; reset the rig, then resume the job")
-                        if job.scan is not None:
-                            job.scan.status = "paused"
+                        try:
+                            set_state(s, job, JobState.paused, f"{note}; reset the rig, then resume the job")
+                            if job.scan is not None:
+                                job.scan.status = "paused"
+                        except JobMoved:  # ended or paused by an operator meanwhile: that stands
+                            pass
                 row = s.get(RigRow, self.rig.name)
                 if row is not None:
                     row.position = position
