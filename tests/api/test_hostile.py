@@ -326,6 +326,26 @@ def test_a_family_name_that_is_none_of_the_family_is_refused(idle_api: Api, mate
     assert idle_api.client.get("/api/jobs", headers=idle_api.auth("viewer")).json() == []
 
 
+def test_a_refused_value_is_never_echoed_back_in_bulk(idle_api: Api) -> None:
+    tags = [str(k) for k in range(200_000)]  # about 1.3 MB of request
+    body = {"rig": "sim", "material": "m", "n": 10, "plan": PLAN, "tags": tags}
+    r = idle_api.client.post("/api/jobs/estimate", json=body, headers=idle_api.auth("viewer"))
+    assert r.status_code == 422
+    assert r.json()["field"] == "tags"
+    assert "(got a list of 200,000 items)" in r.json()["detail"]
+    assert len(r.content) < 400
+    body = {"rig": "sim", "material": "m" * 150_000, "n": 10, "plan": PLAN}
+    r = idle_api.client.post("/api/jobs/estimate", json=body, headers=idle_api.auth("viewer"))
+    assert r.status_code == 422
+    assert r.json()["field"] == "material"
+    assert "150,002 characters" in r.json()["detail"]
+    assert len(r.content) < 400
+    body = {"rig": "sim", "material": "m", "n": 10, "plan": PLAN, "x" * 100_000: 1}
+    r = idle_api.client.post("/api/jobs/estimate", json=body, headers=idle_api.auth("viewer"))
+    assert r.status_code == 422
+    assert len(r.content) < 400
+
+
 def test_method_and_auth_errors_carry_their_headers(idle_api: Api) -> None:
     r = idle_api.client.post("/api/health")
     assert r.status_code == 405

@@ -258,11 +258,32 @@ ERRORS: dict[type[Exception], int] = {
 PLAN_KINDS = ("in-plane", "directions")
 
 
+MAX_ECHO = 80  # characters of a refused value shown back in a 422
+MAX_DETAIL = 2_000  # characters of any error's detail: a message never carries a request's bulk back
+
+
+def echo(value: object) -> str:
+    """What a 422 shows of the value it refuses: a short scalar as written, else only its kind and size, never
+    the value itself (a 14 MB list refused is not sent back)."""
+    if value is None or isinstance(value, dict):
+        return ""
+    if isinstance(value, list | tuple):
+        return f" (got a list of {len(value):,} items)"
+    shown = repr(value)
+    if len(shown) > MAX_ECHO:
+        return f" (got {shown[: MAX_ECHO - 20]}... {len(shown):,} characters)"
+    return f" (got {shown})"
+
+
 def error_body(
     status: int, detail: str, field: str | None = None, headers: Mapping[str, str] | None = None
 ) -> JSONResponse:
     if status == 401:  # every 401, whoever raised it, says how to authenticate
         headers = {**(headers or {}), **BEARER_CHALLENGE}
+    if len(detail) > MAX_DETAIL:
+        detail = f"{detail[: MAX_DETAIL - 40]}... ({len(detail):,} characters in all)"
+    if field is not None and len(field) > MAX_ECHO:  # a location built from the request's own keys
+        field = f"{field[: MAX_ECHO - 3]}..."
     return JSONResponse({"detail": detail, "field": field}, status_code=status, headers=headers)
 
 
@@ -276,11 +297,11 @@ def install_error_handlers(app: FastAPI) -> None:
         errors = e.errors()
         first = errors[0] if errors else {"loc": (), "msg": "invalid request"}
         raw = [str(p) for p in first.get("loc", ()) if p not in ("body", "query", "path")]
+        raw = [p if len(p) <= MAX_ECHO // 2 else f"{p[: MAX_ECHO // 2 - 3]}..." for p in raw]  # the request's keys
         # a tagged union (the plan) puts its tag in the location: plan.in-plane.resolution -> plan.resolution
         loc = [p for i, p in enumerate(raw) if not (i > 0 and raw[i - 1] == "plan" and p in PLAN_KINDS)]
         where = ".".join(loc) or "request"
-        value = first.get("input")
-        shown = "" if isinstance(value, dict) or value is None else f" (got {value!r})"
+        shown = echo(first.get("input"))
         more = f"; and {len(errors) - 1} more problem(s)" if len(errors) > 1 else ""
         return error_body(422, f"{where}: {first.get('msg', 'invalid')}{shown}{more}", where)
 
