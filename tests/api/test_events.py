@@ -98,3 +98,27 @@ def test_the_key_can_come_as_the_first_message_not_in_the_url(api: Api) -> None:
         with pytest.raises(WebSocketDisconnect) as e:
             ws.receive_json()
         assert e.value.code == 4401
+
+
+@pytest.mark.parametrize("auth", ["url", "message"])
+def test_a_revoked_key_loses_its_open_websocket_at_once(idle_api: Api, auth: str) -> None:
+    api = idle_api
+    made = api.client.post("/api/keys", json={"name": "visitor", "role": "viewer"}, headers=api.auth("admin")).json()
+    url = "/api/events?auth=message" if auth == "message" else f"/api/events?key={made['key']}"
+    with (
+        api.client.websocket_connect(url) as ws,
+        api.client.websocket_connect(f"/api/events?key={api.keys['viewer']}") as other,
+    ):
+        if auth == "message":
+            ws.send_json({"key": made["key"]})
+        assert ws.receive_json()["kind"] == "hello"
+        assert other.receive_json()["kind"] == "hello"
+        r = api.client.delete(f"/api/keys/{made['id']}", headers=api.auth("admin"))
+        assert r.status_code == 200
+        with pytest.raises(WebSocketDisconnect) as e:
+            ws.receive_json()  # before any further event: the revocation is not one
+        assert e.value.code == 4401
+        assert "revoked" in e.value.reason
+        job = api.submit(n=1).json()["id"]  # the key still valid keeps its socket, and hears nothing of keys
+        m = other.receive_json()
+        assert (m["kind"], m["job"], m["state"]) == ("job", job, "queued")

@@ -49,6 +49,7 @@ from btfscan.api.deps import (
     identify,
     install_error_handlers,
     principal,
+    query_key,
     roles,
     websocket_principal,
 )
@@ -56,7 +57,7 @@ from btfscan.api.guard import Guard
 from btfscan.api.schemas import HealthOut, KeyIn, KeyOut, MeOut, NewKeyOut, build
 from btfscan.api.settings import Settings
 from btfscan.rig.config import build_rig, load_config
-from btfscan.service.events import EventHub
+from btfscan.service.events import KEY_REVOKED, EventHub, publish
 from btfscan.service.rigs import RigTaken, register_rig
 from btfscan.service.worker import RigWorker
 from btfscan.store.archive import Archive
@@ -244,6 +245,8 @@ def _core_router() -> APIRouter:
         row = revoke(session, key_id)
         if row is None:
             raise ApiError(404, f"no key {key_id}")
+        publish(session, KEY_REVOKED, {"key": key_id})  # its open WebSockets close (4401) in every process
+        session.commit()
         return _key_out(row)
 
     @router.websocket("/events")
@@ -264,6 +267,8 @@ def _core_router() -> APIRouter:
         `after`), then live ones; the first message is `hello` with the newest event id. The key: `key=` in
         the URL, or with `auth=message` as the client's first message (so it is in no URL, log or console);
         a refused key closes the socket with code 4401 (no or bad key) or 4403 (role) and the reason."""
+        state: ServerState = ws.app.state.btfscan
+        key: str | None = None
         if auth == "message":
             await ws.accept()
             try:
@@ -273,7 +278,6 @@ def _core_router() -> APIRouter:
                 key = first["key"]
                 if key is not None and not isinstance(key, str):
                     raise ValueError("key is not a string")
-                state: ServerState = ws.app.state.btfscan
                 check(state, identify(state, key), Role.viewer)
             except ApiError as e:
                 await ws.close(code=4401 if e.status == 401 else 4403, reason=e.detail[:120])
@@ -287,6 +291,7 @@ def _core_router() -> APIRouter:
         else:
             try:
                 websocket_principal(ws)
+                key = query_key(ws.scope.get("query_string", b""))
             except ApiError as e:
                 await ws.close(code=4401 if e.status == 401 else 4403, reason=e.detail[:120])
                 return
@@ -306,7 +311,19 @@ def _core_router() -> APIRouter:
             while (await ws.receive())["type"] != "websocket.disconnect":
                 pass
 
+        async def guard(key: str) -> None:  # a key revoked while its socket is open: closed at once
+            while True:
+                await hub.revocation()
+                try:
+                    await asyncio.to_thread(identify, state, key)
+                except ApiError as e:
+                    with contextlib.suppress(WebSocketDisconnect, RuntimeError, OSError):
+                        await ws.close(code=4401, reason=e.detail[:120])
+                    return
+
         tasks = {asyncio.create_task(pump()), asyncio.create_task(listen())}
+        if key:
+            tasks.add(asyncio.create_task(guard(key)))
         try:
             done, _ = await asyncio.wait(tasks, return_when=asyncio.FIRST_COMPLETED)
             for t in done:

@@ -15,6 +15,7 @@ from typing import Any
 from sqlalchemy.orm import Session
 
 from btfscan.cli.db import database_url
+from btfscan.service.events import KEY_REVOKED, publish
 from btfscan.store.db import check_schema, check_secrets, make_engine
 from btfscan.store.keys import authenticate, create_key, revoke
 from btfscan.store.models import ApiKey, Role
@@ -90,6 +91,8 @@ def cmd_keys(a: argparse.Namespace) -> None:
                 gone = revoke(s, a.id)
                 if gone is None:
                     raise ValueError(f"no key {a.id}")
+                publish(s, KEY_REVOKED, {"key": gone.id})  # a running server closes its open WebSockets
+                s.commit()
                 print(f"key {gone.id} ({gone.name}) is revoked")
             else:
                 ensure_local_key(s, a.file, Role(a.role))

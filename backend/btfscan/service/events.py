@@ -22,6 +22,7 @@ from sqlalchemy.orm import Session, sessionmaker
 from btfscan.store.models import Event
 
 CHANNEL = "btfscan_events"
+KEY_REVOKED = "key"  # an internal event: a key was revoked (every process's watchers check theirs); never sent
 log = logging.getLogger(__name__)
 
 
@@ -88,6 +89,7 @@ class EventHub:
         self.subscribers: set[Subscriber] = set()
         self._task: asyncio.Task[None] | None = None
         self._wake = asyncio.Event()
+        self._revoked = asyncio.Event()  # set (and replaced) at each key revocation any process stores
         self._reads: set[asyncio.Future[Any]] = set()  # reads in worker threads, waited for on stop
 
     async def start(self) -> None:
@@ -102,8 +104,10 @@ class EventHub:
         if self._reads:  # a thread still reading holds a connection: let it give it back before the pool goes
             await asyncio.wait(self._reads)
 
-    async def _in_thread(self, after: int, jobs: Iterable[int] | None = None, upto: int | None = None) -> Any:
-        future = asyncio.ensure_future(asyncio.to_thread(self._read, after, jobs, upto))
+    async def _in_thread(
+        self, after: int, jobs: Iterable[int] | None = None, upto: int | None = None, internal: bool = False
+    ) -> Any:
+        future = asyncio.ensure_future(asyncio.to_thread(self._read, after, jobs, upto, internal))
         self._reads.add(future)
         future.add_done_callback(self._reads.discard)
         return await asyncio.shield(future)
@@ -112,9 +116,13 @@ class EventHub:
         with self.sessions() as s:
             return int(s.scalar(select(func.max(Event.id))) or 0)
 
-    def _read(self, after: int, jobs: Iterable[int] | None = None, upto: int | None = None) -> list[dict[str, Any]]:
+    def _read(
+        self, after: int, jobs: Iterable[int] | None = None, upto: int | None = None, internal: bool = False
+    ) -> list[dict[str, Any]]:
         with self.sessions() as s:
             query = select(Event).where(Event.id > after).order_by(Event.id).limit(5000)
+            if not internal:  # what a watcher may be sent
+                query = query.where(Event.kind != KEY_REVOKED)
             if jobs is not None:
                 query = query.where(Event.job_id.in_(list(jobs)))
             if upto is not None:
@@ -132,7 +140,7 @@ class EventHub:
                         await self._wake.wait()
                 self._wake.clear()
                 try:
-                    messages = await self._in_thread(self.last_id)
+                    messages = await self._in_thread(self.last_id, internal=True)
                 except Exception:  # the database is away for a moment: keep the subscribers, try again
                     log.exception("reading events failed; retrying")
                     await asyncio.sleep(1.0)
@@ -163,7 +171,15 @@ class EventHub:
                 log.exception("LISTEN connection lost; reconnecting")
                 await asyncio.sleep(1.0)
 
+    async def revocation(self) -> None:
+        """Return at the next key revocation stored by any process (the watchers then check their keys)."""
+        await self._revoked.wait()
+
     def _deliver(self, message: dict[str, Any]) -> None:
+        if message["kind"] == KEY_REVOKED:
+            self._revoked.set()
+            self._revoked = asyncio.Event()
+            return
         for sub in list(self.subscribers):
             if sub.wants(message):
                 try:
