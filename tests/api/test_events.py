@@ -10,7 +10,6 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-from starlette.testclient import WebSocketDenialResponse
 from starlette.websockets import WebSocketDisconnect
 
 from tests.api.conftest import Api
@@ -51,12 +50,15 @@ def test_live_events_then_catch_up(api: Api) -> None:
 
 
 def test_watching_needs_a_key_when_reading_is_closed(api: Api) -> None:
-    for query in ("", "?key=btf_wrong"):
+    """Accepted, then closed with 4401 and the reason (a handshake refused would tell a browser nothing)."""
+    for query, reason in (("", "this needs an API key"), ("?key=btf_wrong", "the API key is not valid")):
         with (
-            pytest.raises((WebSocketDisconnect, WebSocketDenialResponse)),
+            pytest.raises(WebSocketDisconnect) as closed,
             api.client.websocket_connect(f"/api/events{query}") as ws,
         ):
             ws.receive_json()
+        assert closed.value.code == 4401
+        assert closed.value.reason.startswith(reason), closed.value.reason
 
 
 def test_a_worker_in_another_process_reaches_the_watchers(idle_api: Api) -> None:

@@ -57,12 +57,28 @@ def test_an_integer_out_of_range_is_a_422_not_a_500(idle_api: Api, method: str, 
     assert r.json()["field"] in ("scan_id", "job_id", "order", "key_id", "offset")
 
 
-def test_a_websocket_watching_a_job_out_of_range_is_refused_by_the_schema(idle_api: Api) -> None:
-    key = idle_api.keys["viewer"]
-    url = f"/api/events?job=99999999999999999999&key={key}"
+@pytest.mark.parametrize(
+    ("query", "reason"),
+    [
+        ("job=99999999999999999999", "job.0: Input should be less than or equal to 2147483647"),
+        ("job=0", "job.0: Input should be greater than or equal to 1"),
+        ("job=abc", "job.0: Input should be a valid integer"),
+        ("job=1.5", "job.0: Input should be a valid integer"),
+        ("&".join(f"job={k}" for k in range(1, 102)), "job: List should have at most 100 items"),
+        ("after=-1", "after: Input should be greater than or equal to 0"),
+        ("auth=cookie", "auth: Input should be 'message'"),
+    ],
+)
+def test_a_websocket_query_that_is_not_valid_is_closed_with_4400_and_the_reason(
+    idle_api: Api, query: str, reason: str
+) -> None:
+    """Accepted, then closed with 4400 naming the parameter (not refused at the handshake, where a browser
+    sees no reason), before the key is looked at."""
+    url = f"/api/events?{query}&key={idle_api.keys['viewer']}"
     with pytest.raises(WebSocketDisconnect) as closed, idle_api.client.websocket_connect(url) as ws:
         ws.receive_json()
-    assert closed.value.code == 1008  # policy violation: the query is invalid (was 1013 from the database)
+    assert closed.value.code == 4400
+    assert closed.value.reason.startswith(reason), closed.value.reason
 
 
 @pytest.mark.parametrize(

@@ -17,10 +17,10 @@ from collections.abc import AsyncIterator
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
-from fastapi import APIRouter, Depends, FastAPI, Query, Request, WebSocket, WebSocketDisconnect
+from fastapi import APIRouter, Depends, FastAPI, Request, WebSocket, WebSocketDisconnect
 from fastapi.openapi.utils import get_openapi
 from fastapi.responses import FileResponse, HTMLResponse
-from pydantic import Field
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
 from sqlalchemy import select
 from sqlalchemy.orm import sessionmaker
 
@@ -51,7 +51,6 @@ from btfscan.api.deps import (
     principal,
     query_key,
     roles,
-    websocket_principal,
 )
 from btfscan.api.guard import Guard
 from btfscan.api.schemas import HealthOut, KeyIn, KeyOut, MeOut, NewKeyOut, build
@@ -67,6 +66,17 @@ from btfscan.store.models import ApiKey, Role
 
 log = logging.getLogger("btfscan.api")
 FRONTEND = Path(__file__).resolve().parents[3] / "frontend" / "dist"
+
+
+class EventsQuery(BaseModel):
+    """The query of `WS /api/events` (besides `key`), checked after the socket is accepted."""
+
+    model_config = ConfigDict(extra="ignore")
+    job: list[Annotated[int, Field(ge=1, le=MAX_ID, strict=False)]] | None = Field(None, max_length=100)
+    after: Annotated[int, Field(ge=0, le=MAX_ID)] | None = None
+    auth: Literal["message"] | None = None
+
+
 FIRST_MESSAGE_S = 10.0  # a WebSocket with auth=message that sends no key by then is closed
 
 
@@ -250,52 +260,50 @@ def _core_router() -> APIRouter:
         return _key_out(row)
 
     @router.websocket("/events")
-    async def events(
-        ws: WebSocket,
-        job: Annotated[
-            list[Annotated[int, Field(ge=1, le=MAX_ID)]] | None,
-            Query(description="watch these jobs (all events when absent)", max_length=100),
-        ] = None,
-        after: Annotated[int | None, Query(ge=0, le=MAX_ID, description="send stored events after this id")] = None,
-        auth: Annotated[
-            Literal["message"] | None,
-            Query(description='`message`: the key comes as the first message, {"key": KEY}, not in the URL'),
-        ] = None,
-    ) -> None:
+    async def events(ws: WebSocket) -> None:
         """Live events as JSON: `job` (state changes), `sample` (each stored sample with progress and ETA),
-        `rig`, `retry`, `queue`. A client watching jobs first gets their stored events (or those after
-        `after`), then live ones; the first message is `hello` with the newest event id. The key: `key=` in
-        the URL, or with `auth=message` as the client's first message (so it is in no URL, log or console);
-        a refused key closes the socket with code 4401 (no or bad key) or 4403 (role) and the reason."""
+        `rig`, `retry`, `queue`. A client watching jobs (`job=`, repeatable, at most 100) first gets their
+        stored events (or those after `after=`), then live ones; the first message is `hello` with the newest
+        event id. The key: `key=` in the URL, or with `auth=message` as the client's first message (so it is
+        in no URL, log or console). The socket is accepted first, then closed with a code and the reason:
+        4400 for a query that is not valid, 4401 for no or a bad key (or one revoked while open), 4403 for
+        the role."""
+        await ws.accept()
+        try:
+            query = EventsQuery.model_validate(
+                {name: ws.query_params.getlist(name) for name in ("job",) if name in ws.query_params}
+                | {name: ws.query_params[name] for name in ("after", "auth") if name in ws.query_params}
+            )
+        except ValidationError as e:
+            problem = e.errors()[0]
+            where = ".".join(str(p) for p in problem["loc"]) or "query"
+            await ws.close(code=4400, reason=f"{where}: {problem['msg']}"[:120])
+            return
         state: ServerState = ws.app.state.btfscan
         key: str | None = None
-        if auth == "message":
-            await ws.accept()
-            try:
-                first = await asyncio.wait_for(ws.receive_json(), timeout=FIRST_MESSAGE_S)
-                if not isinstance(first, dict) or "key" not in first:
-                    raise ValueError("no key")
-                key = first["key"]
-                if key is not None and not isinstance(key, str):
-                    raise ValueError("key is not a string")
-                check(state, identify(state, key), Role.viewer)
-            except ApiError as e:
-                await ws.close(code=4401 if e.status == 401 else 4403, reason=e.detail[:120])
-                return
-            except WebSocketDisconnect:
-                return  # the client left before it said who it is
-            except (TimeoutError, ValueError, KeyError, RuntimeError):
-                with contextlib.suppress(WebSocketDisconnect, RuntimeError, OSError):
-                    await ws.close(code=4401, reason='the first message must be {"key": KEY} (or {"key": null})')
-                return
-        else:
-            try:
-                websocket_principal(ws)
+        job, after = query.job, query.after
+        try:
+            if query.auth == "message":
+                try:
+                    first = await asyncio.wait_for(ws.receive_json(), timeout=FIRST_MESSAGE_S)
+                    if not isinstance(first, dict) or "key" not in first:
+                        raise ValueError("no key")
+                    key = first["key"]
+                    if key is not None and not isinstance(key, str):
+                        raise ValueError("key is not a string")
+                except WebSocketDisconnect:
+                    return  # the client left before it said who it is
+                except (TimeoutError, ValueError, KeyError, RuntimeError):
+                    with contextlib.suppress(WebSocketDisconnect, RuntimeError, OSError):
+                        await ws.close(code=4401, reason='the first message must be {"key": KEY} (or {"key": null})')
+                    return
+            else:
                 key = query_key(ws.scope.get("query_string", b""))
-            except ApiError as e:
+            check(state, identify(state, key), Role.viewer)
+        except ApiError as e:
+            with contextlib.suppress(WebSocketDisconnect, RuntimeError, OSError):
                 await ws.close(code=4401 if e.status == 401 else 4403, reason=e.detail[:120])
-                return
-            await ws.accept()
+            return
         hub: EventHub = ws.app.state.btfscan.hub
         try:
             await ws.send_json({"kind": "hello", "id": hub.last_id, "jobs": job})
