@@ -37,7 +37,7 @@ from btfscan.rig.config import RigSpec
 from btfscan.rig.errors import RigError
 from btfscan.rig.kinematics import Unreachable
 from btfscan.service.errors import Invalid, NotPossible, TooLarge
-from btfscan.service.eta import RigModel
+from btfscan.service.eta import RigModel, path_size
 from btfscan.service.evaluations import Evaluations
 from btfscan.service.events import EventHub
 from btfscan.service.jobs import JobInvalid, JobMoved
@@ -93,8 +93,7 @@ class ServerState:
     hub: EventHub
     workers: list[str] = field(default_factory=list)
     models: dict[str, RigModel] = field(init=False)  # one per rig, so its plans' travel is computed once
-    plans: OrderedDict[int, JobPlan] = field(default_factory=OrderedDict)  # job id -> its plan, most recent last
-    plans_lock: threading.Lock = field(default_factory=threading.Lock)
+    plans: JobPlans = field(default_factory=lambda: JobPlans())  # parsed once per process, bounded
     evaluations: Evaluations = field(default_factory=Evaluations)  # the running and failed ones
     reconstructions: Reconstructions = field(default_factory=Reconstructions)  # likewise
     previews: Previews = field(default_factory=Previews)  # white points, cylinders, spheres
@@ -105,20 +104,37 @@ class ServerState:
     def job_plan(self, job: Job) -> JobPlan:
         """The job's plan, parsed and bound to its rig once per process (a job's plan never changes), so listing
         a job does not read or parse thousands of pairs again."""
-        with self.plans_lock:  # request threads share it
+        return self.plans.get(job, self.specs.get(job.rig))
+
+
+class JobPlans:
+    """Jobs' parsed plans, most recently used last, at most `kept` of them weighing at most `max_bytes` (by
+    default 128 MB: 39 lists of 10,000 pairs, where a count alone let 1,024 of them hold 3.4 GB)."""
+
+    def __init__(self, kept: int = 1024, max_bytes: int = 128 * 2**20) -> None:
+        self.kept, self.max_bytes = kept, max_bytes
+        self.plans: OrderedDict[int, JobPlan] = OrderedDict()
+        self.bytes = 0  # their weight
+        self.lock = threading.Lock()  # request threads share it
+
+    def get(self, job: Job, spec: RigSpec | None) -> JobPlan:
+        with self.lock:
             known = self.plans.get(job.id)
             if known is not None:
                 self.plans.move_to_end(job.id)
                 return known
-        made = JobPlan.of(job.plan, self.specs.get(job.rig))  # outside the lock: a long plan takes a while
-        with self.plans_lock:
-            self.plans[job.id] = made
-            while len(self.plans) > PLANS_KEPT:
-                self.plans.popitem(last=False)
+        made = JobPlan.of(job.plan, spec)  # outside the lock: a long plan takes a while
+        with self.lock:
+            if job.id not in self.plans:
+                self.plans[job.id] = made
+                self.bytes += made.weight
+            while len(self.plans) > self.kept or self.bytes > self.max_bytes:
+                _, gone = self.plans.popitem(last=False)
+                self.bytes -= gone.weight
         return made
 
 
-PLANS_KEPT = 1024
+PAIR_BYTES = {"DirectionList": 340}  # a parsed pair of an explicit list (measured: 3.4 MB for 10,000)
 
 
 @dataclass(frozen=True)
@@ -127,6 +143,13 @@ class JobPlan:
 
     summary: dict[str, Any]
     plan: Plan | None  # None if it no longer parses (kept as stored; not shown an estimate)
+
+    @property
+    def weight(self) -> int:
+        """About the bytes it holds: a list's parsed pairs, 16 per pair of a hemisphere's index arrays."""
+        if self.plan is None:
+            return 1024
+        return 1024 + PAIR_BYTES.get(type(self.plan).__name__, 16) * path_size(self.plan)
 
     @staticmethod
     def of(raw: dict[str, Any], spec: RigSpec | None) -> JobPlan:

@@ -9,13 +9,15 @@ capture time per sample (or the exposures plus a fixed readout allowance when th
 
 from __future__ import annotations
 
-import functools
 import itertools
 import statistics
+import threading
+from collections import OrderedDict
 from collections.abc import Sequence
 from dataclasses import dataclass
 from datetime import datetime
 
+from btfscan.geometry import DirectionList
 from btfscan.hemisphere import HemispherePlan
 from btfscan.plans import Plan
 from btfscan.rig.config import RigSpec
@@ -49,10 +51,37 @@ class RigModel:
         return RigModel(rig.kinematics, rig.stage.config, rig.exposures, float(getattr(rig.stage, "time_scale", 1.0)))
 
 
-@functools.lru_cache(maxsize=512)
+TRAVEL_KEPT = 4096  # travel times kept: a float each, keyed by the plan's hash (no plan is held: 3.4 MB at 10k)
+_travel: OrderedDict[tuple[RigModel, str, int, int, int], float] = OrderedDict()
+_travel_lock = threading.Lock()
+
+
 def travel_s(model: RigModel, path: Plan, n: int) -> float:
     """Seconds of motion (at the rig's time scale) for n samples spread evenly over the path, in order (an
-    inverse kinematics per sample: 60 ms at n = 159, so cached: a queue is listed again on every event)."""
+    inverse kinematics per sample: 60 ms at n = 159, so kept: a queue is listed again on every event). What is
+    kept is the number, under the plan's kind, size and hash, never the plan: a cache of plans held 512 of
+    them, 1.7 GB of 10k-pair lists after that many estimates."""
+    key = (model, type(path).__name__, path_size(path), hash(path), n)
+    with _travel_lock:
+        if key in _travel:
+            _travel.move_to_end(key)
+            return _travel[key]
+    made = _travel_s(model, path, n)
+    with _travel_lock:
+        _travel[key] = made
+        while len(_travel) > TRAVEL_KEPT:
+            _travel.popitem(last=False)
+    return made
+
+
+def path_size(path: Plan) -> int:
+    """The points of a plan (a hemisphere's or a list's pairs, a path's steps)."""
+    if isinstance(path, HemispherePlan | DirectionList):
+        return len(path.pairs)
+    return path.axis.steps + 1
+
+
+def _travel_s(model: RigModel, path: Plan, n: int) -> float:
     if n < 2:
         return 0.0
     if isinstance(path, HemispherePlan):
