@@ -11,6 +11,7 @@ import json
 import logging
 import socket
 import struct
+import tempfile
 import threading
 import time
 import zipfile
@@ -25,6 +26,7 @@ from fastapi import FastAPI
 from starlette.websockets import WebSocketDisconnect
 
 from btfscan.api.app import create_app
+from btfscan.api.deps import scrub
 from btfscan.api.logs import RedactKeys, redact
 from btfscan.api.schemas import STRATEGY_NAMES
 from btfscan.dataset import write_dataset
@@ -360,6 +362,34 @@ def test_a_refused_value_is_never_echoed_back_in_bulk(idle_api: Api) -> None:
     r = idle_api.client.post("/api/jobs/estimate", json=body, headers=idle_api.auth("viewer"))
     assert r.status_code == 422
     assert len(r.content) < 400
+
+
+def test_an_error_names_no_object_address_and_no_folder_of_the_server(api: Api) -> None:
+    out = io.BytesIO()
+    with zipfile.ZipFile(out, "w") as z:  # a Bonn zip whose images are not images
+        for tl, tv in ((0, 0), (0, 15), (15, 0), (15, 15)):
+            z.writestr(f"bonn/tl{tl:03d} pl000 tv{tv:03d} pv000.jpg", b"not a picture")
+    r = _upload(api, out.getvalue())
+    assert r.status_code == 422
+    detail = r.json()["detail"]
+    assert "not a readable JPEG image" in detail
+    assert "0x" not in detail  # was: cannot identify image file <_io.BytesIO object at 0x7f65643dddf0>
+    assert "tmp" not in detail
+
+
+def test_messages_are_scrubbed_of_the_servers_folders_and_addresses(tmp_path: Path) -> None:
+    root = str(tmp_path / "archive")
+    temp = tempfile.gettempdir()
+    cases = {
+        f"{root}/scans/000109/0001.exr: not readable": "scans/000109/0001.exr: not readable",
+        f"{root}/incoming/tmpab_cd12z/dataset/manifest.json: bad": "manifest.json: bad",
+        "cannot identify image file <_io.BytesIO object at 0x7f65643dddf0>": "cannot identify image file <BytesIO>",
+        f"writing {temp}/tmpk3j4h5l6.zip failed": "writing tmpk3j4h5l6.zip failed",
+        f"{temp}/elsewhere/partial.zip is gone": "partial.zip is gone",
+        "scan 4 has no image 2": "scan 4 has no image 2",
+    }
+    for raw, shown in cases.items():
+        assert scrub(raw, (root,)) == shown, raw
 
 
 def test_method_and_auth_errors_carry_their_headers(idle_api: Api) -> None:

@@ -8,10 +8,13 @@ says only that, never a stack trace.
 
 from __future__ import annotations
 
+import re
+import tempfile
 import threading
 from collections import OrderedDict
-from collections.abc import Iterator, Mapping
+from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
+from pathlib import PurePosixPath
 from typing import Annotated, Any
 from urllib.parse import unquote_plus
 
@@ -298,11 +301,38 @@ def echo(value: object) -> str:
     return f" (got {shown})"
 
 
+OBJECT_AT = re.compile(r"<([\w.]+) object at 0x[0-9a-fA-F]+>")
+TEMPORARY = re.compile(r"[^\s'\"(]*/tmp[a-z0-9_]{8}/(?:(?:dataset|bonn|clean)/)?")  # tempfile's folders
+
+
+def scrub(detail: str, roots: Sequence[str] = ()) -> str:
+    """A message as a client may read it: an object's repr without its address (`<BytesIO>`), paths inside
+    `roots` (the archive) relative to them, a temporary folder's path dropped (what follows it is a name in
+    the client's own upload), and any other path in the system's temporary folder as its file name only."""
+    detail = OBJECT_AT.sub(lambda m: f"<{m[1].rsplit('.', 1)[-1]}>", detail)
+    for root in sorted((r for r in roots if len(r) > 1), key=len, reverse=True):
+        detail = detail.replace(root.rstrip("/") + "/", "").replace(root, ".")
+    detail = TEMPORARY.sub("", detail)
+    temp = re.escape(tempfile.gettempdir().rstrip("/") + "/")
+    return re.sub(temp + r"[^\s'\"]*", lambda m: PurePosixPath(m[0]).name, detail)
+
+
+def roots_of(request: Request | WebSocket) -> tuple[str, ...]:
+    """The folders of this server that no message should name: its archive's."""
+    state = getattr(request.app.state, "btfscan", None)
+    return (str(state.archive.root),) if state is not None else ()
+
+
 def error_body(
-    status: int, detail: str, field: str | None = None, headers: Mapping[str, str] | None = None
+    status: int,
+    detail: str,
+    field: str | None = None,
+    headers: Mapping[str, str] | None = None,
+    roots: Sequence[str] = (),
 ) -> JSONResponse:
     if status == 401:  # every 401, whoever raised it, says how to authenticate
         headers = {**(headers or {}), **BEARER_CHALLENGE}
+    detail = scrub(detail, roots)
     if len(detail) > MAX_DETAIL:
         detail = f"{detail[: MAX_DETAIL - 40]}... ({len(detail):,} characters in all)"
     if field is not None and len(field) > MAX_ECHO:  # a location built from the request's own keys
@@ -312,8 +342,8 @@ def error_body(
 
 def install_error_handlers(app: FastAPI) -> None:
     @app.exception_handler(ApiError)
-    async def api_error(_: Request, e: ApiError) -> JSONResponse:
-        return error_body(e.status, e.detail, e.field, e.headers)
+    async def api_error(request: Request, e: ApiError) -> JSONResponse:
+        return error_body(e.status, e.detail, e.field, e.headers, roots_of(request))
 
     @app.exception_handler(RequestValidationError)
     async def invalid(_: Request, e: RequestValidationError) -> JSONResponse:
@@ -335,12 +365,12 @@ def install_error_handlers(app: FastAPI) -> None:
             headers["Allow"] = ", ".join(allowed_methods(request.app, request.scope))
         if e.status_code == 404 and e.detail == "Not Found":  # no route at all: say which address
             return error_body(404, f"no such address: {request.method} {request.url.path[:200]}", None, headers)
-        return error_body(e.status_code, str(e.detail), getattr(e, "field", None), headers)
+        return error_body(e.status_code, str(e.detail), getattr(e, "field", None), headers, roots_of(request))
 
     for kind, status in ERRORS.items():
 
-        async def domain(_: Request, e: Exception, status: int = status) -> JSONResponse:
-            return error_body(status, str(e), getattr(e, "field", None))
+        async def domain(request: Request, e: Exception, status: int = status) -> JSONResponse:
+            return error_body(status, str(e), getattr(e, "field", None), roots=roots_of(request))
 
         app.add_exception_handler(kind, domain)
 
