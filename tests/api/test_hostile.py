@@ -14,6 +14,7 @@ import struct
 import tempfile
 import threading
 import time
+import warnings
 import zipfile
 from collections.abc import Iterator
 from pathlib import Path
@@ -362,6 +363,52 @@ def test_a_refused_value_is_never_echoed_back_in_bulk(idle_api: Api) -> None:
     r = idle_api.client.post("/api/jobs/estimate", json=body, headers=idle_api.auth("viewer"))
     assert r.status_code == 422
     assert len(r.content) < 400
+
+
+def _zip_of(members: list[tuple[str, bytes]]) -> bytes:
+    out = io.BytesIO()
+    with zipfile.ZipFile(out, "w") as z, warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # zipfile warns of a duplicate name: that is the point
+        for name, data in members:
+            z.writestr(name, data)
+    return out.getvalue()
+
+
+@pytest.mark.parametrize(
+    ("members", "said"),
+    [
+        ([("ds/" + "a" * 300 + ".exr", b"x")], "has a part of 304 bytes; at most 255"),
+        ([("ds/" + "a/" * 5000 + "x", b"x")], "(10,004 characters): a name of at most 1,024 characters"),
+        ([("ds/" + "a/" * 100 + "x", b"x")], "is 101 folders deep; at most 32"),
+        ([("ds/x", b"x"), ("ds/x/y", b"y")], "'ds/x' is a file, and other members are inside it as a folder"),
+        ([("ds/x/y", b"y"), ("ds/x", b"x")], "'ds/x' is in it twice, or as a file and a folder"),
+        ([("ds/manifest.json", b"{}"), ("ds/manifest.json", b"{}")], "'ds/manifest.json' is in it twice"),
+        (
+            [(f"bonn/tl{k % 90:03d} pl{k:03d} tv{k % 80:03d} pv{k:03d}.jpg", b"x") for k in range(150)],
+            "150 light and 150 view directions make a plan of 22,500 pairs; at most 10,000",
+        ),
+    ],
+    ids=["long-part", "5000-deep", "deep", "file-then-folder", "folder-then-file", "twice", "bonn-plan"],
+)
+def test_an_import_with_names_no_file_system_takes_is_a_422_naming_the_entry(
+    api: Api, members: list[tuple[str, bytes]], said: str
+) -> None:
+    r = _upload(api, _zip_of(members))
+    assert r.status_code == 422, r.text
+    assert said in r.json()["detail"], r.json()["detail"]
+    assert api.client.get("/api/scans", headers=api.auth("viewer")).json()["total"] == 0
+
+
+def test_a_manifest_image_name_no_file_system_takes_is_a_422_naming_the_sample(api: Api, tmp_path: Path) -> None:
+    data = _dataset_zip(tmp_path)
+    with zipfile.ZipFile(io.BytesIO(data)) as z:
+        members = [(n, z.read(n)) for n in z.namelist()]
+    manifest = json.loads(dict(members)["ds/manifest.json"])
+    manifest["samples"][2]["image"] = "images/" + "b" * 300 + ".exr"
+    members = [(n, json.dumps(manifest).encode() if n == "ds/manifest.json" else d) for n, d in members]
+    r = _upload(api, _zip_of(members))
+    assert r.status_code == 422, r.text  # was a 500 (OSError: File name too long)
+    assert "the manifest's sample 2: image 'images/bbbb" in r.json()["detail"]
 
 
 def test_an_error_names_no_object_address_and_no_folder_of_the_server(api: Api) -> None:

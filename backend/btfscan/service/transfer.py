@@ -20,7 +20,7 @@ from sqlalchemy.orm import Session
 from btfscan.dataset import MANIFEST, DatasetError, load_dataset, manifest
 from btfscan.imaging import mean_luminance
 from btfscan.service.errors import Invalid, NotPossible
-from btfscan.service.zipimport import keep_images, manifest_tags, manifest_text, unpack
+from btfscan.service.zipimport import check_manifest_names, keep_images, manifest_tags, manifest_text, unpack
 from btfscan.store.archive import Archive, sha256_file
 from btfscan.store.models import Sample, Scan, utcnow
 from btfscan.ubo import UboError, export_ubo
@@ -91,6 +91,7 @@ def import_zip(
     incoming.mkdir(exist_ok=True)
     with tempfile.TemporaryDirectory(dir=incoming) as tmp:
         root = unpack(upload, filename, Path(tmp), limit, material)  # a Bonn zip: converted
+        check_manifest_names(root)
         try:
             dataset = load_dataset(root)
             if not dataset.samples:

@@ -8,6 +8,7 @@ only the manifest's images and refuses names the archive keeps for itself.
 
 from __future__ import annotations
 
+import json
 import shutil
 import zipfile
 import zlib
@@ -16,11 +17,15 @@ from typing import BinaryIO
 
 from btfscan.dataset import MANIFEST, Dataset
 from btfscan.service.errors import Invalid, TooLarge
-from btfscan.service.jobs import MAX_TAGS
+from btfscan.service.jobs import MAX_PLAN_POINTS, MAX_TAGS
 from btfscan.store.archive import Archive, ArchiveError
 from btfscan.ubo import NAME, UboError, folder_entries, import_ubo
 
 MAX_RATIO = 100  # unpacked / packed, per member and in all: EXR is compressed already, so a dataset is ~1
+MAX_PART_BYTES = 255  # a name's part: what ext4, XFS, APFS and NTFS take
+MAX_NAME_CHARS = 1024  # a member's whole name
+MAX_DEPTH = 32  # folders in a member's name (a dataset is two deep; a Bonn zip a few more)
+MAX_MEMBERS = 100_000  # entries in one zip (a dense ubo81 scan has 6,562)
 
 
 def refuse(detail: str) -> Invalid:
@@ -43,11 +48,12 @@ def unpack(upload: BinaryIO, filename: str | None, into: Path, limit: int, mater
     root = into / "dataset"
     with archive:
         infos = archive.infolist()
+        check_names(infos)
         declared = 0
         for info in infos:
             name = PurePosixPath(info.filename)
             if name.is_absolute() or ".." in name.parts or "\\" in info.filename or "\x00" in info.filename:
-                raise refuse(f"the zip member {info.filename!r} points outside the dataset")
+                raise refuse(f"the zip member {shown(info.filename)} points outside the dataset")
             if info.file_size > MAX_RATIO * max(info.compress_size, 1) + 4096:
                 raise refuse(
                     f"the zip member {info.filename!r} would unpack {info.compress_size:,} bytes to "
@@ -66,6 +72,7 @@ def unpack(upload: BinaryIO, filename: str | None, into: Path, limit: int, mater
         return manifests[0].parent
     if any(NAME.fullmatch(p.name) for p in root.rglob("*")):  # a Bonn database zip: images named by angles
         zip_name = filename or "upload.zip"
+        check_bonn_size(root)
         try:
             return import_ubo(folder_entries(root), into / "bonn", material or Path(zip_name).stem, zip_name).root
         except UboError as e:
@@ -74,6 +81,81 @@ def unpack(upload: BinaryIO, filename: str | None, into: Path, limit: int, mater
         f"the zip holds no {MANIFEST} (a dataset folder has one at its top) and no Bonn database images "
         "(named tlTTT plPPP tvTTT pvPPP.jpg)",
     )
+
+
+def shown(name: str) -> str:
+    """A member's name in a message: as written, or its start and its length when long."""
+    return repr(name) if len(name) <= 120 else f"{name[:80]!r}... ({len(name):,} characters)"
+
+
+def check_names(infos: list[zipfile.ZipInfo]) -> None:
+    """Every member's name before anything is unpacked: not too many members, each name of parts a file system
+    takes and not too deep, none twice, and no file where another member needs a folder (`x` beside `x/y`)."""
+    if len(infos) > MAX_MEMBERS:
+        raise refuse(f"the zip has {len(infos):,} members, more than {MAX_MEMBERS:,}")
+    files: set[str] = set()
+    folders: set[str] = set()
+    for info in infos:
+        name = info.filename.rstrip("/")
+        if len(info.filename) > MAX_NAME_CHARS:
+            raise refuse(f"the zip member {shown(info.filename)}: a name of at most {MAX_NAME_CHARS:,} characters")
+        parts = name.split("/")
+        if len(parts) > MAX_DEPTH + 1:
+            raise refuse(
+                f"the zip member {shown(info.filename)} is {len(parts) - 1:,} folders deep; at most {MAX_DEPTH}"
+            )
+        long = [p for p in parts if len(p.encode()) > MAX_PART_BYTES]
+        if long:
+            raise refuse(
+                f"the zip member {shown(info.filename)} has a part of {len(long[0].encode()):,} bytes; "
+                f"at most {MAX_PART_BYTES}"
+            )
+        if name in files or (not info.is_dir() and name in folders):
+            raise refuse(f"the zip member {shown(info.filename)} is in it twice, or as a file and a folder")
+        (folders if info.is_dir() else files).add(name)
+        folders.update("/".join(parts[:k]) for k in range(1, len(parts)))
+    clash = sorted(files & folders)
+    if clash:
+        raise refuse(f"the zip member {shown(clash[0])} is a file, and other members are inside it as a folder")
+
+
+def check_bonn_size(root: Path) -> None:
+    """A Bonn zip's plan (every light with every view its names give) within a job plan's limit, before any
+    image is read: 1,500 entries of distinct directions would make a plan of 2.25 million pairs."""
+    lights, views = set(), set()
+    for p in root.rglob("*"):
+        m = NAME.fullmatch(p.name)
+        if m is not None:
+            lights.add(m.group(1, 2))
+            views.add(m.group(3, 4))
+    pairs = len(lights) * len(views)
+    if pairs > MAX_PLAN_POINTS:
+        raise refuse(
+            f"the Bonn zip's {len(lights):,} light and {len(views):,} view directions make a plan of {pairs:,} "
+            f"pairs; at most {MAX_PLAN_POINTS:,}"
+        )
+
+
+def check_manifest_names(root: Path) -> None:
+    """The manifest's image names as a file system takes them (a part of at most 255 bytes, not too deep),
+    each refused naming its sample before any is looked up (a 300-character name was a 500)."""
+    try:
+        raw = json.loads((root / MANIFEST).read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return  # the dataset's reader says what is wrong with the manifest itself
+    samples = raw.get("samples") if isinstance(raw, dict) else None
+    for i, sample in enumerate(samples if isinstance(samples, list) else []):
+        image = sample.get("image") if isinstance(sample, dict) else None
+        if not isinstance(image, str):
+            continue
+        parts = image.split("/")
+        if len(image) > MAX_NAME_CHARS or len(parts) > MAX_DEPTH + 1:
+            raise refuse(f"the manifest's sample {i}: image {shown(image)} is longer or deeper than a name may be")
+        if any(len(part.encode()) > MAX_PART_BYTES for part in parts):
+            raise refuse(
+                f"the manifest's sample {i}: image {shown(image)} has a part over {MAX_PART_BYTES} bytes, which no "
+                "file system takes"
+            )
 
 
 def extract_member(archive: zipfile.ZipFile, info: zipfile.ZipInfo, root: Path) -> None:
