@@ -1,12 +1,18 @@
 """A Python client of the btfscan server (httpx), for scripts and for the `btfscan submit|jobs|wait|download`
-commands.
+commands. A job's scan is reserved when it is queued, so `submit` returns both ids:
 
-    from btfscan.client import Client
-    with Client("http://127.0.0.1:8000", key="btf_...") as c:
-        job = c.submit(rig="sim", material="green-resin", n=30)
-        for event in c.events(job["id"]):
-            ...
-        folder = c.download(job["scan_id"], Path("scans"))
+    >>> from pathlib import Path
+    >>> from btfscan.client import Client
+    >>> with Client() as c:  # the server and key from $BTFSCAN_SERVER and $BTFSCAN_KEY, or Client(server, key)
+    ...     job = c.submit(rig="sim", material="green-resin", n=4)
+    ...     states = [e["state"] for e in c.events(job["id"]) if e["kind"] == "job"]  # until the job ends
+    ...     folder = c.download(job["scan_id"], Path("scans"))
+    >>> states[-1], folder == Path("scans") / f"scan{job['scan_id']:06d}"
+    ('completed', True)
+    >>> len(list((folder / "images").glob("*.exr")))
+    4
+
+(`tests/api/test_serve.py` runs this example against a live server.)
 
 Contract: every method returns the server's JSON (typed as in the OpenAPI schema) or raises `ClientError`
 with the server's message, status and field. `download` verifies each image's SHA-256 against the manifest.

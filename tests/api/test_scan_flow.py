@@ -527,3 +527,37 @@ def test_a_reconstruction_is_refused_where_there_is_nothing_to_reconstruct(api: 
     assert prior.status_code == 422
     assert prior.json()["field"] == "method"
     assert "is not one of them" in prior.json()["detail"]
+
+
+def test_a_jobs_scan_is_reserved_when_it_is_queued(db_url: str, tmp_path: Path) -> None:
+    """`submit` names the scan the job will write; nothing can be made of that scan until it begins; a cancel
+    while queued closes it; and the worker writes into that very scan."""
+    for api in make_api(db_url, tmp_path, workers=False):
+        operator, viewer = api.auth("operator"), api.auth("viewer")
+        first, second = api.submit(n=2).json(), api.submit(n=2).json()
+        assert first["scan_id"] is not None
+        assert second["scan_id"] == first["scan_id"] + 1
+        scan = api.client.get(f"/api/scans/{first['scan_id']}", headers=viewer).json()
+        assert (scan["status"], scan["job_id"], scan["samples"], scan["started_at"]) == ("queued", first["id"], 0, None)
+        assert first["scan_id"] in [s["id"] for s in api.client.get("/api/scans", headers=viewer).json()["items"]]
+        for refused in (
+            api.client.get(f"/api/scans/{first['scan_id']}/export.zip", headers=viewer),
+            api.client.get(f"/api/scans/{first['scan_id']}/export?format=ubo2003", headers=viewer),
+            api.client.post(f"/api/scans/{first['scan_id']}/evaluation", json={}, headers=operator),
+            api.client.post(f"/api/scans/{first['scan_id']}/reconstruction", json={}, headers=operator),
+        ):
+            assert refused.status_code == 409, refused.text
+            assert f"scan {first['scan_id']} is queued" in refused.json()["detail"]
+        cancelled = api.client.post(f"/api/jobs/{second['id']}/cancel", headers=operator)
+        assert cancelled.status_code == 200, cancelled.text
+        closed = api.client.get(f"/api/scans/{second['scan_id']}", headers=viewer).json()
+        assert closed["status"] == "cancelled"
+        assert closed["finished_at"] is not None
+        assert (api.settings.archive / f"scans/{second['scan_id']:06d}/manifest.json").is_file()
+    for api in make_api(db_url, tmp_path):  # the same database, now with its worker
+        done = api.wait(first["id"], "completed")
+        assert done["scan_id"] == first["scan_id"]
+        scan = api.client.get(f"/api/scans/{first['scan_id']}", headers=api.auth("viewer")).json()
+        assert (scan["status"], scan["samples"]) == ("completed", 2)
+        assert scan["started_at"] is not None
+        assert api.client.get("/api/scans", headers=api.auth("viewer")).json()["total"] == 2

@@ -3,19 +3,23 @@ jobs, download; an outdated schema is refused before the port is bound."""
 
 from __future__ import annotations
 
+import doctest
 import os
 import signal
 import socket
 import subprocess
 import sys
 import time
+import zipfile
 from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
 import httpx
+import pytest
 
+import btfscan.client
 from btfscan.dataset import load_dataset
 from btfscan.store.db import upgrade
 from tests.api.conftest import RIGS
@@ -68,6 +72,36 @@ def served(db_url: str, tmp_path: Path, config: Path, log_level: str = "info") -
             result.log = log.read().decode()
 
 
+def test_the_clients_documented_example_runs(db_url: str, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The example at the top of `btfscan.client`, as a doctest against a live server."""
+    upgrade(db_url)
+    keyfile = tmp_path / "admin.key"
+    assert run("keys", "--url", db_url, "ensure", "--file", str(keyfile)).returncode == 0
+    config = tmp_path / "rigs.toml"
+    config.write_text(RIGS.format(time_scale=0), encoding="utf-8")
+    with served(db_url, tmp_path, config) as server:
+        monkeypatch.setenv("BTFSCAN_SERVER", server.url)
+        monkeypatch.setenv("BTFSCAN_KEY", keyfile.read_text().strip())
+        monkeypatch.chdir(tmp_path)
+        # an imported scan first, so the job's id (1) and its scan's (2) differ as they do in a lab's archive
+        scan = tmp_path / "made"
+        path = ["--start", "-30", "--stop", "30", "--resolution", "10"]
+        assert run("simulate", "green-resin", str(scan), "--size", "16", *path).returncode == 0
+        with zipfile.ZipFile(tmp_path / "made.zip", "w") as z:
+            for f in sorted(scan.rglob("*")):
+                z.write(f, Path("made") / f.relative_to(scan))
+        imported = httpx.post(
+            f"{server.url}/api/scans/import",
+            files={"file": ("made.zip", (tmp_path / "made.zip").read_bytes(), "application/zip")},
+            headers={"Authorization": f"Bearer {keyfile.read_text().strip()}"},
+        )
+        assert imported.status_code == 201, imported.text
+        result = doctest.testmod(btfscan.client, optionflags=doctest.ELLIPSIS, raise_on_error=False, report=True)
+    assert result.attempted >= 4
+    assert result.failed == 0
+    assert (tmp_path / "scans" / "scan000002").is_dir()
+
+
 def test_serve_refuses_an_outdated_schema(tmp_path: Path) -> None:
     r = run("serve", "--url", f"sqlite:///{tmp_path / 'new.db'}", "--port", str(free_port()))
     assert r.returncode == 2
@@ -93,14 +127,30 @@ def test_the_server_and_the_command_line_client(db_url: str, tmp_path: Path) -> 
         path = ["--start", "-30", "--stop", "30", "--resolution", "2", "--light-offset", "-10"]
         done = run("submit", "--material", "green-resin", "-n", "4", *path, "--tag", "cli", "--wait", env=env)
         assert done.returncode == 0, done.stderr
-        assert "job 1 completed" in done.stdout
+        assert "job 1 is queued on rig sim" in done.stdout
+        assert done.stdout.rstrip().endswith("job 1 completed; scan 1")
         bad = run("submit", "--material", "x", "-n", "99", *path, env=env)
         assert bad.returncode == 2
         assert "n: 99 is not allowed; between 1 and 31" in bad.stderr
+        # an imported scan takes scan id 2, so from here on a job's id and its scan's differ
+        got = run("download", "1", "--out", str(tmp_path / "first"), env=env)
+        assert got.returncode == 0, got.stderr
+        assert "scan 1 (job 1, green-resin, completed)" in got.stdout
+        exported = httpx.get(f"{server.url}/api/scans/1/export.zip", headers={"Authorization": f"Bearer {operator}"})
+        imported = httpx.post(
+            f"{server.url}/api/scans/import",
+            files={"file": ("scan.zip", exported.content, "application/zip")},
+            data={"material": "copied-resin"},
+            headers={"Authorization": f"Bearer {operator}"},
+        )
+        assert imported.status_code == 201, imported.text
+        assert imported.json()["id"] == 2
         hemisphere = ["--plan", "rings:30,60"]
         done = run("submit", "--material", "green-resin", "-n", "5", *hemisphere, "--wait", env=env)
         assert done.returncode == 0, done.stderr
-        assert "job 2 completed" in done.stdout
+        assert "job 2 is queued on rig sim" in done.stdout
+        assert "it writes scan 3" in done.stdout  # known at once: the scan is reserved with the job
+        assert done.stdout.rstrip().endswith("job 2 completed; scan 3")
         bad = run("submit", "--material", "x", "-n", "5", "--until", "0.98", *path, env=env)
         assert bad.returncode == 2
         assert "until: 0.98 is not allowed; only with a hemisphere plan" in bad.stderr
@@ -110,15 +160,24 @@ def test_the_server_and_the_command_line_client(db_url: str, tmp_path: Path) -> 
         refused = run("submit", "--material", "x", *path, "--key", viewer, env=env)
         assert refused.returncode == 2
         assert "needs the operator role" in refused.stderr
-        listed = run("jobs", env=env)
-        assert "completed" in listed.stdout
-        assert "4/4" in listed.stdout
-        assert "5/5" in listed.stdout
-        got = run("download", "1", "--out", str(tmp_path / "down"), env=env)
+        listed = run("jobs", env=env).stdout.splitlines()
+        assert listed[0].split() == ["job", "scan", "state", "rig", "done", "material"]
+        assert listed[1].split() == ["1", "1", "completed", "sim", "4/4", "green-resin"]
+        assert listed[2].split() == ["2", "3", "completed", "sim", "5/5", "green-resin"]
+        got = run("download", "--job", "2", "--out", str(tmp_path / "down"), env=env)
         assert got.returncode == 0, got.stderr
-        dataset = load_dataset(tmp_path / "down" / "scan000001")
+        assert "scan 3 (job 2, green-resin, completed)" in got.stdout
+        assert len(load_dataset(tmp_path / "down" / "scan000003").samples) == 5
+        got = run("download", "2", "--out", str(tmp_path / "down"), env=env)  # scan 2, and it says whose
+        assert got.returncode == 0, got.stderr
+        assert "scan 2 (imported, copied-resin, imported)" in got.stdout
+        dataset = load_dataset(tmp_path / "down" / "scan000002")
         assert len(dataset.samples) == 4
-        assert dataset.material == "green-resin"
+        assert dataset.material == "copied-resin"
+        both = run("download", "2", "--job", "2", env=env)
+        assert both.returncode == 2
+        assert "give a scan id, or --job N" in both.stderr
+        assert "no job 9" in run("download", "--job", "9", env=env).stderr
     assert server.returncode in (0, -signal.SIGTERM), server.log  # uvicorn re-raises the signal once shut down
     assert "Traceback" not in server.log
     assert "WebSocket /api/events?job=1&key=***" in server.log

@@ -24,6 +24,7 @@ from btfscan.service.previews import png
 from btfscan.service.reconstructions import reconstruction_record
 from btfscan.service.scans import position, scan_plan
 from btfscan.store.models import Sample, Scan
+from btfscan.store.states import SCAN_OPEN
 
 router = APIRouter(prefix="/api", tags=["scans"])
 
@@ -136,7 +137,7 @@ def patch_scan(scan_id: DbId, body: ScanPatch, _: Operator, state: State, sessio
     if body.tags is not None:
         scan.tags = [t.strip() for t in body.tags if t.strip()]
     session.commit()
-    if scan.status not in ("running", "paused"):
+    if scan.status not in SCAN_OPEN:
         session.refresh(scan)
         state.archive.write_manifest(scan)
     return scan_outs(state, session, [scan])[0]

@@ -35,16 +35,22 @@ def cmd_submit(a: argparse.Namespace) -> None:
         body["until"] = a.until
     with _client(a) as c:
         job = c.submit(**body)
-        print(f"job {job['id']} is {job['state']} on rig {job['rig']} (about {job['eta_s']:.0f} s)")
+        eta = f"about {job['eta_s']:.0f} s"
+        print(f"job {job['id']} is {job['state']} on rig {job['rig']} ({eta}); it writes scan {job['scan_id']}")
         if a.wait:
             _wait(c, job["id"])
 
 
 def cmd_jobs(a: argparse.Namespace) -> None:
     with _client(a) as c:
-        for j in reversed(c.jobs(a.rig, a.state, a.limit)):
+        listed = list(reversed(c.jobs(a.rig, a.state, a.limit)))
+        if listed:
+            print(f"{'job':>5}  {'scan':>5}  {'state':<9}  {'rig':<8}  {'done':>7}  material")
+        for j in listed:
             eta = f", ~{j['eta_s']:.0f} s left" if j["eta_s"] else ""
-            print(f"{j['id']:5d}  {j['state']:<9}  {j['rig']:<8}  {j['done']:>3}/{j['n']:<3}  {j['material']}{eta}")
+            scan = "-" if j["scan_id"] is None else str(j["scan_id"])
+            done = f"{j['done']:>3}/{j['n']:<3}"
+            print(f"{j['id']:5d}  {scan:>5}  {j['state']:<9}  {j['rig']:<8}  {done:>7}  {j['material']}{eta}")
 
 
 def _wait(c: Client, job_id: int) -> None:
@@ -67,7 +73,9 @@ def _wait(c: Client, job_id: int) -> None:
             final = event
     bar.close()
     state = final.get("state")
-    print(f"job {job_id} {state}" + (f": {final['error']}" if final.get("error") else ""))
+    error = f": {final['error']}" if final.get("error") else ""
+    scan = job["scan_id"] if job["scan_id"] is not None else c.job(job_id)["scan_id"]  # the last word: its scan
+    print(f"job {job_id} {state}{error}; scan {scan}")
     if state != "completed":
         raise SystemExit(1)
 
@@ -78,9 +86,18 @@ def cmd_wait(a: argparse.Namespace) -> None:
 
 
 def cmd_download(a: argparse.Namespace) -> None:
+    if (a.scan is None) == (a.job is None):
+        raise ValueError("download: give a scan id, or --job N for the scan job N wrote (not both)")
     with _client(a) as c:
-        folder = c.download(a.scan, a.out)
-    print(f"scan {a.scan} is in {folder} (checksums verified)")
+        scan_id = a.scan
+        if a.job is not None:
+            scan_id = c.job(a.job)["scan_id"]
+            if scan_id is None:
+                raise ValueError(f"download: job {a.job} has no scan yet (it was queued before scans were reserved)")
+        scan = c.scan(scan_id)
+        folder = c.download(scan_id, a.out)
+    job = f"job {scan['job_id']}" if scan["job_id"] is not None else "imported"
+    print(f"scan {scan_id} ({job}, {scan['material']}, {scan['status']}) is in {folder} (checksums verified)")
 
 
 def add_commands(sub: Any) -> None:
@@ -128,6 +145,7 @@ def add_commands(sub: Any) -> None:
 
     d = sub.add_parser("download", help="download an archived scan as a dataset folder")
     client_args(d)
-    d.add_argument("scan", type=int)
+    d.add_argument("scan", type=int, nargs="?", help="the scan's id (what `submit` and `jobs` print as scan)")
+    d.add_argument("--job", type=int, help="instead of a scan id: the scan job N wrote")
     d.add_argument("--out", type=Path, default=Path("."))
     d.set_defaults(func=cmd_download)

@@ -30,6 +30,7 @@ from btfscan.service.background import Tasks, check_prior
 from btfscan.service.errors import Invalid, NotPossible
 from btfscan.store.archive import Archive
 from btfscan.store.models import Scan, utcnow
+from btfscan.store.states import SCAN_OPEN
 
 log = logging.getLogger(__name__)
 
@@ -81,7 +82,7 @@ class Evaluations:
         method: str = DEFAULT_METHOD,
     ) -> EvaluationOut:
         """Check the scan and the request, then score in the background; the evaluation as it starts."""
-        if scan.status in ("running", "paused"):
+        if scan.status in SCAN_OPEN:
             raise NotPossible(f"scan {scan.id} is {scan.status}; evaluate it once it is complete")
         for st in strategies:
             if st not in STRATEGIES:

@@ -25,7 +25,7 @@ from btfscan.sampling import STRATEGIES
 from btfscan.service.events import publish
 from btfscan.store.archive import Archive
 from btfscan.store.models import Job, JobState, RigRow, Scan, utcnow
-from btfscan.store.states import FINAL, check_transition
+from btfscan.store.states import FINAL, SCAN_OPEN, check_transition
 
 QUEUE_ORDER = (Job.priority.desc(), Job.rank, Job.id)
 MAX_PLAN_POINTS = 10_000  # the most points a plan may have: checked before any per-point work
@@ -159,9 +159,34 @@ def submit(session: Session, request: JobRequest, kinematics: Kinematics) -> Job
     session.add(job)
     session.flush()
     job.rank = job.id
+    reserve_scan(session, job)
     publish(session, "job", {"state": job.state.value}, job.id, job.rig)
     session.commit()
     return job
+
+
+def reserve_scan(session: Session, job: Job) -> Scan:
+    """The scan `job` will write, reserved as it is queued (status "queued", its folder named but not made), so
+    the job's and the scan's ids are both known from the submission on; in the caller's transaction."""
+    scan = Scan(
+        job=job,
+        rig=job.rig,
+        material=job.material,
+        notes=job.notes,
+        tags=list(job.tags),
+        operator=job.operator,
+        plan=job.plan,
+        strategy=job.strategy,
+        n=job.n,
+        until=job.until,
+        estimates=[] if job.until is not None else None,
+        status="queued",
+        folder=f"pending-{job.id}",
+    )
+    session.add(scan)
+    session.flush()
+    scan.folder = Archive.scan_folder(scan.id)
+    return scan
 
 
 def claim(session: Session, rig: str) -> Job | None:
@@ -195,7 +220,7 @@ def act(session: Session, job_id: int, wanted: JobState, by: str, archive: Archi
     """An operator's pause, resume or cancel of job `job_id`, one transition from the state the job is in when
     it is written: a worker's claim or end that meets it comes first, and this goes on from there (a cancel of a
     job just claimed stops it at its next sample boundary). A cancel of a paused job closes its scan here: no
-    worker holds it. `JobMoved` if the job kept changing under it."""
+    worker holds it, and of a queued one its reserved scan. `JobMoved` if the job kept changing under it."""
     moved: JobMoved | None = None
     for _ in range(ACT_TRIES):
         job = session.get(Job, job_id)
@@ -207,7 +232,7 @@ def act(session: Session, job_id: int, wanted: JobState, by: str, archive: Archi
         except JobMoved as e:
             moved = e
             continue
-        if wanted is JobState.cancelled and was is JobState.paused and job.scan is not None:
+        if wanted is JobState.cancelled and was in (JobState.paused, JobState.queued) and job.scan is not None:
             finish_scan(session, job.scan, "cancelled", archive)
         session.commit()
         return job
@@ -261,7 +286,7 @@ def close_cancelled(session: Session, rig: str, archive: Archive) -> list[int]:
     query = (
         select(Scan)
         .join(Job, Scan.job_id == Job.id)
-        .where(Job.rig == rig, Job.state == JobState.cancelled, Scan.status.in_(["running", "paused"]))
+        .where(Job.rig == rig, Job.state == JobState.cancelled, Scan.status.in_(SCAN_OPEN))
     )
     closed = []
     for scan in session.scalars(query).all():

@@ -31,6 +31,7 @@ from btfscan.service.background import Tasks, check_prior
 from btfscan.service.errors import Invalid, NotPossible
 from btfscan.store.archive import Archive
 from btfscan.store.models import Scan, utcnow
+from btfscan.store.states import SCAN_OPEN
 
 log = logging.getLogger(__name__)
 
@@ -68,7 +69,7 @@ class Reconstructions:
 
     def start(self, archive: Archive, scan: Scan, method: str = DEFAULT_METHOD) -> ReconstructionOut:
         """Check the scan and the method, then reconstruct in the background; the reconstruction as it starts."""
-        if scan.status in ("running", "paused"):
+        if scan.status in SCAN_OPEN:
             raise NotPossible(f"scan {scan.id} is {scan.status}; reconstruct it once it has ended")
         if method not in METHODS:
             raise Invalid(f"method: {method!r} is not one of {', '.join(METHODS)}", "method")

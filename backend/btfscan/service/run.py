@@ -25,7 +25,7 @@ from btfscan.service.calibration import calibration_for
 from btfscan.service.camera_mode import Developing, SampleFailed
 from btfscan.service.eta import Pace, RigModel
 from btfscan.service.events import publish
-from btfscan.service.jobs import JobMoved, finish_scan, set_state
+from btfscan.service.jobs import JobMoved, finish_scan, reserve_scan, set_state
 from btfscan.service.rigs import hold
 from btfscan.service.samples import Taken, landed, measure, store
 from btfscan.service.visits import Visits, resumed
@@ -34,29 +34,12 @@ from btfscan.store.models import Job, JobState, RigRow, Scan, utcnow
 from btfscan.store.states import FINAL
 
 
-def _scan_for(session: Session, job: Job, archive: Archive) -> Scan:
-    """The job's scan: the one it began, or a new one (its folder named once it has an id)."""
-    if job.scan is not None:
-        return job.scan
-    scan = Scan(
-        job=job,
-        rig=job.rig,
-        material=job.material,
-        notes=job.notes,
-        tags=list(job.tags),
-        operator=job.operator,
-        plan=job.plan,
-        strategy=job.strategy,
-        n=job.n,
-        until=job.until,
-        estimates=[] if job.until is not None else None,
-        status="running",
-        folder=f"pending-{job.id}",
-        started_at=utcnow(),
-    )
-    session.add(scan)
-    session.flush()
-    scan.folder = archive.scan_folder(scan.id)
+def _scan_for(session: Session, job: Job) -> Scan:
+    """The job's scan, reserved when it was queued (or, for a job queued before scans were reserved, a new
+    one), marked as begun."""
+    scan = job.scan if job.scan is not None else reserve_scan(session, job)
+    if scan.status == "queued":
+        scan.status, scan.started_at = "running", utcnow()
     session.commit()
     return scan
 
@@ -68,7 +51,7 @@ async def run_job(
         job = session.get(Job, job_id)
         if job is None:
             raise ValueError(f"no job {job_id}")
-        run = _Run(sessions, session, rig, archive, job, _scan_for(session, job, archive), retries)
+        run = _Run(sessions, session, rig, archive, job, _scan_for(session, job), retries)
         if not await run.prepare():
             return job.state
         return await run.samples()

@@ -1,9 +1,10 @@
 """Scans in and out of the archive as zips: the dataset format both ways, the Bonn database layout out.
 
 Contract: an export is a temporary zip file the caller sends and removes (made from the rows, so a scan still
-running exports what it has). `import_zip` unpacks safely (`zipimport`), reads every image, then puts the
-scan's folder in place before its rows commit: a refused or failed import leaves neither rows nor files
-behind, and names what is wrong inside the zip, never where the server unpacked it.
+running exports what it has; a scan whose job is still queued is `NotPossible`). `import_zip` unpacks safely
+(`zipimport`), reads every image, then puts the scan's folder in place before its rows commit: a refused or
+failed import leaves neither rows nor files behind, and names what is wrong inside the zip, never where the
+server unpacked it.
 """
 
 from __future__ import annotations
@@ -32,8 +33,15 @@ def _temporary_zip() -> Path:
     return Path(handle.name)
 
 
+def _exportable(scan: Scan) -> None:
+    """`NotPossible` for a scan reserved by a job that has not begun: there is nothing of it to send yet."""
+    if scan.status == "queued":
+        raise NotPossible(f"scan {scan.id} is queued: job {scan.job_id} has not begun, so it has nothing to export yet")
+
+
 def export_dataset(archive: Archive, scan: Scan) -> Path:
     """The scan folder as a zip in the dataset format (the manifest made from the rows)."""
+    _exportable(scan)
     root = f"scan{scan.id:06d}"
     file = _temporary_zip()
     with zipfile.ZipFile(file, "w", zipfile.ZIP_STORED) as z:  # EXRs are compressed already
@@ -59,6 +67,7 @@ def export_bonn(
 ) -> Path:
     """The scan (or the dataset folder `folder`, a reconstruction of it) as a zip in the Bonn BTF database
     layout; `NotPossible` if two samples round to one name."""
+    _exportable(scan)
     file = _temporary_zip()
     try:
         with open(file, "wb") as out:

@@ -89,7 +89,8 @@ class Archive:
                 f"names, {', '.join(self.RESERVED)})"
             )
 
-    def scan_folder(self, scan_id: int) -> str:
+    @staticmethod
+    def scan_folder(scan_id: int) -> str:
         return f"scans/{scan_id:06d}"
 
     def write_image(self, folder: str, order: int, image: Image) -> tuple[str, str]:

@@ -1,6 +1,7 @@
 """The job state machine: one table of allowed transitions; anything else is an error with the reason.
 
 queued -> running -> completed | failed | cancelled; running <-> paused; queued or paused -> cancelled.
+A job's scan is reserved when it is queued, so both ids are known from the start: see SCAN_OPEN.
 """
 
 from __future__ import annotations
@@ -16,6 +17,9 @@ TRANSITIONS: dict[JobState, frozenset[JobState]] = {
     JobState.cancelled: frozenset(),
 }
 FINAL = frozenset(s for s, nexts in TRANSITIONS.items() if not nexts)
+# a scan whose job has not ended: reserved at submission ("queued"), then being taken; its folder is not a
+# finished dataset yet (no evaluation, reconstruction or export of it; its manifest is written when it ends)
+SCAN_OPEN = ("queued", "running", "paused")
 
 
 class IllegalTransition(ValueError):

@@ -226,7 +226,7 @@
   let rebuilt = $state<Reconstruction | null>(null);
   let rebuilding = $state(false);
   let rebuildMethod = $state<"auto" | "prior" | "interpolation">("auto");
-  const ended = $derived(!!scan && scan.status !== "running" && scan.status !== "paused");
+  const ended = $derived(!!scan && !["queued", "running", "paused"].includes(scan.status));
   $effect(() => {
     if (hemisphere && ended && scan?.reconstructed) api.reconstruction(scanId).then((r) => (rebuilt = r), () => (rebuilt = null));
   });
@@ -307,9 +307,13 @@
       {#if !denied("submit")}<button class="small" data-testid="edit" onclick={startEdit}>edit notes and tags</button>{/if}
     {/if}
     <div class="row">
-      <a href={fileUrl(`/api/scans/${scan.id}/export.zip`)} download data-testid="download-zip">dataset (zip)</a>
-      <a href={fileUrl(`/api/scans/${scan.id}/export`, { format: "ubo2003" })} download data-testid="download-ubo">Bonn layout (EXR)</a>
-      <a href={fileUrl(`/api/scans/${scan.id}/export`, { format: "ubo2003", images: "jpeg" })} download>Bonn layout (JPEG)</a>
+      {#if scan.status === "queued"}
+        <p class="muted" data-testid="scan-queued">Reserved for job {scan.job_id}, which has not begun: nothing to download yet.</p>
+      {:else}
+        <a href={fileUrl(`/api/scans/${scan.id}/export.zip`)} download data-testid="download-zip">dataset (zip)</a>
+        <a href={fileUrl(`/api/scans/${scan.id}/export`, { format: "ubo2003" })} download data-testid="download-ubo">Bonn layout (EXR)</a>
+        <a href={fileUrl(`/api/scans/${scan.id}/export`, { format: "ubo2003", images: "jpeg" })} download>Bonn layout (JPEG)</a>
+      {/if}
       {#if inPlane && samples.length}
         <a href={fileUrl(`/api/scans/${scan.id}/cylinder.png`)} download data-testid="download-cylinder-png">cylinder (PNG)</a>
         <a href={fileUrl(`/api/scans/${scan.id}/cylinder.exr`)} download>cylinder (EXR)</a>
