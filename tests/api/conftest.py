@@ -75,7 +75,7 @@ def make_api(
         config = None  # the embedded default rig
     else:
         assert config is not None
-        config.write_text(RIGS.format(time_scale=time_scale), encoding="utf-8")
+        config.write_text(settings.pop("rigs", RIGS).format(time_scale=time_scale), encoding="utf-8")
     s = Settings(
         database_url=db_url,
         archive=tmp_path / "archive",

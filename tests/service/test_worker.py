@@ -284,6 +284,7 @@ def test_the_heartbeat_holds_a_rig_only_when_its_controller_stays_silent(env: An
 
     rig.stage.status = status  # type: ignore[method-assign]
     worker = RigWorker(sessions, rig, archive, heartbeat_s=0.01)
+    worker.connected = True  # as `run` leaves it once the rig is prepared
     take_rig(sessions, "sim", worker.identity)
 
     def state_after(failures: int) -> str | None:

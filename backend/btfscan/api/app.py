@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import functools
 import logging
 import mimetypes
 import threading
@@ -88,7 +89,7 @@ class EmbeddedWorker(threading.Thread):
     RESTART_S = 5.0
 
     def __init__(self, worker: RigWorker) -> None:
-        super().__init__(name=f"worker-{worker.rig.name}", daemon=True)
+        super().__init__(name=f"worker-{worker.name}", daemon=True)
         self.worker = worker
         self.loop: asyncio.AbstractEventLoop | None = None
         self.ready = threading.Event()
@@ -102,18 +103,18 @@ class EmbeddedWorker(threading.Thread):
                     try:
                         await self.worker.run()
                     except RigTaken as e:
-                        log.error("the worker of rig %s does not start: %s", self.worker.rig.name, e)
+                        log.error("the worker of rig %s does not start: %s", self.worker.name, e)
                         return
                     except Exception:
-                        log.exception("the worker of rig %s failed; restarting it", self.worker.rig.name)
+                        log.exception("the worker of rig %s failed; restarting it", self.worker.name)
                         await self.worker.pause(self.RESTART_S)
             finally:
-                await self.worker.rig.stage.close()
+                await self.worker.close()
 
         try:
             asyncio.run(main())
         except Exception:
-            log.exception("the worker of rig %s stopped", self.worker.rig.name)
+            log.exception("the worker of rig %s stopped", self.worker.name)
         finally:
             self.ready.set()
 
@@ -144,7 +145,10 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         threads = []
         if settings.workers:
             for spec in specs.values():
-                thread = EmbeddedWorker(RigWorker(sessions, build_rig(spec), archive))
+                # the rig is opened by its worker, which tries again while it cannot be reached: one rig
+                # unplugged does not keep the server (and the other rigs) from starting
+                opened = functools.partial(build_rig, spec)
+                thread = EmbeddedWorker(RigWorker(sessions, opened, archive, name=spec.name))
                 thread.start()
                 threads.append(thread)
         app.state.btfscan = ServerState(settings, engine, sessions, archive, specs, hub, [t.name for t in threads])

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import functools
 import os
 import signal
 from pathlib import Path
@@ -36,14 +37,15 @@ def cmd_worker(a: argparse.Namespace) -> None:
     sessions = sessionmaker(engine, expire_on_commit=False)
     archive = Archive(a.archive)
     register_rig(sessions, spec)
-    worker = RigWorker(sessions, build_rig(spec), archive, poll_s=a.poll, report=lambda text: print(text, flush=True))
+    say = functools.partial(print, flush=True)
+    worker = RigWorker(sessions, functools.partial(build_rig, spec), archive, poll_s=a.poll, report=say, name=spec.name)
 
     async def main() -> None:
         loop = asyncio.get_running_loop()
         for sig in (signal.SIGINT, signal.SIGTERM):
             loop.add_signal_handler(sig, worker.stop)
         await worker.run(once=a.once)
-        await worker.rig.stage.close()
+        await worker.close()
 
     try:
         asyncio.run(main())

@@ -2,7 +2,8 @@
 and commands carried to the worker through the database (wherever it runs).
 
 Contract: `register_rig` writes the rig's configuration (kinds, soft limits, resolution, speeds, exposures);
-`rig_state` is what a client should show (offline when no worker has beaten for `OFFLINE_S`); `command`
+`rig_state` is what a client should show (offline when no worker has beaten for `OFFLINE_S`, or when its
+worker cannot reach it); `command`
 queues an order for the rig's worker and waits for its outcome; `hold` puts a rig in a state and says why.
 """
 
@@ -115,7 +116,7 @@ def rig_state(session: Session, row: RigRow) -> tuple[str, int | None]:
     job_id = job.id if job is not None else None
     if row.seen_at is None or (utcnow() - aware(row.seen_at)).total_seconds() > OFFLINE_S:
         return "offline", job_id
-    if row.state in HELD:
+    if row.state in HELD or row.state == "offline":  # offline: its worker runs, the rig does not answer it
         return row.state, job_id
     if job is not None:
         return job.state.value, job_id
@@ -131,6 +132,8 @@ def command(
         if row is None:
             raise KeyError(rig)
         if rig_state(s, row)[0] == "offline":
+            if row.state == "offline" and row.message and row.worker is not None:
+                raise RigBusy(f"rig {rig} is offline: {row.message}")
             raise RigBusy(f"rig {rig} has no worker running (last seen {row.seen_at or 'never'}); start one")
         c = RigCommand(rig=rig, kind=kind, args=args, by=by)
         s.add(c)

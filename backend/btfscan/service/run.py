@@ -4,7 +4,8 @@ Contract: `run_job` runs one claimed job to its end (or to a pause or cancel at 
 its state. Each image is on disk before its row is committed, its event is committed with the row, and a
 fresh sampler is told the stored samples first, so a worker killed at any moment resumes with no sample lost
 and none repeated. A retryable rig fault is retried (`samples.measure`) before the job fails; a rig fault holds
-the rig in error until an operator resets it.
+the rig in error until an operator resets it. A lost connection (the rig unplugged or powered off) pauses the
+job with the reason and raises `RigDropped`, for the worker to take the rig again when it is back.
 """
 
 from __future__ import annotations
@@ -19,7 +20,7 @@ from btfscan.geometry import Point
 from btfscan.plans import Plan, bind, plan_from_json
 from btfscan.reconstruction.quality import Estimate
 from btfscan.rig.calibrate import CalibrationError
-from btfscan.rig.errors import RigError
+from btfscan.rig.errors import ConnectionLost, RigError
 from btfscan.rig.rig import Measurement, Rig
 from btfscan.service.calibration import calibration_for
 from btfscan.service.camera_mode import Developing, SampleFailed
@@ -42,6 +43,10 @@ def _scan_for(session: Session, job: Job) -> Scan:
         scan.status, scan.started_at = "running", utcnow()
     session.commit()
     return scan
+
+
+class RigDropped(RuntimeError):
+    """The rig's connection was lost during a job; the job is paused with the reason (this error's message)."""
 
 
 async def run_job(
@@ -207,6 +212,9 @@ class _Run:
         try:
             async with self.lock:
                 m = await measure(self.session, rig, self.job, light, view, self.retries, self.developing is not None)
+        except ConnectionLost as e:  # unplugged or powered off: the job waits for the rig, paused with the reason
+            await landed(self.pending)
+            raise RigDropped(self._dropped(f"{type(e).__name__}: {e}")) from None
         except RigError as e:
             await landed(self.pending)
             self.fail_job(f"rig {rig.name}: {e}")
@@ -232,6 +240,24 @@ class _Run:
         if not visits.can_defer():  # the next point depends on what this sample showed
             await self._tell_all()
         return None
+
+    def _dropped(self, reason: str) -> str:
+        """The job paused (unless it ended or was paused meanwhile) and its scan too, both saying why; the
+        reason, for the worker to show on the rig."""
+        message = f"rig {self.rig.name} dropped out: {reason}; resume the job once the rig is back"
+        for _ in range(3):
+            self.session.refresh(self.job)
+            if self.job.state is not JobState.running:
+                break
+            with contextlib.suppress(JobMoved):
+                set_state(self.session, self.job, JobState.paused, message)
+                break
+        if self.job.state is JobState.cancelled:
+            finish_scan(self.session, self.scan, "cancelled", self.archive)
+        elif self.scan.status != "paused":
+            self.scan.status = "paused"
+        self.session.commit()
+        return reason
 
     def _judged(self, estimate: Estimate | None) -> None:
         """Record a batch's estimate on the scan (and say so); the target reached, once every view of the layout
