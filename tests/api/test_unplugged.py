@@ -99,7 +99,7 @@ def test_a_rig_that_drops_out_mid_scan_pauses_its_job_and_is_taken_again(db_url:
             device.close()  # unplugged mid-scan
             paused = api.wait(started["id"], "paused", "failed", timeout=30)
             assert paused["state"] == "paused"
-            assert paused["error"].startswith(f"rig bench dropped out: ConnectionLost: SHOT-304GS at socket://127.0.0")
+            assert paused["error"].startswith("rig bench dropped out: ConnectionLost: SHOT-304GS at socket://127.0.0")
             assert paused["error"].endswith("resume the job once the rig is back")
             kept = paused["done"]
             bench = until(lambda: (r := rig(api, "bench"))["message"] and r, "the rig's reason")
