@@ -4,8 +4,9 @@ with the reason and is taken again when it is back. Real SHOT-304GS wire protoco
 
 from __future__ import annotations
 
+import contextlib
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -41,6 +42,12 @@ size = 16
 PLAN = {"kind": "in-plane", "start": -30, "stop": 30, "resolution": 2, "light_offset": -10}
 
 
+@contextlib.contextmanager
+def lab(db_url: str, tmp_path: Path, url: str) -> Iterator[Api]:
+    """The server with a simulated rig `sim` and a SHOT-304GS rig `bench` at `url`."""
+    yield from make_api(db_url, tmp_path, rigs=RIGS.format(url=url))
+
+
 def until(check: Callable[[], Any], what: str, timeout: float = 30.0) -> Any:
     deadline = time.monotonic() + timeout
     while not (found := check()):
@@ -65,7 +72,7 @@ def test_a_rig_unplugged_at_start_is_offline_its_jobs_wait_and_it_is_taken_when_
     port = tmp_path / "ttyBENCH"  # what udev would name it: not there yet
     device = ShotSimulator(time_scale=0)
     try:
-        for api in make_api(db_url, tmp_path, rigs=RIGS.format(url=port)):  # it starts: before, startup failed
+        with lab(db_url, tmp_path, str(port)) as api:  # it starts: before, "Application startup failed"
             bench = until(lambda: (r := rig(api, "bench"))["message"] and r, "the reason on the offline rig")
             assert bench["state"] == "offline"
             assert f"SHOT-304GS at {port}: cannot open the port" in bench["message"]
@@ -92,7 +99,7 @@ def test_a_rig_that_drops_out_mid_scan_pauses_its_job_and_is_taken_again(db_url:
     device = ShotSimulator(time_scale=0.02)
     tcp = device.serve_tcp()
     try:
-        for api in make_api(db_url, tmp_path, rigs=RIGS.format(url=f"socket://127.0.0.1:{tcp}")):
+        with lab(db_url, tmp_path, f"socket://127.0.0.1:{tcp}") as api:
             until(lambda: rig(api, "bench")["state"] == "idle", "the bench rig connected")
             started = api.submit(rig="bench", plan=PLAN, n=12).json()
             until(lambda: job(api, started["id"])["done"] >= 3, "three samples")
