@@ -241,6 +241,18 @@ def test_a_hemisphere_scan(api: Api) -> None:
     assert not picture[0, 0].any()  # outside the sphere
     exr = api.client.get(f"/api/scans/{done['scan_id']}/sphere.exr?light=0,0&size=32", headers=viewer)
     assert exr.status_code == 200
+    spheres = api.client.app.state.btfscan.previews.spheres  # type: ignore[attr-defined]
+    for _ in range(spheres.RENDERS):  # as many renders as it takes at once are under way
+        spheres.slots.acquire()
+    try:
+        busy = api.client.get(f"/api/scans/{done['scan_id']}/sphere.png?light=20,40&size=64", headers=viewer)
+        assert (busy.status_code, busy.headers["retry-after"]) == (503, "2")
+        assert f"rendering {spheres.RENDERS} sphere previews already" in busy.json()["detail"]
+        again = api.client.get(f"/api/scans/{done['scan_id']}/sphere.png?light=45,90&size=96", headers=viewer)
+        assert again.status_code == 200  # one rendered before: from the cache, no render needed
+    finally:
+        for _ in range(spheres.RENDERS):
+            spheres.slots.release()
     bad = api.client.get(f"/api/scans/{done['scan_id']}/sphere.png?light=95,0", headers=viewer)
     assert (bad.status_code, bad.json()["field"]) == (422, "light")
 

@@ -3,14 +3,18 @@ what was stored, and the score of a scan against a dense one (transient rows: no
 
 from __future__ import annotations
 
+import threading
+import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
 
+from btfscan.evaluation.sphere import render_sphere
 from btfscan.hemisphere import HemispherePlan
 from btfscan.imaging import luminance, white_point
-from btfscan.service.errors import Invalid, NotPossible
+from btfscan.service.errors import Busy, Invalid, NotPossible
 from btfscan.service.previews import CylinderCache, SphereCache, WhiteCache, cylinder_score, exr_bytes, png
 from btfscan.store.archive import Archive
 from btfscan.store.models import Scan
@@ -140,3 +144,62 @@ def test_a_sphere_names_its_reconstructor_and_keeps_the_reconstruction(archive: 
         spheres.get(archive, elsewhere, (45.0, 0.0), 32, "prior")
     assert refused.value.field == "method"
     assert float(spheres.get(archive, elsewhere, (45.0, 0.0), 32, "auto").max()) > 0  # auto: the interpolation
+
+
+def test_a_large_sphere_is_a_bounded_render_enlarged(archive: Archive) -> None:
+    """Beyond RENDER_MAX px the work would grow as the size squared for a texture of 128 texels: the render is
+    made at RENDER_MAX and enlarged, once for every larger size, and stays close to the full render."""
+    plan = HemispherePlan.of("rings:30,60")
+    scan = Scan(id=1, folder=archive.scan_folder(1), plan=plan.to_json(), material="m", status="completed")
+    rows, cols = np.mgrid[0:128, 0:128]
+    for k, (light, view) in enumerate(list(plan.pairs)[::4]):  # a texture with structure over several texels
+        texture = (1 + 0.5 * np.sin(cols / 5.0 + k) * np.cos(rows / 7.0)) * (1 + k % 5 / 2)
+        add(archive, scan, k, light, view, np.repeat(texture[..., None], 3, axis=2).astype(np.float32))
+    spheres = SphereCache()
+    big = spheres.get(archive, scan, (30.0, 45.0), 1024)
+    assert big.shape == (1024, 1024, 3)
+    assert spheres.get(archive, scan, (30.0, 45.0), 600).shape == (600, 600, 3)
+    assert [k[-2] for k in spheres.renders] == [SphereCache.RENDER_MAX]  # one render for both sizes
+    full = render_sphere(spheres.interpolators[next(iter(spheres.interpolators))], (30.0, 45.0), 1024)
+    inside = full.sum(axis=2) > 0
+    error = np.abs(big - full)[inside].mean() / full[inside].mean()
+    assert error < 0.03, error  # measured 0.009 (on noise of one texel, 0.12: the texels' edges softened)
+
+
+def test_concurrent_spheres_of_a_scan_read_and_stack_its_images_once(
+    archive: Archive, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    plan = HemispherePlan.of("rings:45,45")
+    scan = scan_of(archive, 1, plan, list(plan.pairs)[:12], [1.0 + k / 4 for k in range(12)])
+    reads: list[str] = []
+    read = archive.read_image
+
+    def counted(folder: str, image: str) -> Any:
+        reads.append(image)
+        time.sleep(0.01)  # slow enough for every request to be in flight at once
+        return read(folder, image)
+
+    monkeypatch.setattr(archive, "read_image", counted)
+    spheres = SphereCache()
+    outcomes: list[object] = []
+
+    def one(k: int) -> None:
+        try:
+            outcomes.append(spheres.get(archive, scan, (10.0 * k, 30.0), 32).shape)
+        except Busy as e:
+            outcomes.append(e)
+
+    threads = [threading.Thread(target=one, args=(k,)) for k in range(8)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert sorted(reads) == sorted(s.image for s in scan.samples)  # each image read once for all eight
+    rendered = [o for o in outcomes if o == (32, 32, 3)]
+    refused = [o for o in outcomes if isinstance(o, Busy)]
+    assert len(rendered) + len(refused) == 8
+    assert len(rendered) >= 1
+    assert all(
+        str(e).startswith(f"the server is rendering {SphereCache.RENDERS} sphere previews already") for e in refused
+    )
+    assert len(spheres.interpolators) == 1  # one stack, shared

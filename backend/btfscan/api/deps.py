@@ -39,7 +39,7 @@ from btfscan.plans import Plan, bind, plan_from_json
 from btfscan.rig.config import RigSpec
 from btfscan.rig.errors import RigError
 from btfscan.rig.kinematics import Unreachable
-from btfscan.service.errors import Invalid, NotPossible, TooLarge
+from btfscan.service.errors import Busy, Invalid, NotPossible, TooLarge
 from btfscan.service.eta import RigModel, path_size
 from btfscan.service.evaluations import Evaluations
 from btfscan.service.events import EventHub
@@ -278,6 +278,7 @@ ERRORS: dict[type[Exception], int] = {
     TooLarge: 413,
     Invalid: 422,
     NotPossible: 409,
+    Busy: 503,
 }
 
 
@@ -370,7 +371,8 @@ def install_error_handlers(app: FastAPI) -> None:
     for kind, status in ERRORS.items():
 
         async def domain(request: Request, e: Exception, status: int = status) -> JSONResponse:
-            return error_body(status, str(e), getattr(e, "field", None), roots=roots_of(request))
+            headers = {"Retry-After": str(e.retry_after_s)} if isinstance(e, Busy) else None
+            return error_body(status, str(e), getattr(e, "field", None), headers, roots_of(request))
 
         app.add_exception_handler(kind, domain)
 

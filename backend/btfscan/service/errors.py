@@ -1,5 +1,6 @@
 """The errors the archive's services raise for a request they refuse, each mapped to one HTTP status in
-`btfscan.api.deps.ERRORS`: `Invalid` (422, naming the field), `TooLarge` (413), `NotPossible` (409).
+`btfscan.api.deps.ERRORS`: `Invalid` (422, naming the field), `TooLarge` (413), `NotPossible` (409), `Busy` (503,
+with Retry-After).
 """
 
 from __future__ import annotations
@@ -19,3 +20,11 @@ class TooLarge(Invalid):
 
 class NotPossible(RuntimeError):
     """Not possible with the object as it is now (a scan still running, one that is not dense)."""
+
+
+class Busy(RuntimeError):
+    """The server is doing as much of this work as it takes at once; `retry_after_s`: when to ask again."""
+
+    def __init__(self, detail: str, retry_after_s: int = 2) -> None:
+        super().__init__(detail)
+        self.retry_after_s = retry_after_s

@@ -13,7 +13,8 @@ import tempfile
 from collections import OrderedDict
 from dataclasses import dataclass, field
 from pathlib import Path
-from threading import Lock
+from threading import BoundedSemaphore, Lock
+from typing import Any, cast
 
 import numpy as np
 from PIL import Image as PILImage
@@ -28,7 +29,7 @@ from btfscan.reconstruction.base import Reconstruction, ReconstructionError
 from btfscan.reconstruction.interpolate import BTFInterpolator
 from btfscan.reconstruction.methods import METHODS, reconstruct
 from btfscan.reconstruction.prior import PriorError
-from btfscan.service.errors import Invalid, NotPossible
+from btfscan.service.errors import Busy, Invalid, NotPossible
 from btfscan.service.scans import position, scan_path, scan_plan
 from btfscan.store.archive import Archive
 from btfscan.store.models import Sample, Scan
@@ -111,30 +112,40 @@ class CylinderCache:
 
 
 class SphereCache:
-    """A hemisphere scan's sphere previews. The samples' images are kept per scan at the preview's texture
-    size (each read once, a live scan's new ones as they arrive; the few most recent scans), and the last
-    renders keyed by samples stored, light and size."""
+    """A hemisphere scan's sphere previews, bounded per request and in all. The samples' images are kept per
+    scan at the preview's texture size, stacked once and shared by every request (each image read once, a live
+    scan's new ones as they arrive; the few most recent scans); the last renders are keyed by samples stored,
+    light and rendered size. A render is at most `RENDER_MAX` px across (a larger size is that render
+    enlarged: the texture has `TEXTURE` texels), and at most `RENDERS` run at once: beyond, `Busy`."""
 
     TEXTURE = 128  # the texture the preview samples: the sphere shows each texel about once at 128 px
+    RENDER_MAX = 256  # px across rendered; beyond, the work grows as size squared and shows nothing more
+    RENDERS = 2  # renders at once (one per core here); another request is a 503 with Retry-After
     SCANS = 2
 
     def __init__(self) -> None:
         self.images: OrderedDict[tuple[str, int], dict[int, Image]] = OrderedDict()  # (archive, scan) -> order -> image
-        self.renders: OrderedDict[tuple[str, int, int, float, float, int, str], Image] = OrderedDict()
+        # what renders are made from, per (archive, scan, samples stored[, method]): the interpolator over the
+        # stacked images, a reconstruction of them
+        self.interpolators: OrderedDict[tuple[str, int, int], BTFInterpolator] = OrderedDict()
         self.reconstructions: OrderedDict[tuple[str, int, int, str], Reconstruction] = OrderedDict()
+        self.renders: OrderedDict[tuple[str, int, int, float, float, int, str], Image] = OrderedDict()
         self.lock = Lock()
+        self.slots = BoundedSemaphore(self.RENDERS)
+        self.scan_locks: dict[tuple[str, int], Lock] = {}  # one reader of a scan's images at a time
 
     def get(
         self, archive: Archive, scan: Scan, light: tuple[float, float], size: int, method: str = "interpolation"
     ) -> Image:
         """The sphere lit from `light`, `size` px across, from the samples stored so far, the pairs not measured
-        made by the reconstructor `method` (its reconstruction kept for the other lights and sizes)."""
+        made by the reconstructor `method` (what it builds kept for the other lights and sizes)."""
         which = (str(archive.root), scan.id)  # scan ids are an archive's own
-        key = (*which, len(scan.samples), *light, size, method)
+        rendered = min(size, self.RENDER_MAX)
+        key = (*which, len(scan.samples), *light, rendered, method)
         with self.lock:
             if key in self.renders:
                 self.renders.move_to_end(key)
-                return self.renders[key]
+                return enlarge(self.renders[key], size)
         plan = scan_plan(scan)
         if not isinstance(plan, HemispherePlan):
             raise NotPossible(f"scan {scan.id} is not a hemisphere scan; it has no sphere preview")
@@ -142,40 +153,62 @@ class SphereCache:
             raise NotPossible(f"scan {scan.id} has no samples yet")
         if method not in METHODS:
             raise Invalid(f"method: {method!r} is not one of {', '.join(METHODS)}", "method")
+        if not self.slots.acquire(blocking=False):
+            raise Busy(f"the server is rendering {self.RENDERS} sphere previews already; ask again in a moment")
+        try:
+            source = self._source(archive, scan, which, plan, method)
+            if isinstance(source, BTFInterpolator):
+                sphere = render_sphere(source, light, rendered)
+            else:
+                sphere = render_from(source, light, rendered)
+        finally:
+            self.slots.release()
         with self.lock:
-            known = dict(self.images.get(which, {}))
-        for s in scan.samples:
-            if s.order not in known:
-                image = archive.read_image(scan.folder, s.image)
-                known[s.order] = block_mean(image, max(1, min(image.shape[:2]) // self.TEXTURE))
-        samples = sorted(scan.samples, key=lambda s: s.order)
-        if method == "interpolation":
-            btf = BTFInterpolator([s.directions() for s in samples], [known[s.order] for s in samples])
-            sphere = render_sphere(btf, light, size)
-        else:
-            sphere = render_from(self._reconstruction(which, plan, samples, known, method), light, size)
-        with self.lock:
-            self.images[which] = known
-            self.images.move_to_end(which)
-            while len(self.images) > self.SCANS:
-                self.images.popitem(last=False)
             self.renders[key] = sphere
             while len(self.renders) > 16:
                 self.renders.popitem(last=False)
-        return sphere
+        return enlarge(sphere, size)
 
-    def _reconstruction(
-        self,
-        which: tuple[str, int],
-        plan: HemispherePlan,
-        samples: list[Sample],
-        known: dict[int, Image],
-        method: str,
-    ) -> Reconstruction:
-        key = (*which, len(samples), method)
+    def _source(
+        self, archive: Archive, scan: Scan, which: tuple[str, int], plan: HemispherePlan, method: str
+    ) -> BTFInterpolator | Reconstruction:
+        """What the spheres of this scan's samples are rendered from: the interpolator over their stacked images,
+        or the reconstruction `method` makes of them; built by one request, the others wait for it and share it."""
+        samples = sorted(scan.samples, key=lambda s: s.order)
+        kept: OrderedDict[Any, Any] = self.interpolators if method == "interpolation" else self.reconstructions
+        key: tuple[Any, ...] = (*which, len(samples)) if method == "interpolation" else (*which, len(samples), method)
         with self.lock:
-            if key in self.reconstructions:
-                return self.reconstructions[key]
+            scan_lock = self.scan_locks.setdefault(which, Lock())
+        with scan_lock:
+            with self.lock:
+                if key in kept:
+                    kept.move_to_end(key)
+                    return cast(BTFInterpolator | Reconstruction, kept[key])
+                known = dict(self.images.get(which, {}))
+            for s in samples:
+                if s.order not in known:
+                    image = archive.read_image(scan.folder, s.image)
+                    known[s.order] = block_mean(image, max(1, min(image.shape[:2]) // self.TEXTURE))
+            source: BTFInterpolator | Reconstruction
+            if method == "interpolation":
+                source = BTFInterpolator([s.directions() for s in samples], [known[s.order] for s in samples])
+            else:
+                source = self._reconstruction(plan, samples, known, method)
+            with self.lock:
+                self.images[which] = known
+                self.images.move_to_end(which)
+                while len(self.images) > self.SCANS:
+                    gone, _ = self.images.popitem(last=False)
+                    self.scan_locks.pop(gone, None)
+                kept[key] = source
+                while len(kept) > self.SCANS:
+                    kept.popitem(last=False)
+            return source
+
+    @staticmethod
+    def _reconstruction(
+        plan: HemispherePlan, samples: list[Sample], known: dict[int, Image], method: str
+    ) -> Reconstruction:
         try:
             positions = [int(plan.t_of(*s.directions())) for s in samples]
             rec = reconstruct(method, plan, positions, np.stack([known[s.order] for s in samples]))
@@ -184,11 +217,20 @@ class SphereCache:
             raise Invalid(f"method: {e}", "method") from None
         except (ValueError, ReconstructionError) as e:
             raise NotPossible(f"the scan's samples cannot be reconstructed by {method}: {e}") from None
-        with self.lock:
-            self.reconstructions[key] = rec
-            while len(self.reconstructions) > self.SCANS:
-                self.reconstructions.popitem(last=False)
         return rec
+
+
+def enlarge(image: Image, size: int) -> Image:
+    """`image` (square) at `size` px across, each channel resampled bilinearly; itself if it is that size."""
+    if image.shape[0] == size:
+        return image
+    channels = [
+        np.asarray(
+            PILImage.fromarray(np.ascontiguousarray(image[..., c])).resize((size, size), PILImage.Resampling.BILINEAR)
+        )
+        for c in range(image.shape[2])
+    ]
+    return np.stack(channels, axis=-1).astype(np.float32)
 
 
 @dataclass(frozen=True)
