@@ -57,7 +57,7 @@ def export_reconstruction(
     folder = state.reconstructions.done(state.archive, scan)
     root = f"scan{scan.id:06d}-reconstructed"
     if layout == "dataset":
-        file = export_folder(folder, root)
+        file = export_folder(state.archive, folder, root)
         name = f"{root}.zip"
     else:
         file = export_bonn(state.archive, scan, images, folder, root)

@@ -126,6 +126,7 @@ class Evaluations:
             lambda busy: (
                 f"{len(busy)} evaluations are running (scans {', '.join(map(str, busy))}); start this one after them"
             ),
+            evaluation_file(archive, scan),
         )
         threading.Thread(
             target=self._run,
@@ -172,7 +173,7 @@ class Evaluations:
             self.tasks.finish(scan_id, out, file)
         except Exception as e:  # reported on the evaluation, not lost on a thread: GET shows it
             log.exception("evaluation of scan %s failed", scan_id)
-            self.tasks.fail(scan_id, e, dataset.root)
+            self.tasks.fail(scan_id, e, dataset.root, file)
 
 
 def _sphere_scores(

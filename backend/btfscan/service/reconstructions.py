@@ -93,6 +93,7 @@ class Reconstructions:
             started,
             lambda r: f"{r.done} of its pairs done",
             lambda busy: f"scan {', '.join(map(str, busy))} is being reconstructed; start this one after it",
+            reconstruction_record(archive, scan),
         )
         archive.write_manifest(scan)  # the folder's manifest as the rows say (what the reconstruction reads)
         root = archive.resolve(scan.folder)
@@ -141,7 +142,7 @@ class Reconstructions:
         except Exception as e:  # reported on the reconstruction, not lost on a thread: GET shows it
             log.exception("reconstruction of scan %s failed", scan_id)
             shutil.rmtree(hidden, ignore_errors=True)
-            self.tasks.fail(scan_id, e, root)
+            self.tasks.fail(scan_id, e, root, record)
 
 
 def _reason(found: ReconstructionOut) -> str:

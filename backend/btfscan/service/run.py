@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import logging
 import time
 
 from sqlalchemy.orm import Session, sessionmaker
@@ -34,12 +35,17 @@ from btfscan.store.archive import Archive, ArchiveError
 from btfscan.store.models import Job, JobState, RigRow, Scan, utcnow
 from btfscan.store.states import FINAL
 
+log = logging.getLogger(__name__)
 
-def _scan_for(session: Session, job: Job) -> Scan:
+
+def _scan_for(session: Session, job: Job, archive: Archive) -> Scan:
     """The job's scan, reserved when it was queued (or, for a job queued before scans were reserved, a new
-    one), marked as begun."""
+    one), marked as begun; a folder left where it is to be written (a crashed import's) is moved aside first."""
     scan = job.scan if job.scan is not None else reserve_scan(session, job)
     if scan.status == "queued":
+        aside = archive.make_room(scan.folder)
+        if aside is not None:
+            log.warning("job %s: %s had no row (a crashed import's?); moved to %s", job.id, scan.folder, aside)
         scan.status, scan.started_at = "running", utcnow()
     session.commit()
     return scan
@@ -56,7 +62,7 @@ async def run_job(
         job = session.get(Job, job_id)
         if job is None:
             raise ValueError(f"no job {job_id}")
-        run = _Run(sessions, session, rig, archive, job, _scan_for(session, job), retries)
+        run = _Run(sessions, session, rig, archive, job, _scan_for(session, job, archive), retries)
         if not await run.prepare():
             return job.state
         return await run.samples()

@@ -9,10 +9,13 @@ server unpacked it.
 
 from __future__ import annotations
 
+import contextlib
 import json
+import logging
 import shutil
 import tempfile
 import zipfile
+from collections.abc import Iterator
 from pathlib import Path
 from typing import BinaryIO, Literal
 
@@ -22,15 +25,32 @@ from btfscan.dataset import MANIFEST, DatasetError, load_dataset, manifest
 from btfscan.imaging import mean_luminance
 from btfscan.service.errors import Invalid, NotPossible
 from btfscan.service.zipimport import check_manifest_names, keep_images, manifest_tags, manifest_text, unpack
-from btfscan.store.archive import Archive, sha256_file
+from btfscan.store.archive import Archive, process_tag, sha256_file
 from btfscan.store.models import Sample, Scan, utcnow
 from btfscan.ubo import UboError, export_ubo
 
+log = logging.getLogger(__name__)
 
-def _temporary_zip() -> Path:
-    handle = tempfile.NamedTemporaryFile(suffix=".zip", delete=False)  # noqa: SIM115 - the caller removes it
+
+def _temporary_zip(archive: Archive) -> Path:
+    """A new file for an export, in the archive's scratch folder under this process's name (start-up removes
+    what a killed process left there)."""
+    handle = tempfile.NamedTemporaryFile(  # noqa: SIM115 - the caller removes it
+        dir=archive.scratch("exports"), prefix=f"{process_tag()}~", suffix=".zip", delete=False
+    )
     handle.close()
     return Path(handle.name)
+
+
+@contextlib.contextmanager
+def _zip_to(archive: Archive) -> Iterator[Path]:
+    """A temporary zip for an export, removed if making it fails."""
+    file = _temporary_zip(archive)
+    try:
+        yield file
+    except BaseException:
+        file.unlink(missing_ok=True)
+        raise
 
 
 def _exportable(scan: Scan) -> None:
@@ -43,19 +63,17 @@ def export_dataset(archive: Archive, scan: Scan) -> Path:
     """The scan folder as a zip in the dataset format (the manifest made from the rows)."""
     _exportable(scan)
     root = f"scan{scan.id:06d}"
-    file = _temporary_zip()
-    with zipfile.ZipFile(file, "w", zipfile.ZIP_STORED) as z:  # EXRs are compressed already
+    with _zip_to(archive) as file, zipfile.ZipFile(file, "w", zipfile.ZIP_STORED) as z:  # EXRs are compressed
         z.writestr(f"{root}/{MANIFEST}", json.dumps(manifest(archive.dataset(scan)), indent=1) + "\n")
         for s in scan.samples:
             z.write(archive.resolve(f"{scan.folder}/{s.image}"), f"{root}/{s.image}")
     return file
 
 
-def export_folder(folder: Path, root: str) -> Path:
+def export_folder(archive: Archive, folder: Path, root: str) -> Path:
     """A dataset folder on disk (a reconstruction) as a zip in the dataset format, under `root/`."""
     dataset = load_dataset(folder)
-    file = _temporary_zip()
-    with zipfile.ZipFile(file, "w", zipfile.ZIP_STORED) as z:
+    with _zip_to(archive) as file, zipfile.ZipFile(file, "w", zipfile.ZIP_STORED) as z:
         z.write(folder / MANIFEST, f"{root}/{MANIFEST}")
         for s in dataset.samples:
             z.write(folder / s.image, f"{root}/{s.image}")
@@ -68,17 +86,13 @@ def export_bonn(
     """The scan (or the dataset folder `folder`, a reconstruction of it) as a zip in the Bonn BTF database
     layout; `NotPossible` if two samples round to one name."""
     _exportable(scan)
-    file = _temporary_zip()
-    try:
-        with open(file, "wb") as out:
-            dataset = load_dataset(folder) if folder is not None else archive.dataset(scan)
-            export_ubo(dataset, out, images, folder=root or f"scan{scan.id:06d}")
-    except UboError as e:
-        file.unlink(missing_ok=True)
-        raise NotPossible(f"scan {scan.id} cannot be named in the Bonn layout: {e}") from None
-    except BaseException:
-        file.unlink(missing_ok=True)
-        raise
+    with _zip_to(archive) as file:
+        try:
+            with open(file, "wb") as out:
+                dataset = load_dataset(folder) if folder is not None else archive.dataset(scan)
+                export_ubo(dataset, out, images, folder=root or f"scan{scan.id:06d}")
+        except UboError as e:
+            raise NotPossible(f"scan {scan.id} cannot be named in the Bonn layout: {e}") from None
     return file
 
 
@@ -96,9 +110,7 @@ def import_zip(
     """A dataset folder zip (or a Bonn database zip, as a dense hemisphere scan) as a new archived scan,
     committed. At most `limit` bytes unpacked; `material`, `notes` and `tags` (checked by the caller) replace
     the manifest's."""
-    incoming = archive.resolve("incoming")
-    incoming.mkdir(exist_ok=True)
-    with tempfile.TemporaryDirectory(dir=incoming) as tmp:
+    with tempfile.TemporaryDirectory(dir=archive.scratch("incoming"), prefix=f"{process_tag()}~") as tmp:
         root = unpack(upload, filename, Path(tmp), limit, material)  # a Bonn zip: converted
         check_manifest_names(root)
         try:
@@ -133,8 +145,9 @@ def import_zip(
         session.flush()
         scan.folder = archive.scan_folder(scan.id)
         target = archive.resolve(scan.folder)
-        if target.exists():
-            raise NotPossible(f"the archive already has a folder {scan.folder}; run the start-up reconciliation")
+        aside = archive.make_room(scan.folder)  # a crashed import's folder, no row's: never written beside
+        if aside is not None:
+            log.warning("import: %s had no row (a crashed import's?); moved to %s", scan.folder, aside)
         target.parent.mkdir(parents=True, exist_ok=True)
         for i, (s, lum) in enumerate(zip(dataset.samples, lums, strict=True)):
             session.add(

@@ -4,12 +4,19 @@ Contract: `write_image` puts an EXR in place atomically (temporary name, fsync, 
 and SHA-256, so the caller commits the row only for an image that is on disk; `resolve` never leaves the
 archive; `reconcile` finds images with no row and rows with no image, moves the first aside into the scan's
 `orphans/` folder (unfinished writes too) and marks the second as missing on the scan, and says what it did:
-nothing is deleted or dropped.
+nothing is deleted or dropped. With `unowned` (the server's start-up) it also moves a scan folder that no row
+has (a crashed import's) to the archive's `orphans/`, and removes the scratch files (`scratch`: imports being
+unpacked, exports being sent) of processes of this machine that are gone and those over a day old.
+`make_room` moves a stray folder out of the way before a new scan is written where it lies.
 """
 
 from __future__ import annotations
 
 import hashlib
+import os
+import shutil
+import socket
+import time
 from dataclasses import dataclass, field
 from pathlib import Path, PurePosixPath
 from typing import Any
@@ -39,19 +46,61 @@ def sha256_file(path: Path) -> str:
     return h.hexdigest()
 
 
+SCRATCH_KINDS = ("incoming", "exports")  # imports being unpacked, exports being sent: under the archive root
+SCRATCH_KEPT_S = 86_400.0  # another machine's scratch files are removed after a day (its process cannot be asked)
+STRAY_AGE_S = 60.0  # a scan folder with no row younger than this may be an import between its move and commit
+
+
+def _started(pid: int) -> str:
+    """When process `pid` started (clock ticks since boot, Linux), or "" where that cannot be read: with the pid
+    it names one process, where a pid alone is used again (a container's server is pid 1 at every start)."""
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+        return stat.rsplit(")", 1)[1].split()[19]
+    except (OSError, IndexError):
+        return ""
+
+
+def process_tag() -> str:
+    """This process, as its scratch files are named: host, pid and start time."""
+    return f"{socket.gethostname()}~{os.getpid()}~{_started(os.getpid())}"
+
+
+def process_gone(name: str, age_s: float = 0.0) -> bool:
+    """Whether the process a scratch entry or marker is named after (`process_tag()`) has ended: this machine's
+    asked, another machine's (or a name of no process) taken as gone once what it left is over a day old."""
+    host, pid, started, *_ = [*name.split("~"), "", "", ""]
+    if host == socket.gethostname() and pid.isdigit():
+        try:
+            os.kill(int(pid), 0)
+        except ProcessLookupError:
+            return True
+        except PermissionError:
+            return False
+        return bool(started) and started != _started(int(pid))  # the pid, used again by another process
+    return age_s > SCRATCH_KEPT_S
+
+
 @dataclass
 class Reconciliation:
     orphans: list[str] = field(default_factory=list)  # images that had no row, now under <scan>/orphans/
     missing: list[str] = field(default_factory=list)  # rows whose image is gone (scan marked)
+    strays: list[str] = field(default_factory=list)  # scan folders no row has, now under orphans/
+    cleaned: list[str] = field(default_factory=list)  # scratch files of ended processes, removed
 
     def __str__(self) -> str:
-        if not self.orphans and not self.missing:
-            return "archive consistent: every image has its row and every row its image"
+        if not self.orphans and not self.missing and not self.strays:
+            done = "archive consistent: every image has its row and every row its image"
+            return done + (f"; {len(self.cleaned)} left-over scratch file(s) removed" if self.cleaned else "")
         parts = []
         if self.orphans:
             parts.append(f"{len(self.orphans)} image(s) with no row moved to orphans/: {_some(self.orphans)}")
         if self.missing:
             parts.append(f"{len(self.missing)} sample row(s) whose image is missing: {_some(self.missing)}")
+        if self.strays:
+            parts.append(f"{len(self.strays)} scan folder(s) with no row moved to orphans/: {_some(self.strays)}")
+        if self.cleaned:
+            parts.append(f"{len(self.cleaned)} left-over scratch file(s) removed: {_some(self.cleaned)}")
         return "; ".join(parts)
 
 
@@ -139,6 +188,63 @@ class Archive:
         path = plan if isinstance(plan, InPlanePath | HemispherePlan) else None
         return Dataset(folder, scan.material, samples, path, extra)
 
+    def scratch(self, kind: str) -> Path:
+        """Where this process keeps its temporary files of `kind` (one of SCRATCH_KINDS), inside the archive (on
+        its disk, and found again after a crash); each entry's name begins with `process_tag()`."""
+        folder = self.root / kind
+        folder.mkdir(exist_ok=True)
+        return folder
+
+    def clean_scratch(self) -> list[str]:
+        """Remove the scratch entries of processes that have ended (and of others after a day); their names."""
+        removed = []
+        now = time.time()
+        for kind in SCRATCH_KINDS:
+            folder = self.root / kind
+            if not folder.is_dir():
+                continue
+            for entry in sorted(folder.iterdir()):
+                try:
+                    age = now - entry.lstat().st_mtime
+                except FileNotFoundError:
+                    continue
+                if process_gone(entry.name, age):
+                    if entry.is_dir() and not entry.is_symlink():
+                        shutil.rmtree(entry, ignore_errors=True)
+                    else:
+                        entry.unlink(missing_ok=True)
+                    removed.append(f"{kind}/{entry.name}")
+        return removed
+
+    def make_room(self, folder: str) -> str | None:
+        """Move whatever lies at a new scan's `folder` (a crashed import's, never a row's) to `orphans/`, so the
+        new scan is not written beside it; where it went, or None if nothing was there."""
+        target = self.resolve(folder)
+        if not target.exists():
+            return None
+        stamp = time.strftime("%Y%m%dT%H%M%S", time.gmtime())
+        aside = self.root / "orphans" / f"{PurePosixPath(folder).name}-{stamp}-{os.getpid()}"
+        aside.parent.mkdir(exist_ok=True)
+        target.replace(aside)
+        return str(aside.relative_to(self.root))
+
+    def _strays(self, session: Session) -> list[str]:
+        """Move the scan folders that no row has (older than STRAY_AGE_S) to `orphans/`; where each went."""
+        scans = self.root / "scans"
+        if not scans.is_dir():
+            return []
+        owned = set(session.scalars(select(Scan.folder)))
+        moved = []
+        now = time.time()
+        for entry in sorted(scans.iterdir()):
+            folder = f"scans/{entry.name}"
+            if folder in owned or not entry.is_dir() or now - entry.stat().st_mtime < STRAY_AGE_S:
+                continue
+            aside = self.make_room(folder)
+            if aside is not None:
+                moved.append(f"{folder} -> {aside}")
+        return moved
+
     def reconcile(self, session: Session, rig: str | None = None, unowned: bool = False) -> Reconciliation:
         """Check every scan (or only `rig`'s, or with `unowned` only those of no registered rig). A scan that a
         worker is writing must be checked by that worker alone: an image on disk whose row is about to commit
@@ -168,5 +274,8 @@ class Archive:
                 if note not in scan.notes:
                     scan.notes = f"{scan.notes}\n{note}".strip()
                 scan.status = "damaged"
+        if unowned:
+            report.strays = self._strays(session)
+            report.cleaned = self.clean_scratch()
         session.commit()
         return report
