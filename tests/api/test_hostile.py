@@ -377,9 +377,9 @@ def _zip_of(members: list[tuple[str, bytes]]) -> bytes:
 @pytest.mark.parametrize(
     ("members", "said"),
     [
-        ([("ds/" + "a" * 300 + ".exr", b"x")], "has a part of 304 bytes; at most 255"),
+        ([("ds/" + "a" * 300 + ".exr", b"x")], ": a part of 304 bytes; at most 255"),
         ([("ds/" + "a/" * 5000 + "x", b"x")], "(10,004 characters): a name of at most 1,024 characters"),
-        ([("ds/" + "a/" * 100 + "x", b"x")], "is 101 folders deep; at most 32"),
+        ([("ds/" + "a/" * 100 + "x", b"x")], ": 101 folders deep; at most 32"),
         ([("ds/x", b"x"), ("ds/x/y", b"y")], "'ds/x' is a file, and other members are inside it as a folder"),
         ([("ds/x/y", b"y"), ("ds/x", b"x")], "'ds/x' is in it twice, or as a file and a folder"),
         ([("ds/manifest.json", b"{}"), ("ds/manifest.json", b"{}")], "'ds/manifest.json' is in it twice"),

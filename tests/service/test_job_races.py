@@ -64,14 +64,12 @@ def work(sessions: sessionmaker[Session], stop: threading.Event, rng: random.Ran
                 continue
             time.sleep(rng.uniform(0, 0.002))
             s.refresh(job, ["state"])
-            if job.state is JobState.running:
+            if job.state is JobState.running:  # else cancelled or paused by the operator: nothing to run now
                 try:
                     set_state(s, job, JobState.completed)
                     s.commit()
                 except JobMoved:  # cancelled or paused meanwhile: the next claim takes it up (or not)
                     pass
-            elif job.state is JobState.cancelled:
-                pass  # ended by the operator: nothing to run
 
 
 def operator(sessions: sessionmaker[Session], archive: Archive, ids: list[int], rng: random.Random) -> None:

@@ -39,7 +39,7 @@ from btfscan.plans import Plan, bind, plan_from_json
 from btfscan.rig.config import RigSpec
 from btfscan.rig.errors import RigError
 from btfscan.rig.kinematics import Unreachable
-from btfscan.service.errors import Busy, Invalid, NotPossible, TooLarge
+from btfscan.service.errors import Busy, Invalid, NotPossible, TooLarge, shorten
 from btfscan.service.eta import RigModel, path_size
 from btfscan.service.evaluations import Evaluations
 from btfscan.service.events import EventHub
@@ -296,14 +296,12 @@ def echo(value: object) -> str:
         return ""
     if isinstance(value, list | tuple):
         return f" (got a list of {len(value):,} items)"
-    shown = repr(value)
-    if len(shown) > MAX_ECHO:
-        return f" (got {shown[: MAX_ECHO - 20]}... {len(shown):,} characters)"
-    return f" (got {shown})"
+    return f" (got {shorten(repr(value), MAX_ECHO, MAX_ECHO - 20)})"
 
 
 OBJECT_AT = re.compile(r"<([\w.]+) object at 0x[0-9a-fA-F]+>")
-TEMPORARY = re.compile(r"[^\s'\"(]*/tmp[a-z0-9_]{8}/(?:(?:dataset|bonn|clean)/)?")  # tempfile's folders
+# tempfile's folders: the system's (tmpXXXXXXXX) and the archive's scratch ones (named after their process)
+TEMPORARY = re.compile(r"[^\s'\"(]*/(?:tmp|[^/\s'\"(]*~)[a-z0-9_]{8}/(?:(?:dataset|bonn|clean)/)?")
 
 
 def scrub(detail: str, roots: Sequence[str] = ()) -> str:

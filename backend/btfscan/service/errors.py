@@ -6,6 +6,12 @@ with Retry-After).
 from __future__ import annotations
 
 
+def shorten(text: str, most: int = 120, kept: int = 80) -> str:
+    """`text` as it is, or when longer than `most` its first `kept` characters and its length: what a message
+    shows of a value it refuses (a name, a repr), never the whole of a long one."""
+    return text if len(text) <= most else f"{text[:kept]}... ({len(text):,} characters)"
+
+
 class Invalid(ValueError):
     """What was sent cannot be used; `field` names the part of the request that is wrong."""
 

@@ -22,6 +22,7 @@ from btfscan.materials.family import PREFIX, family_seed
 from btfscan.plans import Plan, bind, plan_from_json
 from btfscan.rig.kinematics import AXIS_NAMES, Kinematics
 from btfscan.sampling import STRATEGIES
+from btfscan.service.errors import shorten
 from btfscan.service.events import publish
 from btfscan.store.archive import Archive
 from btfscan.store.models import Job, JobState, RigRow, Scan, utcnow
@@ -37,10 +38,7 @@ class JobInvalid(ValueError):
         if isinstance(value, dict | list | tuple):  # a plan is named, not repeated back as a Python literal
             super().__init__(f"{field}: not allowed; {allowed}")
         else:
-            shown = repr(value)
-            if len(shown) > 120:
-                shown = f"{shown[:100]}... ({len(shown):,} characters)"
-            super().__init__(f"{field}: {shown} is not allowed; {allowed}")
+            super().__init__(f"{field}: {shorten(repr(value), 120, 100)} is not allowed; {allowed}")
         self.field = field
 
 

@@ -88,6 +88,20 @@ def shown(name: str) -> str:
     return repr(name) if len(name) <= 120 else f"{name[:80]!r}... ({len(name):,} characters)"
 
 
+def name_problem(name: str) -> str | None:
+    """What keeps a file system from taking `name` (a `/`-separated path), or None: its length, its depth, a
+    part over MAX_PART_BYTES bytes."""
+    parts = name.rstrip("/").split("/")
+    if len(name) > MAX_NAME_CHARS:
+        return f"a name of at most {MAX_NAME_CHARS:,} characters"
+    if len(parts) > MAX_DEPTH + 1:
+        return f"{len(parts) - 1:,} folders deep; at most {MAX_DEPTH}"
+    long = [p for p in parts if len(p.encode()) > MAX_PART_BYTES]
+    if long:
+        return f"a part of {len(long[0].encode()):,} bytes; at most {MAX_PART_BYTES}, which file systems take"
+    return None
+
+
 def check_names(infos: list[zipfile.ZipInfo]) -> None:
     """Every member's name before anything is unpacked: not too many members, each name of parts a file system
     takes and not too deep, none twice, and no file where another member needs a folder (`x` beside `x/y`)."""
@@ -97,19 +111,10 @@ def check_names(infos: list[zipfile.ZipInfo]) -> None:
     folders: set[str] = set()
     for info in infos:
         name = info.filename.rstrip("/")
-        if len(info.filename) > MAX_NAME_CHARS:
-            raise refuse(f"the zip member {shown(info.filename)}: a name of at most {MAX_NAME_CHARS:,} characters")
+        problem = name_problem(info.filename)
+        if problem is not None:
+            raise refuse(f"the zip member {shown(info.filename)}: {problem}")
         parts = name.split("/")
-        if len(parts) > MAX_DEPTH + 1:
-            raise refuse(
-                f"the zip member {shown(info.filename)} is {len(parts) - 1:,} folders deep; at most {MAX_DEPTH}"
-            )
-        long = [p for p in parts if len(p.encode()) > MAX_PART_BYTES]
-        if long:
-            raise refuse(
-                f"the zip member {shown(info.filename)} has a part of {len(long[0].encode()):,} bytes; "
-                f"at most {MAX_PART_BYTES}"
-            )
         if name in files or (not info.is_dir() and name in folders):
             raise refuse(f"the zip member {shown(info.filename)} is in it twice, or as a file and a folder")
         (folders if info.is_dir() else files).add(name)
@@ -148,14 +153,9 @@ def check_manifest_names(root: Path) -> None:
         image = sample.get("image") if isinstance(sample, dict) else None
         if not isinstance(image, str):
             continue
-        parts = image.split("/")
-        if len(image) > MAX_NAME_CHARS or len(parts) > MAX_DEPTH + 1:
-            raise refuse(f"the manifest's sample {i}: image {shown(image)} is longer or deeper than a name may be")
-        if any(len(part.encode()) > MAX_PART_BYTES for part in parts):
-            raise refuse(
-                f"the manifest's sample {i}: image {shown(image)} has a part over {MAX_PART_BYTES} bytes, which no "
-                "file system takes"
-            )
+        problem = name_problem(image)
+        if problem is not None:
+            raise refuse(f"the manifest's sample {i}: image {shown(image)}: {problem}")
 
 
 def extract_member(archive: zipfile.ZipFile, info: zipfile.ZipInfo, root: Path) -> None:
