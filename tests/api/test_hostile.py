@@ -430,6 +430,8 @@ def test_messages_are_scrubbed_of_the_servers_folders_and_addresses(tmp_path: Pa
     cases = {
         f"{root}/scans/000109/0001.exr: not readable": "scans/000109/0001.exr: not readable",
         f"{root}/incoming/tmpab_cd12z/dataset/manifest.json: bad": "manifest.json: bad",
+        f"{root}/incoming/lab-pc~4711~889~ab_cd12z/bonn/x.jpg: bad": "x.jpg: bad",  # a scratch folder's
+        f"writing {root}/exports/lab-pc~4711~889~k3j4h5l6.zip failed": "writing the export's temporary zip failed",
         "cannot identify image file <_io.BytesIO object at 0x7f65643dddf0>": "cannot identify image file <BytesIO>",
         f"writing {temp}/tmpk3j4h5l6.zip failed": "writing tmpk3j4h5l6.zip failed",
         f"{temp}/elsewhere/partial.zip is gone": "partial.zip is gone",

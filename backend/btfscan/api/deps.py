@@ -302,6 +302,7 @@ def echo(value: object) -> str:
 OBJECT_AT = re.compile(r"<([\w.]+) object at 0x[0-9a-fA-F]+>")
 # tempfile's folders: the system's (tmpXXXXXXXX) and the archive's scratch ones (named after their process)
 TEMPORARY = re.compile(r"[^\s'\"(]*/(?:tmp|[^/\s'\"(]*~)[a-z0-9_]{8}/(?:(?:dataset|bonn|clean)/)?")
+EXPORTING = re.compile(r"[^\s'\"(]*exports/[^/\s'\"(]*~[a-z0-9_]{8}\.zip")  # an export's zip being made
 
 
 def scrub(detail: str, roots: Sequence[str] = ()) -> str:
@@ -312,6 +313,7 @@ def scrub(detail: str, roots: Sequence[str] = ()) -> str:
     for root in sorted((r for r in roots if len(r) > 1), key=len, reverse=True):
         detail = detail.replace(root.rstrip("/") + "/", "").replace(root, ".")
     detail = TEMPORARY.sub("", detail)
+    detail = EXPORTING.sub("the export's temporary zip", detail)
     temp = re.escape(tempfile.gettempdir().rstrip("/") + "/")
     return re.sub(temp + r"[^\s'\"]*", lambda m: PurePosixPath(m[0]).name, detail)
 
