@@ -14,6 +14,7 @@ import pytest
 import btfscan.service.evaluations as evaluations_module
 from btfscan.evaluation import report
 from btfscan.hemisphere import HemispherePlan
+from btfscan.rig.kinematics import Kinematics
 from btfscan.service.errors import Invalid, NotPossible
 from btfscan.service.evaluations import MAX_EVALUATIONS, EvaluationOut, Evaluations, evaluation_file
 from btfscan.store.archive import Archive
@@ -70,7 +71,7 @@ def test_what_cannot_be_evaluated_is_refused_before_any_work(archive: Archive) -
         evaluations.start(archive, dense, ["oracle"], [3], False)
     assert refused.value.field == "strategies"
     with pytest.raises(Invalid, match="ns: 10 is not between 2 and 9") as refused:
-        evaluations.start(archive, dense, ["uniform"], None, False)  # the in-plane defaults: 10 .. 40
+        evaluations.start(archive, dense, ["uniform"], [10], False)
     assert refused.value.field == "ns"
     with pytest.raises(NotPossible, match="scan 2 is not dense: it has 2 of the 9 points of its path"):
         evaluations.start(archive, in_plane(archive, 2, [-20.0, 20.0]), ["uniform"], [2], False)
@@ -154,3 +155,28 @@ def test_the_api_names_every_reconstructor() -> None:
     from btfscan.reconstruction.methods import METHODS
 
     assert get_args(MethodName) == tuple(METHODS)
+
+
+def test_the_default_sample_counts_are_those_that_fit_the_scan(archive: Archive) -> None:
+    dense = in_plane(archive, 1, EVERY_T)  # 9 points: the in-plane defaults 10 .. 40 do not fit
+    evaluations = Evaluations()
+    started = evaluations.start(archive, dense, ["uniform"], None, False)  # before: "ns: 10 is not between 2 and 9"
+    assert started.of == 1
+    done = finished(evaluations, archive, dense)
+    assert (done.state, [s.n for s in done.scores]) == ("done", [4])
+
+
+def test_a_hemisphere_scan_complete_over_the_pairs_its_rig_reaches_is_evaluated(archive: Archive) -> None:
+    plan = HemispherePlan.of("rings:45,45")
+    reached = plan.on_rig(Kinematics())  # the light arm cannot stand on the camera: those pairs are left out
+    assert 0 < len(reached.pairs) < len(plan.pairs)
+    scan = scan_of(archive, 1, plan, list(reached.pairs), [1.0 + k / 9 for k in range(len(reached.pairs))])
+    scan.rig = "sim"
+    evaluations = Evaluations()
+    with pytest.raises(NotPossible, match=f"it has {len(reached.pairs)} of the {len(plan.pairs)} pairs"):
+        evaluations.start(archive, scan, ["uniform"], [4], False)  # its rig's reach not known: not dense
+    evaluations.start(archive, scan, ["uniform"], [4], False, reach=Kinematics())  # before: refused so
+    done = finished(evaluations, archive, scan)
+    assert done.state == "done", done.error
+    assert [s.n for s in done.scores] == [4]
+    assert 0.0 < done.scores[0].ssim <= 1.0

@@ -20,7 +20,9 @@ def run_evaluation(scan_id: DbId, body: EvaluationIn, _: Operator, state: State,
     the cylinder (in-plane) or the sphere (hemisphere). Answers at once (202) with the evaluation running;
     GET this address for its progress and, once done, its scores."""
     scan = scan_row(session, scan_id)
-    return state.evaluations.start(state.archive, scan, list(body.strategies), body.ns, body.flip, body.method)
+    spec = state.specs.get(scan.rig) if scan.rig is not None else None  # its rig's reach, if it is configured
+    reach = spec.kinematics if spec is not None else None
+    return state.evaluations.start(state.archive, scan, list(body.strategies), body.ns, body.flip, body.method, reach)
 
 
 @router.get("/scans/{scan_id:id}/evaluation", response_model=EvaluationOut)

@@ -10,6 +10,7 @@ The records are the API's bodies too (`EvaluationOut`, `ScoreOut`): what is stor
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import threading
 from collections.abc import Callable, Iterable, Iterator
@@ -22,7 +23,8 @@ from pydantic import BaseModel, Field
 from btfscan.dataset import Dataset, DatasetError, DenseScan
 from btfscan.evaluation.report import evaluate
 from btfscan.evaluation.sphere import DenseHemisphere, budgets, evaluate_hemisphere
-from btfscan.hemisphere import HemispherePlan
+from btfscan.hemisphere import HemispherePlan, Reach
+from btfscan.plans import bind
 from btfscan.reconstruction.methods import DEFAULT as DEFAULT_METHOD
 from btfscan.reconstruction.methods import METHODS
 from btfscan.sampling import STRATEGIES
@@ -80,8 +82,10 @@ class Evaluations:
         ns: list[int] | None,
         with_flip: bool,
         method: str = DEFAULT_METHOD,
+        reach: Reach | None = None,
     ) -> EvaluationOut:
-        """Check the scan and the request, then score in the background; the evaluation as it starts."""
+        """Check the scan and the request, then score in the background; the evaluation as it starts. `reach`:
+        what the scan's rig reaches, so a hemisphere scan complete over those pairs is evaluated over them."""
         if scan.status in SCAN_OPEN:
             raise NotPossible(f"scan {scan.id} is {scan.status}; evaluate it once it is complete")
         for st in strategies:
@@ -94,11 +98,18 @@ class Evaluations:
                 plan = dataset.in_plane_path()
             except DatasetError as e:
                 raise NotPossible(f"scan {scan.id} cannot be evaluated: {e}") from None
+        what = "pairs of its hemisphere plan" if isinstance(plan, HemispherePlan) else "points of its path"
+        if isinstance(plan, HemispherePlan) and reach is not None and len(dataset.samples) != len(plan.pairs):
+            reached = bind(plan, reach)  # complete over the pairs its rig reaches: dense as far as it can be
+            assert isinstance(reached, HemispherePlan)
+            if len(dataset.samples) == len(reached.pairs):
+                plan, what = reached, f"pairs of its plan that rig {scan.rig} reaches"
+                dataset = dataclasses.replace(dataset, path=reached)
         size = len(plan.pairs) if isinstance(plan, HemispherePlan) else plan.grid.size
         if len(dataset.samples) != size:
-            what = "pairs of its hemisphere plan" if isinstance(plan, HemispherePlan) else "points of its path"
             raise NotPossible(f"scan {scan.id} is not dense: it has {len(dataset.samples)} of the {size} {what}")
-        default = budgets(plan) if isinstance(plan, HemispherePlan) else NS
+        # the defaults that fit: a 17-point path is evaluated at 10 samples, not refused for its 20, 30 and 40
+        default = budgets(plan) if isinstance(plan, HemispherePlan) else [n for n in NS if n < size] or [size // 2]
         counts = sorted(set(ns if ns is not None else default))
         for n in counts:
             if not 2 <= n <= size:
