@@ -128,9 +128,10 @@ bench: setup postgres
 soak: setup
 	$(BIN)/python bench/soak.py
 
-# schemathesis over every operation with 200 cases each (`make test` runs 10 each)
+# schemathesis over every operation with 200 cases each, and 200 hostile dataset zips of each kind (`make test`
+# runs 10 of each)
 fuzz: setup
-	BTFSCAN_FUZZ_EXAMPLES=200 $(BIN)/pytest tests/api/test_fuzz.py -q
+	BTFSCAN_FUZZ_EXAMPLES=200 $(BIN)/pytest tests/api/test_fuzz.py tests/api/test_fuzz_imports.py -q
 
 # the whole Python suite N times in a row (default 5), stopping at the first failure: a flaky test shows here
 N ?= 5
