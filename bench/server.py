@@ -9,6 +9,9 @@ results/benchmarks.md). Not a test: nothing is asserted.
 - plans: long plans (a 6,561-pair hemisphere, explicit lists of 5,000 and 6,561 pairs): submit, estimate, job GET,
   and the worker's per-sample read of its job.
 - watchers: 100 WebSocket clients watching one running job on a real server; delivery and delay.
+- load: a real server running a hemisphere scan while anonymous-looking clients ask for sphere previews of it
+  (4 loops of 1024 px, each a new light) or estimates of 10,000-pair plans (4 loops): the worker's sample
+  interval and /api/health's latency in each phase, beside a quiet phase.
 """
 
 from __future__ import annotations
@@ -383,9 +386,125 @@ async def _watch(
         return delays, counts
 
 
+def bench_load(kinds: list[str], phase_s: float = 20.0, loops: int = 4) -> None:
+    import httpx
+
+    from btfscan.hemisphere import HemispherePlan
+
+    print(f"a running hemisphere scan under load (ubo81 x rings:30,60, 64 px, time_scale 0.1; {phase_s:g} s a phase):")
+    pairs = list(HemispherePlan.of("ubo81", "rings:10,80").on_rig(Kinematics()).pairs)  # 15,180 distinct
+    directions = [
+        {"light": {"theta": a.theta, "phi": a.phi}, "view": {"theta": b.theta, "phi": b.phi}} for a, b in pairs
+    ][:10_000]
+    with tempfile.TemporaryDirectory() as tmp, database("sqlite", Path(tmp)) as url:
+        upgrade(url)
+        engine = make_engine(url)
+        with Session(engine) as s:
+            key = create_key(s, "bench", Role.operator)[1]
+        engine.dispose()
+        config = Path(tmp) / "rigs.toml"
+        config.write_text(
+            '[[rig]]\nname = "sim"\nexposures_ms = [0.25, 1, 4]\n[rig.stage]\nkind = "simulated"\n'
+            'time_scale = 0.1\n[rig.camera]\nkind = "virtual"\nmaterial = "green-resin"\nsize = 64\n',
+            encoding="utf-8",
+        )
+        port = free_port()
+        base = f"http://127.0.0.1:{port}"
+        cmd = [EXE, "serve", "--port", str(port), "--url", url, "--archive", f"{tmp}/archive"]
+        server = subprocess.Popen([*cmd, "--config", str(config), "--log-level", "warning"])
+        headers = {"Authorization": f"Bearer {key}"}
+        try:
+            deadline = time.monotonic() + 60
+            while True:
+                try:
+                    if httpx.get(f"{base}/api/health").is_success:
+                        break
+                except httpx.HTTPError:
+                    time.sleep(0.1)
+                if time.monotonic() > deadline:
+                    raise RuntimeError("server did not start")
+            rings = {"theta_step": 30.0, "theta_max": 60.0}
+            body = {"rig": "sim", "plan": {"kind": "hemisphere", "lights": "ubo81", "views": rings}, "n": 1000}
+            body |= {"material": "green-resin", "strategy": "uniform"}
+            job = httpx.post(f"{base}/api/jobs", json=body, headers=headers).json()
+            while httpx.get(f"{base}/api/jobs/{job['id']}", headers=headers).json()["done"] < 20:
+                time.sleep(0.2)
+            estimate = {"rig": "sim", "plan": {"kind": "directions", "directions": directions}, "n": 30}
+            estimate |= {"material": "x"}
+            phases: dict[str, Callable[[httpx.Client, random.Random], int] | None] = {
+                "quiet": None,
+                f"{loops} loops of sphere.png?size=1024": lambda c, rng: (
+                    c.get(
+                        f"/api/scans/{job['scan_id']}/sphere.png",
+                        params={"size": 1024, "light": f"{rng.uniform(0, 80):.2f},{rng.uniform(0, 360):.2f}"},
+                    ).status_code
+                ),
+                f"{loops} loops of 10,000-pair estimates": lambda c, _: (
+                    c.post("/api/jobs/estimate", json=estimate).status_code
+                ),
+            }
+            for name, request in phases.items():
+                intervals, health, statuses = _load_phase(base, headers, job["id"], request, loops, phase_s)
+                answered = ", ".join(f"{n} x {code}" for code, n in sorted(statuses.items())) or "-"
+                print(
+                    f"  {name:36s} sample interval median {1000 * statistics.median(intervals):6.0f} ms "
+                    f"({len(intervals)} samples); /api/health p50 {pct(health, 50):6.1f} ms  p95 "
+                    f"{pct(health, 95):6.1f} ms  max {max(health):7.1f} ms; requests: {answered}"
+                )
+        finally:
+            server.send_signal(signal.SIGINT)
+            server.wait(60)
+
+
+def _load_phase(
+    base: str,
+    headers: dict[str, str],
+    job_id: int,
+    request: Callable[[Any, random.Random], int] | None,
+    loops: int,
+    seconds: float,
+) -> tuple[list[float], list[float], dict[int, int]]:
+    """The job's sample intervals and /api/health's latencies (ms) while `loops` threads send `request`."""
+    import threading
+
+    import httpx
+
+    stop = threading.Event()
+    statuses: dict[int, int] = {}
+
+    def loop(k: int) -> None:
+        rng = random.Random(k)
+        with httpx.Client(base_url=base, headers=headers, timeout=120) as c:
+            while not stop.is_set():
+                code = request(c, rng) if request is not None else 0
+                statuses[code] = statuses.get(code, 0) + 1
+
+    threads = [threading.Thread(target=loop, args=(k,)) for k in range(loops if request is not None else 0)]
+    started = datetime.now(UTC)
+    for t in threads:
+        t.start()
+    health = []
+    end = time.monotonic() + seconds
+    with httpx.Client(base_url=base, timeout=60) as c:
+        while time.monotonic() < end:
+            t0 = time.perf_counter()
+            c.get("/api/health")
+            health.append(1000 * (time.perf_counter() - t0))
+            time.sleep(0.1)
+    finished = datetime.now(UTC)
+    stop.set()
+    for t in threads:
+        t.join()
+    events = httpx.get(f"{base}/api/jobs/{job_id}/events", params={"samples": "true"}, headers=headers).json()
+    times = sorted(datetime.fromisoformat(e["at"]) for e in events if e["kind"] == "sample")
+    inside = [t for t in times if started <= t <= finished]
+    intervals = [(b - a).total_seconds() for a, b in itertools.pairwise(inside)] or [float("nan")]
+    return intervals, health, statuses
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__)
-    p.add_argument("--only", choices=["pipeline", "archive", "plans", "watchers"])
+    p.add_argument("--only", choices=["pipeline", "archive", "plans", "watchers", "load"])
     p.add_argument("--sqlite-only", action="store_true")
     a = p.parse_args()
     kinds = ["sqlite"] if a.sqlite_only else ["sqlite", "postgresql"]
@@ -394,6 +513,7 @@ def main() -> None:
         "archive": bench_archive,
         "plans": bench_plans,
         "watchers": bench_watchers,
+        "load": bench_load,
     }
     with recorded(f"server-{a.only}" if a.only else "server"):
         for name, bench in benches.items():
