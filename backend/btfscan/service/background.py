@@ -63,6 +63,12 @@ class Tasks(Generic[R]):
             marker.write_text(json.dumps({"by": process_tag(), "task": started.model_dump(mode="json")}))
             self.current[scan_id] = started
 
+    def ended(self, scan_id: int, **change: Any) -> R:
+        """The running task as it will be stored, changed so; not shown as such until `finish` has written it
+        (a client that sees it done finds its record and its files in place)."""
+        with self.lock:
+            return self.current[scan_id].model_copy(update=change)
+
     def update(self, scan_id: int, **change: Any) -> R:
         with self.lock:
             self.current[scan_id] = self.current[scan_id].model_copy(update=change)

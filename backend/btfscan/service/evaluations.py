@@ -180,7 +180,7 @@ class Evaluations:
                     ScoreOut(strategy=s.strategy, n=s.n, ssim=s.ssim, flip=s.flip, samples=list(s.samples))
                     for s in evaluation.scores
                 ]
-            out = self.tasks.update(scan_id, state="done", done=len(scores), scores=scores)
+            out = self.tasks.ended(scan_id, state="done", done=len(scores), scores=scores)
             self.tasks.finish(scan_id, out, file)
         except Exception as e:  # reported on the evaluation, not lost on a thread: GET shows it
             log.exception("evaluation of scan %s failed", scan_id)

@@ -131,7 +131,7 @@ class Reconstructions:
             shutil.rmtree(hidden, ignore_errors=True)  # a crashed run's leftovers
             written = reconstruct_dataset(root, hidden, method, counted)
             load_dataset(hidden)  # what is offered reads back
-            out = self.tasks.update(scan_id, state="done", done=written.pairs, made_by=written.method)
+            out = self.tasks.ended(scan_id, state="done", done=written.pairs, made_by=written.method)
             old = folder.with_name(f".{FOLDER}.old")
             shutil.rmtree(old, ignore_errors=True)
             if folder.exists():
