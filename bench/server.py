@@ -304,44 +304,53 @@ def free_port() -> int:
         return int(s.getsockname()[1])
 
 
-def bench_watchers(kinds: list[str], watchers: int = 100, n: int = 40) -> None:
+@contextmanager
+def bench_server(kind: str, time_scale: float) -> Iterator[tuple[str, str]]:
+    """`btfscan serve` on a free port over a scratch database of `kind`, with one simulated rig `sim` (64 px at
+    `time_scale`), until it answers; (its address, an operator key). Stopped with SIGINT afterwards."""
     import httpx
+
+    with tempfile.TemporaryDirectory() as tmp, database(kind, Path(tmp)) as url:
+        upgrade(url)
+        engine = make_engine(url)
+        with Session(engine) as s:
+            key = create_key(s, "bench", Role.operator)[1]
+        engine.dispose()
+        config = Path(tmp) / "rigs.toml"
+        config.write_text(
+            '[[rig]]\nname = "sim"\nexposures_ms = [0.25, 1, 4]\n[rig.stage]\nkind = "simulated"\n'
+            f'time_scale = {time_scale}\n[rig.camera]\nkind = "virtual"\nmaterial = "green-resin"\nsize = 64\n',
+            encoding="utf-8",
+        )
+        port = free_port()
+        base = f"http://127.0.0.1:{port}"
+        cmd = [EXE, "serve", "--port", str(port), "--url", url, "--archive", f"{tmp}/archive"]
+        server = subprocess.Popen([*cmd, "--config", str(config), "--log-level", "warning"])
+        try:
+            deadline = time.monotonic() + 60
+            while True:
+                try:
+                    if httpx.get(f"{base}/api/health").is_success:
+                        break
+                except httpx.HTTPError:
+                    time.sleep(0.1)
+                if time.monotonic() > deadline:
+                    raise RuntimeError("server did not start")
+            yield base, key
+        finally:
+            server.send_signal(signal.SIGINT)
+            server.wait(60)
+
+
+def bench_watchers(kinds: list[str], watchers: int = 100, n: int = 40) -> None:
 
     print(f"{watchers} WebSocket watchers of one running job (n = {n}, 64 px, time_scale 0.02), real server:")
     for kind in kinds:
-        with tempfile.TemporaryDirectory() as tmp, database(kind, Path(tmp)) as url:
-            upgrade(url)
-            engine = make_engine(url)
-            with Session(engine) as s:
-                key = create_key(s, "bench", Role.operator)[1]
-            engine.dispose()
-            config = Path(tmp) / "rigs.toml"
-            config.write_text(
-                '[[rig]]\nname = "sim"\nexposures_ms = [0.25, 1, 4]\n[rig.stage]\nkind = "simulated"\n'
-                'time_scale = 0.02\n[rig.camera]\nkind = "virtual"\nmaterial = "green-resin"\nsize = 64\n',
-                encoding="utf-8",
-            )
-            port = free_port()
-            base = f"http://127.0.0.1:{port}"
-            cmd = [EXE, "serve", "--port", str(port), "--url", url, "--archive", f"{tmp}/archive"]
-            server = subprocess.Popen([*cmd, "--config", str(config), "--log-level", "warning"])
-            try:
-                deadline = time.monotonic() + 60
-                while True:
-                    try:
-                        if httpx.get(f"{base}/api/health").is_success:
-                            break
-                    except httpx.HTTPError:
-                        time.sleep(0.1)
-                    if time.monotonic() > deadline:
-                        raise RuntimeError("server did not start")
-                headers = {"Authorization": f"Bearer {key}"}
-                plan = InPlanePath().to_json()
-                body = {"rig": "sim", "plan": plan, "n": n, "material": "green-resin", "strategy": "adaptive"}
-                delays, counts = asyncio.run(_watch(base, key, headers, body, watchers))
-            finally:
-                server.send_signal(signal.SIGINT)
-                server.wait(60)
+        with bench_server(kind, 0.02) as (base, key):
+            headers = {"Authorization": f"Bearer {key}"}
+            plan = InPlanePath().to_json()
+            body = {"rig": "sim", "plan": plan, "n": n, "material": "green-resin", "strategy": "adaptive"}
+            delays, counts = asyncio.run(_watch(base, key, headers, body, watchers))
         complete = sum(1 for c in counts if c == n)
         print(
             f"  {kind:10s} {complete}/{watchers} watchers got all {n} sample events; delay from commit to client: "
@@ -396,64 +405,36 @@ def bench_load(kinds: list[str], phase_s: float = 20.0, loops: int = 4) -> None:
     directions = [
         {"light": {"theta": a.theta, "phi": a.phi}, "view": {"theta": b.theta, "phi": b.phi}} for a, b in pairs
     ][:10_000]
-    with tempfile.TemporaryDirectory() as tmp, database("sqlite", Path(tmp)) as url:
-        upgrade(url)
-        engine = make_engine(url)
-        with Session(engine) as s:
-            key = create_key(s, "bench", Role.operator)[1]
-        engine.dispose()
-        config = Path(tmp) / "rigs.toml"
-        config.write_text(
-            '[[rig]]\nname = "sim"\nexposures_ms = [0.25, 1, 4]\n[rig.stage]\nkind = "simulated"\n'
-            'time_scale = 0.1\n[rig.camera]\nkind = "virtual"\nmaterial = "green-resin"\nsize = 64\n',
-            encoding="utf-8",
-        )
-        port = free_port()
-        base = f"http://127.0.0.1:{port}"
-        cmd = [EXE, "serve", "--port", str(port), "--url", url, "--archive", f"{tmp}/archive"]
-        server = subprocess.Popen([*cmd, "--config", str(config), "--log-level", "warning"])
+    with bench_server("sqlite", 0.1) as (base, key):
         headers = {"Authorization": f"Bearer {key}"}
-        try:
-            deadline = time.monotonic() + 60
-            while True:
-                try:
-                    if httpx.get(f"{base}/api/health").is_success:
-                        break
-                except httpx.HTTPError:
-                    time.sleep(0.1)
-                if time.monotonic() > deadline:
-                    raise RuntimeError("server did not start")
-            rings = {"theta_step": 30.0, "theta_max": 60.0}
-            body = {"rig": "sim", "plan": {"kind": "hemisphere", "lights": "ubo81", "views": rings}, "n": 1000}
-            body |= {"material": "green-resin", "strategy": "uniform"}
-            job = httpx.post(f"{base}/api/jobs", json=body, headers=headers).json()
-            while httpx.get(f"{base}/api/jobs/{job['id']}", headers=headers).json()["done"] < 20:
-                time.sleep(0.2)
-            estimate = {"rig": "sim", "plan": {"kind": "directions", "directions": directions}, "n": 30}
-            estimate |= {"material": "x"}
-            phases: dict[str, Callable[[httpx.Client, random.Random], int] | None] = {
-                "quiet": None,
-                f"{loops} loops of sphere.png?size=1024": lambda c, rng: (
-                    c.get(
-                        f"/api/scans/{job['scan_id']}/sphere.png",
-                        params={"size": 1024, "light": f"{rng.uniform(0, 80):.2f},{rng.uniform(0, 360):.2f}"},
-                    ).status_code
-                ),
-                f"{loops} loops of 10,000-pair estimates": lambda c, _: (
-                    c.post("/api/jobs/estimate", json=estimate).status_code
-                ),
-            }
-            for name, request in phases.items():
-                intervals, health, statuses = _load_phase(base, headers, job["id"], request, loops, phase_s)
-                answered = ", ".join(f"{n} x {code}" for code, n in sorted(statuses.items())) or "-"
-                print(
-                    f"  {name:36s} sample interval median {1000 * statistics.median(intervals):6.0f} ms "
-                    f"({len(intervals)} samples); /api/health p50 {pct(health, 50):6.1f} ms  p95 "
-                    f"{pct(health, 95):6.1f} ms  max {max(health):7.1f} ms; requests: {answered}"
-                )
-        finally:
-            server.send_signal(signal.SIGINT)
-            server.wait(60)
+        rings = {"theta_step": 30.0, "theta_max": 60.0}
+        body = {"rig": "sim", "plan": {"kind": "hemisphere", "lights": "ubo81", "views": rings}, "n": 1000}
+        body |= {"material": "green-resin", "strategy": "uniform"}
+        job = httpx.post(f"{base}/api/jobs", json=body, headers=headers).json()
+        while httpx.get(f"{base}/api/jobs/{job['id']}", headers=headers).json()["done"] < 20:
+            time.sleep(0.2)
+        estimate = {"rig": "sim", "plan": {"kind": "directions", "directions": directions}, "n": 30}
+        estimate |= {"material": "x"}
+        phases: dict[str, Callable[[httpx.Client, random.Random], int] | None] = {
+            "quiet": None,
+            f"{loops} loops of sphere.png?size=1024": lambda c, rng: (
+                c.get(
+                    f"/api/scans/{job['scan_id']}/sphere.png",
+                    params={"size": 1024, "light": f"{rng.uniform(0, 80):.2f},{rng.uniform(0, 360):.2f}"},
+                ).status_code
+            ),
+            f"{loops} loops of 10,000-pair estimates": lambda c, _: (
+                c.post("/api/jobs/estimate", json=estimate).status_code
+            ),
+        }
+        for name, request in phases.items():
+            intervals, health, statuses = _load_phase(base, headers, job["id"], request, loops, phase_s)
+            answered = ", ".join(f"{n} x {code}" for code, n in sorted(statuses.items())) or "-"
+            print(
+                f"  {name:36s} sample interval median {1000 * statistics.median(intervals):6.0f} ms "
+                f"({len(intervals)} samples); /api/health p50 {pct(health, 50):6.1f} ms  p95 "
+                f"{pct(health, 95):6.1f} ms  max {max(health):7.1f} ms; requests: {answered}"
+            )
 
 
 def _load_phase(
