@@ -122,6 +122,7 @@ class SphereCache:
     RENDER_MAX = 256  # px across rendered; beyond, the work grows as size squared and shows nothing more
     RENDERS = 2  # renders at once (one per core here); another request is a 503 with Retry-After
     SCANS = 2
+    SCAN_LOCKS = 16
 
     def __init__(self) -> None:
         self.images: OrderedDict[tuple[str, int], dict[int, Image]] = OrderedDict()  # (archive, scan) -> order -> image
@@ -132,7 +133,9 @@ class SphereCache:
         self.renders: OrderedDict[tuple[str, int, int, float, float, int, str], Image] = OrderedDict()
         self.lock = Lock()
         self.slots = BoundedSemaphore(self.RENDERS)
-        self.scan_locks: dict[tuple[str, int], Lock] = {}  # one reader of a scan's images at a time
+        # one reader of a scan's images at a time: a fixed set of locks, a scan's chosen by its key's hash (two
+        # scans may share one and take turns; nothing to add or evict)
+        self.scan_locks = [Lock() for _ in range(self.SCAN_LOCKS)]
 
     def get(
         self, archive: Archive, scan: Scan, light: tuple[float, float], size: int, method: str = "interpolation"
@@ -177,9 +180,7 @@ class SphereCache:
         samples = sorted(scan.samples, key=lambda s: s.order)
         kept: OrderedDict[Any, Any] = self.interpolators if method == "interpolation" else self.reconstructions
         key: tuple[Any, ...] = (*which, len(samples)) if method == "interpolation" else (*which, len(samples), method)
-        with self.lock:
-            scan_lock = self.scan_locks.setdefault(which, Lock())
-        with scan_lock:
+        with self.scan_locks[hash(which) % self.SCAN_LOCKS]:
             with self.lock:
                 if key in kept:
                     kept.move_to_end(key)
@@ -198,8 +199,7 @@ class SphereCache:
                 self.images[which] = known
                 self.images.move_to_end(which)
                 while len(self.images) > self.SCANS:
-                    gone, _ = self.images.popitem(last=False)
-                    self.scan_locks.pop(gone, None)
+                    self.images.popitem(last=False)
                 kept[key] = source
                 while len(kept) > self.SCANS:
                     kept.popitem(last=False)

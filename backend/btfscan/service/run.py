@@ -14,6 +14,7 @@ import asyncio
 import contextlib
 import logging
 import time
+from collections.abc import Callable
 
 from sqlalchemy.orm import Session, sessionmaker
 
@@ -96,14 +97,19 @@ class _Run:
 
     def fail_job(self, message: str) -> None:
         """The job failed with `message`, unless it ended meanwhile (an operator's cancel stands)."""
+        self._move_job(JobState.failed, message, lambda state: state in FINAL)
+
+    def _move_job(self, to: JobState, message: str, stays: Callable[[JobState], bool]) -> None:
+        """Set the job `to` with `message` over whatever state it is in now, unless `stays` says that state
+        stands (an operator acted meanwhile): a write that lost to another is read again and tried again."""
         for _ in range(3):
             self.session.refresh(self.job)
-            if self.job.state in FINAL:
+            if stays(self.job.state):
                 return
             with contextlib.suppress(JobMoved):  # paused or cancelled under us: read it again
-                set_state(self.session, self.job, JobState.failed, message)
+                set_state(self.session, self.job, to, message)
                 return
-        raise JobMoved(self.job.id, self.job.state, JobState.failed, self.job.state)
+        raise JobMoved(self.job.id, self.job.state, to, self.job.state)
 
     async def prepare(self) -> bool:
         """The plan as this rig runs it, the sampler told the stored samples, the camera ready; False if the
@@ -251,13 +257,7 @@ class _Run:
         """The job paused (unless it ended or was paused meanwhile) and its scan too, both saying why; the
         reason, for the worker to show on the rig."""
         message = f"rig {self.rig.name} dropped out: {reason}; resume the job once the rig is back"
-        for _ in range(3):
-            self.session.refresh(self.job)
-            if self.job.state is not JobState.running:
-                break
-            with contextlib.suppress(JobMoved):
-                set_state(self.session, self.job, JobState.paused, message)
-                break
+        self._move_job(JobState.paused, message, lambda state: state is not JobState.running)
         if self.job.state is JobState.cancelled:
             finish_scan(self.session, self.scan, "cancelled", self.archive)
         elif self.scan.status != "paused":

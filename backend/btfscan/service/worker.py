@@ -76,6 +76,7 @@ class RigWorker:
         self.reconnect_s = reconnect_s
         self.connected = False  # the rig answered its preparation and has not dropped out since
         self.lost: str | None = None  # why the connected rig dropped out (the heartbeat's or a job's finding)
+        self.offline_reason = "not connected yet"  # why the rig is offline, as last shown on it
         self.identity = f"{socket.gethostname()}:{os.getpid()}"
         self.report = report  # where the start-up reconciliation of the rig's scans is said
         self.current: asyncio.Task[JobState] | None = None
@@ -88,13 +89,8 @@ class RigWorker:
     def rig(self) -> Rig:
         """The connected rig; `RigOffline` (a `RigError`: a command fails with it) while it is not."""
         if self._rig is None or not self.connected:
-            raise RigOffline(f"rig {self.name} is offline: {self._offline_reason()}")
+            raise RigOffline(f"rig {self.name} is offline: {self.offline_reason}")
         return self._rig
-
-    def _offline_reason(self) -> str:
-        with self.sessions() as s:
-            row = s.get(RigRow, self.name)
-            return (row.message if row is not None else None) or "not connected yet"
 
     def stop(self) -> None:
         self._stopping.set()
@@ -182,6 +178,7 @@ class RigWorker:
     def _mark_offline(self, reason: str) -> None:
         """The rig shows offline with `reason` (a held rig stays held: it still needs an operator's reset)."""
         log.warning("rig %s is offline: %s", self.name, reason)
+        self.offline_reason = reason
         with self.sessions() as s:
             row = s.get(RigRow, self.name)
             if row is not None and row.state not in HELD:
