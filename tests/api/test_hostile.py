@@ -26,12 +26,15 @@ import uvicorn
 from fastapi import FastAPI
 from starlette.websockets import WebSocketDisconnect
 
+from btfscan.api import routes_jobs
 from btfscan.api.app import create_app
 from btfscan.api.deps import scrub
 from btfscan.api.logs import RedactKeys, redact
 from btfscan.api.schemas import STRATEGY_NAMES
 from btfscan.dataset import write_dataset
 from btfscan.geometry import InPlanePath
+from btfscan.hemisphere import HemispherePlan
+from btfscan.rig.kinematics import Kinematics
 from btfscan.sampling import STRATEGIES
 from btfscan.store.archive import Archive
 from tests.api.conftest import PLAN, Api, make_api
@@ -363,6 +366,35 @@ def test_a_refused_value_is_never_echoed_back_in_bulk(idle_api: Api) -> None:
     r = idle_api.client.post("/api/jobs/estimate", json=body, headers=idle_api.auth("viewer"))
     assert r.status_code == 422
     assert len(r.content) < 400
+
+
+def test_a_long_plan_is_checked_in_the_work_process_as_it_would_be_here(
+    idle_api: Api, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    pairs = list(HemispherePlan.of("ubo81", "ubo81").on_rig(Kinematics()).pairs)[:3000]
+    directions = [
+        {"light": {"theta": a.theta, "phi": a.phi}, "view": {"theta": b.theta, "phi": b.phi}} for a, b in pairs
+    ]
+    long = {"rig": "sim", "material": "m", "n": 30, "plan": {"kind": "directions", "directions": directions}}
+    wrong = json.loads(json.dumps(long))
+    wrong["plan"]["directions"][2500]["view"]["theta"] = 95
+    viewer = idle_api.auth("viewer")
+    assert len(json.dumps(long)) > routes_jobs.INLINE_BYTES
+    offloaded = [idle_api.client.post("/api/jobs/estimate", json=b, headers=viewer) for b in (long, wrong)]
+    monkeypatch.setattr(routes_jobs, "INLINE_BYTES", 1 << 30)  # the same requests checked on a request thread
+    here = [idle_api.client.post("/api/jobs/estimate", json=b, headers=viewer) for b in (long, wrong)]
+    assert [r.status_code for r in offloaded] == [200, 422]
+    assert [r.json() for r in offloaded] == [r.json() for r in here]
+    assert offloaded[0].json()["points"] == 3000
+    assert offloaded[1].json()["field"] == "plan.directions.2500.view.theta"
+    monkeypatch.undo()
+    offload = idle_api.client.app.state.btfscan.offload  # type: ignore[attr-defined]
+    monkeypatch.setitem(offload.limits, "estimate", 0)  # as if four long plans were being checked
+    busy = idle_api.client.post("/api/jobs/estimate", json=long, headers=viewer)
+    assert (busy.status_code, busy.headers["retry-after"]) == (503, "2")
+    assert "estimating 0 long plans already" in busy.json()["detail"]
+    short = {"rig": "sim", "material": "m", "n": 10, "plan": PLAN}
+    assert idle_api.client.post("/api/jobs/estimate", json=short, headers=viewer).status_code == 200  # not waiting
 
 
 def _zip_of(members: list[tuple[str, bytes]]) -> bytes:

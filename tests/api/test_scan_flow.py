@@ -241,18 +241,25 @@ def test_a_hemisphere_scan(api: Api) -> None:
     assert not picture[0, 0].any()  # outside the sphere
     exr = api.client.get(f"/api/scans/{done['scan_id']}/sphere.exr?light=0,0&size=32", headers=viewer)
     assert exr.status_code == 200
-    spheres = api.client.app.state.btfscan.previews.spheres  # type: ignore[attr-defined]
-    for _ in range(spheres.RENDERS):  # as many renders as it takes at once are under way
-        spheres.slots.acquire()
+    offload = api.client.app.state.btfscan.offload  # type: ignore[attr-defined]
+    renders = offload.limits["sphere"]
+    offload.limits["sphere"] = 0  # as if as many renders as it takes at once were under way
     try:
         busy = api.client.get(f"/api/scans/{done['scan_id']}/sphere.png?light=20,40&size=64", headers=viewer)
         assert (busy.status_code, busy.headers["retry-after"]) == (503, "2")
-        assert f"rendering {spheres.RENDERS} sphere previews already" in busy.json()["detail"]
-        again = api.client.get(f"/api/scans/{done['scan_id']}/sphere.png?light=45,90&size=96", headers=viewer)
-        assert again.status_code == 200  # one rendered before: from the cache, no render needed
+        assert "rendering 0 sphere previews already" in busy.json()["detail"]
     finally:
-        for _ in range(spheres.RENDERS):
-            spheres.slots.release()
+        offload.limits["sphere"] = renders
+
+    async def no_render(*_: object, **__: object) -> bytes:
+        raise AssertionError("rendered again")
+
+    offload.run = no_render
+    try:
+        again = api.client.get(f"/api/scans/{done['scan_id']}/sphere.png?light=45,90&size=96", headers=viewer)
+        assert (again.status_code, again.content) == (200, sphere.content)  # made before: sent as it was
+    finally:
+        del offload.run
     bad = api.client.get(f"/api/scans/{done['scan_id']}/sphere.png?light=95,0", headers=viewer)
     assert (bad.status_code, bad.json()["field"]) == (422, "light")
 

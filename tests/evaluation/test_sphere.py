@@ -10,7 +10,8 @@ import pytest
 
 from btfscan.cli import main
 from btfscan.dataset import DatasetError, load_dataset
-from btfscan.evaluation.sphere import DenseHemisphere, score_samples, sphere_pixels
+from btfscan.evaluation import sphere
+from btfscan.evaluation.sphere import DenseHemisphere, render_sphere, score_samples, sphere_pixels
 from btfscan.exr import read_exr
 
 
@@ -51,6 +52,25 @@ def dense(tmp_path_factory: pytest.TempPathFactory) -> Path:
     out = tmp_path_factory.mktemp("hemi") / "dense"
     assert main(["simulate", "random:1002", str(out), "--plan", "rings:40,80", "--size", "16"]) == 0
     return out
+
+
+def test_a_render_made_in_chunks_is_the_render_made_at_once_and_stops_when_cancelled(
+    dense: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    scan = DenseHemisphere.from_dataset(load_dataset(dense))
+    btf = scan.interpolator(scan.replay("uniform", 40))
+    whole = render_sphere(btf, (30.0, 45.0), 64)
+    monkeypatch.setattr(sphere, "CHUNK", 97)  # thousands of lit pixels: many chunks, the last one short
+    assert np.array_equal(render_sphere(btf, (30.0, 45.0), 64), whole)
+    checks = []
+
+    def cancelled() -> bool:
+        checks.append(1)
+        return len(checks) == 5
+
+    with pytest.raises(sphere.RenderCancelled):
+        render_sphere(btf, (30.0, 45.0), 64, cancelled=cancelled)
+    assert len(checks) == 5  # stopped at the check that said so
 
 
 def test_the_score_is_one_for_the_whole_scan_and_lower_for_a_few(dense: Path) -> None:

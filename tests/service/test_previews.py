@@ -11,7 +11,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-from btfscan.evaluation.sphere import render_sphere
+from btfscan.evaluation.sphere import RenderCancelled, render_sphere
 from btfscan.hemisphere import HemispherePlan
 from btfscan.imaging import luminance, white_point
 from btfscan.service.errors import Busy, Invalid, NotPossible
@@ -203,3 +203,23 @@ def test_concurrent_spheres_of_a_scan_read_and_stack_its_images_once(
         str(e).startswith(f"the server is rendering {SphereCache.RENDERS} sphere previews already") for e in refused
     )
     assert len(spheres.interpolators) == 1  # one stack, shared
+
+
+def test_a_sphere_render_whose_caller_left_stops_and_keeps_nothing(archive: Archive) -> None:
+    plan = HemispherePlan.of("rings:30,60")
+    pairs = list(plan.pairs)[::5]
+    scan = scan_of(archive, 1, plan, pairs, [1.0 + (k % 7) / 3 for k in range(len(pairs))])
+    spheres = SphereCache()
+    for method in ("interpolation", "prior"):
+        asked = []
+
+        def cancelled(asked: list[int] = asked) -> bool:
+            asked.append(1)
+            return len(asked) > 3  # after three images read
+
+        with pytest.raises(RenderCancelled):
+            spheres.get(archive, scan, (45.0, 0.0), 64, method, cancelled)
+        assert len(asked) == 4  # not asked again: it stopped
+    assert (spheres.renders, spheres.interpolators, spheres.reconstructions) == ({}, {}, {})
+    whole = spheres.get(archive, scan, (45.0, 0.0), 64, "interpolation", lambda: False)
+    assert float(whole.max()) > 0

@@ -151,11 +151,13 @@ def create_app(settings: Settings | None = None) -> FastAPI:
                 thread = EmbeddedWorker(RigWorker(sessions, opened, archive, name=spec.name))
                 thread.start()
                 threads.append(thread)
-        app.state.btfscan = ServerState(settings, engine, sessions, archive, specs, hub, [t.name for t in threads])
+        state = ServerState(settings, engine, sessions, archive, specs, hub, [t.name for t in threads])
+        app.state.btfscan = state
         try:
             yield
         finally:
             await hub.stop()
+            await asyncio.to_thread(state.offload.close)
             for thread in threads:
                 await asyncio.to_thread(thread.shutdown)
             engine.dispose()

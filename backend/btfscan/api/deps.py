@@ -44,6 +44,7 @@ from btfscan.service.eta import RigModel, path_size
 from btfscan.service.evaluations import Evaluations
 from btfscan.service.events import EventHub
 from btfscan.service.jobs import JobInvalid, JobMoved
+from btfscan.service.offload import Offload
 from btfscan.service.previews import Previews
 from btfscan.service.reconstructions import Reconstructions
 from btfscan.service.rigs import RigBusy
@@ -100,6 +101,7 @@ class ServerState:
     evaluations: Evaluations = field(default_factory=Evaluations)  # the running and failed ones
     reconstructions: Reconstructions = field(default_factory=Reconstructions)  # likewise
     previews: Previews = field(default_factory=Previews)  # white points, cylinders, spheres
+    offload: Offload = field(default_factory=Offload)  # the work process: sphere previews, long plans' checks
 
     def __post_init__(self) -> None:
         self.models = {name: RigModel.of_spec(spec) for name, spec in self.specs.items()}
@@ -289,6 +291,19 @@ MAX_ECHO = 80  # characters of a refused value shown back in a 422
 MAX_DETAIL = 2_000  # characters of any error's detail: a message never carries a request's bulk back
 
 
+def validation_problem(errors: Sequence[Any]) -> tuple[str, str]:
+    """What a 422 says of pydantic's `errors` (the first, and how many more), and the field it names."""
+    first = errors[0] if errors else {"loc": (), "msg": "invalid request"}
+    raw = [str(p) for p in first.get("loc", ()) if p not in ("body", "query", "path")]
+    raw = [p if len(p) <= MAX_ECHO // 2 else f"{p[: MAX_ECHO // 2 - 3]}..." for p in raw]  # the request's keys
+    # a tagged union (the plan) puts its tag in the location: plan.in-plane.resolution -> plan.resolution
+    loc = [p for i, p in enumerate(raw) if not (i > 0 and raw[i - 1] == "plan" and p in PLAN_KINDS)]
+    where = ".".join(loc) or "request"
+    shown = echo(first.get("input"))
+    more = f"; and {len(errors) - 1} more problem(s)" if len(errors) > 1 else ""
+    return f"{where}: {first.get('msg', 'invalid')}{shown}{more}", where
+
+
 def echo(value: object) -> str:
     """What a 422 shows of the value it refuses: a short scalar as written, else only its kind and size, never
     the value itself (a 14 MB list refused is not sent back)."""
@@ -348,16 +363,8 @@ def install_error_handlers(app: FastAPI) -> None:
 
     @app.exception_handler(RequestValidationError)
     async def invalid(_: Request, e: RequestValidationError) -> JSONResponse:
-        errors = e.errors()
-        first = errors[0] if errors else {"loc": (), "msg": "invalid request"}
-        raw = [str(p) for p in first.get("loc", ()) if p not in ("body", "query", "path")]
-        raw = [p if len(p) <= MAX_ECHO // 2 else f"{p[: MAX_ECHO // 2 - 3]}..." for p in raw]  # the request's keys
-        # a tagged union (the plan) puts its tag in the location: plan.in-plane.resolution -> plan.resolution
-        loc = [p for i, p in enumerate(raw) if not (i > 0 and raw[i - 1] == "plan" and p in PLAN_KINDS)]
-        where = ".".join(loc) or "request"
-        shown = echo(first.get("input"))
-        more = f"; and {len(errors) - 1} more problem(s)" if len(errors) > 1 else ""
-        return error_body(422, f"{where}: {first.get('msg', 'invalid')}{shown}{more}", where)
+        detail, where = validation_problem(e.errors())
+        return error_body(422, detail, where)
 
     @app.exception_handler(StarletteHTTPException)
     async def http_error(request: Request, e: StarletteHTTPException) -> JSONResponse:

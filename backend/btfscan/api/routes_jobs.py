@@ -2,13 +2,17 @@
 
 from __future__ import annotations
 
+import json
+import os
 from typing import Annotated, Any
 
-from fastapi import APIRouter, Query
+from fastapi import APIRouter, Query, Request
+from fastapi.concurrency import run_in_threadpool
+from pydantic import ValidationError
 from sqlalchemy import func, select
 from sqlalchemy.orm import Session, selectinload
 
-from btfscan.api.deps import MAX_ID, ApiError, Db, DbId, Operator, Principal, State, Viewer
+from btfscan.api.deps import MAX_ID, ApiError, Db, DbId, Operator, Principal, State, Viewer, validation_problem
 from btfscan.api.schemas import (
     MAX_EXCLUDED_SHOWN,
     AxisOut,
@@ -31,8 +35,10 @@ from btfscan.geometry import Direction
 from btfscan.hemisphere import Excluded, HemispherePlan
 from btfscan.materials import material_names
 from btfscan.rig.config import RigSpec
-from btfscan.rig.kinematics import Axes
-from btfscan.service.eta import estimate
+from btfscan.rig.kinematics import Axes, Kinematics
+from btfscan.service import offload
+from btfscan.service.errors import Invalid
+from btfscan.service.eta import RigModel, estimate
 from btfscan.service.events import as_message, describe
 from btfscan.service.jobs import JobInvalid, JobRequest, act, queue, reorder, submit, validate
 from btfscan.service.rigs import HELD, command, rig_state
@@ -304,14 +310,54 @@ def _excluded(e: Excluded) -> ExcludedOut:
     )
 
 
-@router.post("/jobs/estimate", response_model=EstimateOut, tags=["jobs"])
-def estimate_job(body: JobIn, _: Viewer, state: State, session: Db) -> EstimateOut:
+INLINE_BYTES = 64 << 10  # a larger body (over ~800 pairs) is checked in the work process: seconds at 10,000 pairs
+JOB_BODY = {"content": {"application/json": {"schema": {"$ref": "#/components/schemas/JobIn"}}}, "required": True}
+
+
+@router.post("/jobs/estimate", response_model=EstimateOut, tags=["jobs"], openapi_extra={"requestBody": JOB_BODY})
+async def estimate_job(request: Request, _: Viewer, state: State) -> EstimateOut:
     """How long the job would take on its rig (checked as a submission would be; nothing is queued)."""
-    spec = _spec(state, body.rig)
-    path = validate(_request(body, ""), spec.kinematics)
-    row = session.get(RigRow, body.rig)
-    measured = row.sample_s if row is not None else None
-    seconds = estimate(state.models[body.rig], path, body.n, body.n, (), measured)
+    raw = await request.body()
+    rigs = await run_in_threadpool(_rigs_now, state)
+    if len(raw) <= INLINE_BYTES:
+        return await run_in_threadpool(estimate_of, raw, rigs)
+    # parsing, checking and binding a 10,000-pair list holds an interpreter for about a second: not this one,
+    # where the event loop and the rigs' workers run
+    return await state.offload.run("estimate", estimate_of, raw, rigs)
+
+
+RigNow = tuple[Kinematics, RigModel, tuple[int, int], float | None]  # the model's key: see `estimate_of`
+
+
+def _rigs_now(state: State) -> dict[str, RigNow]:
+    """What an estimate needs of each rig: its geometry, its motion model, and its measured time per sample."""
+    with state.sessions() as session:
+        measured = {row.name: row.sample_s for row in session.scalars(select(RigRow))}
+    return {
+        name: (spec.kinematics, state.models[name], (os.getpid(), id(state.models[name])), measured.get(name))
+        for name, spec in state.specs.items()
+    }
+
+
+def estimate_of(raw: bytes, rigs: dict[str, RigNow]) -> EstimateOut:
+    """The estimate for the job in the request body `raw`, refused as FastAPI would refuse it (`Invalid` with the
+    same message) or as a submission would be. Runs on a request thread or in the work process, where each rig's
+    model is kept under its server-side key, so its plans' travel is computed once there too."""
+    if not raw.strip():
+        raise Invalid(*validation_problem([{"loc": ("body",), "msg": "Field required"}]))
+    try:
+        body = JobIn.model_validate(json.loads(raw))
+    except json.JSONDecodeError as e:
+        raise Invalid(*validation_problem([{"loc": ("body", e.pos), "msg": "JSON decode error"}])) from None
+    except ValidationError as e:
+        errors = [{**err, "loc": ("body", *err["loc"])} for err in e.errors(include_url=False)]
+        raise Invalid(*validation_problem(errors)) from None
+    if body.rig not in rigs:
+        raise JobInvalid("rig", body.rig, f"the name of a configured rig: {', '.join(sorted(rigs)) or 'none'}")
+    kinematics, sent, key, measured = rigs[body.rig]
+    model = offload.kept(("rig model", key), lambda: sent) if key[0] != os.getpid() else sent
+    path = validate(_request(body, ""), kinematics)
+    seconds = estimate(model, path, body.n, body.n, (), measured)
     excluded = path.excluded if isinstance(path, HemispherePlan) else ()
     return EstimateOut(
         seconds=seconds,

@@ -6,7 +6,8 @@ from __future__ import annotations
 
 from typing import Annotated
 
-from fastapi import APIRouter, Query
+from fastapi import APIRouter, Query, Request
+from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import Response
 
 from btfscan.api.deps import MAX_ID, ApiError, Db, DbId, State, Viewer
@@ -14,7 +15,9 @@ from btfscan.api.routes_scans import EXR, PNG, scan_row
 from btfscan.api.schemas import MethodName, ScanScoreOut
 from btfscan.evaluation.sphere import parse_light
 from btfscan.imaging import Image
-from btfscan.service.previews import cylinder_score, exr_bytes, png
+from btfscan.service.offload import Cancelled
+from btfscan.service.previews import cylinder_score, exr_bytes, png, sphere_file
+from btfscan.store.models import Scan
 
 router = APIRouter(prefix="/api", tags=["scans"])
 
@@ -63,8 +66,39 @@ def exr_response(image: Image, filename: str) -> Response:
     )
 
 
-def _sphere(state: State, session: Db, scan_id: int, light: str, size: int, method: str) -> Image:
-    return state.previews.spheres.get(state.archive, scan_row(session, scan_id), _light(light), size, method)
+async def _sphere(
+    request: Request, state: State, scan_id: int, light: str, size: int, method: str, kind: str
+) -> Response:
+    """The sphere file, made in the server's work process (a render holds an interpreter for up to a second);
+    the render is stopped if the client leaves before it is done. One made before is sent again at once."""
+    where = _light(light)
+    state.offload.refuse_if_full("sphere")  # the 503 costs no database read: a client may ask again at once
+    scan = await run_in_threadpool(_with_samples, state, scan_id)
+    key = (str(state.archive.root), scan.id, len(scan.samples), *where, size, method, kind)
+    made = state.previews.sphere_files.get(key)
+    if made is None:
+        try:
+            made = await state.offload.run(
+                "sphere", sphere_file, state.archive, scan, where, size, method, kind, gone=request.is_disconnected
+            )
+        except Cancelled:
+            return Response(status_code=499)  # no one is there to read it (nginx's "client closed request")
+        state.previews.sphere_files.put(key, made)
+    if kind == "png":
+        return Response(made, media_type="image/png")
+    return Response(
+        made,
+        media_type="image/x-exr",
+        headers={"Content-Disposition": f'attachment; filename="scan{scan_id:06d}-sphere.exr"'},
+    )
+
+
+def _with_samples(state: State, scan_id: int) -> Scan:
+    """The scan with its samples loaded, to be sent to the work process."""
+    with state.sessions() as session:
+        scan = scan_row(session, scan_id)
+        scan.samples  # noqa: B018 (loaded now, while the session is open)
+        return scan
 
 
 def _light(text: str) -> tuple[float, float]:
@@ -82,30 +116,29 @@ MethodQuery = Annotated[
 
 
 @router.get("/scans/{scan_id:id}/sphere.png", response_class=Response, responses=PNG)
-def sphere_png(
+async def sphere_png(
+    request: Request,
     scan_id: DbId,
     _: Viewer,
     state: State,
-    session: Db,
     light: LightQuery = "45,0",
     size: SphereSize = 256,
     method: MethodQuery = "auto",
 ) -> Response:
     """A hemisphere scan's sphere, lit from `light`, rendered from the samples stored so far (the pairs not
     measured made by the reconstructor `method`), tone-mapped."""
-    return Response(png(_sphere(state, session, scan_id, light, size, method)), media_type="image/png")
+    return await _sphere(request, state, scan_id, light, size, method, "png")
 
 
 @router.get("/scans/{scan_id:id}/sphere.exr", response_class=Response, responses=EXR)
-def sphere_exr(
+async def sphere_exr(
+    request: Request,
     scan_id: DbId,
     _: Viewer,
     state: State,
-    session: Db,
     light: LightQuery = "45,0",
     size: SphereSize = 256,
     method: MethodQuery = "auto",
 ) -> Response:
     """The sphere as linear radiance."""
-    image = _sphere(state, session, scan_id, light, size, method)
-    return exr_response(image, f"scan{scan_id:06d}-sphere.exr")
+    return await _sphere(request, state, scan_id, light, size, method, "exr")

@@ -141,35 +141,75 @@ def sphere_pixels(size: int, light: tuple[float, float], texture: tuple[int, int
     return SpherePixels(rows, cols, local(world_light), local(np.array([0.0, 0.0, 1.0])), texel_rows, texel_cols, disk)
 
 
-def render_sphere(
-    btf: BTFInterpolator, light: tuple[float, float], size: int | None = None, pixels: SpherePixels | None = None
+CHUNK = 16_384  # pixels blended at a time: a render asked to stop (`cancelled`) stops within one chunk
+
+
+class RenderCancelled(RuntimeError):
+    """A render stopped because its caller no longer wanted it."""
+
+
+def _blend(
+    px: SpherePixels,
+    blend: Callable[[slice], NDArray[np.float64]],
+    cancelled: Callable[[], bool] | None,
 ) -> Image:
-    """The sphere (size x size x 3, linear) lit from `light` (theta, phi from the view), from `btf`'s samples
-    (`pixels`: that light's `sphere_pixels`, if already made)."""
-    texture = btf.images.shape[1:3]
-    px = pixels or sphere_pixels(size or texture[0], light, texture)
-    index, weight = btf.weights(px.lights, px.views)
-    texels = btf.images[index, px.texel_rows[:, None], px.texel_cols[:, None]]  # (p, 9, 3)
-    out = np.zeros((px.disk.shape[0], px.disk.shape[1], 3), dtype=np.float32)
-    out[px.rows, px.cols] = np.einsum("pk,pkc->pc", weight, texels)
+    """The sphere image, each `CHUNK` of lit pixels `blend`ed in turn (the same result as all at once)."""
+    out: Image | None = None
+    for start in range(0, max(len(px.rows), 1), CHUNK):
+        if cancelled is not None and cancelled():
+            raise RenderCancelled("the render was cancelled")
+        part = slice(start, start + CHUNK)
+        made = blend(part)
+        if out is None:
+            out = np.zeros((px.disk.shape[0], px.disk.shape[1], made.shape[-1]), dtype=np.float32)
+        out[px.rows[part], px.cols[part]] = made
+    assert out is not None
     return out
 
 
+def render_sphere(
+    btf: BTFInterpolator,
+    light: tuple[float, float],
+    size: int | None = None,
+    pixels: SpherePixels | None = None,
+    cancelled: Callable[[], bool] | None = None,
+) -> Image:
+    """The sphere (size x size x 3, linear) lit from `light` (theta, phi from the view), from `btf`'s samples
+    (`pixels`: that light's `sphere_pixels`, if already made; `cancelled`: asked between chunks of pixels,
+    True stops the render with `RenderCancelled`)."""
+    texture = btf.images.shape[1:3]
+    px = pixels or sphere_pixels(size or texture[0], light, texture)
+
+    def blend(part: slice) -> NDArray[np.float64]:
+        index, weight = btf.weights(px.lights[part], px.views[part])
+        texels = btf.images[index, px.texel_rows[part, None], px.texel_cols[part, None]]  # (p, 9, 3)
+        return np.asarray(np.einsum("pk,pkc->pc", weight, texels))
+
+    return _blend(px, blend, cancelled)
+
+
 def render_from(
-    rec: Reconstruction, light: tuple[float, float], size: int | None = None, pixels: SpherePixels | None = None
+    rec: Reconstruction,
+    light: tuple[float, float],
+    size: int | None = None,
+    pixels: SpherePixels | None = None,
+    cancelled: Callable[[], bool] | None = None,
 ) -> Image:
     """The sphere rendered from a reconstruction: the interpolation blends its measured pairs as
     `render_sphere`; any other blends every plan pair, looking up only the texels the pixels show."""
     made = rec.chosen if isinstance(rec, Auto) else rec
     if isinstance(made, Interpolation):
-        return render_sphere(made.btf(), light, size, pixels)
+        return render_sphere(made.btf(), light, size, pixels, cancelled)
     texture = made.images.shape[1:3]
     px = pixels or sphere_pixels(size or texture[0], light, texture)
-    index, weight = plan_mesh(made.plan).weights(px.lights, px.views)
-    texels = made.texels(index, px.texel_rows, px.texel_cols)  # (p, 9, c)
-    out = np.zeros((px.disk.shape[0], px.disk.shape[1], texels.shape[-1]), dtype=np.float32)
-    out[px.rows, px.cols] = np.einsum("pk,pkc->pc", weight, texels)
-    return out
+    mesh = plan_mesh(made.plan)
+
+    def blend(part: slice) -> NDArray[np.float64]:
+        index, weight = mesh.weights(px.lights[part], px.views[part])
+        texels = made.texels(index, px.texel_rows[part], px.texel_cols[part])  # (p, 9, c)
+        return np.asarray(np.einsum("pk,pkc->pc", weight, texels))
+
+    return _blend(px, blend, cancelled)
 
 
 def masked_ssim(reference: Image, test: Image, mask: NDArray[np.bool_]) -> float:

@@ -11,9 +11,10 @@ from __future__ import annotations
 import io
 import tempfile
 from collections import OrderedDict
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from threading import BoundedSemaphore, Lock
+from threading import Lock
 from typing import Any, cast
 
 import numpy as np
@@ -21,7 +22,7 @@ from PIL import Image as PILImage
 
 from btfscan.evaluation.cylinder import DEFAULT_WIDTH, render_cylinder
 from btfscan.evaluation.metrics import flip, ssim
-from btfscan.evaluation.sphere import render_from, render_sphere
+from btfscan.evaluation.sphere import RenderCancelled, render_from, render_sphere
 from btfscan.exr import write_exr
 from btfscan.hemisphere import HemispherePlan
 from btfscan.imaging import Image, block_mean, luminance, to_srgb8, white_point
@@ -29,7 +30,8 @@ from btfscan.reconstruction.base import Reconstruction, ReconstructionError
 from btfscan.reconstruction.interpolate import BTFInterpolator
 from btfscan.reconstruction.methods import METHODS, reconstruct
 from btfscan.reconstruction.prior import PriorError
-from btfscan.service.errors import Busy, Invalid, NotPossible
+from btfscan.service import offload
+from btfscan.service.errors import Invalid, NotPossible
 from btfscan.service.scans import position, scan_path, scan_plan
 from btfscan.store.archive import Archive
 from btfscan.store.models import Sample, Scan
@@ -116,11 +118,11 @@ class SphereCache:
     scan at the preview's texture size, stacked once and shared by every request (each image read once, a live
     scan's new ones as they arrive; the few most recent scans); the last renders are keyed by samples stored,
     light and rendered size. A render is at most `RENDER_MAX` px across (a larger size is that render
-    enlarged: the texture has `TEXTURE` texels), and at most `RENDERS` run at once: beyond, `Busy`."""
+    enlarged: the texture has `TEXTURE` texels). The server keeps it in its work process (`sphere_file`), which
+    also bounds how many are asked for at once."""
 
     TEXTURE = 128  # the texture the preview samples: the sphere shows each texel about once at 128 px
     RENDER_MAX = 256  # px across rendered; beyond, the work grows as size squared and shows nothing more
-    RENDERS = 2  # renders at once (one per core here); another request is a 503 with Retry-After
     SCANS = 2
     SCAN_LOCKS = 16
 
@@ -132,16 +134,22 @@ class SphereCache:
         self.reconstructions: OrderedDict[tuple[str, int, int, str], Reconstruction] = OrderedDict()
         self.renders: OrderedDict[tuple[str, int, int, float, float, int, str], Image] = OrderedDict()
         self.lock = Lock()
-        self.slots = BoundedSemaphore(self.RENDERS)
         # one reader of a scan's images at a time: a fixed set of locks, a scan's chosen by its key's hash (two
         # scans may share one and take turns; nothing to add or evict)
         self.scan_locks = [Lock() for _ in range(self.SCAN_LOCKS)]
 
     def get(
-        self, archive: Archive, scan: Scan, light: tuple[float, float], size: int, method: str = "interpolation"
+        self,
+        archive: Archive,
+        scan: Scan,
+        light: tuple[float, float],
+        size: int,
+        method: str = "interpolation",
+        cancelled: Callable[[], bool] | None = None,
     ) -> Image:
         """The sphere lit from `light`, `size` px across, from the samples stored so far, the pairs not measured
-        made by the reconstructor `method` (what it builds kept for the other lights and sizes)."""
+        made by the reconstructor `method` (what it builds kept for the other lights and sizes); `cancelled`:
+        asked between images read and pixels rendered, True stops it (`RenderCancelled`)."""
         which = (str(archive.root), scan.id)  # scan ids are an archive's own
         rendered = min(size, self.RENDER_MAX)
         key = (*which, len(scan.samples), *light, rendered, method)
@@ -156,16 +164,11 @@ class SphereCache:
             raise NotPossible(f"scan {scan.id} has no samples yet")
         if method not in METHODS:
             raise Invalid(f"method: {method!r} is not one of {', '.join(METHODS)}", "method")
-        if not self.slots.acquire(blocking=False):
-            raise Busy(f"the server is rendering {self.RENDERS} sphere previews already; ask again in a moment")
-        try:
-            source = self._source(archive, scan, which, plan, method)
-            if isinstance(source, BTFInterpolator):
-                sphere = render_sphere(source, light, rendered)
-            else:
-                sphere = render_from(source, light, rendered)
-        finally:
-            self.slots.release()
+        source = self._source(archive, scan, which, plan, method, cancelled)
+        if isinstance(source, BTFInterpolator):
+            sphere = render_sphere(source, light, rendered, cancelled=cancelled)
+        else:
+            sphere = render_from(source, light, rendered, cancelled=cancelled)
         with self.lock:
             self.renders[key] = sphere
             while len(self.renders) > 16:
@@ -173,7 +176,13 @@ class SphereCache:
         return enlarge(sphere, size)
 
     def _source(
-        self, archive: Archive, scan: Scan, which: tuple[str, int], plan: HemispherePlan, method: str
+        self,
+        archive: Archive,
+        scan: Scan,
+        which: tuple[str, int],
+        plan: HemispherePlan,
+        method: str,
+        cancelled: Callable[[], bool] | None,
     ) -> BTFInterpolator | Reconstruction:
         """What the spheres of this scan's samples are rendered from: the interpolator over their stacked images,
         or the reconstruction `method` makes of them; built by one request, the others wait for it and share it."""
@@ -187,6 +196,8 @@ class SphereCache:
                     return cast(BTFInterpolator | Reconstruction, kept[key])
                 known = dict(self.images.get(which, {}))
             for s in samples:
+                if cancelled is not None and cancelled():
+                    raise RenderCancelled("the render was cancelled")
                 if s.order not in known:
                     image = archive.read_image(scan.folder, s.image)
                     known[s.order] = block_mean(image, max(1, min(image.shape[:2]) // self.TEXTURE))
@@ -220,6 +231,17 @@ class SphereCache:
         return rec
 
 
+def sphere_file(archive: Archive, scan: Scan, light: tuple[float, float], size: int, method: str, kind: str) -> bytes:
+    """In the work process (`Offload`): the sphere as PNG (tone-mapped) or OpenEXR bytes, from that process's
+    own `SphereCache`; a client that left stops the render (`offload.Cancelled`)."""
+    spheres = offload.kept("spheres", SphereCache)
+    try:
+        image = spheres.get(archive, scan, light, size, method, offload.cancelled)
+    except RenderCancelled:
+        raise offload.Cancelled("the client left") from None
+    return png(image) if kind == "png" else exr_bytes(image)
+
+
 def enlarge(image: Image, size: int) -> Image:
     """`image` (square) at `size` px across, each channel resampled bilinearly; itself if it is that size."""
     if image.shape[0] == size:
@@ -233,13 +255,39 @@ def enlarge(image: Image, size: int) -> Image:
     return np.stack(channels, axis=-1).astype(np.float32)
 
 
+class FileCache:
+    """Files made before (a sphere preview's PNG), keyed by what made them, at most `max_bytes` in all: a preview
+    asked for again is sent without the work process."""
+
+    def __init__(self, max_bytes: int = 32 << 20) -> None:
+        self.items: OrderedDict[tuple[Any, ...], bytes] = OrderedDict()
+        self.max_bytes, self.bytes, self.lock = max_bytes, 0, Lock()
+
+    def get(self, key: tuple[Any, ...]) -> bytes | None:
+        with self.lock:
+            if key in self.items:
+                self.items.move_to_end(key)
+                return self.items[key]
+            return None
+
+    def put(self, key: tuple[Any, ...], data: bytes) -> None:
+        with self.lock:
+            if key in self.items or len(data) > self.max_bytes:
+                return
+            self.items[key] = data
+            self.bytes += len(data)
+            while self.bytes > self.max_bytes:
+                _, gone = self.items.popitem(last=False)
+                self.bytes -= len(gone)
+
+
 @dataclass(frozen=True)
 class Previews:
-    """The caches one server keeps."""
+    """The caches one server keeps (the spheres' renders are its work process's: `sphere_file`)."""
 
     whites: WhiteCache = field(default_factory=WhiteCache)
     cylinders: CylinderCache = field(default_factory=CylinderCache)
-    spheres: SphereCache = field(default_factory=SphereCache)
+    sphere_files: FileCache = field(default_factory=FileCache)
 
 
 @dataclass(frozen=True)

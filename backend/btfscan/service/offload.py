@@ -1,0 +1,220 @@
+"""Work that holds an interpreter for long (a sphere preview, the check of a 10,000-pair plan) done in a process
+of its own, so the server's event loop and its embedded rig workers (threads of the server) do not wait behind it.
+
+Contract: `Offload.run(kind, fn, *args)` runs `fn(*args)` in the work process and gives back its result or the
+error it raised (one that does not pickle back as a `RuntimeError` naming it); at most `LIMITS[kind]` calls of
+a kind are under way or waiting at once, beyond that `Busy`. While a call runs the caller may say its client
+left: the call's flag is set, and work that checks `cancelled()` stops at its next check (`Cancelled`).
+The work process ends with the server (its queue closes) and is started again if it died.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import multiprocessing
+import os
+import pickle
+import select
+import threading
+import time
+from collections import OrderedDict
+from collections.abc import Awaitable, Callable
+from concurrent.futures import Future, ProcessPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
+from typing import Any, TypeVar
+
+from btfscan.service.errors import Busy, Invalid
+
+T = TypeVar("T")
+
+LIMITS = {"sphere": 2, "estimate": 4}  # calls of a kind under way or waiting; more is a 503 with Retry-After
+DOING = {"sphere": "rendering {} sphere previews", "estimate": "estimating {} long plans"}  # what Busy says
+POLL_S = 0.2  # how often a waiting caller asks whether its client is still there
+NICE = 10  # a work process's priority below the server's (its rig workers' timing matters, a preview's less)
+PARENT_POLL_S = 0.5  # without pidfds: how often a work process looks whether the server is still there
+
+
+class Cancelled(RuntimeError):
+    """The work was stopped because its client left."""
+
+
+def processes() -> int:
+    """Work processes: one core is left to the server and its workers (one process on 2 cores, at most 2)."""
+    return max(1, min(2, (os.cpu_count() or 2) - 1))
+
+
+class Offload:
+    """The server's work process(es), started at the first call."""
+
+    def __init__(self, limits: dict[str, int] | None = None, workers: int | None = None) -> None:
+        self.limits = dict(limits or LIMITS)
+        self.workers = workers or processes()
+        self._context = multiprocessing.get_context("forkserver")  # not fork: the server has threads
+        self._context.set_forkserver_preload(["btfscan.service.previews", "btfscan.service.jobs"])  # each start
+        self._slots = sum(self.limits.values())
+        self._flags = self._context.Array("b", self._slots, lock=False)  # 1: the call in that slot is cancelled
+        self._free = list(range(self._slots))
+        self._taken = dict.fromkeys(self.limits, 0)
+        self._lock = threading.Lock()
+        self._pool: ProcessPoolExecutor | None = None
+
+    def _executor(self) -> ProcessPoolExecutor:
+        with self._lock:
+            if self._pool is None:
+                self._pool = ProcessPoolExecutor(
+                    self.workers, mp_context=self._context, initializer=_start, initargs=(self._flags, os.getpid())
+                )
+            return self._pool
+
+    def _take(self, kind: str) -> int:
+        with self._lock:
+            if self._taken[kind] >= self.limits[kind]:
+                raise Busy(self._doing(kind))
+            self._taken[kind] += 1
+            slot = self._free.pop()
+            self._flags[slot] = 0
+            return slot
+
+    def _give(self, kind: str, slot: int) -> None:
+        with self._lock:
+            self._taken[kind] -= 1
+            self._free.append(slot)
+
+    def busy(self, kind: str) -> int:
+        """Calls of `kind` under way or waiting."""
+        with self._lock:
+            return self._taken[kind]
+
+    def refuse_if_full(self, kind: str) -> None:
+        """`Busy` now if a call of `kind` would be refused (before the caller reads what the call needs)."""
+        with self._lock:
+            full = self._taken[kind] >= self.limits[kind]
+        if full:
+            raise Busy(self._doing(kind))
+
+    def _doing(self, kind: str) -> str:
+        doing = DOING.get(kind, "making {} such requests").format(self.limits[kind])
+        return f"the server is {doing} already; ask again in a moment"
+
+    async def run(
+        self, kind: str, fn: Callable[..., T], *args: Any, gone: Callable[[], Awaitable[bool]] | None = None
+    ) -> T:
+        """`fn(*args)` in the work process; `gone`: asked every `POLL_S` while it runs, True once the client
+        left (the call is then cancelled and `Cancelled` raised when it has stopped)."""
+        slot = self._take(kind)
+        try:
+            # a submission may start the work process (a second or so): not on the event loop
+            future = asyncio.wrap_future(await asyncio.to_thread(self._submit, slot, fn, args))
+            while True:
+                done, _ = await asyncio.wait({future}, timeout=POLL_S)
+                if done:
+                    break
+                if gone is not None and await gone():
+                    self._flags[slot] = 1
+                    with contextlib.suppress(Cancelled):
+                        await future  # the slot is free once the work has stopped
+                    raise Cancelled("the client left")
+            try:
+                return future.result()
+            except BrokenProcessPool:  # the work process died (killed, out of memory): started again next time
+                self._restart()
+                raise Busy("the server's work process stopped and is being started again; ask again") from None
+        finally:
+            self._give(kind, slot)
+
+    def _submit(self, slot: int, fn: Callable[..., T], args: tuple[Any, ...]) -> Future[T]:
+        try:
+            return self._executor().submit(_call, slot, fn, args)
+        except BrokenProcessPool:  # it died since the last call
+            self._restart()
+            return self._executor().submit(_call, slot, fn, args)
+
+    def _restart(self) -> None:
+        with self._lock:
+            pool, self._pool = self._pool, None
+        if pool is not None:
+            pool.shutdown(wait=False, cancel_futures=True)
+
+    def close(self) -> None:
+        with self._lock:
+            pool, self._pool = self._pool, None
+        if pool is not None:
+            pool.shutdown(wait=True, cancel_futures=True)
+
+
+# --- in the work process ---
+
+_flags: Any = None
+_slot: int | None = None
+_kept: OrderedDict[Any, Any] = OrderedDict()  # what a work process keeps between calls (see `kept`)
+
+
+def _start(flags: Any, server: int) -> None:
+    global _flags
+    _flags = flags
+    # the rigs' workers come first: this process runs when a core has nothing else to do (Linux's idle class),
+    # else at a lower priority
+    try:
+        os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))
+    except (AttributeError, OSError):
+        with contextlib.suppress(OSError):
+            os.nice(NICE)
+    threading.Thread(target=_outlive_not, args=(server,), name="ends-with-the-server", daemon=True).start()
+
+
+def _outlive_not(server: int) -> None:
+    """End this work process once the server process `server` has ended (killed, say): its call queue never
+    closes (a process holds both ends of it) and it keeps the forkserver alive, so nothing else would end it."""
+    try:
+        handle = os.pidfd_open(server)  # that very process, even if its number is used again later
+    except (AttributeError, OSError):
+        handle = None
+    if handle is not None:
+        select.select([handle], [], [])  # readable once it has ended
+    else:
+        with contextlib.suppress(ProcessLookupError):
+            while True:
+                os.kill(server, 0)
+                time.sleep(PARENT_POLL_S)
+    os._exit(0)
+
+
+def cancelled() -> bool:
+    """In work run by `Offload.run`: whether its client left (False elsewhere)."""
+    return _flags is not None and _slot is not None and bool(_flags[_slot])
+
+
+def kept(key: Any, make: Callable[[], T], most: int = 64) -> T:
+    """What `make()` made under `key` the first time in this process (the `most` used last are kept): the work
+    process's own caches, which the calls' pickled arguments cannot be (a new object each call)."""
+    if key in _kept:
+        _kept.move_to_end(key)
+        return _kept[key]  # type: ignore[no-any-return]
+    made = _kept[key] = make()
+    while len(_kept) > most:
+        _kept.popitem(last=False)
+    return made
+
+
+def _call(slot: int, fn: Callable[..., T], args: tuple[Any, ...]) -> T:
+    global _slot
+    _slot = slot
+    try:
+        return fn(*args)
+    except Exception as e:
+        raise _portable(e) from None
+    finally:
+        _slot = None
+
+
+def _portable(e: Exception) -> Exception:
+    """`e` as it can travel back to the server: itself if it pickles, else a 422 for a refusal that names its
+    field and a `RuntimeError` naming it for anything else."""
+    try:
+        pickle.loads(pickle.dumps(e))
+        return e
+    except Exception:
+        if isinstance(e, ValueError) and isinstance(getattr(e, "field", None), str):
+            return Invalid(str(e), e.field)  # type: ignore[attr-defined]
+        return RuntimeError(f"{type(e).__name__}: {e}")

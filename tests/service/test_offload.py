@@ -1,0 +1,153 @@
+"""The server's work process: calls run there and give back their result or their error, a kind's calls are
+bounded (Busy beyond), a call whose client left stops at its next check, and the process ends with the server."""
+
+from __future__ import annotations
+
+import asyncio
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+
+from btfscan.service import offload
+from btfscan.service.errors import Busy, Invalid
+from btfscan.service.jobs import JobInvalid
+from btfscan.service.offload import Cancelled, Offload
+
+
+@pytest.fixture
+def work() -> Iterator[Offload]:
+    pool = Offload({"a": 1, "b": 2})
+    yield pool
+    pool.close()
+
+
+def pid() -> int:
+    return os.getpid()
+
+
+def refuse(kind: str) -> None:
+    if kind == "invalid":
+        raise Invalid("n: too many", "n")
+    if kind == "job":
+        raise JobInvalid("rig", "nope", "the name of a configured rig")  # its constructor does not unpickle
+    if kind == "odd":
+        raise Odd(1, 2)
+    raise KeyError("a bug")
+
+
+class Odd(Exception):
+    def __init__(self, a: int, b: int) -> None:
+        super().__init__(f"{a} and {b}")
+
+
+def until_cancelled(most_s: float) -> float:
+    started = time.monotonic()
+    while time.monotonic() - started < most_s:
+        if offload.cancelled():
+            raise Cancelled("stopped")
+        time.sleep(0.01)
+    return time.monotonic() - started
+
+
+def counted() -> int:
+    box = offload.kept("box", lambda: [0])
+    box[0] += 1
+    return box[0]
+
+
+def test_a_call_runs_in_the_work_process_and_keeps_what_it_keeps(work: Offload) -> None:
+    assert asyncio.run(work.run("a", pid)) != os.getpid()
+    assert [asyncio.run(work.run("a", counted)) for _ in range(3)] == [1, 2, 3]  # one process, its cache kept
+    assert work.busy("a") == 0
+
+
+def test_errors_come_back_as_the_server_maps_them(work: Offload) -> None:
+    with pytest.raises(Invalid, match="n: too many") as invalid:
+        asyncio.run(work.run("a", refuse, "invalid"))
+    assert invalid.value.field == "n"
+    with pytest.raises(Invalid, match="rig: 'nope' is not allowed") as job:
+        asyncio.run(work.run("a", refuse, "job"))
+    assert job.value.field == "rig"
+    with pytest.raises(KeyError, match="a bug"):
+        asyncio.run(work.run("a", refuse, "bug"))
+    with pytest.raises(RuntimeError, match="Odd: 1 and 2"):
+        asyncio.run(work.run("a", refuse, "odd"))
+    assert asyncio.run(work.run("a", pid)) != os.getpid()  # the process lives on
+
+
+def test_beyond_a_kinds_limit_is_busy_and_other_kinds_go_on(work: Offload) -> None:
+    async def main() -> None:
+        first = asyncio.ensure_future(work.run("a", until_cancelled, 0.5))
+        await asyncio.sleep(0.05)
+        with pytest.raises(Busy, match="ask again"):
+            await work.run("a", pid)
+        assert await work.run("b", pid) != os.getpid()  # waits for the one process, is not refused
+        assert await first >= 0.5
+
+    asyncio.run(main())
+    assert (work.busy("a"), work.busy("b")) == (0, 0)
+
+
+def test_a_call_whose_client_left_stops_at_its_next_check(work: Offload) -> None:
+    asked = []
+
+    async def gone() -> bool:
+        asked.append(time.monotonic())
+        return len(asked) >= 2
+
+    async def main() -> float:
+        started = time.monotonic()
+        with pytest.raises(Cancelled):
+            await work.run("a", until_cancelled, 30.0, gone=gone)
+        return time.monotonic() - started
+
+    assert asyncio.run(main()) < 5.0  # stopped, not run for its 30 s
+    assert work.busy("a") == 0
+    assert asyncio.run(work.run("a", until_cancelled, 0.05)) >= 0.05  # the slot's flag is cleared for the next
+
+
+def test_the_work_process_ends_with_the_server(tmp_path: Path) -> None:
+    script = tmp_path / "server.py"  # a file, as the server's own script is: the work process imports it
+    script.write_text(
+        textwrap.dedent(
+            """
+            import asyncio, os, time
+            from btfscan.service.offload import Offload
+            if __name__ == "__main__":
+                work = Offload()
+                print(asyncio.run(work.run("sphere", os.getpid)), flush=True)
+                time.sleep(60)
+            """
+        )
+    )
+    server = subprocess.Popen([sys.executable, str(script)], stdout=subprocess.PIPE, text=True)
+    try:
+        assert server.stdout is not None
+        child = int(server.stdout.readline())
+        os.kill(child, 0)  # running
+        server.send_signal(signal.SIGKILL)
+        server.wait(10)
+        deadline = time.monotonic() + 20
+        while time.monotonic() < deadline and alive(child):
+            time.sleep(0.1)
+        assert not alive(child)
+    finally:
+        server.kill()
+        server.wait(10)
+        server.stdout.close()
+
+
+def alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    status = Path(f"/proc/{pid}/stat")
+    return not (status.exists() and status.read_text().split(") ")[-1].startswith("Z"))  # a zombie has ended
