@@ -12,9 +12,12 @@ import numpy as np
 import pytest
 from PIL import Image as PILImage
 
+from btfscan import dataset as dataset_module
+from btfscan import ubo
 from btfscan.cli import main
 from btfscan.dataset import Dataset, DatasetError, Sample, load_dataset, write_dataset
 from btfscan.evaluation.sphere import DenseHemisphere
+from btfscan.exr import write_exr
 from btfscan.geometry import Direction
 from btfscan.hemisphere import DirectionSet, HemispherePlan
 from btfscan.ubo import (
@@ -136,6 +139,63 @@ def test_a_bad_zip_is_refused_naming_the_entry(tmp_path: Path, change: dict[str,
     assert not (tmp_path / "out" / "manifest.json").exists()  # never a dataset folder that looks complete
 
 
+def image_bytes(array: np.ndarray, kind: str, mode: str | None = None) -> bytes:
+    buffer = io.BytesIO()
+    PILImage.fromarray(array, mode).save(buffer, kind)
+    return buffer.getvalue()
+
+
+@pytest.mark.parametrize(
+    ("data", "message"),
+    [
+        (image_bytes(np.full((4, 4), 50_000, dtype=np.uint16), "PNG"), "a PNG image (mode I;16) named .jpg"),
+        (image_bytes(np.full((4, 4), 3.5, dtype=np.float32), "TIFF"), "a TIFF image (mode F) named .jpg"),
+        (image_bytes(np.full((4, 4, 4), 9, dtype=np.uint8), "JPEG", "CMYK"), "a JPEG in mode CMYK"),
+    ],
+)
+def test_an_image_that_is_not_the_8_bit_jpeg_its_name_says_is_refused(
+    tmp_path: Path, data: bytes, message: str
+) -> None:
+    names = ubo81_names()
+    names["grey/00001 tl015 pl000 tv000 pv000.jpg"] = data  # its range would be clipped to 8 bits
+    with zipfile.ZipFile(bonn_zip(tmp_path / "bad.zip", names)) as z, pytest.raises(UboError) as e:
+        import_ubo(zip_entries(z), tmp_path / "out", "bad", "bad.zip")
+    assert f"'grey/00001 tl015 pl000 tv000 pv000.jpg': {message}" in str(e.value)
+    assert "EXR" in str(e.value)  # what to write instead
+
+
+def test_jpeg_and_exr_images_are_not_mixed(tmp_path: Path) -> None:
+    names = ubo81_names()
+    del names["grey/00001 tl015 pl000 tv000 pv000.jpg"]
+    exr = tmp_path / "one.exr"
+    write_exr(exr, np.full((4, 4, 3), 7.0, dtype=np.float32))
+    names["grey/00001 tl015 pl000 tv000 pv000.exr"] = exr.read_bytes()
+    with zipfile.ZipFile(bonn_zip(tmp_path / "mixed.zip", names)) as z, pytest.raises(UboError) as e:
+        import_ubo(zip_entries(z), tmp_path / "out", "mixed", "mixed.zip")
+    assert "the zip mixes 6,560 JPEG and 1 EXR images" in str(e.value)
+
+
+def test_pixels_are_counted_from_the_headers_before_any_image_is_decoded(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    names = {n: d for n, d in ubo81_names().items() if " tv000 " in n}  # 81 lights, one view
+    names["grey/00001 tl015 pl000 tv000 pv000.jpg"] = jpeg(9, size=40)  # 1,600 pixels
+
+    def decoded(*_: object) -> None:
+        raise AssertionError("an image was decoded")
+
+    monkeypatch.setattr(ubo, "decode", decoded)
+    monkeypatch.setattr(dataset_module, "MAX_IMAGE_PIXELS", 1000)
+    with zipfile.ZipFile(bonn_zip(tmp_path / "big.zip", names)) as z, pytest.raises(UboError) as e:
+        import_ubo(zip_entries(z), tmp_path / "out", "big", "big.zip")
+    assert "'grey/00001 tl015 pl000 tv000 pv000.jpg': 40 x 40 px, more than 1,000 pixels in one image" in str(e.value)
+    monkeypatch.setattr(dataset_module, "MAX_IMAGE_PIXELS", 10_000)
+    monkeypatch.setattr(dataset_module, "MAX_PIXELS", 2_000)  # the big one and 26 of 16 px pass; the next does not
+    with zipfile.ZipFile(bonn_zip(tmp_path / "big.zip", names)) as z, pytest.raises(UboError) as e:
+        import_ubo(zip_entries(z), tmp_path / "out", "big", "big.zip")
+    assert "the images so far hold more than 2,000 pixels in all" in str(e.value)
+
+
 def test_the_command_line_import_and_export(dense: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["export", str(dense), str(tmp_path / "m.zip"), "--images", "jpeg"]) == 0
     assert "wrote 289 images" in capsys.readouterr().out
@@ -146,7 +206,9 @@ def test_the_command_line_import_and_export(dense: Path, tmp_path: Path, capsys:
     assert "is not empty" in capsys.readouterr().err
     bonn_zip(tmp_path / "bad.zip", {"tl000 pl000 tv000 pv000.jpg": b"broken"})
     assert main(["import-ubo", str(tmp_path / "bad.zip"), str(tmp_path / "new")]) == 2
-    assert "not a readable JPEG image" in capsys.readouterr().err
+    said = capsys.readouterr().err
+    assert "not a readable JPEG image (cannot identify image file)" in said
+    assert "BytesIO" not in said  # PIL's name for the bytes it was given is not the user's
     assert not (tmp_path / "new").exists()  # what it began is removed; nothing else was there
 
 

@@ -28,8 +28,24 @@ VERSION = 1
 MANIFEST = "manifest.json"
 
 
+MAX_IMAGE_PIXELS = 1 << 24  # pixels in one image taken in (4096 x 4096): a 6000 x 6000 PNG is 205 KB zipped
+MAX_PIXELS = 1 << 32  # in all images of one import (a dense ubo81 scan at 800 x 800 is 4.2 billion)
+
+
 class DatasetError(ValueError):
     """A dataset folder that cannot be used, with the file and the problem in the message."""
+
+
+def check_pixels(sizes: Iterable[tuple[str, int, int]]) -> None:
+    """Each image (name, width, height, from its header) at most `MAX_IMAGE_PIXELS`, all of them at most
+    `MAX_PIXELS`: checked before any is decoded (decoding is where the time and memory go)."""
+    total = 0
+    for name, width, height in sizes:
+        if width * height > MAX_IMAGE_PIXELS:
+            raise DatasetError(f"{name}: {width:,} x {height:,} px, more than {MAX_IMAGE_PIXELS:,} pixels in one image")
+        total += width * height
+        if total > MAX_PIXELS:
+            raise DatasetError(f"{name}: the images so far hold more than {MAX_PIXELS:,} pixels in all")
 
 
 @dataclass(frozen=True)

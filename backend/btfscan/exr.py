@@ -34,6 +34,16 @@ def write_exr(path: Path, image: Image) -> None:
     os.replace(tmp, path)
 
 
+def exr_size(path: Path) -> tuple[int, int]:
+    """The image's width and height, from its header alone (nothing is decoded)."""
+    try:
+        with OpenEXR.File(str(path), header_only=True) as f:
+            low, high = f.header()["dataWindow"]
+    except Exception as e:  # the binding raises RuntimeError/KeyError with the library's message
+        raise ExrError(f"{path}: not a readable OpenEXR file ({e})") from e
+    return int(high[0]) - int(low[0]) + 1, int(high[1]) - int(low[1]) + 1
+
+
 def read_exr(path: Path) -> Image:
     """Read a linear RGB EXR as (h, w, 3) float32; half-float channels are widened."""
     if not path.is_file():

@@ -26,14 +26,14 @@ import zipfile
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path, PurePosixPath
-from typing import IO, Any
+from typing import IO, Any, cast
 
 import numpy as np
 from numpy.typing import NDArray
 from PIL import Image as PILImage
 
-from btfscan.dataset import Dataset, write_dataset
-from btfscan.exr import ExrError, read_exr, write_exr
+from btfscan.dataset import Dataset, DatasetError, check_pixels, write_dataset
+from btfscan.exr import ExrError, exr_size, read_exr, write_exr
 from btfscan.geometry import Direction
 from btfscan.hemisphere import DirectionSet, HemispherePlan
 from btfscan.imaging import Image, luminance
@@ -42,6 +42,7 @@ NAME = re.compile(r"(?:^|.*?[ _])?tl(\d{3})[ _]pl(\d{3})[ _]tv(\d{3})[ _]pv(\d{3
 IMAGE_SUFFIXES = (".jpg", ".jpeg", ".exr", ".png", ".bmp", ".tif", ".tiff")
 SIDECAR = "ubo2003.json"
 JPEG_QUALITY = 95
+JPEG_MODES = ("RGB", "L")  # 8 bits a channel: what sRGB JPEGs are (grey taken as grey)
 WHITE_PERCENTILE = 99.9  # the JPEG export's white: a few glints may clip, the rest keeps its 8 bits
 
 
@@ -139,19 +140,60 @@ def linear_to_srgb(linear: NDArray[np.floating]) -> NDArray[np.uint8]:
     return np.asarray(np.round(encoded * 255.0), dtype=np.uint8)
 
 
+def is_exr(entry: Entry) -> bool:
+    return entry.name.lower().endswith(".exr")
+
+
+def _exr(entry: Entry, raw: bytes, read: Callable[[Path], Any]) -> Any:
+    with tempfile.NamedTemporaryFile(suffix=".exr") as tmp:  # OpenEXR reads files
+        tmp.write(raw)
+        tmp.flush()
+        try:
+            return read(Path(tmp.name))
+        except ExrError as e:
+            raise UboError(f"{entry.name!r}: not a readable EXR image ({str(e).split(': ', 1)[-1]})") from None
+
+
+def _jpeg(entry: Entry, raw: bytes) -> PILImage.Image:
+    """The entry opened (its header read, nothing decoded), refused unless it is the 8-bit JPEG its name says:
+    a 16-bit PNG or a float TIFF named .jpg would lose its range to 8 bits."""
+    buffer = io.BytesIO(raw)
+    try:
+        im = PILImage.open(buffer)
+    except (OSError, ValueError, PILImage.DecompressionBombError) as e:  # PIL names the buffer: not shown
+        why = str(e).replace(f" {buffer!r}", "").replace(repr(buffer), "")
+        raise UboError(f"{entry.name!r}: not a readable JPEG image ({why})") from None
+    if im.format != "JPEG":
+        im.close()
+        raise UboError(
+            f"{entry.name!r}: a {im.format or 'non-JPEG'} image (mode {im.mode}) named .jpg; a Bonn zip's images "
+            "are 8-bit sRGB JPEGs or linear EXRs (write a high-range image as EXR, tl... .exr)"
+        )
+    if im.mode not in JPEG_MODES:
+        im.close()
+        raise UboError(
+            f"{entry.name!r}: a JPEG in mode {im.mode}; the Bonn layout's are 8-bit sRGB (or grey), or linear EXRs"
+        )
+    return im
+
+
+def probe(entry: Entry) -> tuple[int, int]:
+    """The entry's width and height from its header, its kind checked (nothing is decoded)."""
+    raw = entry.read()
+    if is_exr(entry):
+        return cast(tuple[int, int], _exr(entry, raw, exr_size))
+    with _jpeg(entry, raw) as im:
+        return im.size
+
+
 def decode(entry: Entry, scale: float) -> Image:
     """The entry's image as linear radiance (h, w, 3) float32."""
     raw = entry.read()
-    if entry.name.lower().endswith(".exr"):
-        with tempfile.NamedTemporaryFile(suffix=".exr") as tmp:  # OpenEXR reads files
-            tmp.write(raw)
-            tmp.flush()
-            try:
-                return read_exr(Path(tmp.name))
-            except ExrError as e:
-                raise UboError(f"{entry.name!r}: not a readable EXR image ({str(e).split(': ', 1)[-1]})") from None
+    if is_exr(entry):
+        return cast(Image, _exr(entry, raw, read_exr))
+    im = _jpeg(entry, raw)
     try:
-        with PILImage.open(io.BytesIO(raw)) as im:
+        with im:
             rgb = np.asarray(im.convert("RGB"), dtype=np.uint8)
     except (OSError, ValueError, PILImage.DecompressionBombError) as e:
         raise UboError(f"{entry.name!r}: not a readable JPEG image ({e})") from None
@@ -170,9 +212,19 @@ def import_ubo(
     (a dense scan: strategies replay on it); a zip of a scan that sampled some (our export of an adaptive scan)
     is imported as it is, and the manifest says how many of the plan's pairs it has."""
     entries, scale, skipped = parse_entries(names)
+    exrs = sum(is_exr(e) for e in entries)
+    if 0 < exrs < len(entries):  # the manifest says what the radiance is: one kind, or it would say it wrongly
+        raise UboError(
+            f"the zip mixes {len(entries) - exrs:,} JPEG and {exrs:,} EXR images (8-bit sRGB and linear "
+            "radiance); a Bonn zip holds one kind"
+        )
     plan = plan_of(entries)
     by_angles = {e.angles: e for e in entries}
     order = [(pair, by_angles[_whole(*pair)]) for pair in plan.pairs if _whole(*pair) in by_angles]
+    try:  # every image's size from its header, before any is decoded
+        check_pixels((repr(e.name), *probe(e)) for _, e in order)
+    except DatasetError as e:
+        raise UboError(str(e)) from None
     first: list[tuple[int, ...]] = []
 
     def frames() -> Iterator[tuple[Direction, Direction, Image]]:
@@ -188,7 +240,7 @@ def import_ubo(
                 )
             yield (*pair, image)
 
-    jpeg = any(not e.name.lower().endswith(".exr") for e in entries)
+    jpeg = exrs == 0
     extra: dict[str, Any] = {
         "source": {
             "format": "ubo2003",

@@ -26,6 +26,7 @@ import uvicorn
 from fastapi import FastAPI
 from starlette.websockets import WebSocketDisconnect
 
+from btfscan import dataset as dataset_module
 from btfscan.api import routes_jobs
 from btfscan.api.app import create_app
 from btfscan.api.deps import scrub
@@ -36,6 +37,7 @@ from btfscan.geometry import InPlanePath
 from btfscan.hemisphere import HemispherePlan
 from btfscan.rig.kinematics import Kinematics
 from btfscan.sampling import STRATEGIES
+from btfscan.service import transfer
 from btfscan.store.archive import Archive
 from tests.api.conftest import PLAN, Api, make_api
 
@@ -167,6 +169,20 @@ def _dataset_zip(tmp_path: Path, extra: dict[str, bytes] | None = None, method: 
         for name, data in (extra or {}).items():
             z.writestr(f"ds/{name}", data)
     return out.getvalue()
+
+
+def test_a_dataset_zips_pixels_are_counted_from_the_headers_before_any_image_is_read(
+    idle_api: Api, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    data = _dataset_zip(tmp_path)  # five 4 x 4 px images
+    monkeypatch.setattr(dataset_module, "MAX_PIXELS", 70)  # four fit
+    monkeypatch.setattr(transfer, "mean_luminance", lambda _: pytest.fail("an image was decoded"))
+    r = _upload(idle_api, data)
+    assert (r.status_code, r.json()["field"]) == (422, "file")
+    assert "images/00004.exr: the images so far hold more than 70 pixels in all" in r.json()["detail"]
+    monkeypatch.setattr(dataset_module, "MAX_IMAGE_PIXELS", 15)
+    assert "images/00000.exr: 4 x 4 px, more than 15 pixels in one image" in _upload(idle_api, data).json()["detail"]
+    assert idle_api.client.get("/api/scans", headers=idle_api.auth("viewer")).json()["total"] == 0
 
 
 def _upload(api: Api, data: bytes, **form: str) -> Any:

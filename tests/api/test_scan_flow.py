@@ -307,7 +307,20 @@ def test_a_bonn_database_zip_is_imported_and_exported_in_its_layout(api: Api, tm
     second = again.json()["id"]
     dataset = api.client.get(f"/api/scans/{scan['id']}/export?format=dataset", headers=op)
     assert dataset.status_code == 200
-    assert "manifest.json" in " ".join(zipfile.ZipFile(io.BytesIO(dataset.content)).namelist())
+    with zipfile.ZipFile(io.BytesIO(dataset.content)) as z:
+        source = json.loads(z.read(next(n for n in z.namelist() if n.endswith("manifest.json"))))["source"]
+    assert source["format"] == "ubo2003"  # what the imported images were, kept with the scan
+    assert source["file"] == "random3.zip"
+    assert source["images"].startswith("8-bit sRGB JPEG, linearised on import (IEC 61966-2-1), times ")
+    folder = api.client.app.state.btfscan.archive.resolve(f"scans/{scan['id']:06d}")  # type: ignore[attr-defined]
+    assert json.loads((folder / "manifest.json").read_text())["source"] == source
+    moved = api.client.post(
+        "/api/scans/import", files={"file": ("moved.zip", dataset.content, "application/zip")}, headers=op
+    )
+    assert moved.status_code == 201, moved.text
+    back = api.client.get(f"/api/scans/{moved.json()['id']}/export?format=dataset", headers=op)
+    with zipfile.ZipFile(io.BytesIO(back.content)) as z:
+        assert json.loads(z.read(next(n for n in z.namelist() if n.endswith("manifest.json"))))["source"] == source
 
     broken = io.BytesIO()
     with zipfile.ZipFile(broken, "w") as z:
@@ -319,7 +332,7 @@ def test_a_bonn_database_zip_is_imported_and_exported_in_its_layout(api: Api, tm
     assert (r.status_code, r.json()["field"]) == (422, "file")
     assert "'m/tl000 pl000 tv000 pv000 copy.jpg': an image not named" in r.json()["detail"]
     listed = api.client.get("/api/scans", headers=op).json()
-    assert listed["total"] == 2  # nothing of the refused zip was stored
+    assert listed["total"] == 3  # nothing of the refused zip was stored
     bad = api.client.get(f"/api/scans/{scan['id']}/export?format=bonn", headers=op)
     assert bad.status_code == 422
 

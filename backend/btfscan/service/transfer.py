@@ -21,10 +21,18 @@ from typing import BinaryIO, Literal
 
 from sqlalchemy.orm import Session
 
-from btfscan.dataset import MANIFEST, DatasetError, load_dataset, manifest
+from btfscan.dataset import MANIFEST, Dataset, DatasetError, check_pixels, load_dataset, manifest
+from btfscan.exr import ExrError, exr_size
 from btfscan.imaging import mean_luminance
 from btfscan.service.errors import Invalid, NotPossible
-from btfscan.service.zipimport import check_manifest_names, keep_images, manifest_tags, manifest_text, unpack
+from btfscan.service.zipimport import (
+    check_manifest_names,
+    keep_images,
+    manifest_source,
+    manifest_tags,
+    manifest_text,
+    unpack,
+)
 from btfscan.store.archive import Archive, process_tag, sha256_file
 from btfscan.store.models import Sample, Scan, utcnow
 from btfscan.ubo import UboError, export_ubo
@@ -96,6 +104,14 @@ def export_bonn(
     return file
 
 
+def _sizes(root: Path, dataset: Dataset) -> Iterator[tuple[str, int, int]]:
+    for s in dataset.samples:
+        try:
+            yield (s.image, *exr_size(root / s.image))
+        except ExrError as e:
+            raise DatasetError(str(e)) from None
+
+
 def import_zip(
     archive: Archive,
     session: Session,
@@ -117,6 +133,7 @@ def import_zip(
             dataset = load_dataset(root)
             if not dataset.samples:
                 raise DatasetError(f"{root / MANIFEST}: the dataset has no samples")
+            check_pixels(_sizes(root, dataset))  # from the headers, before any image is decoded
             lums = [mean_luminance(image) for image in dataset.images()]  # every image must read
         except DatasetError as e:  # named inside the zip, not by where the server unpacked it
             raise Invalid(f"file: {str(e).replace(str(root), filename or 'the zip')}", "file") from None
@@ -135,6 +152,7 @@ def import_zip(
             operator=operator,
             plan=path.to_json() if path is not None else {},
             strategy=manifest_text(dataset.extra.get("strategy", "imported"), "strategy", 100),
+            source=manifest_source(dataset.extra.get("source")),  # a Bonn zip's: what its images were
             n=len(dataset.samples),
             status="imported",
             folder=f"pending-import-{Path(tmp).name}",

@@ -13,7 +13,7 @@ import shutil
 import zipfile
 import zlib
 from pathlib import Path, PurePosixPath
-from typing import BinaryIO
+from typing import Any, BinaryIO
 
 from btfscan.dataset import MANIFEST, Dataset
 from btfscan.service.errors import Invalid, TooLarge
@@ -25,6 +25,7 @@ MAX_RATIO = 100  # unpacked / packed, per member and in all: EXR is compressed a
 MAX_PART_BYTES = 255  # a name's part: what ext4, XFS, APFS and NTFS take
 MAX_NAME_CHARS = 1024  # a member's whole name
 MAX_DEPTH = 32  # folders in a member's name (a dataset is two deep; a Bonn zip a few more)
+MAX_SOURCE_BYTES = 8192  # a manifest's source block (a Bonn import's is some 300 bytes)
 MAX_MEMBERS = 100_000  # entries in one zip (a dense ubo81 scan has 6,562)
 
 
@@ -186,6 +187,16 @@ def extract_member(archive: zipfile.ZipFile, info: zipfile.ZipInfo, root: Path) 
 def manifest_text(value: object, what: str, most: int) -> str:
     if not isinstance(value, str) or len(value) > most or "\x00" in value:
         raise refuse(f"the manifest's {what} must be text of at most {most:,} characters, without NUL")
+    return value
+
+
+def manifest_source(value: object) -> dict[str, Any] | None:
+    """A manifest's `source` block (where an imported scan came from: a Bonn zip's file and what its images
+    were), kept with the scan: an object of at most `MAX_SOURCE_BYTES` as JSON, or none."""
+    if value is None:
+        return None
+    if not isinstance(value, dict) or len(json.dumps(value)) > MAX_SOURCE_BYTES:
+        raise refuse(f"the manifest's source must be an object of at most {MAX_SOURCE_BYTES:,} bytes as JSON")
     return value
 
 

@@ -181,6 +181,8 @@ class Archive:
         }
         if scan.processing:  # camera mode: the calibration, units, colour matrix and white reference
             extra["processing"] = scan.processing
+        if scan.source:  # imported: from what
+            extra["source"] = scan.source
         plan = plan_from_json(scan.plan) if scan.plan else None
         if isinstance(plan, DirectionList):
             extra["plan"] = plan.to_json()

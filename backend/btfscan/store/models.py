@@ -146,6 +146,8 @@ class Scan(Base):
     finished_at: Mapped[datetime | None] = mapped_column(UtcDateTime())
     # camera mode: the calibration the images were processed with, their unit, colour matrix, white reference
     processing: Mapped[dict[str, Any] | None] = mapped_column(JSON)
+    # an imported scan: where it came from (a Bonn zip's file, what its images were, the pairs it held)
+    source: Mapped[dict[str, Any] | None] = mapped_column(JSON)
     job: Mapped[Job | None] = relationship(back_populates="scan")
     samples: Mapped[list[Sample]] = relationship(back_populates="scan", order_by="Sample.order")
 
