@@ -8,6 +8,7 @@ import asyncio
 import json
 from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -19,7 +20,7 @@ from btfscan.rig.calibrate import STEPS, CalibrationError, Record, calibrate, la
 from btfscan.rig.genicam import GenICamCamera, SimulatedDevice
 from btfscan.rig.kinematics import Axes, Kinematics
 from btfscan.rig.optics import plate_to_camera
-from btfscan.rig.perspective import PerspectiveCamera, ground_truth, registration_error
+from btfscan.rig.perspective import Overlay, PerspectiveCamera, ground_truth, registration_error
 from btfscan.rig.rectify import CalibrationMismatch, RegistrationFailed, process
 from btfscan.rig.rig import Rig
 from btfscan.rig.stage import SimulatedStage
@@ -124,6 +125,46 @@ def test_what_cannot_be_registered_is_refused_with_why(rig: Rig, record: Record)
         process(frames, axes, record.calibration, KIN, TEXELS)  # type: ignore[arg-type]
     with pytest.raises(CalibrationMismatch, match=r"no dark frame for the exposure 2 ms .*: calibrate dark again"):
         process([*frames[:1], type(frames[0])(frames[0].counts, 0.002, 64, 4095, 1.0)], axes, record.calibration, KIN)  # type: ignore[attr-defined]
+
+
+@pytest.fixture
+def covered(rig: Rig) -> Iterator[PerspectiveCamera]:
+    camera: PerspectiveCamera = rig.camera  # type: ignore[assignment]
+    yield camera
+    camera.cover()
+
+
+def white_halves(rig: Rig) -> tuple[tuple[float, float, float, float], tuple[float, float, float, float]]:
+    u0, u1, v0, v1 = rig.camera.plate.white_box(margin=0.0)  # type: ignore[attr-defined]
+    middle = (u0 + u1) / 2
+    return (u0 - 1, middle, v0 - 1, v1 + 1), (middle, u1 + 1, v0 - 1, v1 + 1)
+
+
+@pytest.mark.parametrize(
+    ("overlay", "said"),
+    [
+        (lambda left, right: Overlay((left[0], right[1], left[2], left[3]), add=1000.0), "is saturated even at"),
+        (lambda left, _: Overlay(left, add=0.1), "is not uniform: its brightest part reads"),  # a glare band
+        (lambda left, _: Overlay(left, gain=0.3), "is not uniform: its brightest part reads"),  # half shadowed
+        (lambda *_: Overlay((-80, 80, -80, 80), gain=0.001), "the frames are dark: at the longest exposure (64 ms)"),
+    ],
+    ids=["glare", "glare-band", "half-shadow", "1000x-dark"],
+)
+def test_a_white_reference_that_cannot_be_trusted_is_refused_with_why(
+    rig: Rig, record: Record, covered: PerspectiveCamera, overlay: Any, said: str
+) -> None:
+    covered.cover(overlay(*white_halves(rig)))  # the scale of every texel would follow it, silently
+    with pytest.raises(RegistrationFailed) as refused:
+        measure(rig, record, Axes(pan=20, light=-30))
+    assert said in str(refused.value)
+
+
+def test_each_sample_says_how_much_of_it_was_clipped(rig: Rig, record: Record, covered: PerspectiveCamera) -> None:
+    clean, _ = measure(rig, record, Axes(pan=20, light=-30))
+    assert clean.clipped == 0.0  # type: ignore[attr-defined]
+    covered.cover(Overlay((-40, 0, -40, -20), add=1000.0))  # a specular glint on a quarter of the sample's width
+    glint, _ = measure(rig, record, Axes(pan=20, light=-30))
+    assert glint.clipped == pytest.approx(0.5 * 0.25, abs=0.02)  # type: ignore[attr-defined]
 
 
 def test_a_calibration_is_saved_and_loaded_and_a_damaged_one_named(record: Record, tmp_path: Path) -> None:

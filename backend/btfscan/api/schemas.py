@@ -338,6 +338,11 @@ class RegistrationOut(BaseModel):
     )
     residual_texels: float = Field(description="rms of the markers' corners after refinement, in texels")
     markers: int = Field(description="how many of the plate's markers were found")
+    clipped: float | None = Field(
+        None,
+        description="fraction of the sample's texels saturated even at the shortest exposure (their values are "
+        "floors); none for samples processed before it was measured",
+    )
 
 
 class SampleOut(BaseModel):

@@ -62,6 +62,17 @@ class Truth:
         return Axes(*(v + float(e) for v, e in zip(values.values(), err, strict=True)))
 
 
+@dataclass(frozen=True)
+class Overlay:
+    """Something on or over the plate the processing must notice: inside the plate rectangle (u0, u1, v0, v1,
+    in mm) the scene's radiance is multiplied by `gain` (a clamp: about 0.05; a shadow band) and `add` is added
+    (glare, a specular spot)."""
+
+    box: tuple[float, float, float, float]
+    gain: float = 1.0
+    add: float = 0.0
+
+
 def _perturbed(pose: Pose, degrees: tuple[float, float, float], mm: tuple[float, float, float]) -> Pose:
     tilt, _ = cv2.Rodrigues(np.radians(np.asarray(degrees)))
     return Pose.of(tilt @ pose.rotation, np.asarray(pose.tvec) + np.asarray(mm))
@@ -105,6 +116,7 @@ class PerspectiveCamera:
         self.plate = Plate(texels=material.shape[0])
         self.board, self.chart = Board(), Chart()
         self.target: Target = "sample"
+        self.overlays: tuple[Overlay, ...] = ()  # on the sample plate (`cover` sets them)
         self.rng = np.random.default_rng(seed)
         lens = self.truth.lens
         self.shape = (lens.height, lens.width)
@@ -121,6 +133,10 @@ class PerspectiveCamera:
         if chosen is not self.material:
             self.material, self._key = chosen, None
         return chosen.name
+
+    def cover(self, *overlays: Overlay) -> None:
+        """Put `overlays` on the plate (none: take them off)."""
+        self.overlays, self._key = overlays, None
 
     async def present(self, target: Target) -> None:
         """Put `target` in front of the camera (a lab mounts the board or the chart, or caps the lens)."""
@@ -176,7 +192,15 @@ class PerspectiveCamera:
             side = p.side_texels * p.fine
             paper = self._draw(p.albedo, pose, p.pitch / p.fine, (side / 2, side / 2), cv2.INTER_LINEAR)
             texels = self._draw(self.material.render(light, view), pose, p.pitch, (n / 2, n / 2), cv2.INTER_NEAREST)
-            return np.asarray(texels + (paper * lit32)[..., None], np.float32)
+            scene = np.asarray(texels + (paper * lit32)[..., None], np.float32)
+            for o in self.overlays:
+                where = self._draw(
+                    self._overlay_raster(o), pose, p.pitch / p.fine, (side / 2, side / 2), cv2.INTER_LINEAR
+                )
+                scene = (
+                    scene * (1.0 - where * np.float32(1.0 - o.gain))[..., None] + (where * np.float32(o.add))[..., None]
+                )
+            return np.asarray(scene, np.float32)
         if self.target == "board":
             b = self.board
             h_b, w_b = b.albedo.shape
@@ -185,6 +209,15 @@ class PerspectiveCamera:
         c = self.chart
         patches = np.asarray(c.reflectances, np.float32).reshape(c.rows, c.cols, 3) * lit32
         return self._draw(patches, pose, c.patch_mm, (c.rows / 2, c.cols / 2), cv2.INTER_NEAREST)
+
+    def _overlay_raster(self, o: Overlay) -> NDArray[np.float32]:
+        """1 inside the overlay's rectangle, on the plate's print raster."""
+        p = self.plate
+        side = p.side_texels * p.fine
+        centres = (np.arange(side) + 0.5) / p.fine  # texels from the raster's top-left corner
+        u, v = p.raster_uv(centres[:, None], centres[None, :])
+        u0, u1, v0, v1 = o.box
+        return ((u >= u0) & (u <= u1) & (v >= v0) & (v <= v1)).astype(np.float32)
 
     def rays(self) -> NDArray[np.float32]:
         """Undistorted normalised image coordinates of every scene sample ((h*S) * (w*S), 1, 2), computed once."""

@@ -38,6 +38,9 @@ MAX_RESIDUAL_PX = 2.0  # camera pixels rms of the markers' corners after refinem
 OUTLIER_PX = 1.0  # a marker's corners this far off (rms) from the pose the others agree on are not used
 MAX_SHIFT = 12.0  # texels: how far the markers may move the plate from where the pose puts it
 MAX_SUPERSAMPLE = 4  # samples per texel along each axis where texels are smaller than camera pixels
+MIN_WHITE_COVERAGE = 0.9  # of the white reference's inner part in view
+MAX_WHITE_SPREAD = 0.15  # its 95th percentile at most this much above its 5th (clean: see camera-mode.md)
+DARK_FRACTION = 0.05  # of the sensor's range the plate's paper must reach at the longest exposure
 
 
 class RegistrationFailed(RuntimeError):
@@ -93,6 +96,7 @@ class Rectified:
     markers: int
     pose: Pose  # plate -> camera used for the warp
     white: tuple[float, float, float]  # the white reference as measured (colour-corrected, before scaling)
+    clipped: float = 0.0  # the fraction of texels saturated even at the shortest exposure (their value is a floor)
 
 
 def dark_excess(dark: NDArray[np.float32], black: int) -> tuple[NDArray[np.uint16], NDArray[np.uint16]]:
@@ -211,10 +215,11 @@ def plate_box(lens: Lens, pose: Pose, plate: Plate, margin: int = 64) -> Box | N
 
 
 def to_detect(gray: NDArray[np.float32], among: NDArray[np.bool_] | None = None) -> NDArray[np.uint8]:
-    """An 8-bit image for the marker detector (gamma 2.2, white at P99.5 of the pixels `among`, all by default:
-    the plate's print, so that a highlight on the sample does not leave the markers in the dark)."""
+    """An 8-bit image for the marker detector (gamma 2.2, white at P90 of the pixels `among`, all by default:
+    the plate's print, whose paper is most of it, so that a highlight on the sample or glare on a part of the
+    print does not leave the markers in the dark)."""
     values = gray[among] if among is not None and among.any() else gray
-    white = float(np.percentile(values, 99.5)) or 1.0
+    white = float(np.percentile(values, 90)) or 1.0
     return np.asarray(np.round(np.clip(gray / white, 0, 1) ** (1 / 2.2) * 255), dtype=np.uint8)
 
 
@@ -382,17 +387,66 @@ def warp(rgb: Image, lens: Lens, pose: Pose, plate: Plate, size: int | None = No
     return np.asarray(cv2.resize(fine, (n, n), interpolation=cv2.INTER_AREA), dtype=np.float32)
 
 
-def white_reference(rgb: Image, lens: Lens, pose: Pose, plate: Plate) -> NDArray[np.float64]:
-    """Mean camera RGB over the inner part of the white reference."""
+def white_reference(
+    rgb: Image, lens: Lens, pose: Pose, plate: Plate, clipped: NDArray[np.float32] | None = None
+) -> NDArray[np.float64]:
+    """Mean camera RGB over the inner part of the white reference, once it is checked: in view
+    (`MIN_WHITE_COVERAGE`), not saturated at the shortest exposure (`clipped`: 1 where it is), and uniform
+    (`MAX_WHITE_SPREAD`): glare on it, a glare band or a shadow across it would set every texel's scale
+    wrongly without a word."""
     u0, u1, v0, v1 = plate.white_box()
     u, v = np.meshgrid(np.linspace(u0, u1, 12), np.linspace(v0, v1, 12))
     px = project(lens, pose, u, v).astype(np.float32)
     h, w = rgb.shape[:2]
     inside = (px[..., 0] >= 0) & (px[..., 0] <= w - 1) & (px[..., 1] >= 0) & (px[..., 1] <= h - 1)
-    if inside.mean() < 0.5:
-        raise RegistrationFailed("the white reference is out of the camera's view")
-    samples = cv2.remap(rgb, px[..., 0], px[..., 1], cv2.INTER_LINEAR)
-    return np.asarray(samples[inside].mean(axis=0), dtype=np.float64)
+    if inside.mean() < MIN_WHITE_COVERAGE:
+        raise RegistrationFailed(
+            f"the white reference is {1 - inside.mean():.0%} out of the camera's view (at most "
+            f"{1 - MIN_WHITE_COVERAGE:.0%} may be)"
+        )
+    if clipped is not None:
+        saturated = float(cv2.remap(clipped, px[..., 0], px[..., 1], cv2.INTER_LINEAR)[inside].max())
+        if saturated > 0:
+            raise RegistrationFailed(
+                "the white reference is saturated even at the shortest exposure: glare on it? (the scale of "
+                "every texel would be wrong)"
+            )
+    samples = cv2.remap(rgb, px[..., 0], px[..., 1], cv2.INTER_LINEAR)[inside]
+    level = samples.mean(axis=1)
+    low, high = np.percentile(level, [5, 95])
+    if not high > 0 or high > (1 + MAX_WHITE_SPREAD) * max(float(low), 1e-30):
+        raise RegistrationFailed(
+            f"the white reference is not uniform: its brightest part reads {high / max(float(low), 1e-30):.2f} "
+            f"times its darkest (at most {1 + MAX_WHITE_SPREAD:.2f}): a shadow or glare across it?"
+        )
+    return np.asarray(samples.mean(axis=0), dtype=np.float64)
+
+
+def clipped_mosaic(frames: Sequence[RawFrame], box: Box, high: float = 0.92) -> NDArray[np.float32]:
+    """1 where the part `box` of the shortest frame is saturated (no exposure measured it), else 0."""
+    x0, y0, x1, y1 = box
+    f = min(frames, key=lambda f: f.exposure)
+    return np.asarray(f.counts[y0:y1, x0:x1] >= f.black + high * (f.white - f.black), dtype=np.float32)
+
+
+def check_light(frames: Sequence[RawFrame], calibration: Calibration, box: Box) -> None:
+    """The longest frame must expose the plate (its white reference and paper are the brightest things on it):
+    a frame far too dark is named as such, not as markers that were not found. Its dark signal (hot pixels)
+    is taken out first."""
+    x0, y0, x1, y1 = box
+    f = max(frames, key=lambda f: f.exposure)
+    above, below = calibration.excess(f.exposure, f.black)
+    part = RawFrame(f.counts[y0:y1, x0:x1], f.exposure, f.black, f.white, f.counts_per_unit)
+    counts = subtract_dark(part, (above[y0:y1, x0:x1], below[y0:y1, x0:x1])).counts
+    # the 90th percentile: the plate's paper, whatever a specular highlight on the sample does (a frame 1000
+    # times too dark still shows one at a quarter of the range); at least 26 % on clean frames at every pose tried
+    reached = (float(np.percentile(counts, 90)) - f.black) / (f.white - f.black)
+    if reached < DARK_FRACTION:
+        raise RegistrationFailed(
+            f"the frames are dark: at the longest exposure ({f.exposure * 1000:g} ms) the plate's paper reaches "
+            f"{reached:.2%} of the sensor's range (at least {DARK_FRACTION:.0%} expected): is the light on and the "
+            "lens uncovered?"
+        )
 
 
 def process(
@@ -406,15 +460,19 @@ def process(
         raise RegistrationFailed("the plate is out of the camera's view at this stage position")
     lens = cal.lens.cropped(box)
     rgb = demosaic(radiance_mosaic(frames, cal, box))
+    check_light(frames, cal, box)
+    clipped = clipped_mosaic(frames, box)
     pose, method, residual, found = register(rgb, axes, cal, kinematics, lens)
     colour = cal.colour.astype(np.float32)
     image = warp(rgb, lens, pose, cal.plate, size) @ colour.T
-    white = colour.astype(np.float64) @ white_reference(rgb, lens, pose, cal.plate)
+    white = colour.astype(np.float64) @ white_reference(rgb, lens, pose, cal.plate, clipped)
     if not (white > 0).all():
         raise RegistrationFailed(f"the white reference reads {white.round(6).tolist()}: is the light on?")
     scale = (calibration.plate.white / white).astype(np.float32)
     out = np.asarray(np.clip(image * scale, 0, None), dtype=np.float32)
-    return Rectified(out, method, residual, found, pose, (float(white[0]), float(white[1]), float(white[2])))
+    lost = float((warp(np.repeat(clipped[..., None], 3, axis=2), lens, pose, cal.plate, size)[..., 0] > 0).mean())
+    rgb_white = (float(white[0]), float(white[1]), float(white[2]))
+    return Rectified(out, method, residual, found, pose, rgb_white, lost)
 
 
 class Rectifier:
@@ -434,4 +492,5 @@ class Rectifier:
 
     def __call__(self, frames: Sequence[RawFrame], axes: Axes) -> tuple[Image, dict[str, float | int | str]]:
         r = process(frames, axes, self.calibration, self.kinematics, self.size)
-        return r.image, {"method": r.method, "residual_texels": round(r.residual, 4), "markers": r.markers}
+        described: dict[str, float | int | str] = {"method": r.method, "residual_texels": round(r.residual, 4)}
+        return r.image, described | {"markers": r.markers, "clipped": round(r.clipped, 4)}

@@ -22,6 +22,10 @@ describe("calibration and registration, in words", () => {
   it("says how a sample was placed on the texel grid", () => {
     expect(registrationText({ method: "markers", residual_texels: 0.2849, markers: 27 })).toBe("placed by 27 markers, 0.28 texels rms");
     expect(registrationText({ method: "pose", residual_texels: 0, markers: 1 })).toBe("placed by the stage's pose alone (1 marker seen)");
+    expect(registrationText({ method: "markers", residual_texels: 0.1, markers: 27, clipped: 0.0321 })).toBe(
+      "placed by 27 markers, 0.10 texels rms; 3.2 % of it saturated",
+    );
+    expect(registrationText({ method: "markers", residual_texels: 0.1, markers: 27, clipped: 0 })).toBe("placed by 27 markers, 0.10 texels rms");
     expect(registrationText(null)).toBe("");
   });
 });

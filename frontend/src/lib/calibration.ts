@@ -19,6 +19,7 @@ export interface Registration {
   method: "markers" | "pose";
   residual_texels: number;
   markers: number;
+  clipped?: number | null;
 }
 
 const day = (iso: string) => {
@@ -45,9 +46,12 @@ export function calibrationText(rig: string, camera: string, c: Calibration | nu
   return `Camera calibrated ${day(c.made_at)}${c.by ? ` by ${c.by}` : ""}${bits.length ? `: ${bits.join(", ")}` : ""}.`;
 }
 
-/** "placed by 27 markers, 0.28 texels rms" or "placed by the stage's pose alone (2 markers seen)" */
+/** "placed by 27 markers, 0.28 texels rms" or "placed by the stage's pose alone (2 markers seen)", and how much
+ * of the sample was saturated when any was */
 export function registrationText(r: Registration | null | undefined): string {
   if (!r) return "";
-  if (r.method === "pose") return `placed by the stage's pose alone (${r.markers} marker${r.markers === 1 ? "" : "s"} seen)`;
-  return `placed by ${r.markers} markers, ${r.residual_texels.toFixed(2)} texels rms`;
+  const clipped = r.clipped ? `; ${(100 * r.clipped).toFixed(1)} % of it saturated` : "";
+  if (r.method === "pose")
+    return `placed by the stage's pose alone (${r.markers} marker${r.markers === 1 ? "" : "s"} seen)${clipped}`;
+  return `placed by ${r.markers} markers, ${r.residual_texels.toFixed(2)} texels rms${clipped}`;
 }

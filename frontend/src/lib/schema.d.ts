@@ -1384,6 +1384,11 @@ export interface components {
         /** RegistrationOut */
         RegistrationOut: {
             /**
+             * Clipped
+             * @description fraction of the sample's texels saturated even at the shortest exposure (their values are floors); none for samples processed before it was measured
+             */
+            clipped?: number | null;
+            /**
              * Markers
              * @description how many of the plate's markers were found
              */
