@@ -97,6 +97,26 @@ def test_markers_place_texels_within_a_fraction_of_a_texel(rig: Rig, record: Rec
     assert result.markers >= 8  # type: ignore[attr-defined]
     assert refined < 0.3 * TEXELS / 512  # 0.3 texels of a 512 grid (the target), on this coarser grid
     assert refined < pose_only
+    # the stored residual estimates the error (1.5 to 3.6 times it measured; the corners' own rms was 10 to 40)
+    assert refined / 2 < result.residual < 5 * refined  # type: ignore[attr-defined]
+
+
+def test_markers_on_one_side_only_leave_the_sample_to_the_pose(
+    rig: Rig, record: Record, covered: PerspectiveCamera
+) -> None:
+    clamp = {"gain": 0.0, "add": 0.03}  # opaque: no marker shows through it
+    covered.cover(
+        Overlay((-80, -40.5, -80, 80), **clamp),
+        Overlay((40.5, 80, -80, 80), **clamp),
+        Overlay((-80, 80, -80, -40.5), **clamp),
+    )  # only the top side's markers are seen: they would tilt the plate about them (0.5 to 2.5 texels off)
+    result, reached = measure(rig, record, Axes(pan=20, light=-30))
+    cal = record.calibration
+    alone = plate_to_camera(KIN, cal.camera, reached, cal.mount)
+    assert (result.method, result.markers >= 3) == ("pose", True)  # type: ignore[attr-defined]
+    assert registration_error(rig.camera, reached, cal.lens, result.pose) == pytest.approx(  # type: ignore[arg-type, attr-defined]
+        registration_error(rig.camera, reached, cal.lens, alone)  # type: ignore[arg-type]
+    )
 
 
 def test_rectified_images_match_the_texture_render_up_to_60_degrees(rig: Rig, record: Record) -> None:

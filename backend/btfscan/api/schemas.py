@@ -336,7 +336,9 @@ class RegistrationOut(BaseModel):
     method: Literal["markers", "pose"] = Field(
         description="markers: the calibrated pose refined by the plate's markers; pose: the pose alone (grazing)"
     )
-    residual_texels: float = Field(description="rms of the markers' corners after refinement, in texels")
+    residual_texels: float = Field(
+        description="the registration's standard error over the sample, in texels rms (0 placed by the pose alone)"
+    )
     markers: int = Field(description="how many of the plate's markers were found")
     clipped: float | None = Field(
         None,

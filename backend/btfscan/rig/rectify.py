@@ -37,6 +37,7 @@ MAX_RESIDUAL_PX = 2.0  # camera pixels rms of the markers' corners after refinem
 # where one pixel spans several texels)
 OUTLIER_PX = 1.0  # a marker's corners this far off (rms) from the pose the others agree on are not used
 MAX_SHIFT = 12.0  # texels: how far the markers may move the plate from where the pose puts it
+MAX_MARKER_GAP = 180.0  # deg round the sample with no marker found: wider, they are on one side (the pose places it)
 MAX_SUPERSAMPLE = 4  # samples per texel along each axis where texels are smaller than camera pixels
 MIN_WHITE_COVERAGE = 0.9  # of the white reference's inner part in view
 MAX_WHITE_SPREAD = 0.15  # its 95th percentile at most this much above its 5th (clean: see camera-mode.md)
@@ -92,7 +93,7 @@ def dark_at(dark: dict[float, NDArray[np.float32]], exposure: float) -> NDArray[
 class Rectified:
     image: Image
     method: str  # "markers" or "pose"
-    residual: float  # texels rms: markers' corners after refinement (0 when placed by the pose alone)
+    residual: float  # texels rms: the registration's standard error over the sample (0 placed by the pose alone)
     markers: int
     pose: Pose  # plate -> camera used for the warp
     white: tuple[float, float, float]  # the white reference as measured (colour-corrected, before scaling)
@@ -328,9 +329,7 @@ def register(
         objects, pixels = objects.reshape(-1, 4, 3)[keep].reshape(-1, 3), pixels.reshape(-1, 4, 2)[keep].reshape(-1, 2)
         refined = _solve(objects, pixels, lens, refined)
         off = project(lens, refined, objects[:, 0], objects[:, 1]) - pixels
-    jac_inv = np.linalg.inv(texel_scale(lens, refined, plate))
     residual_px = float(np.sqrt(np.mean(np.sum(off**2, axis=1))))
-    residual = float(np.sqrt(np.mean(np.sum((off @ jac_inv.T) ** 2, axis=1))))
     if residual_px > MAX_RESIDUAL_PX:
         raise RegistrationFailed(
             f"the {found} markers found do not agree on the plate's pose ({residual_px:.2f} px rms, more than "
@@ -342,7 +341,53 @@ def register(
             f"the markers put the plate {shift:.1f} texels from where the stage position and the rig calibration "
             f"put it (more than {MAX_SHIFT:g}): has the plate moved on the stage, or is the calibration stale?"
         )
-    return refined, "markers", residual, found
+    gap = widest_gap(objects)
+    if gap > MAX_MARKER_GAP:  # markers on one side only (a clamp, a shadow band): they tilt the plate unseen
+        return predicted, "pose", 0.0, found
+    return refined, "markers", pose_error(objects, off, lens, refined, plate), found
+
+
+def widest_gap(objects: NDArray[np.float64]) -> float:
+    """The widest angle (deg) round the sample's centre with no marker found in it (markers' centres, from the
+    corners' plate points `objects`, 4 per marker): 360 for one marker, about 90 for all round the frame."""
+    centres = objects[:, :2].reshape(-1, 4, 2).mean(axis=1)
+    angles = np.sort(np.degrees(np.arctan2(centres[:, 1], centres[:, 0])) % 360.0)
+    gaps = np.diff(np.concatenate([angles, angles[:1] + 360.0]))
+    return float(gaps.max())
+
+
+def pose_error(objects: NDArray[np.float64], off: NDArray[np.float64], lens: Lens, pose: Pose, plate: Plate) -> float:
+    """The registration's standard error over the sample, in texels rms: the corners' scatter about the fitted
+    pose (their residuals, 6 parameters fitted) carried through the fit (the Jacobian of the corners' pixels by
+    the pose) to where the sample's texels land. Markers on one side, or few of them, leave the far side
+    poorly placed, and this says so; the corners' own residual says only how well they fit."""
+    n = len(objects)
+    sigma2 = float((off**2).sum()) / max(2 * n - 6, 1)  # per pixel coordinate
+
+    def pixels_of(params: NDArray[np.float64], u: NDArray[np.float64], v: NDArray[np.float64]) -> NDArray[np.float64]:
+        p = Pose((params[0], params[1], params[2]), (params[3], params[4], params[5]))
+        return project(lens, p, u, v).reshape(-1)
+
+    base = np.array([*pose.rvec, *pose.tvec], dtype=np.float64)
+    steps = np.array([1e-6] * 3 + [1e-4] * 3)
+    half = plate.sample_mm / 2
+    su, sv = (g.ravel() for g in np.meshgrid(np.linspace(-half, half, 5), np.linspace(-half, half, 5)))
+
+    def jacobian(u: NDArray[np.float64], v: NDArray[np.float64]) -> NDArray[np.float64]:
+        cols = []
+        for k in range(6):
+            d = np.zeros(6)
+            d[k] = steps[k]
+            cols.append((pixels_of(base + d, u, v) - pixels_of(base - d, u, v)) / (2 * steps[k]))
+        return np.column_stack(cols)
+
+    j = jacobian(objects[:, 0], objects[:, 1])
+    covariance = sigma2 * np.linalg.pinv(j.T @ j)
+    at = jacobian(su, sv)  # (2 * 25, 6)
+    jac_inv = np.linalg.inv(texel_scale(lens, pose, plate))
+    spread = at @ covariance @ at.T
+    per_point = [jac_inv @ spread[2 * i : 2 * i + 2, 2 * i : 2 * i + 2] @ jac_inv.T for i in range(len(su))]
+    return float(np.sqrt(np.mean([np.trace(c) for c in per_point])))
 
 
 def _solve(objects: NDArray[np.float64], pixels: NDArray[np.float64], lens: Lens, start: Pose) -> Pose:

@@ -1401,7 +1401,7 @@ export interface components {
             method: "markers" | "pose";
             /**
              * Residual Texels
-             * @description rms of the markers' corners after refinement, in texels
+             * @description the registration's standard error over the sample, in texels rms (0 placed by the pose alone)
              */
             residual_texels: number;
         };
