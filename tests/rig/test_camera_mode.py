@@ -5,6 +5,7 @@ alone), rectified images match the texture-space render, and what cannot be regi
 from __future__ import annotations
 
 import asyncio
+import dataclasses
 import json
 from collections.abc import Iterator
 from pathlib import Path
@@ -19,9 +20,9 @@ from btfscan.materials import Material
 from btfscan.rig.calibrate import STEPS, CalibrationError, Record, calibrate, latest, load, save
 from btfscan.rig.genicam import GenICamCamera, SimulatedDevice
 from btfscan.rig.kinematics import Axes, Kinematics
-from btfscan.rig.optics import plate_to_camera
+from btfscan.rig.optics import Pose, plate_to_camera
 from btfscan.rig.perspective import Overlay, PerspectiveCamera, ground_truth, registration_error
-from btfscan.rig.rectify import CalibrationMismatch, RegistrationFailed, process
+from btfscan.rig.rectify import CalibrationMismatch, Rectifier, RegistrationFailed, median_mount, process
 from btfscan.rig.rig import Rig
 from btfscan.rig.stage import SimulatedStage
 
@@ -104,12 +105,7 @@ def test_markers_place_texels_within_a_fraction_of_a_texel(rig: Rig, record: Rec
 def test_markers_on_one_side_only_leave_the_sample_to_the_pose(
     rig: Rig, record: Record, covered: PerspectiveCamera
 ) -> None:
-    clamp = {"gain": 0.0, "add": 0.03}  # opaque: no marker shows through it
-    covered.cover(
-        Overlay((-80, -40.5, -80, 80), **clamp),
-        Overlay((40.5, 80, -80, 80), **clamp),
-        Overlay((-80, 80, -80, -40.5), **clamp),
-    )  # only the top side's markers are seen: they would tilt the plate about them (0.5 to 2.5 texels off)
+    covered.cover(*THREE_SIDES_CLAMPED)  # they would tilt the plate about them: 0.5 to 2.5 texels off
     result, reached = measure(rig, record, Axes(pan=20, light=-30))
     cal = record.calibration
     alone = plate_to_camera(KIN, cal.camera, reached, cal.mount)
@@ -145,6 +141,14 @@ def test_what_cannot_be_registered_is_refused_with_why(rig: Rig, record: Record)
         process(frames, axes, record.calibration, KIN, TEXELS)  # type: ignore[arg-type]
     with pytest.raises(CalibrationMismatch, match=r"no dark frame for the exposure 2 ms .*: calibrate dark again"):
         process([*frames[:1], type(frames[0])(frames[0].counts, 0.002, 64, 4095, 1.0)], axes, record.calibration, KIN)  # type: ignore[attr-defined]
+
+
+CLAMP = {"gain": 0.0, "add": 0.03}  # opaque: no marker shows through it
+THREE_SIDES_CLAMPED = (
+    Overlay((-80, -40.5, -80, 80), **CLAMP),
+    Overlay((40.5, 80, -80, 80), **CLAMP),
+    Overlay((-80, 80, -80, -40.5), **CLAMP),
+)  # the markers of the top side alone are seen
 
 
 @pytest.fixture
@@ -185,6 +189,44 @@ def test_each_sample_says_how_much_of_it_was_clipped(rig: Rig, record: Record, c
     covered.cover(Overlay((-40, 0, -40, -20), add=1000.0))  # a specular glint on a quarter of the sample's width
     glint, _ = measure(rig, record, Axes(pan=20, light=-30))
     assert glint.clipped == pytest.approx(0.5 * 0.25, abs=0.02)  # type: ignore[attr-defined]
+
+
+def test_a_plate_mounted_off_its_place_is_carried_forward_to_samples_the_pose_alone_places(
+    rig: Rig, record: Record, covered: PerspectiveCamera
+) -> None:
+    truth, cal = covered.truth, record.calibration
+    shifted = Pose(truth.mount.rvec, (truth.mount.tvec[0] + 1.0, truth.mount.tvec[1], truth.mount.tvec[2]))
+    covered.truth = dataclasses.replace(truth, mount=shifted)  # remounted 1 mm off (1.6 texels of this grid)
+    try:
+        rectifier = Rectifier(cal, KIN, TEXELS)
+        rectifier.begin([])
+        said = []
+        for axes in (Axes(pan=10, light=-30), Axes(pan=25, light=-30), Axes(pan=40, light=-20)):
+            frames, reached = frames_at(rig, axes)
+            said.append(rectifier(frames, reached)[1])
+        assert [s["mount"] for s in said] == ["calibrated", "carried from 1 sample", "carried from 2 samples"]
+        assert all(s["method"] == "markers" for s in said)
+        covered.cover(*THREE_SIDES_CLAMPED)  # the markers of one side only: the pose alone places the sample
+        frames, reached = frames_at(rig, Axes(pan=30, light=-30))
+        _, placed = rectifier(frames, reached)
+        assert (placed["method"], placed["mount"]) == ("pose", "carried from 3 samples")
+        carried = process(frames, reached, cal, KIN, TEXELS, median_mount(rectifier.mounts))  # type: ignore[arg-type]
+        calibrated = process(frames, reached, cal, KIN, TEXELS)  # type: ignore[arg-type]
+        off = registration_error(covered, reached, cal.lens, carried.pose)
+        assert off < 0.2 < 1.0 < registration_error(covered, reached, cal.lens, calibrated.pose)
+        resumed = Rectifier(cal, KIN, TEXELS)
+        resumed.begin([*said, placed, None])  # a resumed scan: from its stored samples' registrations
+        assert median_mount(resumed.mounts).tvec == pytest.approx(median_mount(rectifier.mounts).tvec, abs=1e-5)
+    finally:
+        covered.truth = truth
+
+
+def frames_at(rig: Rig, axes: Axes) -> tuple[list[object], Axes]:
+    async def go() -> tuple[list[object], Axes]:
+        reached = await rig.move_to(axes)
+        return [await rig.camera.capture(e) for e in EXPOSURES], reached
+
+    return asyncio.run(go())
 
 
 def test_a_calibration_is_saved_and_loaded_and_a_damaged_one_named(record: Record, tmp_path: Path) -> None:

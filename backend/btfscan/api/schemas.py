@@ -340,6 +340,11 @@ class RegistrationOut(BaseModel):
         description="the registration's standard error over the sample, in texels rms (0 placed by the pose alone)"
     )
     markers: int = Field(description="how many of the plate's markers were found")
+    mount: str | None = Field(
+        None,
+        description="where the plate was taken to sit on the stage: 'calibrated', or 'carried from N samples' (where "
+        "the scan's earlier samples' markers found it); none for samples processed before it was said",
+    )
     clipped: float | None = Field(
         None,
         description="fraction of the sample's texels saturated even at the shortest exposure (their values are "

@@ -14,7 +14,8 @@ found at sub-pixel accuracy); an anti-aliased warp to the texel grid; the colour
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+import threading
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 from functools import cache
 from pathlib import Path
@@ -98,6 +99,7 @@ class Rectified:
     pose: Pose  # plate -> camera used for the warp
     white: tuple[float, float, float]  # the white reference as measured (colour-corrected, before scaling)
     clipped: float = 0.0  # the fraction of texels saturated even at the shortest exposure (their value is a floor)
+    mount_seen: Pose | None = None  # where the markers put the plate on the stage (registered by markers)
 
 
 def dark_excess(dark: NDArray[np.float32], black: int) -> tuple[NDArray[np.uint16], NDArray[np.uint16]]:
@@ -303,13 +305,19 @@ def match_markers(
 
 
 def register(
-    rgb: Image, axes: Axes, calibration: Calibration, kinematics: Kinematics, seen_by: Lens | None = None
+    rgb: Image,
+    axes: Axes,
+    calibration: Calibration,
+    kinematics: Kinematics,
+    seen_by: Lens | None = None,
+    mount: Pose | None = None,
 ) -> tuple[Pose, str, float, int]:
     """(plate -> camera pose, method, residual in texels, markers found) for a demosaiced frame (or the part of
-    one that `seen_by`, the calibrated lens cropped to it, sees)."""
+    one that `seen_by`, the calibrated lens cropped to it, sees); the pose predicted with `mount` (where the
+    plate sits on the stage) if given, else the calibration's."""
     cal, plate = calibration, calibration.plate
     lens: Lens = seen_by if seen_by is not None else cal.lens
-    predicted = plate_to_camera(kinematics, cal.camera, axes, cal.mount)
+    predicted = plate_to_camera(kinematics, cal.camera, axes, mount or cal.mount)
     objects, pixels, found = find_markers(rgb, lens, predicted, plate)
     _, view = kinematics.forward(axes)
     if found < MIN_MARKERS:
@@ -495,19 +503,25 @@ def check_light(frames: Sequence[RawFrame], calibration: Calibration, box: Box) 
 
 
 def process(
-    frames: Sequence[RawFrame], axes: Axes, calibration: Calibration, kinematics: Kinematics, size: int | None = None
+    frames: Sequence[RawFrame],
+    axes: Axes,
+    calibration: Calibration,
+    kinematics: Kinematics,
+    size: int | None = None,
+    mount: Pose | None = None,
 ) -> Rectified:
     """One sample's frames -> its texture-space image of reflectance factor. Only the part of the frames where
-    the calibration puts the plate (with a margin) is processed."""
+    the calibration puts the plate (with a margin) is processed. `mount`: where the plate sits on the stage, if
+    known better than the calibration's (measured on the scan's earlier samples)."""
     cal = calibration
-    box = plate_box(cal.lens, plate_to_camera(kinematics, cal.camera, axes, cal.mount), cal.plate)
+    box = plate_box(cal.lens, plate_to_camera(kinematics, cal.camera, axes, mount or cal.mount), cal.plate)
     if box is None:
         raise RegistrationFailed("the plate is out of the camera's view at this stage position")
     lens = cal.lens.cropped(box)
     rgb = demosaic(radiance_mosaic(frames, cal, box))
     check_light(frames, cal, box)
     clipped = clipped_mosaic(frames, box)
-    pose, method, residual, found = register(rgb, axes, cal, kinematics, lens)
+    pose, method, residual, found = register(rgb, axes, cal, kinematics, lens, mount)
     colour = cal.colour.astype(np.float32)
     image = warp(rgb, lens, pose, cal.plate, size) @ colour.T
     white = colour.astype(np.float64) @ white_reference(rgb, lens, pose, cal.plate, clipped)
@@ -517,11 +531,30 @@ def process(
     out = np.asarray(np.clip(image * scale, 0, None), dtype=np.float32)
     lost = float((warp(np.repeat(clipped[..., None], 3, axis=2), lens, pose, cal.plate, size)[..., 0] > 0).mean())
     rgb_white = (float(white[0]), float(white[1]), float(white[2]))
-    return Rectified(out, method, residual, found, pose, rgb_white, lost)
+    seen = mount_of(kinematics, cal.camera, axes, pose) if method == "markers" else None
+    return Rectified(out, method, residual, found, pose, rgb_white, lost, seen)
+
+
+def mount_of(kinematics: Kinematics, camera: Pose, axes: Axes, plate_pose: Pose) -> Pose:
+    """Where a plate seen at `plate_pose` (plate -> camera) sits on the stage: `plate_to_camera` undone."""
+    stage = kinematics.orientation(axes)
+    rotation = stage.T @ camera.rotation.T @ plate_pose.rotation
+    translation = stage.T @ camera.rotation.T @ (np.asarray(plate_pose.tvec) - np.asarray(camera.tvec))
+    return Pose.of(rotation, translation)
+
+
+def median_mount(mounts: Sequence[Pose]) -> Pose:
+    """The mounts' median, parameter by parameter (they differ by a move's repeatability: small rotations)."""
+    rv = np.median(np.array([m.rvec for m in mounts]), axis=0)
+    tv = np.median(np.array([m.tvec for m in mounts]), axis=0)
+    return Pose((float(rv[0]), float(rv[1]), float(rv[2])), (float(tv[0]), float(tv[1]), float(tv[2])))
 
 
 class Rectifier:
-    """A rig's processor in camera mode: `process` with one calibration, on a texel grid of `size`."""
+    """A rig's processor in camera mode: `process` with one calibration, on a texel grid of `size`. Within a scan
+    (`begin`), where the markers put the plate on the stage is carried forward: a plate mounted a little off the
+    calibrated place (1 mm: 6 texels of a 512 grid) is placed where the scan's earlier samples found it when
+    the pose alone places a sample (grazing views, markers hidden), and each such sample says which mount it used."""
 
     def __init__(
         self,
@@ -534,8 +567,26 @@ class Rectifier:
         self.calibration, self.kinematics = calibration, kinematics
         self.size = size or calibration.plate.texels
         self.folder, self.described = folder, described or {}
+        self.mounts: list[Pose] = []  # where this scan's samples registered by markers put the plate
+        self._lock = threading.Lock()  # samples are developed in threads
 
-    def __call__(self, frames: Sequence[RawFrame], axes: Axes) -> tuple[Image, dict[str, float | int | str]]:
-        r = process(frames, axes, self.calibration, self.kinematics, self.size)
-        described: dict[str, float | int | str] = {"method": r.method, "residual_texels": round(r.residual, 4)}
-        return r.image, described | {"markers": r.markers, "clipped": round(r.clipped, 4)}
+    def begin(self, registrations: Iterable[dict[str, Any] | None]) -> None:
+        """A scan starts (or resumes, with its stored samples' registrations): what its samples measured."""
+        seen = [r["mount_seen"] for r in registrations if r and isinstance(r.get("mount_seen"), dict)]
+        with self._lock:
+            self.mounts = [Pose.from_dict(m) for m in seen]
+
+    def __call__(self, frames: Sequence[RawFrame], axes: Axes) -> tuple[Image, dict[str, Any]]:
+        with self._lock:
+            known = list(self.mounts)
+        carried = median_mount(known) if known else None
+        r = process(frames, axes, self.calibration, self.kinematics, self.size, carried)
+        described: dict[str, Any] = {"method": r.method, "residual_texels": round(r.residual, 4), "markers": r.markers}
+        described["clipped"] = round(r.clipped, 4)
+        if r.mount_seen is not None:
+            described["mount_seen"] = {k: [round(x, 6) for x in v] for k, v in r.mount_seen.to_dict().items()}
+            with self._lock:
+                self.mounts.append(r.mount_seen)
+        n = len(known)
+        described["mount"] = f"carried from {n} sample{'' if n == 1 else 's'}" if carried is not None else "calibrated"
+        return r.image, described

@@ -23,6 +23,7 @@ from btfscan.plans import Plan, bind, plan_from_json
 from btfscan.reconstruction.quality import Estimate
 from btfscan.rig.calibrate import CalibrationError
 from btfscan.rig.errors import ConnectionLost, RigError
+from btfscan.rig.rectify import Rectifier
 from btfscan.rig.rig import Measurement, Rig
 from btfscan.service.calibration import calibration_for
 from btfscan.service.camera_mode import Developing, SampleFailed
@@ -142,6 +143,8 @@ class _Run:
                 self.fail(str(e))
                 return False
             session.commit()
+            if isinstance(rig.processor, Rectifier):  # where this scan's samples found the plate, carried on
+                rig.processor.begin(s.registration for s in scan.samples)
         self.order = len(scan.samples)
         rig_row = session.get(RigRow, rig.name)
         capture_s = rig_row.sample_s if rig_row is not None else None

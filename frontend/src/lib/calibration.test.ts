@@ -26,6 +26,9 @@ describe("calibration and registration, in words", () => {
       "placed by 27 markers, 0.10 texels rms; 3.2 % of it saturated",
     );
     expect(registrationText({ method: "markers", residual_texels: 0.1, markers: 27, clipped: 0 })).toBe("placed by 27 markers, 0.10 texels rms");
+    expect(registrationText({ method: "pose", residual_texels: 0, markers: 5, mount: "carried from 3 samples" })).toBe(
+      "placed by the stage's pose alone, the plate where the scan's earlier samples found it (5 markers seen)",
+    );
     expect(registrationText(null)).toBe("");
   });
 });

@@ -20,6 +20,7 @@ export interface Registration {
   residual_texels: number;
   markers: number;
   clipped?: number | null;
+  mount?: string | null;
 }
 
 const day = (iso: string) => {
@@ -51,7 +52,9 @@ export function calibrationText(rig: string, camera: string, c: Calibration | nu
 export function registrationText(r: Registration | null | undefined): string {
   if (!r) return "";
   const clipped = r.clipped ? `; ${(100 * r.clipped).toFixed(1)} % of it saturated` : "";
-  if (r.method === "pose")
-    return `placed by the stage's pose alone (${r.markers} marker${r.markers === 1 ? "" : "s"} seen)${clipped}`;
+  if (r.method === "pose") {
+    const where = r.mount?.startsWith("carried") ? `, the plate where the scan's earlier samples found it` : "";
+    return `placed by the stage's pose alone${where} (${r.markers} marker${r.markers === 1 ? "" : "s"} seen)${clipped}`;
+  }
   return `placed by ${r.markers} markers, ${r.residual_texels.toFixed(2)} texels rms${clipped}`;
 }

@@ -1400,6 +1400,11 @@ export interface components {
              */
             method: "markers" | "pose";
             /**
+             * Mount
+             * @description where the plate was taken to sit on the stage: 'calibrated', or 'carried from N samples' (where the scan's earlier samples' markers found it); none for samples processed before it was said
+             */
+            mount?: string | null;
+            /**
              * Residual Texels
              * @description the registration's standard error over the sample, in texels rms (0 placed by the pose alone)
              */
