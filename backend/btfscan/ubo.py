@@ -26,7 +26,7 @@ import zipfile
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path, PurePosixPath
-from typing import IO, Any, cast
+from typing import IO, Any, TypeVar
 
 import numpy as np
 from numpy.typing import NDArray
@@ -43,6 +43,7 @@ IMAGE_SUFFIXES = (".jpg", ".jpeg", ".exr", ".png", ".bmp", ".tif", ".tiff")
 SIDECAR = "ubo2003.json"
 JPEG_QUALITY = 95
 JPEG_MODES = ("RGB", "L")  # 8 bits a channel: what sRGB JPEGs are (grey taken as grey)
+T = TypeVar("T")
 WHITE_PERCENTILE = 99.9  # the JPEG export's white: a few glints may clip, the rest keeps its 8 bits
 
 
@@ -144,7 +145,7 @@ def is_exr(entry: Entry) -> bool:
     return entry.name.lower().endswith(".exr")
 
 
-def _exr(entry: Entry, raw: bytes, read: Callable[[Path], Any]) -> Any:
+def _exr(entry: Entry, raw: bytes, read: Callable[[Path], T]) -> T:
     with tempfile.NamedTemporaryFile(suffix=".exr") as tmp:  # OpenEXR reads files
         tmp.write(raw)
         tmp.flush()
@@ -181,7 +182,7 @@ def probe(entry: Entry) -> tuple[int, int]:
     """The entry's width and height from its header, its kind checked (nothing is decoded)."""
     raw = entry.read()
     if is_exr(entry):
-        return cast(tuple[int, int], _exr(entry, raw, exr_size))
+        return _exr(entry, raw, exr_size)
     with _jpeg(entry, raw) as im:
         return im.size
 
@@ -190,7 +191,7 @@ def decode(entry: Entry, scale: float) -> Image:
     """The entry's image as linear radiance (h, w, 3) float32."""
     raw = entry.read()
     if is_exr(entry):
-        return cast(Image, _exr(entry, raw, read_exr))
+        return _exr(entry, raw, read_exr)
     im = _jpeg(entry, raw)
     try:
         with im:

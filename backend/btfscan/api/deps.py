@@ -315,7 +315,8 @@ def echo(value: object) -> str:
 
 
 OBJECT_AT = re.compile(r"<([\w.]+) object at 0x[0-9a-fA-F]+>")
-# tempfile's folders: the system's (tmpXXXXXXXX) and the archive's scratch ones (named after their process)
+# tempfile's folders: the system's (tmp and 8 random characters) and the archive's scratch ones (named after
+# their process, then ~ and 8 random characters)
 TEMPORARY = re.compile(r"[^\s'\"(]*/(?:tmp|[^/\s'\"(]*~)[a-z0-9_]{8}/(?:(?:dataset|bonn|clean)/)?")
 EXPORTING = re.compile(r"[^\s'\"(]*exports/[^/\s'\"(]*~[a-z0-9_]{8}\.zip")  # an export's zip being made
 

@@ -355,7 +355,7 @@ def estimate_of(raw: bytes, rigs: dict[str, RigNow]) -> EstimateOut:
     if body.rig not in rigs:
         raise JobInvalid("rig", body.rig, f"the name of a configured rig: {', '.join(sorted(rigs)) or 'none'}")
     kinematics, sent, key, measured = rigs[body.rig]
-    model = offload.kept(("rig model", key), lambda: sent) if key[0] != os.getpid() else sent
+    model = offload.kept(("rig model", key), lambda: sent)  # in the server itself: the model it sent
     path = validate(_request(body, ""), kinematics)
     seconds = estimate(model, path, body.n, body.n, (), measured)
     excluded = path.excluded if isinstance(path, HemispherePlan) else ()

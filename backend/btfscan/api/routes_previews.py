@@ -14,7 +14,6 @@ from btfscan.api.deps import MAX_ID, ApiError, Db, DbId, State, Viewer
 from btfscan.api.routes_scans import EXR, PNG, scan_row
 from btfscan.api.schemas import MethodName, ScanScoreOut
 from btfscan.evaluation.sphere import parse_light
-from btfscan.imaging import Image
 from btfscan.service.offload import Cancelled
 from btfscan.service.previews import cylinder_score, exr_bytes, png, sphere_file
 from btfscan.store.models import Scan
@@ -54,13 +53,13 @@ def cylinder_exr(
 ) -> Response:
     """The cylinder as linear radiance."""
     cylinder = state.previews.cylinders.get(state.archive, scan_row(session, scan_id), width)
-    return exr_response(cylinder, f"scan{scan_id:06d}-cylinder.exr")
+    return exr_response(exr_bytes(cylinder), f"scan{scan_id:06d}-cylinder.exr")
 
 
-def exr_response(image: Image, filename: str) -> Response:
-    """A rendered image as a linear EXR download."""
+def exr_response(exr: bytes, filename: str) -> Response:
+    """A rendered image's linear EXR file as a download."""
     return Response(
-        exr_bytes(image),
+        exr,
         media_type="image/x-exr",
         headers={"Content-Disposition": f'attachment; filename="{filename}"'},
     )
@@ -86,11 +85,7 @@ async def _sphere(
         state.previews.sphere_files.put(key, made)
     if kind == "png":
         return Response(made, media_type="image/png")
-    return Response(
-        made,
-        media_type="image/x-exr",
-        headers={"Content-Disposition": f'attachment; filename="scan{scan_id:06d}-sphere.exr"'},
-    )
+    return exr_response(made, f"scan{scan_id:06d}-sphere.exr")
 
 
 def _with_samples(state: State, scan_id: int) -> Scan:

@@ -6,9 +6,10 @@ sample's texel grid in reflectance factor (a white diffuser lit as the sample re
 (by markers or by the pose alone), the residual of that registration in texels and the markers found.
 `RegistrationFailed` says why a sample could not be placed on the grid.
 
-Steps: dark frame out of every frame; HDR merge of the raw mosaic; flat field; demosaic; registration (the
-homography the calibrated camera pose predicts for the stage's position, refined by the plate's markers
-found at sub-pixel accuracy); an anti-aliased warp to the texel grid; the colour matrix; the white reference.
+Steps: dark frame out of every frame (the light and saturation checked on them); HDR merge of the raw
+mosaic; flat field; demosaic; registration (the homography the calibrated camera pose predicts for the
+stage's position, refined by the plate's markers found at sub-pixel accuracy); an anti-aliased warp to the
+texel grid; the colour matrix; the white reference (checked before it is used).
 """
 
 from __future__ import annotations
@@ -192,16 +193,21 @@ def demosaic(mosaic: NDArray[np.float32]) -> Image:
 Box = tuple[int, int, int, int]  # x0, y0, x1, y1 of a part of the frame (even x0 and y0 keep the RGGB phase)
 
 
-def radiance_mosaic(
-    frames: Sequence[RawFrame], calibration: Calibration, box: Box | None = None
-) -> NDArray[np.float32]:
-    """Dark-subtracted, HDR-merged and flat-fielded raw mosaic (of the part `box` of the frames)."""
+def dark_subtracted(frames: Sequence[RawFrame], calibration: Calibration, box: Box | None = None) -> list[RawFrame]:
+    """The part `box` of each frame, its dark signal taken out (saturated pixels kept)."""
     x0, y0, x1, y1 = box or (0, 0, frames[0].counts.shape[1], frames[0].counts.shape[0])
     corrected = []
     for f in frames:
         above, below = calibration.excess(f.exposure, f.black)
         part = RawFrame(f.counts[y0:y1, x0:x1], f.exposure, f.black, f.white, f.counts_per_unit)
         corrected.append(subtract_dark(part, (above[y0:y1, x0:x1], below[y0:y1, x0:x1])))
+    return corrected
+
+
+def radiance_mosaic(corrected: Sequence[RawFrame], calibration: Calibration, box: Box | None = None) -> Image:
+    """The HDR-merged and flat-fielded raw mosaic of the dark-subtracted frames (`dark_subtracted`, of the part
+    `box` of the frames)."""
+    x0, y0, x1, y1 = box or (0, 0, corrected[0].counts.shape[1], corrected[0].counts.shape[0])
     return np.asarray(merge_hdr(corrected) / calibration.flat[y0:y1, x0:x1], dtype=np.float32)
 
 
@@ -369,33 +375,21 @@ def pose_error(objects: NDArray[np.float64], off: NDArray[np.float64], lens: Len
     pose (their residuals, 6 parameters fitted) carried through the fit (the Jacobian of the corners' pixels by
     the pose) to where the sample's texels land. Markers on one side, or few of them, leave the far side
     poorly placed, and this says so; the corners' own residual says only how well they fit."""
-    n = len(objects)
-    sigma2 = float((off**2).sum()) / max(2 * n - 6, 1)  # per pixel coordinate
+    sigma2 = float((off**2).sum()) / max(2 * len(objects) - 6, 1)  # per pixel coordinate
 
-    def pixels_of(params: NDArray[np.float64], u: NDArray[np.float64], v: NDArray[np.float64]) -> NDArray[np.float64]:
-        p = Pose((params[0], params[1], params[2]), (params[3], params[4], params[5]))
-        return project(lens, p, u, v).reshape(-1)
+    def by_pose(points: NDArray[np.float64]) -> NDArray[np.float64]:
+        """d(pixels)/d(rvec, tvec), (n, 2, 6): OpenCV's own derivatives of the projection."""
+        _, jac = cv2.projectPoints(points, np.asarray(pose.rvec), np.asarray(pose.tvec), lens.matrix, lens.coefficients)
+        return np.asarray(jac[:, :6], dtype=np.float64).reshape(-1, 2, 6)
 
-    base = np.array([*pose.rvec, *pose.tvec], dtype=np.float64)
-    steps = np.array([1e-6] * 3 + [1e-4] * 3)
     half = plate.sample_mm / 2
     su, sv = (g.ravel() for g in np.meshgrid(np.linspace(-half, half, 5), np.linspace(-half, half, 5)))
-
-    def jacobian(u: NDArray[np.float64], v: NDArray[np.float64]) -> NDArray[np.float64]:
-        cols = []
-        for k in range(6):
-            d = np.zeros(6)
-            d[k] = steps[k]
-            cols.append((pixels_of(base + d, u, v) - pixels_of(base - d, u, v)) / (2 * steps[k]))
-        return np.column_stack(cols)
-
-    j = jacobian(objects[:, 0], objects[:, 1])
-    covariance = sigma2 * np.linalg.pinv(j.T @ j)
-    at = jacobian(su, sv)  # (2 * 25, 6)
-    jac_inv = np.linalg.inv(texel_scale(lens, pose, plate))
-    spread = at @ covariance @ at.T
-    per_point = [jac_inv @ spread[2 * i : 2 * i + 2, 2 * i : 2 * i + 2] @ jac_inv.T for i in range(len(su))]
-    return float(np.sqrt(np.mean([np.trace(c) for c in per_point])))
+    corners = by_pose(objects).reshape(-1, 6)
+    covariance = sigma2 * np.linalg.pinv(corners.T @ corners)
+    at = np.einsum(
+        "ab,pbk->pak", np.linalg.inv(texel_scale(lens, pose, plate)), by_pose(np.column_stack([su, sv, 0 * su]))
+    )
+    return float(np.sqrt(np.einsum("pak,kl,pal->p", at, covariance, at).mean()))
 
 
 def _solve(objects: NDArray[np.float64], pixels: NDArray[np.float64], lens: Lens, start: Pose) -> Pose:
@@ -475,25 +469,20 @@ def white_reference(
     return np.asarray(samples.mean(axis=0), dtype=np.float64)
 
 
-def clipped_mosaic(frames: Sequence[RawFrame], box: Box, high: float = 0.92) -> NDArray[np.float32]:
-    """1 where the part `box` of the shortest frame is saturated (no exposure measured it), else 0."""
-    x0, y0, x1, y1 = box
-    f = min(frames, key=lambda f: f.exposure)
-    return np.asarray(f.counts[y0:y1, x0:x1] >= f.black + high * (f.white - f.black), dtype=np.float32)
+def clipped_mosaic(corrected: Sequence[RawFrame], high: float = 0.92) -> NDArray[np.float32]:
+    """1 where the shortest of the (dark-subtracted) frames is saturated (no exposure measured it), else 0."""
+    f = min(corrected, key=lambda f: f.exposure)
+    return np.asarray(f.counts >= f.black + high * (f.white - f.black), dtype=np.float32)
 
 
-def check_light(frames: Sequence[RawFrame], calibration: Calibration, box: Box) -> None:
-    """The longest frame must expose the plate (its white reference and paper are the brightest things on it):
-    a frame far too dark is named as such, not as markers that were not found. Its dark signal (hot pixels)
-    is taken out first."""
-    x0, y0, x1, y1 = box
-    f = max(frames, key=lambda f: f.exposure)
-    above, below = calibration.excess(f.exposure, f.black)
-    part = RawFrame(f.counts[y0:y1, x0:x1], f.exposure, f.black, f.white, f.counts_per_unit)
-    counts = subtract_dark(part, (above[y0:y1, x0:x1], below[y0:y1, x0:x1])).counts
+def check_light(corrected: Sequence[RawFrame]) -> None:
+    """The longest of the (dark-subtracted: no hot pixels) frames must expose the plate (its white reference
+    and paper are the brightest things on it): a frame far too dark is named as such, not as markers that were
+    not found."""
+    f = max(corrected, key=lambda f: f.exposure)
     # the 90th percentile: the plate's paper, whatever a specular highlight on the sample does (a frame 1000
     # times too dark still shows one at a quarter of the range); at least 26 % on clean frames at every pose tried
-    reached = (float(np.percentile(counts, 90)) - f.black) / (f.white - f.black)
+    reached = (float(np.percentile(f.counts, 90)) - f.black) / (f.white - f.black)
     if reached < DARK_FRACTION:
         raise RegistrationFailed(
             f"the frames are dark: at the longest exposure ({f.exposure * 1000:g} ms) the plate's paper reaches "
@@ -518,9 +507,10 @@ def process(
     if box is None:
         raise RegistrationFailed("the plate is out of the camera's view at this stage position")
     lens = cal.lens.cropped(box)
-    rgb = demosaic(radiance_mosaic(frames, cal, box))
-    check_light(frames, cal, box)
-    clipped = clipped_mosaic(frames, box)
+    corrected = dark_subtracted(frames, cal, box)
+    rgb = demosaic(radiance_mosaic(corrected, cal, box))
+    check_light(corrected)
+    clipped = clipped_mosaic(corrected)
     pose, method, residual, found = register(rgb, axes, cal, kinematics, lens, mount)
     colour = cal.colour.astype(np.float32)
     image = warp(rgb, lens, pose, cal.plate, size) @ colour.T
@@ -529,7 +519,7 @@ def process(
         raise RegistrationFailed(f"the white reference reads {white.round(6).tolist()}: is the light on?")
     scale = (calibration.plate.white / white).astype(np.float32)
     out = np.asarray(np.clip(image * scale, 0, None), dtype=np.float32)
-    lost = float((warp(np.repeat(clipped[..., None], 3, axis=2), lens, pose, cal.plate, size)[..., 0] > 0).mean())
+    lost = float((warp(clipped, lens, pose, cal.plate, size) > 0).mean()) if clipped.any() else 0.0
     rgb_white = (float(white[0]), float(white[1]), float(white[2]))
     seen = mount_of(kinematics, cal.camera, axes, pose) if method == "markers" else None
     return Rectified(out, method, residual, found, pose, rgb_white, lost, seen)
@@ -581,8 +571,12 @@ class Rectifier:
             known = list(self.mounts)
         carried = median_mount(known) if known else None
         r = process(frames, axes, self.calibration, self.kinematics, self.size, carried)
-        described: dict[str, Any] = {"method": r.method, "residual_texels": round(r.residual, 4), "markers": r.markers}
-        described["clipped"] = round(r.clipped, 4)
+        described: dict[str, Any] = {
+            "method": r.method,
+            "residual_texels": round(r.residual, 4),
+            "markers": r.markers,
+            "clipped": round(r.clipped, 4),
+        }
         if r.mount_seen is not None:
             described["mount_seen"] = {k: [round(x, 6) for x in v] for k, v in r.mount_seen.to_dict().items()}
             with self._lock:

@@ -147,7 +147,8 @@ class Offload:
 
 _flags: Any = None
 _slot: int | None = None
-_kept: OrderedDict[Any, Any] = OrderedDict()  # what a work process keeps between calls (see `kept`)
+_kept: OrderedDict[Any, Any] = OrderedDict()  # what a process keeps between calls (see `kept`)
+_kept_lock = threading.Lock()  # in the server, request threads call it too
 
 
 def _start(flags: Any, server: int) -> None:
@@ -188,13 +189,14 @@ def cancelled() -> bool:
 def kept(key: Any, make: Callable[[], T], most: int = 64) -> T:
     """What `make()` made under `key` the first time in this process (the `most` used last are kept): the work
     process's own caches, which the calls' pickled arguments cannot be (a new object each call)."""
-    if key in _kept:
-        _kept.move_to_end(key)
-        return _kept[key]  # type: ignore[no-any-return]
-    made = _kept[key] = make()
-    while len(_kept) > most:
-        _kept.popitem(last=False)
-    return made
+    with _kept_lock:
+        if key in _kept:
+            _kept.move_to_end(key)
+            return _kept[key]  # type: ignore[no-any-return]
+        made = _kept[key] = make()
+        while len(_kept) > most:
+            _kept.popitem(last=False)
+        return made
 
 
 def _call(slot: int, fn: Callable[..., T], args: tuple[Any, ...]) -> T:

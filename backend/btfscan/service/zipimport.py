@@ -178,7 +178,7 @@ def extract_member(archive: zipfile.ZipFile, info: zipfile.ZipInfo, root: Path) 
                 out.write(block)
     except (zipfile.BadZipFile, zlib.error, EOFError) as e:  # a bad CRC, a false size, a truncated stream
         raise refuse(f"the zip member {info.filename!r} is corrupt ({e})") from None
-    except NotImplementedError as e:  # zipfile has no decoder for the member's method (e.g. 99, WinZip AES)
+    except NotImplementedError as e:  # zipfile has no decoder for the member's method (99, WinZip's AES, say)
         raise refuse(f"the zip member {info.filename!r} uses a compression this server cannot read ({e})") from None
     except RuntimeError as e:  # zipfile's word for an encrypted member: there is no password to give it
         raise refuse(f"the zip member {info.filename!r} is encrypted ({e})") from None
