@@ -81,6 +81,9 @@ def make_api(
         archive=tmp_path / "archive",
         config=config,
         workers=workers,
+        # on a thread: tests reach into the worker (monkeypatching its modules); test_serve.py and
+        # test_worker_process.py run it in its own process, as `btfscan serve` does
+        worker_threads=settings.pop("worker_threads", True),
         anonymous_read=settings.pop("anonymous_read", False),
         static=settings.pop("static", tmp_path / "no-frontend"),
         **settings,

@@ -169,7 +169,7 @@ def test_an_embedded_worker_that_fails_is_started_again(
     db_url: str, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     import btfscan.service.worker as worker_module
-    from btfscan.api.app import EmbeddedWorker
+    from btfscan.service.hosting import EmbeddedWorker
 
     real, failures = worker_module.claim, [0]
 

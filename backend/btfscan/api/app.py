@@ -13,7 +13,6 @@ import contextlib
 import functools
 import logging
 import mimetypes
-import threading
 from collections.abc import AsyncIterator
 from pathlib import Path
 from typing import Annotated, Any, Literal
@@ -58,7 +57,8 @@ from btfscan.api.schemas import HealthOut, KeyIn, KeyOut, MeOut, NewKeyOut, buil
 from btfscan.api.settings import Settings
 from btfscan.rig.config import build_rig, load_config
 from btfscan.service.events import KEY_REVOKED, EventHub, publish
-from btfscan.service.rigs import RigTaken, register_rig
+from btfscan.service.hosting import EmbeddedWorker, WorkerProcess
+from btfscan.service.rigs import register_rig
 from btfscan.service.worker import RigWorker
 from btfscan.store.archive import Archive
 from btfscan.store.db import check_schema, head_revision, make_engine
@@ -81,50 +81,6 @@ class EventsQuery(BaseModel):
 FIRST_MESSAGE_S = 10.0  # a WebSocket with auth=message that sends no key by then is closed
 
 
-class EmbeddedWorker(threading.Thread):
-    """A rig's worker on its own thread and event loop (drivers' clients are bound to the loop they run on).
-    A worker that fails (the database away for a moment, a driver's bug) is started again after `RESTART_S`;
-    one that finds its rig served by another worker is not."""
-
-    RESTART_S = 5.0
-
-    def __init__(self, worker: RigWorker) -> None:
-        super().__init__(name=f"worker-{worker.name}", daemon=True)
-        self.worker = worker
-        self.loop: asyncio.AbstractEventLoop | None = None
-        self.ready = threading.Event()
-
-    def run(self) -> None:
-        async def main() -> None:
-            self.loop = asyncio.get_running_loop()
-            self.ready.set()
-            try:
-                while not self.worker.stopping:
-                    try:
-                        await self.worker.run()
-                    except RigTaken as e:
-                        log.error("the worker of rig %s does not start: %s", self.worker.name, e)
-                        return
-                    except Exception:
-                        log.exception("the worker of rig %s failed; restarting it", self.worker.name)
-                        await self.worker.pause(self.RESTART_S)
-            finally:
-                await self.worker.close()
-
-        try:
-            asyncio.run(main())
-        except Exception:
-            log.exception("the worker of rig %s stopped", self.worker.name)
-        finally:
-            self.ready.set()
-
-    def shutdown(self, timeout: float = 30.0) -> None:
-        self.ready.wait(5.0)
-        if self.loop is not None and self.is_alive():
-            self.loop.call_soon_threadsafe(self.worker.stop)
-        self.join(timeout)
-
-
 def create_app(settings: Settings | None = None) -> FastAPI:
     settings = settings or Settings()
 
@@ -142,24 +98,25 @@ def create_app(settings: Settings | None = None) -> FastAPI:
                 log.warning("archive %s: %s", archive.root, archive.reconcile(s, unowned=True))
         hub = EventHub(engine, settings.event_poll_s)
         await hub.start()
-        threads = []
-        if settings.workers:
-            for spec in specs.values():
-                # the rig is opened by its worker, which tries again while it cannot be reached: one rig
-                # unplugged does not keep the server (and the other rigs) from starting
+        workers: list[WorkerProcess | EmbeddedWorker] = []
+        for spec in specs.values() if settings.workers else ():
+            # the rig is opened by its worker, which tries again while it cannot be reached: one rig
+            # unplugged does not keep the server (and the other rigs) from starting
+            if settings.worker_threads:
                 opened = functools.partial(build_rig, spec)
-                thread = EmbeddedWorker(RigWorker(sessions, opened, archive, name=spec.name))
-                thread.start()
-                threads.append(thread)
-        state = ServerState(settings, engine, sessions, archive, specs, hub, [t.name for t in threads])
+                workers.append(EmbeddedWorker(RigWorker(sessions, opened, archive, name=spec.name)))
+            else:
+                config = settings.config.resolve() if settings.config is not None else None
+                workers.append(WorkerProcess(spec.name, settings.database_url, archive.root, config))
+            workers[-1].start()
+        state = ServerState(settings, engine, sessions, archive, specs, hub, [w.name for w in workers])
         app.state.btfscan = state
         try:
             yield
         finally:
             await hub.stop()
             await asyncio.to_thread(state.offload.close)
-            for thread in threads:
-                await asyncio.to_thread(thread.shutdown)
+            await asyncio.gather(*(asyncio.to_thread(w.shutdown) for w in workers))
             engine.dispose()
 
     app = FastAPI(

@@ -21,7 +21,12 @@ class Settings(BaseSettings):
     config: Path | None = Field(None, description="the rig configuration (TOML); unset: the embedded simulated rig")
     host: str = Field("127.0.0.1", description="the address to serve on")
     port: int = Field(8000, ge=1, le=65535, description="the port to serve on")
-    workers: bool = Field(True, description="run one worker per configured rig inside the server process")
+    workers: bool = Field(True, description="run one worker per configured rig beside the server")
+    worker_threads: bool = Field(
+        False,
+        description="run those workers on threads of the server's process, not each in a process of its own "
+        "(requests then share an interpreter with the scans)",
+    )
     anonymous_read: bool | None = Field(
         None, description="let anyone read without a key; unset: only when bound to a loopback address"
     )

@@ -19,6 +19,7 @@ from sqlalchemy.orm import Session, sessionmaker
 
 from btfscan.cli.db import database_url
 from btfscan.rig.config import build_rig, load_config, select_rig
+from btfscan.service.hosting import watch_parent
 from btfscan.service.rigs import register_rig
 from btfscan.service.worker import RigWorker
 from btfscan.store.archive import Archive
@@ -37,6 +38,8 @@ def cmd_worker(a: argparse.Namespace) -> None:
     sessions = sessionmaker(engine, expire_on_commit=False)
     archive = Archive(a.archive)
     register_rig(sessions, spec)
+    if a.end_with is not None:
+        watch_parent(a.end_with)
     say = functools.partial(print, flush=True)
     worker = RigWorker(sessions, functools.partial(build_rig, spec), archive, poll_s=a.poll, report=say, name=spec.name)
 
@@ -84,5 +87,8 @@ def add_commands(sub: Any) -> None:
     )
     w.add_argument("--once", action="store_true", help="exit when no job is waiting")
     w.add_argument("--poll", type=float, default=1.0, help="seconds between looks at an empty queue")
+    w.add_argument(
+        "--end-with", type=int, metavar="PID", help="exit at once when process PID ends (the server that started it)"
+    )
     w.add_argument("--health", type=float, metavar="S", help="only check that the rig's worker beat within S seconds")
     w.set_defaults(func=cmd_worker)

@@ -1,11 +1,11 @@
 """Work that holds an interpreter for long (a sphere preview, the check of a 10,000-pair plan) done in a process
-of its own, so the server's event loop and its embedded rig workers (threads of the server) do not wait behind it.
+of its own, so the server's event loop (and rig workers on its threads, `worker_threads`) do not wait behind it.
 
 Contract: `Offload.run(kind, fn, *args)` runs `fn(*args)` in the work process and gives back its result or the
 error it raised (one that does not pickle back as a `RuntimeError` naming it); at most `LIMITS[kind]` calls of
 a kind are under way or waiting at once, beyond that `Busy`. While a call runs the caller may say its client
 left: the call's flag is set, and work that checks `cancelled()` stops at its next check (`Cancelled`).
-The work process ends with the server (its queue closes) and is started again if it died.
+The work process ends with the server (even a SIGKILLed one) and is started again if it died.
 """
 
 from __future__ import annotations
@@ -15,9 +15,7 @@ import contextlib
 import multiprocessing
 import os
 import pickle
-import select
 import threading
-import time
 from collections import OrderedDict
 from collections.abc import Awaitable, Callable
 from concurrent.futures import Future, ProcessPoolExecutor
@@ -25,6 +23,7 @@ from concurrent.futures.process import BrokenProcessPool
 from typing import Any, TypeVar
 
 from btfscan.service.errors import Busy, Invalid
+from btfscan.service.hosting import watch_parent
 
 T = TypeVar("T")
 
@@ -32,7 +31,6 @@ LIMITS = {"sphere": 2, "estimate": 4}  # calls of a kind under way or waiting; m
 DOING = {"sphere": "rendering {} sphere previews", "estimate": "estimating {} long plans"}  # what Busy says
 POLL_S = 0.2  # how often a waiting caller asks whether its client is still there
 NICE = 10  # a work process's priority below the server's (its rig workers' timing matters, a preview's less)
-PARENT_POLL_S = 0.5  # without pidfds: how often a work process looks whether the server is still there
 
 
 class Cancelled(RuntimeError):
@@ -161,24 +159,9 @@ def _start(flags: Any, server: int) -> None:
     except (AttributeError, OSError):
         with contextlib.suppress(OSError):
             os.nice(NICE)
-    threading.Thread(target=_outlive_not, args=(server,), name="ends-with-the-server", daemon=True).start()
-
-
-def _outlive_not(server: int) -> None:
-    """End this work process once the server process `server` has ended (killed, say): its call queue never
-    closes (a process holds both ends of it) and it keeps the forkserver alive, so nothing else would end it."""
-    try:
-        handle = os.pidfd_open(server)  # that very process, even if its number is used again later
-    except (AttributeError, OSError):
-        handle = None
-    if handle is not None:
-        select.select([handle], [], [])  # readable once it has ended
-    else:
-        with contextlib.suppress(ProcessLookupError):
-            while True:
-                os.kill(server, 0)
-                time.sleep(PARENT_POLL_S)
-    os._exit(0)
+    # a pool worker never sees its call queue close (it holds both ends) and keeps the forkserver alive, so
+    # nothing else would end it once the server is gone
+    watch_parent(server)
 
 
 def cancelled() -> bool:

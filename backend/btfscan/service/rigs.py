@@ -41,7 +41,17 @@ def _alive_here(worker: str) -> bool:
         return False
     except PermissionError:
         return True
-    return True
+    return not _zombie(int(pid))
+
+
+def _zombie(pid: int) -> bool:
+    """Whether `pid` has ended but is not reaped yet (a server's worker process after the server was killed,
+    until whoever adopts it reaps it: in a container that may be never)."""
+    try:
+        with open(f"/proc/{pid}/stat", "rb") as f:
+            return f.read().rpartition(b")")[2].split()[0] == b"Z"
+    except (OSError, IndexError):
+        return False
 
 
 def take_rig(sessions: sessionmaker[Session], rig: str, identity: str) -> None:

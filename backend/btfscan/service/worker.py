@@ -93,7 +93,11 @@ class RigWorker:
         return self._rig
 
     def stop(self) -> None:
+        """Stop: the running job at once (it stays running, resumed from its stored samples when the rig's
+        worker is back), then the worker."""
         self._stopping.set()
+        if self.current is not None:
+            self.current.cancel()
 
     @property
     def stopping(self) -> bool:
