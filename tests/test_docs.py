@@ -141,6 +141,37 @@ def python_blocks(page: Path) -> list[str]:
 
 
 @pytest.mark.timeout(600)
+def shell_block_after(page: Path, marker: str) -> str:
+    """The first ```sh block after `marker` in `page`."""
+    text = page.read_text(encoding="utf-8")
+    found = re.search(r"```sh\n(.*?)```", text[text.index(marker) :], re.S)
+    assert found is not None, f"no sh block after {marker!r} in {page.name}"
+    return found.group(1)
+
+
+def test_the_sqlite_backup_runs_as_written(tmp_path: Path) -> None:
+    """In a fresh folder (no `backup/` yet) beside a live database and its archive, as a lab would run it."""
+    import sqlite3
+
+    upgrade(f"sqlite:///{tmp_path / 'btfscan.db'}")
+    with sqlite3.connect(tmp_path / "btfscan.db") as live:
+        live.execute("PRAGMA journal_mode=WAL")
+        live.execute("CREATE TABLE kept (x)")
+        live.execute("INSERT INTO kept VALUES (42)")
+        live.commit()  # in the write-ahead log, not yet in the file: the connection stays open
+        image = tmp_path / "archive" / "scans" / "000001" / "images" / "0000.exr"
+        image.parent.mkdir(parents=True)
+        image.write_bytes(b"an image")
+        (tmp_path / ".venv").symlink_to(Path(sys.executable).parent.parent)
+        block = shell_block_after(DOCS / "how-to" / "archive-backup.md", "**SQLite**")
+        r = subprocess.run(["sh", "-e", "-c", block], cwd=tmp_path, capture_output=True, text=True, timeout=120)
+        assert r.returncode == 0, r.stderr
+    with sqlite3.connect(tmp_path / "backup" / "btfscan.db") as copy:
+        assert copy.execute("SELECT x FROM kept").fetchall() == [(42,)]
+        assert copy.execute("SELECT count(*) FROM alembic_version").fetchone() == (1,)
+    assert (tmp_path / "backup" / "archive" / "scans" / "000001" / "images" / "0000.exr").read_bytes() == b"an image"
+
+
 def test_the_readme_tour_and_the_tutorial_work_against_a_real_server(tmp_path: Path) -> None:
     db = f"sqlite:///{tmp_path / 'tour.db'}"
     upgrade(db)

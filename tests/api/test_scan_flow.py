@@ -336,7 +336,7 @@ def test_a_bonn_database_zip_is_imported_and_exported_in_its_layout(api: Api, tm
     bad = api.client.get(f"/api/scans/{scan['id']}/export?format=bonn", headers=op)
     assert bad.status_code == 422
 
-    started = api.client.post(f"/api/scans/{scan['id']}/evaluation", json={}, headers=op)
+    started = api.client.post(f"/api/scans/{scan['id']}/evaluation", headers=op)  # no body: the defaults
     assert started.status_code == 202, started.text
     twice = api.client.post(f"/api/scans/{scan['id']}/evaluation", json={}, headers=op)
     assert twice.status_code in (202, 409)  # 409 while the first runs, else a new one

@@ -517,7 +517,8 @@ export interface paths {
          * Run Evaluation
          * @description Start `btfscan evaluate` on an archived dense scan, in the background: each strategy at each n, scored on
          *     the cylinder (in-plane) or the sphere (hemisphere). Answers at once (202) with the evaluation running;
-         *     GET this address for its progress and, once done, its scores.
+         *     GET this address for its progress and, once done, its scores. Without a body: every strategy at the
+         *     default sample counts.
          */
         post: operations["run_evaluation_api_scans__scan_id__evaluation_post"];
         delete?: never;
@@ -4742,9 +4743,9 @@ export interface operations {
             };
             cookie?: never;
         };
-        requestBody: {
+        requestBody?: {
             content: {
-                "application/json": components["schemas"]["EvaluationIn"];
+                "application/json": components["schemas"]["EvaluationIn"] | null;
             };
         };
         responses: {
