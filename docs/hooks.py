@@ -16,6 +16,7 @@ are included with pymdownx.snippets (`--8<-- "bench/results/run.txt"`).
 from __future__ import annotations
 
 import argparse
+import html
 import json
 import os
 import re
@@ -284,8 +285,15 @@ def constraints(s: dict[str, Any]) -> str:
         "minLength": "at least {} characters",
         "maxLength": "at most {} characters",
         "maxItems": "at most {} items",
-        "pattern": "matches `{}`",
+        "pattern": "matches {}",
         "default": "default `{}`",
     }
-    parts = [text.format(json.dumps(s[k]) if k == "default" else s[k]) for k, text in words.items() if k in s]
+    shown = {k: json.dumps(v) if k == "default" else code(v) if k == "pattern" else v for k, v in s.items()}
+    parts = [text.format(shown[k]) for k, text in words.items() if k in s]
     return cell(", ".join(parts))
+
+
+def code(text: str) -> str:
+    """`text` as code in a table cell: HTML, since a pipe escaped for the table would show its backslash in a
+    Markdown code span."""
+    return "<code>" + html.escape(text).replace("|", "&#124;") + "</code>"

@@ -103,6 +103,24 @@ def toml_blocks() -> Iterator[tuple[str, str]]:
             yield str(page.relative_to(ROOT)), block
 
 
+def test_patterns_in_the_rest_reference_read_as_they_are(site: Path) -> None:
+    import html as markup
+
+    shown = markup.unescape(re.sub(r"<[^>]+>", "", html(site, "reference/rest-api.html")))
+    assert "matches ^-?(created_at|material|n|status|id|rig|strategy)$" in shown
+    assert "\\|" not in shown
+
+
+def test_every_method_of_the_client_is_in_the_python_reference(site: Path) -> None:
+    from btfscan.client import Client
+
+    page = html(site, "reference/python.html")
+    public = [name for name in vars(Client) if not name.startswith("_")]
+    assert {"submit", "download", "events"} <= set(public)
+    missing = [name for name in public if f"btfscan.client.Client.{name}" not in ids(page)]
+    assert not missing, f"not in the Python reference: {missing}"
+
+
 @pytest.mark.parametrize(("page", "block"), list(toml_blocks()))
 def test_every_toml_example_is_a_valid_rig_file(page: str, block: str) -> None:
     if "[[rig]]" not in block:  # a fragment: one table of a rig

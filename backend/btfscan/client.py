@@ -38,12 +38,19 @@ FINAL = ("completed", "failed", "cancelled")
 
 
 class ClientError(RuntimeError):
+    """What the server refused (its `status`, its message as `detail`, the request `field` it names), or status
+    0 when it could not be reached or sent something broken."""
+
     def __init__(self, status: int, detail: str, field: str | None = None) -> None:
         super().__init__(f"{detail} (HTTP {status})" if status else detail)
         self.status, self.detail, self.field = status, detail, field
 
 
 class Client:
+    """A session with one server. `server` (default `$BTFSCAN_SERVER`, else http://127.0.0.1:8000) and `key` (an
+    API key, default `$BTFSCAN_KEY`; none: anonymous reading, where the server allows it); `timeout` in seconds
+    per request. Use it in a `with` block, or `close()` it."""
+
     def __init__(self, server: str | None = None, key: str | None = None, timeout: float = 60.0) -> None:
         self.server = (server or os.environ.get("BTFSCAN_SERVER") or DEFAULT_SERVER).rstrip("/")
         self.key = key if key is not None else os.environ.get("BTFSCAN_KEY")
@@ -57,6 +64,7 @@ class Client:
         self.close()
 
     def close(self) -> None:
+        """Close the connection pool."""
         self.http.close()
 
     def _call(self, method: str, path: str, **kwargs: Any) -> Any:
@@ -74,12 +82,16 @@ class Client:
 
     # jobs
     def submit(self, **job: Any) -> dict[str, Any]:
+        """Queue a scan job (`POST /api/jobs`; the fields of `JobIn`: `rig`, `plan`, `n`, `strategy`, `material`,
+        ...); the job as queued, with its `id` and the `scan_id` it will write."""
         return cast(dict[str, Any], self._call("POST", "/api/jobs", json=job))
 
     def estimate(self, **job: Any) -> dict[str, Any]:
+        """What that job would take (`POST /api/jobs/estimate`: its duration and travel), without queueing it."""
         return cast(dict[str, Any], self._call("POST", "/api/jobs/estimate", json=job))
 
     def jobs(self, rig: str | None = None, state: list[str] | None = None, limit: int = 100) -> list[dict[str, Any]]:
+        """The queue and the jobs that ran, newest first: of one `rig`, in the given `state`s, at most `limit`."""
         params: dict[str, Any] = {"limit": limit}
         if rig:
             params["rig"] = rig
@@ -88,27 +100,35 @@ class Client:
         return cast(list[dict[str, Any]], self._call("GET", "/api/jobs", params=params))
 
     def job(self, job_id: int) -> dict[str, Any]:
+        """One job: its state, `done` of `n`, its `error` if any, its scan."""
         return cast(dict[str, Any], self._call("GET", f"/api/jobs/{job_id}"))
 
     def act(self, job_id: int, action: str) -> dict[str, Any]:
-        """cancel, pause or resume"""
+        """`action` the job: "cancel", "pause" or "resume"; the job after it."""
         return cast(dict[str, Any], self._call("POST", f"/api/jobs/{job_id}/{action}"))
 
     # rigs
     def rigs(self) -> list[dict[str, Any]]:
+        """The configured rigs: state (offline with the reason, idle, scanning, error, stopped), position, job."""
         return cast(list[dict[str, Any]], self._call("GET", "/api/rigs"))
 
     def stop(self, rig: str) -> dict[str, Any]:
+        """Emergency stop of `rig`: its axes stop at once and its running job pauses; the rig is held until
+        reset or homed."""
         return cast(dict[str, Any], self._call("POST", f"/api/rigs/{rig}/stop"))
 
     # archive
     def scans(self, **filters: Any) -> dict[str, Any]:
+        """The archive, a page at a time (`GET /api/scans`: `q`, `rig`, `material`, `status`, `sort`, `limit`,
+        `offset`, ...): `{"total", "scans"}`."""
         return cast(dict[str, Any], self._call("GET", "/api/scans", params=filters))
 
     def scan(self, scan_id: int) -> dict[str, Any]:
+        """One scan: its job, rig, material, plan, status and notes."""
         return cast(dict[str, Any], self._call("GET", f"/api/scans/{scan_id}"))
 
     def samples(self, scan_id: int) -> list[dict[str, Any]]:
+        """The scan's samples in the order they were taken: directions, axes, exposures, registration."""
         return cast(list[dict[str, Any]], self._call("GET", f"/api/scans/{scan_id}/samples"))
 
     def download(self, scan_id: int, into: Path) -> Path:
