@@ -29,11 +29,14 @@ $(STAMP): pyproject.toml requirements.lock
 	touch $(STAMP)
 
 # `run`: migrate the embedded SQLite archive, make a local admin key on first start, serve on the simulated rig.
+# Another address: `make run PORT=8080` (HOST=0.0.0.0 to serve the lab's network: reading then needs a key).
 ADMIN_KEY := .btfscan/admin-key
+HOST ?= 127.0.0.1
+PORT ?= 8000
 run: setup
 	$(BIN)/btfscan db upgrade
 	$(BIN)/btfscan keys ensure --role admin --file $(ADMIN_KEY)
-	$(BIN)/btfscan serve --host 127.0.0.1 --port 8000
+	$(BIN)/btfscan serve --host $(HOST) --port $(PORT)
 
 # the documentation site into out/site (open out/site/index.html); `make test` builds it strictly in tests/test_docs.py
 export NO_MKDOCS_2_WARNING := 1

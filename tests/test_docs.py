@@ -190,6 +190,14 @@ def test_the_sqlite_backup_runs_as_written(tmp_path: Path) -> None:
     assert (tmp_path / "backup" / "archive" / "scans" / "000001" / "images" / "0000.exr").read_bytes() == b"an image"
 
 
+def test_make_run_serves_on_the_port_the_readme_says_to_give_it() -> None:
+    assert "make run PORT=8080" in (ROOT / "README.md").read_text(encoding="utf-8")
+    r = subprocess.run(["make", "-n", "run", "PORT=8080"], cwd=ROOT, capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0, r.stderr
+    serve = [line for line in r.stdout.splitlines() if "btfscan serve" in line]
+    assert serve == [".venv/bin/btfscan serve --host 127.0.0.1 --port 8080"]
+
+
 def test_the_readme_tour_and_the_tutorial_work_against_a_real_server(tmp_path: Path) -> None:
     db = f"sqlite:///{tmp_path / 'tour.db'}"
     upgrade(db)
