@@ -72,6 +72,7 @@ nav:
       - Back up and move an archive: how-to/archive-backup.md
       - Replay strategies on a dense scan: how-to/replay-strategies.md
   - Explanations:
+      - The method: explanation/method.md
       - Geometry conventions: explanation/geometry.md
       - The material simulator: explanation/materials.md
       - The samplers, and why: explanation/samplers.md

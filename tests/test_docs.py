@@ -190,6 +190,16 @@ def test_the_sqlite_backup_runs_as_written(tmp_path: Path) -> None:
     assert (tmp_path / "backup" / "archive" / "scans" / "000001" / "images" / "0000.exr").read_bytes() == b"an image"
 
 
+def test_every_relative_link_in_the_readme_is_inside_the_repository() -> None:
+    links = re.findall(r"\]\(([^)#\s]+)", (ROOT / "README.md").read_text(encoding="utf-8"))
+    relative = [link for link in links if "://" not in link and not link.startswith("mailto:")]
+    assert relative
+    outside = [link for link in relative if not (ROOT / link).resolve().is_relative_to(ROOT)]
+    missing = [link for link in relative if not (ROOT / link).exists()]
+    assert not outside, f"links out of the repository: {outside}"
+    assert not missing, f"links to nothing: {missing}"
+
+
 def test_make_run_serves_on_the_port_the_readme_says_to_give_it() -> None:
     assert "make run PORT=8080" in (ROOT / "README.md").read_text(encoding="utf-8")
     r = subprocess.run(["make", "-n", "run", "PORT=8080"], cwd=ROOT, capture_output=True, text=True, timeout=60)
