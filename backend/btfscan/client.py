@@ -20,6 +20,7 @@ with the server's message, status and field. `download` verifies each image's SH
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import os
@@ -28,7 +29,7 @@ import zipfile
 from collections.abc import Iterator
 from pathlib import Path
 from types import TracebackType
-from typing import Any, cast
+from typing import Any, BinaryIO, cast
 from urllib.parse import urlencode, urlsplit, urlunsplit
 
 import httpx
@@ -159,6 +160,28 @@ class Client:
             if s.get("sha256") and digest != s["sha256"]:
                 raise ClientError(0, f"{folder / s['image']}: SHA-256 {digest} does not match the manifest's")
         return folder
+
+    def import_scan(
+        self, path: Path, material: str | None = None, notes: str = "", tags: list[str] | tuple[str, ...] = ()
+    ) -> dict[str, Any]:
+        """A dataset folder or zip (as `download` and `export.zip` give), or a Bonn database zip or folder, as a new
+        scan of the server's archive (`POST /api/scans/import`, which checks every image); the new scan. A folder
+        is zipped on the way, under its own name."""
+        form = {"notes": notes, "tags": ",".join(tags), **({"material": material} if material else {})}
+        with contextlib.ExitStack() as stack:
+            upload: BinaryIO
+            if path.is_dir():
+                upload = stack.enter_context(tempfile.TemporaryFile())
+                with zipfile.ZipFile(upload, "w", zipfile.ZIP_STORED) as z:  # EXR and JPEG are compressed already
+                    for file in sorted(p for p in path.rglob("*") if p.is_file()):
+                        z.write(file, Path(path.name) / file.relative_to(path))
+                upload.seek(0)
+                name = f"{path.name}.zip"
+            else:
+                upload = stack.enter_context(open(path, "rb"))
+                name = path.name
+            files = {"file": (name, upload, "application/zip")}
+            return cast(dict[str, Any], self._call("POST", "/api/scans/import", data=form, files=files))
 
     # live events
     def events(self, job_id: int | None = None, after: int | None = None) -> Iterator[dict[str, Any]]:

@@ -20,6 +20,7 @@ import httpx
 import pytest
 
 import btfscan.client
+from btfscan.client import Client
 from btfscan.dataset import load_dataset
 from btfscan.store.db import upgrade
 from tests.api.conftest import RIGS
@@ -178,6 +179,25 @@ def test_the_server_and_the_command_line_client(db_url: str, tmp_path: Path) -> 
         assert both.returncode == 2
         assert "give a scan id, or --job N" in both.stderr
         assert "no job 9" in run("download", "--job", "9", env=env).stderr
+        # moving scans: a downloaded folder, and a zip, imported with `btfscan import`
+        moved = run("import", str(tmp_path / "down" / "scan000003"), "--tag", "moved", env=env)
+        assert moved.returncode == 0, moved.stderr
+        assert moved.stdout.strip().endswith("is scan 4 (green-resin, 5 samples, imported)")
+        (tmp_path / "scan1.zip").write_bytes(exported.content)
+        moved = run("import", str(tmp_path / "scan1.zip"), "--material", "zipped-resin", env=env)
+        assert "is scan 5 (zipped-resin, 4 samples, imported)" in moved.stdout, moved.stderr
+        with Client(server.url, operator) as c:
+            assert c.scan(4)["tags"] == ["moved"]
+        nothing = run("import", str(tmp_path / "nothing.zip"), env=env)
+        assert nothing.returncode == 2
+        assert "nothing.zip does not exist" in nothing.stderr
+        (tmp_path / "not-a-zip.zip").write_text("text", encoding="utf-8")
+        assert "neither a folder nor a zip" in run("import", str(tmp_path / "not-a-zip.zip"), env=env).stderr
+        (tmp_path / "broken").mkdir()
+        (tmp_path / "broken" / "manifest.json").write_text("{", encoding="utf-8")
+        broken = run("import", str(tmp_path / "broken"), env=env)
+        assert broken.returncode == 2
+        assert "(HTTP 422)" in broken.stderr
     assert server.returncode in (0, -signal.SIGTERM), server.log  # uvicorn re-raises the signal once shut down
     assert "Traceback" not in server.log
     assert "WebSocket /api/events?job=1&key=***" in server.log

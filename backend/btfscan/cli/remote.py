@@ -1,4 +1,4 @@
-"""The client verbs `submit`, `jobs`, `wait` and `download`: a running server, through its REST API.
+"""The client verbs `submit`, `jobs`, `wait`, `download` and `import`: a running server, through its REST API.
 
 They find the server in --server / $BTFSCAN_SERVER and the key in --key / $BTFSCAN_KEY.
 """
@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+import zipfile
 from pathlib import Path
 from typing import Any
 
@@ -100,6 +101,16 @@ def cmd_download(a: argparse.Namespace) -> None:
     print(f"scan {scan_id} ({job}, {scan['material']}, {scan['status']}) is in {folder} (checksums verified)")
 
 
+def cmd_import(a: argparse.Namespace) -> None:
+    if not a.path.exists():
+        raise ValueError(f"import: {a.path} does not exist (give a dataset folder or zip, or a Bonn zip)")
+    if not a.path.is_dir() and not zipfile.is_zipfile(a.path):
+        raise ValueError(f"import: {a.path} is neither a folder nor a zip")
+    with _client(a) as c:
+        scan = c.import_scan(a.path, a.material, a.notes, a.tag)
+    print(f"{a.path} is scan {scan['id']} ({scan['material']}, {scan['samples']} samples, {scan['status']})")
+
+
 def add_commands(sub: Any) -> None:
     def client_args(p: argparse.ArgumentParser) -> None:
         p.add_argument("--server", help="server address (default: $BTFSCAN_SERVER, else http://127.0.0.1:8000)")
@@ -149,3 +160,11 @@ def add_commands(sub: Any) -> None:
     d.add_argument("--job", type=int, help="instead of a scan id: the scan job N wrote")
     d.add_argument("--out", type=Path, default=Path("."))
     d.set_defaults(func=cmd_download)
+
+    i = sub.add_parser("import", help="add a dataset folder or zip (or a Bonn database) to the server's archive")
+    client_args(i)
+    i.add_argument("path", type=Path, help="a dataset folder or its zip (as download gives), or a Bonn zip or folder")
+    i.add_argument("--material", help="the material's name (default: the manifest's, or the Bonn zip's name)")
+    i.add_argument("--notes", default="", help="notes kept with the scan")
+    i.add_argument("--tag", action="append", default=[], help="a tag for the scan (again for more)")
+    i.set_defaults(func=cmd_import)
