@@ -147,3 +147,28 @@ def test_a_point_the_dense_scan_lacks_is_named_with_the_nearest(
     (sparse / "manifest.json").write_text(json.dumps(obj))
     assert main(["plan", str(sparse), "--strategy", "uniform", "-n", "159"]) == 2
     assert "no image at t=1; the nearest is t=0" in capsys.readouterr().err
+
+
+def test_every_argument_of_every_command_says_what_it_is(capsys: pytest.CaptureFixture[str]) -> None:
+    import argparse
+
+    from btfscan.cli import build_parser
+
+    def silent(parser: argparse.ArgumentParser, path: str) -> list[str]:
+        found = []
+        for action in parser._actions:
+            if isinstance(action, argparse._SubParsersAction):
+                for name, sub in action.choices.items():
+                    found += silent(sub, f"{path} {name}")
+            elif not action.help:
+                found.append(f"{path} {'/'.join(action.option_strings) or action.dest}")
+        return found
+
+    assert silent(build_parser(), "btfscan") == []
+    with pytest.raises(SystemExit):
+        main(["submit", "--help"])
+    shown = capsys.readouterr().out
+    assert "{adaptive,paper,uniform}" in shown  # the choices are listed
+    with pytest.raises(SystemExit):
+        main(["jobs", "--help"])
+    assert "{queued,running,paused,completed,failed,cancelled}" in capsys.readouterr().out

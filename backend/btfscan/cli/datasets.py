@@ -86,9 +86,9 @@ def add_simulate(sub: Any) -> None:
     """`btfscan simulate`"""
     s = sub.add_parser("simulate", help="dense scan of a simulated material along the path, as a dataset")
     s.add_argument("material", type=material_arg, help=f"{', '.join(material_names())}, or random:SEED")
-    s.add_argument("out_dir", type=Path)
+    s.add_argument("out_dir", type=Path, help="the dataset folder to write")
     s.add_argument("--size", type=int, default=512, help="image size in pixels (default 512)")
-    s.add_argument("--seed", type=int, default=0)
+    s.add_argument("--seed", type=int, default=0, help="the camera noise's seed (default 0)")
     path_args(s)
     sets = "ubo81 or rings:THETA_STEP,THETA_MAX"
     s.add_argument("--plan", help=f"a hemisphere scan instead of the path: every pair of the set ({sets})")
@@ -105,8 +105,8 @@ def add_simulate(sub: Any) -> None:
 def add_import_ubo(sub: Any) -> None:
     """`btfscan import-ubo`"""
     s = sub.add_parser("import-ubo", help="a Bonn BTF database zip (UBO2003, ATRIUM) as a dense hemisphere dataset")
-    s.add_argument("zip", type=Path)
-    s.add_argument("out_dir", type=Path)
+    s.add_argument("zip", type=Path, help="the database's zip (images named by their angles)")
+    s.add_argument("out_dir", type=Path, help="the dataset folder to write")
     s.add_argument("--material", help="the material's name (default: the zip's name)")
     s.set_defaults(func=cmd_import_ubo)
 
@@ -114,8 +114,13 @@ def add_import_ubo(sub: Any) -> None:
 def add_export(sub: Any) -> None:
     """`btfscan export`"""
     s = sub.add_parser("export", help="a dataset folder as a zip: the Bonn database layout or the dataset format")
-    s.add_argument("dataset", type=Path)
+    s.add_argument("dataset", type=Path, help="the dataset folder")
     s.add_argument("out", type=Path, help="OUT.zip")
-    s.add_argument("--format", choices=["ubo2003", "dataset"], default="ubo2003")
+    s.add_argument(
+        "--format",
+        choices=["ubo2003", "dataset"],
+        default="ubo2003",
+        help="ubo2003: the Bonn layout (default); dataset: the folder as it is",
+    )
     s.add_argument("--images", choices=["exr", "jpeg"], default="exr", help="ubo2003: linear EXR or 8-bit sRGB JPEG")
     s.set_defaults(func=cmd_export)

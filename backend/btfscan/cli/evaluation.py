@@ -199,18 +199,23 @@ def applicable(plan: HemispherePlan) -> list[str]:
 def add_plan(sub: Any) -> None:
     """`btfscan plan`"""
     s = sub.add_parser("plan", help="the samples a strategy chooses on a dense dataset, in order")
-    s.add_argument("dataset", type=Path)
-    s.add_argument("--strategy", type=str, choices=sorted(STRATEGIES), default=DEFAULT)
-    s.add_argument("-n", type=int, required=True)
-    s.add_argument("--json", action="store_true")
+    s.add_argument("dataset", type=Path, help="a dense dataset folder")
+    s.add_argument("--strategy", type=str, choices=sorted(STRATEGIES), default=DEFAULT, help=f"default {DEFAULT}")
+    s.add_argument("-n", type=int, required=True, help="how many samples")
+    s.add_argument("--json", action="store_true", help="print them as JSON")
     s.set_defaults(func=cmd_plan)
 
 
 def add_evaluate(sub: Any) -> None:
     """`btfscan evaluate`"""
     s = sub.add_parser("evaluate", help="SSIM (and FLIP) against n per strategy, with plots")
-    s.add_argument("dataset", type=Path)
-    s.add_argument("--strategies", type=parse_strategies, default=sorted(STRATEGIES))
+    s.add_argument("dataset", type=Path, help="a dense dataset folder")
+    s.add_argument(
+        "--strategies",
+        type=parse_strategies,
+        default=sorted(STRATEGIES),
+        help=f"comma-separated, of {', '.join(sorted(STRATEGIES))} (default all)",
+    )
     s.add_argument("--n", type=parse_ns, help="sample counts (default 5:60; on a hemisphere scan 2, 5, 10 %%)")
     s.add_argument("--out", type=Path, help="output folder (default out/evaluate/DATASET)")
     s.add_argument("--placement-n", type=int, default=30, help="n of the sample-placement plot")
@@ -223,7 +228,7 @@ def add_evaluate(sub: Any) -> None:
 def add_render(sub: Any) -> None:
     """`btfscan render`"""
     s = sub.add_parser("render", help="the sphere of a hemisphere scan, lit from one direction")
-    s.add_argument("dataset", type=Path)
+    s.add_argument("dataset", type=Path, help="a hemisphere dataset folder")
     s.add_argument("out", type=Path, help="OUT.png (tone-mapped) or OUT.exr (linear)")
     s.add_argument("--light", type=light_arg, default=(45.0, 0.0), help="THETA,PHI from the view (default 45,0)")
     s.add_argument("--strategy", choices=sorted(STRATEGIES), help="from this strategy's samples, not all")
@@ -236,11 +241,11 @@ def add_render(sub: Any) -> None:
 def add_cylinder(sub: Any) -> None:
     """`btfscan cylinder`"""
     s = sub.add_parser("cylinder", help="the cylinder image from all or a strategy's samples")
-    s.add_argument("dataset", type=Path)
+    s.add_argument("dataset", type=Path, help="an in-plane dataset folder")
     s.add_argument("out", type=Path, help="OUT.png (tone-mapped) or OUT.exr (linear)")
-    s.add_argument("--strategy", choices=sorted(STRATEGIES))
-    s.add_argument("-n", type=int, default=30)
-    s.add_argument("--width", type=int, default=DEFAULT_WIDTH)
+    s.add_argument("--strategy", choices=sorted(STRATEGIES), help="from this strategy's samples, not all")
+    s.add_argument("-n", type=int, default=30, help="samples of --strategy (default 30)")
+    s.add_argument("--width", type=int, default=DEFAULT_WIDTH, help=f"columns (default {DEFAULT_WIDTH})")
     s.set_defaults(func=cmd_cylinder)
 
 
@@ -256,7 +261,7 @@ def add_benchmark(sub: Any) -> None:
     s.add_argument("--size", type=int, default=64, help="image size in pixels (default 64)")
     s.add_argument("--width", type=int, default=DEFAULT_WIDTH, help="cylinder columns")
     s.add_argument("--jobs", type=int, default=os.cpu_count() or 1, help="processes (default: one per core)")
-    s.add_argument("--out", type=Path, default=Path("out/benchmark"))
+    s.add_argument("--out", type=Path, default=Path("out/benchmark"), help="output folder (default out/benchmark)")
     s.add_argument("--cache", type=Path, help="dense scans kept here (default OUT/dense)")
     s.add_argument("--no-cache", action="store_true", help="render every dense scan afresh, keep none")
     s.add_argument(
@@ -277,10 +282,15 @@ def add_benchmark(sub: Any) -> None:
 def add_experiment(sub: Any) -> None:
     """`btfscan experiment`"""
     s = sub.add_parser("experiment", help="the paper's experiment on the four simulated materials")
-    s.add_argument("--out", type=Path, default=Path("out/experiment"))
+    s.add_argument("--out", type=Path, default=Path("out/experiment"), help="output folder (default out/experiment)")
     s.add_argument("--datasets", type=Path, help="keep the dense scans as dataset folders here (and reuse them)")
-    s.add_argument("--size", type=int, default=512)
-    s.add_argument("--n", type=parse_ns, default=parse_ns("5:60"))
-    s.add_argument("--materials", type=material_list, default=material_names())
-    s.add_argument("--no-flip", action="store_true")
+    s.add_argument("--size", type=int, default=512, help="image size in pixels (default 512)")
+    s.add_argument("--n", type=parse_ns, default=parse_ns("5:60"), help="sample counts (default 5:60)")
+    s.add_argument(
+        "--materials",
+        type=material_list,
+        default=material_names(),
+        help=f"comma-separated (default {','.join(material_names())})",
+    )
+    s.add_argument("--no-flip", action="store_true", help="skip the FLIP second opinion")
     s.set_defaults(func=cmd_experiment)

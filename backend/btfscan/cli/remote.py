@@ -13,6 +13,8 @@ from typing import Any
 
 from btfscan.client import Client
 from btfscan.hemisphere import DirectionSet
+from btfscan.sampling import STRATEGIES
+from btfscan.store.models import JobState
 
 
 def _client(a: argparse.Namespace) -> Client:
@@ -118,47 +120,58 @@ def add_commands(sub: Any) -> None:
 
     s = sub.add_parser("submit", help="queue a scan job on the server")
     client_args(s)
-    s.add_argument("--rig", default="sim")
-    s.add_argument("--material", required=True)
+    s.add_argument("--rig", default="sim", help="the rig's name (default sim; `GET /api/rigs` lists them)")
+    s.add_argument(
+        "--material",
+        required=True,
+        help="what is on the rig: a name, or on a simulated rig green-resin, ..., random:SEED",
+    )
     s.add_argument("-n", type=int, default=30, help="samples (with --until: at most)")
-    s.add_argument("--strategy", default="adaptive")
+    s.add_argument(
+        "--strategy",
+        default="adaptive",
+        choices=sorted(STRATEGIES),
+        help="where to sample next (default adaptive; paper: the paper's mean-luminance rule)",
+    )
     s.add_argument(
         "--until",
         type=float,
         metavar="SCORE",
         help="a hemisphere scan: stop when its estimated sphere score reaches SCORE (e.g. 0.98), n the ceiling",
     )
-    s.add_argument("--start", type=float, default=-79.0)
-    s.add_argument("--stop", type=float, default=79.0)
-    s.add_argument("--resolution", type=float, default=1.0)
-    s.add_argument("--light-offset", type=float, default=-10.0)
+    s.add_argument("--start", type=float, default=-79.0, help="the path's first view angle t (deg, default -79)")
+    s.add_argument("--stop", type=float, default=79.0, help="its last (deg, default 79)")
+    s.add_argument("--resolution", type=float, default=1.0, help="its grid step (deg, default 1)")
+    s.add_argument("--light-offset", type=float, default=-10.0, help="light angle minus view angle (deg, default -10)")
     sets = "ubo81 or rings:THETA_STEP,THETA_MAX"
     s.add_argument("--plan", help=f"a hemisphere scan instead of the path: every pair of the set ({sets})")
     s.add_argument("--lights", help="the hemisphere's light directions (default: --plan's set)")
     s.add_argument("--views", help="the hemisphere's view directions (default: --plan's set)")
-    s.add_argument("--notes", default="")
-    s.add_argument("--tag", action="append", default=[])
-    s.add_argument("--priority", type=int, default=0)
+    s.add_argument("--notes", default="", help="notes kept with the scan")
+    s.add_argument("--tag", action="append", default=[], help="a tag for the scan (again for more)")
+    s.add_argument("--priority", type=int, default=0, help="higher runs first (default 0; FIFO within a priority)")
     s.add_argument("--wait", action="store_true", help="show progress until the job ends")
     s.set_defaults(func=cmd_submit)
 
     j = sub.add_parser("jobs", help="list the server's jobs")
     client_args(j)
-    j.add_argument("--rig")
-    j.add_argument("--state", action="append")
-    j.add_argument("--limit", type=int, default=50)
+    j.add_argument("--rig", help="only this rig's")
+    j.add_argument(
+        "--state", action="append", choices=[s.value for s in JobState], help="only jobs in this state (again for more)"
+    )
+    j.add_argument("--limit", type=int, default=50, help="at most this many, newest first (default 50)")
     j.set_defaults(func=cmd_jobs)
 
     w = sub.add_parser("wait", help="follow a job to its end with a progress bar")
     client_args(w)
-    w.add_argument("job", type=int)
+    w.add_argument("job", type=int, help="the job's id (what `submit` prints as job)")
     w.set_defaults(func=cmd_wait)
 
     d = sub.add_parser("download", help="download an archived scan as a dataset folder")
     client_args(d)
     d.add_argument("scan", type=int, nargs="?", help="the scan's id (what `submit` and `jobs` print as scan)")
     d.add_argument("--job", type=int, help="instead of a scan id: the scan job N wrote")
-    d.add_argument("--out", type=Path, default=Path("."))
+    d.add_argument("--out", type=Path, default=Path("."), help="the folder to put the scan's folder in (default .)")
     d.set_defaults(func=cmd_download)
 
     i = sub.add_parser("import", help="add a dataset folder or zip (or a Bonn database) to the server's archive")

@@ -244,7 +244,7 @@ def add_commands(sub: Any) -> None:
     m.add_argument("--light", help="THETA,PHI of the light in the sample frame")
     m.add_argument("--view", help="THETA,PHI of the view in the sample frame")
     c = verbs.add_parser("capture", help="an HDR capture at the current pose, as an EXR")
-    c.add_argument("out", type=Path)
+    c.add_argument("out", type=Path, help="OUT.exr (linear radiance)")
     c.add_argument("--exposures-ms", help="comma-separated exposures (default: the rig's bracket)")
     r.set_defaults(func=cmd_rig)
 
@@ -252,7 +252,12 @@ def add_commands(sub: Any) -> None:
     k.add_argument("step", choices=["all", *STEPS, "targets"], help="one step, all in order, or targets to print")
     k.add_argument("--out", type=Path, default=Path("targets"), help="targets: where the PNGs go")
     k.add_argument("--dpi", type=int, default=600, help="targets: the printer's resolution")
-    k.add_argument("--config", type=Path, default=os.environ.get("BTFSCAN_CONFIG") or None)
+    k.add_argument(
+        "--config",
+        type=Path,
+        default=os.environ.get("BTFSCAN_CONFIG") or None,
+        help="rig configuration (TOML; default: $BTFSCAN_CONFIG, else the embedded simulated rig)",
+    )
     k.add_argument("--rig", help="which rig of the configuration (default: the first)")
     k.add_argument(
         "--archive", type=Path, default=ARCHIVE, help="archive folder (default: $BTFSCAN_ARCHIVE, else ./archive)"
@@ -264,9 +269,9 @@ def add_commands(sub: Any) -> None:
     k.set_defaults(func=cmd_calibrate)
 
     s = sub.add_parser("simulate-controller", help="a simulated SHOT-304GS or AZ controller on a pty or TCP port")
-    s.add_argument("controller", choices=["shot", "az"])
+    s.add_argument("controller", choices=["shot", "az"], help="shot: SHOT-304GS (ASCII); az: AZ drivers (Modbus)")
     s.add_argument("--pty", action="store_true", help="serve on a new pseudo-terminal (no parity: use N)")
-    s.add_argument("--host", default="127.0.0.1")
+    s.add_argument("--host", default="127.0.0.1", help="TCP address (default 127.0.0.1)")
     s.add_argument("--port", type=int, default=0, help="TCP port (0: any free one)")
     s.add_argument("--time-scale", type=float, default=1.0, help="1: real motion timing, 0: instant")
     s.set_defaults(func=cmd_simulate_controller)

@@ -120,31 +120,51 @@ def ensure_local_key(session: Session, file: Path, role: Role) -> None:
 
 def add_commands(sub: Any) -> None:
     s = sub.add_parser("serve", help="the lab server: REST API, live events, and one worker per configured rig")
-    s.add_argument("--host", default=os.environ.get("BTFSCAN_HOST", "127.0.0.1"))
-    s.add_argument("--port", type=int, default=int(os.environ.get("BTFSCAN_PORT", "8000")))
+    s.add_argument(
+        "--host",
+        default=os.environ.get("BTFSCAN_HOST", "127.0.0.1"),
+        help="the address to serve on (default: $BTFSCAN_HOST, else 127.0.0.1; 0.0.0.0: every interface)",
+    )
+    s.add_argument(
+        "--port",
+        type=int,
+        default=int(os.environ.get("BTFSCAN_PORT", "8000")),
+        help="the port (default: $BTFSCAN_PORT, else 8000)",
+    )
     s.add_argument("--url", help="database URL (default: $BTFSCAN_DATABASE_URL, else sqlite:///btfscan.db)")
     s.add_argument("--archive", type=Path, help="archive folder (default: $BTFSCAN_ARCHIVE, else ./archive)")
     s.add_argument("--config", type=Path, help="rig configuration (TOML); default: the embedded simulated rig")
     s.add_argument("--no-workers", action="store_true", help="API only; run `btfscan worker` next to each rig")
-    s.add_argument("--anonymous-read", dest="anonymous_read", action="store_true", default=None)
-    s.add_argument("--no-anonymous-read", dest="anonymous_read", action="store_false")
-    s.add_argument("--log-level", default="info", choices=["critical", "error", "warning", "info", "debug"])
+    s.add_argument(
+        "--anonymous-read",
+        dest="anonymous_read",
+        action="store_true",
+        default=None,
+        help="let anyone read without a key (default: only when serving on a loopback address)",
+    )
+    s.add_argument("--no-anonymous-read", dest="anonymous_read", action="store_false", help="every read needs a key")
+    s.add_argument(
+        "--log-level",
+        default="info",
+        choices=["critical", "error", "warning", "info", "debug"],
+        help="default info (one line a request)",
+    )
     s.set_defaults(func=cmd_serve)
 
     o = sub.add_parser("openapi", help="print (or write) the API's OpenAPI schema")
-    o.add_argument("--out", type=Path)
+    o.add_argument("--out", type=Path, help="write it here (default: standard output)")
     o.set_defaults(func=cmd_openapi)
 
     k = sub.add_parser("keys", help="API keys: create (shown once), list, revoke")
     k.add_argument("--url", help="database URL (default: $BTFSCAN_DATABASE_URL, else sqlite:///btfscan.db)")
     verbs = k.add_subparsers(dest="keys_command", required=True)
     c = verbs.add_parser("create", help="a new key of a role, printed once (only its digest is stored)")
-    c.add_argument("--role", required=True, choices=[r.value for r in Role])
+    c.add_argument("--role", required=True, choices=[r.value for r in Role], help="what the key may do")
     c.add_argument("--name", help="who or what holds it (default ROLE-key)")
     verbs.add_parser("list", help="every key: id, role, name, when it was made, and whether it is revoked")
     r = verbs.add_parser("revoke", help="revoke the key with this id (it authenticates nobody from then on)")
-    r.add_argument("id", type=int)
+    r.add_argument("id", type=int, help="the key's id (`GET /api/keys` lists them)")
     e = verbs.add_parser("ensure", help="make a local key in FILE unless the one there still works")
-    e.add_argument("--file", type=Path, required=True)
-    e.add_argument("--role", default="admin", choices=[r.value for r in Role])
+    e.add_argument("--file", type=Path, required=True, help="the key's file: made (mode 600) with a new key if missing")
+    e.add_argument("--role", default="admin", choices=[r.value for r in Role], help="a new key's role (default admin)")
     k.set_defaults(func=cmd_keys)

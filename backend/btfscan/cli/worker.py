@@ -71,7 +71,7 @@ def _health(engine: Engine, rig: str, within: float) -> None:
 
 def add_commands(sub: Any) -> None:
     w = sub.add_parser("worker", help="claim and run the scan jobs of one rig")
-    w.add_argument("--rig", required=True)
+    w.add_argument("--rig", required=True, help="the rig's name in the configuration")
     w.add_argument(
         "--config",
         type=Path,
