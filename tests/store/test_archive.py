@@ -78,12 +78,18 @@ def test_paths_outside_the_archive_are_refused(setup: Setup) -> None:
 
 def test_reconcile_reports_and_repairs_without_dropping_anything(setup: Setup) -> None:
     archive, session, scan = setup
-    assert str(archive.reconcile(session)).startswith("archive consistent")
+    assert str(archive.reconcile(session)).startswith("archive consistent (1 scan)")
+    # each check says what it covered: start-up's is not the whole archive, each rig's worker checks its own
+    assert str(archive.reconcile(session, rig="sim")).startswith("rig sim's scans consistent (0 scans)")
+    assert str(archive.reconcile(session, unowned=True)).startswith(
+        "the scans of no configured rig (each rig's worker checks its own) consistent (1 scan)"
+    )
     folder = archive.resolve(scan.folder)
     archive.write_image(scan.folder, 7, image(9.0))  # a crash after the image, before its row
     (folder / "images/.00008.exr.tmp").write_bytes(b"half")  # a crash during a write
     (folder / "images/00001.exr").unlink()  # an image lost afterwards
     report = archive.reconcile(session)
+    assert str(report).startswith("archive (1 scan): 2 image(s) with no row moved to orphans/")
     assert report.orphans == [f"{scan.folder}/images/00007.exr", f"{scan.folder}/images/.00008.exr.tmp"]
     assert report.missing == [f"{scan.folder}/images/00001.exr"]
     assert (folder / "orphans/00007.exr").is_file()  # kept, out of the way

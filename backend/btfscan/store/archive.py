@@ -87,12 +87,15 @@ class Reconciliation:
     missing: list[str] = field(default_factory=list)  # rows whose image is gone (scan marked)
     strays: list[str] = field(default_factory=list)  # scan folders no row has, now under orphans/
     cleaned: list[str] = field(default_factory=list)  # scratch files of ended processes, removed
+    scope: str = "archive"  # what was checked
+    scans: int = 0  # how many scans that was
 
     def __str__(self) -> str:
+        checked = f"{self.scans} scan{'' if self.scans == 1 else 's'}"
         if not self.orphans and not self.missing and not self.strays:
-            done = "archive consistent: every image has its row and every row its image"
+            done = f"{self.scope} consistent ({checked}): every image has its row and every row its image"
             return done + (f"; {len(self.cleaned)} left-over scratch file(s) removed" if self.cleaned else "")
-        parts = []
+        parts = [f"{self.scope} ({checked})"]
         if self.orphans:
             parts.append(f"{len(self.orphans)} image(s) with no row moved to orphans/: {_some(self.orphans)}")
         if self.missing:
@@ -101,7 +104,7 @@ class Reconciliation:
             parts.append(f"{len(self.strays)} scan folder(s) with no row moved to orphans/: {_some(self.strays)}")
         if self.cleaned:
             parts.append(f"{len(self.cleaned)} left-over scratch file(s) removed: {_some(self.cleaned)}")
-        return "; ".join(parts)
+        return parts[0] + ": " + "; ".join(parts[1:])
 
 
 def _some(paths: list[str], shown: int = 10) -> str:
@@ -255,9 +258,12 @@ class Archive:
         query = select(Scan).options(selectinload(Scan.samples))
         if rig is not None:
             query = query.where(Scan.rig == rig)
+            report.scope = f"rig {rig}'s scans"
         if unowned:
             query = query.where(or_(Scan.rig.is_(None), Scan.rig.not_in(select(RigRow.name))))
+            report.scope = "the scans of no configured rig (each rig's worker checks its own)"
         for scan in session.scalars(query):
+            report.scans += 1
             folder = self.resolve(scan.folder)
             known = {s.image for s in scan.samples}
             images = folder / "images"
