@@ -192,6 +192,12 @@ def rest_page(api: dict[str, Any]) -> str:
         '[the lab server](../explanation/server.md#rest-api). Every error is `{"detail": "...", "field": ...}`',
         "([ErrorOut](#schema-errorout)). The live events are a WebSocket, `WS /api/events`, which OpenAPI does not",
         "describe: [its messages](../explanation/server.md#live-events).",
+        "",
+        "Each operation says the key it needs (`x-role` in the schema). This is the schema every server shares",
+        "(`btfscan openapi`, the dashboard's `frontend/src/lib/openapi.json`); a running server's own",
+        "`/openapi.json` differs in two ways only: a rig's name is one of its configured rigs, and where reading is",
+        "open (a server bound to a loopback address, as `make run`, or `--anonymous-read`) every read is marked as",
+        "needing no key.",
     ]
     by_tag: dict[str, list[tuple[str, str, dict[str, Any]]]] = {}
     for path, ops in api["paths"].items():
@@ -212,7 +218,13 @@ def rest_page(api: dict[str, Any]) -> str:
 
 
 def operation(method: str, path: str, op: dict[str, Any]) -> list[str]:
-    key = "a key" if op.get("security") else "no key"
+    role = op.get("x-role")
+    if role == "viewer":
+        key = "a viewer key, or none where reading is open"
+    elif role is not None:
+        key = f"an {role} key" if role[0] in "aeiou" else f"a {role} key"
+    else:
+        key = "a key if you have one" if op.get("security") else "no key"
     out = ["", f"### `{method.upper()} {path}` {{ #{op['operationId']} }}", "", f"**{op.get('summary', '')}** ({key})."]
     if op.get("description"):
         out += ["", op["description"].strip()]

@@ -111,6 +111,16 @@ def test_patterns_in_the_rest_reference_read_as_they_are(site: Path) -> None:
     assert "\\|" not in shown
 
 
+def test_the_rest_reference_says_which_key_each_operation_needs(site: Path) -> None:
+    import html as markup
+
+    shown = markup.unescape(re.sub(r"<[^>]+>", "", html(site, "reference/rest-api.html")))
+    assert "(a viewer key, or none where reading is open)" in shown
+    assert "(an operator key)" in shown
+    assert "(an admin key)" in shown
+    assert "differs in two ways only" in shown
+
+
 def test_every_method_of_the_client_is_in_the_python_reference(site: Path) -> None:
     from btfscan.client import Client
 

@@ -518,6 +518,21 @@ def test_reads_are_open_in_the_schema_when_they_are_on_the_server(db_url: str, t
         schema = api.client.get("/openapi.json").json()
         assert {} in schema["paths"]["/api/jobs"]["get"]["security"]
         assert {} not in schema["paths"]["/api/jobs"]["post"]["security"]
+        # every operation says who may call it, and every read is marked open, those with path parameters too
+        # (`{scan_id:id}` in the route is `{scan_id}` in the schema: they were left marked as needing a key)
+        operations = [(m, path, op) for path, ops in schema["paths"].items() for m, op in ops.items()]
+        assert {(m, path) for m, path, op in operations if "x-role" not in op} == {
+            ("get", "/api/health"),
+            ("get", "/api/me"),
+        }
+        for method, path, op in operations:
+            if op.get("x-role") == "viewer":
+                assert {} in op["security"], f"{method} {path} reads anonymously but is marked as needing a key"
+            elif "x-role" in op:
+                assert {} not in op["security"], f"{method} {path}"
+        assert schema["paths"]["/api/scans/{scan_id}"]["get"]["x-role"] == "viewer"
+        assert api.client.get("/api/scans/1").status_code == 404  # anonymous: answered, as the schema says
+        assert schema["paths"]["/api/keys"]["get"]["x-role"] == "admin"
 
 
 # -- a real server: keep-alive and streaming need a socket ---------------------------------------------------

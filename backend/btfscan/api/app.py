@@ -13,6 +13,7 @@ import contextlib
 import functools
 import logging
 import mimetypes
+import re
 from collections.abc import AsyncIterator
 from pathlib import Path
 from typing import Annotated, Any, Literal
@@ -153,14 +154,17 @@ def served_schema(app: FastAPI, rigs: list[str] | None, open_reading: bool) -> d
     if app.openapi_schema is not None:
         return app.openapi_schema
     schema = get_openapi(title=app.title, version=app.version, description=app.description, routes=app.routes)
-    readable = {
-        (route.path, method.lower())
+    asked = {  # by the schema's path: without the converters (`{scan_id:id}` is `{scan_id}` there)
+        (re.sub(r"\{(\w+):\w+\}", r"{\1}", route.path), method.lower()): roles(route.dependant)
         for route in api_routes(app)
-        if Role.viewer in roles(route.dependant)
         for method in route.methods or ()
     }
+    readable = {operation for operation, those in asked.items() if Role.viewer in those}
+    needs = {operation: max(those, key=list(Role).index) for operation, those in asked.items() if those}
     for path, operations in schema["paths"].items():
         for method, op in operations.items():
+            if (path, method) in needs:
+                op["x-role"] = needs[path, method].value  # who may call it (the docs' REST reference says so)
             security = op.get("security")
             if security and (path in OPEN_PATHS or (open_reading and (path, method) in readable)):
                 op["security"] = [{}, *security]  # {}: no key needed
