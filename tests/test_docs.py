@@ -210,6 +210,19 @@ def test_every_relative_link_in_the_readme_is_inside_the_repository() -> None:
     assert not missing, f"links to nothing: {missing}"
 
 
+def test_the_readme_names_what_the_two_commands_need() -> None:
+    readme = (ROOT / "README.md").read_text(encoding="utf-8")
+    before = " ".join(readme[readme.index("## Before the two commands") : readme.index("## The two commands")].split())
+    python = re.search(r'requires-python = ">=(\d+\.\d+)"', (ROOT / "pyproject.toml").read_text(encoding="utf-8"))
+    assert python is not None
+    assert f"Python {python.group(1)} or newer" in before
+    for needed in ("Node.js 20", "npm", "GNU make", "git", "PostgreSQL", "Chromium"):
+        assert needed in before, needed
+    conftest = (ROOT / "tests" / "conftest.py").read_text(encoding="utf-8")
+    assert "BTFSCAN_TEST_POSTGRES" in before
+    assert "BTFSCAN_TEST_POSTGRES" in conftest
+
+
 def test_make_run_serves_on_the_port_the_readme_says_to_give_it() -> None:
     assert "make run PORT=8080" in (ROOT / "README.md").read_text(encoding="utf-8")
     r = subprocess.run(["make", "-n", "run", "PORT=8080"], cwd=ROOT, capture_output=True, text=True, timeout=60)
