@@ -8,6 +8,7 @@ import os
 import signal
 import socket
 import subprocess
+import threading
 import time
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -138,6 +139,18 @@ def test_a_worker_that_refuses_to_start_is_not_started_again(
         engine.dispose()
 
 
+def wait_for_health(url: str) -> None:
+    deadline = time.monotonic() + 60
+    while True:
+        try:
+            if httpx.get(f"{url}/api/health").is_success:
+                return
+        except httpx.HTTPError:
+            pass
+        assert time.monotonic() < deadline, "the server did not come up"
+        time.sleep(0.1)
+
+
 @contextmanager
 def serving(db_url: str, tmp_path: Path, config: Path) -> Iterator[tuple[str, subprocess.Popen[bytes]]]:
     port = free_port()
@@ -145,15 +158,7 @@ def serving(db_url: str, tmp_path: Path, config: Path) -> Iterator[tuple[str, su
     cmd = [EXE, "serve", "--port", str(port), "--url", db_url, "--archive", str(tmp_path / "archive")]
     server = subprocess.Popen([*cmd, "--config", str(config), "--log-level", "warning"])
     try:
-        deadline = time.monotonic() + 60
-        while True:
-            try:
-                if httpx.get(f"{url}/api/health").is_success:
-                    break
-            except httpx.HTTPError:
-                pass
-            assert time.monotonic() < deadline, "the server did not come up"
-            time.sleep(0.1)
+        wait_for_health(url)
         yield url, server
     finally:
         if server.poll() is None:
@@ -189,6 +194,42 @@ def test_a_sigkilled_servers_worker_ends_with_it_and_the_next_server_resumes_the
             time.sleep(0.1)
     points = samples_of(db_url, job)
     assert len(points) == len(set(points)) == 12
+
+
+def test_ctrl_c_at_the_servers_terminal_stops_its_worker_without_a_restart(db_url: str, tmp_path: Path) -> None:
+    """A terminal's Ctrl-C goes to its whole process group: the server stops its worker itself."""
+    upgrade(db_url)
+    config = tmp_path / "rigs.toml"
+    config.write_text(RIGS.format(time_scale=0), encoding="utf-8")
+    port = free_port()
+    cmd = [EXE, "serve", "--port", str(port), "--url", db_url, "--archive", str(tmp_path / "archive")]
+    with open(tmp_path / "server.log", "w+b") as log:
+        server = subprocess.Popen([*cmd, "--config", str(config)], stderr=log, start_new_session=True)
+        try:
+            pid = worker_pid(db_url)
+            url = f"http://127.0.0.1:{port}"
+            wait_for_health(url)
+            assert os.getsid(pid) != os.getsid(server.pid)  # out of reach of the terminal's signals
+            # a request under way: the server finishes it before it stops (up to its 5 s grace), and a worker
+            # that took the Ctrl-C itself would have ended long before, looking like a failure
+            pairs = [
+                {"light": {"theta": 1 + k % 80, "phi": k / 30}, "view": {"theta": 40, "phi": 0}} for k in range(9000)
+            ]
+            body = {"rig": "sim", "plan": {"kind": "directions", "directions": pairs}, "n": 30, "material": "x"}
+            slow = threading.Thread(target=lambda: httpx.post(f"{url}/api/jobs/estimate", json=body, timeout=60))
+            slow.start()
+            time.sleep(0.3)
+            os.killpg(server.pid, signal.SIGINT)
+            server.wait(60)
+            slow.join()
+        finally:
+            if server.poll() is None:
+                server.kill()
+        log.seek(0)
+        said = log.read().decode()
+    wait_ended(pid)
+    assert "starting it again" not in said
+    assert "did not stop" not in said
 
 
 def test_a_stopped_server_stops_its_worker_at_once_and_the_job_resumes_later(

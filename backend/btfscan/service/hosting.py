@@ -84,7 +84,11 @@ class WorkerProcess:
             with self._lock:
                 if self._stopping.is_set():
                     return
-                self.process = subprocess.Popen(self.command, env=self.env, stdin=subprocess.DEVNULL)
+                # a session of its own: a Ctrl-C at the server's terminal reaches the server alone, which then
+                # stops its workers itself (the worker would otherwise stop first and look like a failure)
+                self.process = subprocess.Popen(
+                    self.command, env=self.env, stdin=subprocess.DEVNULL, start_new_session=True
+                )
             code = self.process.wait()
             if self._stopping.is_set():
                 return
