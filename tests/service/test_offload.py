@@ -113,6 +113,29 @@ def test_a_call_whose_client_left_stops_at_its_next_check(work: Offload) -> None
     assert asyncio.run(work.run("a", until_cancelled, 0.05)) >= 0.05  # the slot's flag is cleared for the next
 
 
+def test_a_call_whose_client_left_before_it_started_is_dropped_at_once() -> None:
+    work = Offload({"a": 4}, workers=1)  # one call runs, its queue holds two: the fourth waits in the server
+
+    async def left() -> bool:
+        return True
+
+    async def main() -> bool:
+        first = asyncio.ensure_future(work.run("a", time.sleep, 3.0))  # no check: runs its 3 s
+        queued = [asyncio.ensure_future(work.run("a", time.sleep, 0.1)) for _ in range(2)]
+        await asyncio.sleep(0.5)
+        with pytest.raises(Cancelled):
+            await work.run("a", time.sleep, 0.1, gone=left)
+        dropped_while_the_first_ran = not first.done()
+        await asyncio.gather(first, *queued)
+        return dropped_while_the_first_ran
+
+    try:
+        assert asyncio.run(main())
+        assert work.busy("a") == 0
+    finally:
+        work.close()
+
+
 def test_the_work_process_ends_with_the_server(tmp_path: Path) -> None:
     script = tmp_path / "server.py"  # a file, as the server's own script is: the work process imports it
     script.write_text(

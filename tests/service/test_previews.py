@@ -220,6 +220,16 @@ def test_a_sphere_render_whose_caller_left_stops_and_keeps_nothing(archive: Arch
         with pytest.raises(RenderCancelled):
             spheres.get(archive, scan, (45.0, 0.0), 64, method, cancelled)
         assert len(asked) == 4  # not asked again: it stopped
+    # auto's cross-validation (most of its time: ten fits) is asked before each fold: stopped at the second
+    asked = []
+
+    def during_the_folds() -> bool:
+        asked.append(1)
+        return len(asked) > len(pairs) + 1
+
+    with pytest.raises(RenderCancelled):
+        spheres.get(archive, scan, (45.0, 0.0), 64, "auto", during_the_folds)
+    assert len(asked) == len(pairs) + 2  # each image read, the first fold, then the second: stopped there
     assert (spheres.renders, spheres.interpolators, spheres.reconstructions) == ({}, {}, {})
     whole = spheres.get(archive, scan, (45.0, 0.0), 64, "interpolation", lambda: False)
     assert float(whole.max()) > 0

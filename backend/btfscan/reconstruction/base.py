@@ -31,6 +31,10 @@ class ReconstructionError(ValueError):
     """A reconstruction that cannot be made from what it was given (the message says what is wrong)."""
 
 
+class ReconstructionCancelled(RuntimeError):
+    """A reconstruction stopped because its caller no longer wanted it (its `cancelled` said so)."""
+
+
 class Reconstruction(ABC):
     method: str = ""
 

@@ -9,7 +9,8 @@ order is its acquisition order, so each fold is spread like the whole); each fol
 others and compared with what was measured there: SSIM of the tone-mapped luminance (the white of all the
 measured images), as the cylinder and sphere scores compare. The mean over the held-out images is the
 method's estimate; with a fold missing, the pairs are a fifth sparser than the scan's, so the estimate is
-of a slightly smaller scan (conservative).
+of a slightly smaller scan (conservative). A caller's `cancelled`, asked before each fold, stops it
+(`ReconstructionCancelled`): the folds are most of auto's time (ten fits of the prior).
 """
 
 from __future__ import annotations
@@ -23,7 +24,13 @@ from skimage.metrics import structural_similarity
 
 from btfscan.hemisphere import HemispherePlan
 from btfscan.imaging import luminance, tone_map, white_point
-from btfscan.reconstruction.base import Interpolation, Reconstruction, ReconstructionError, Stack
+from btfscan.reconstruction.base import (
+    Interpolation,
+    Reconstruction,
+    ReconstructionCancelled,
+    ReconstructionError,
+    Stack,
+)
 from btfscan.reconstruction.interpolate import BTFInterpolator
 from btfscan.reconstruction.prior import PriorError, PriorFit
 
@@ -32,7 +39,13 @@ MIN_FOLD = 2  # measured pairs per fold at least (fewer: no cross-validation, th
 Maker = Callable[[HemispherePlan, Sequence[int], Stack], Reconstruction]
 
 
-def cross_validate(make: Maker, plan: HemispherePlan, measured: Sequence[int], images: Stack) -> float:
+def cross_validate(
+    make: Maker,
+    plan: HemispherePlan,
+    measured: Sequence[int],
+    images: Stack,
+    cancelled: Callable[[], bool] | None = None,
+) -> float:
     """The mean SSIM of each held-out measured image against its reconstruction from the other folds."""
     m = list(measured)
     folds = min(FOLDS, len(m) // MIN_FOLD)
@@ -42,6 +55,8 @@ def cross_validate(make: Maker, plan: HemispherePlan, measured: Sequence[int], i
     white = white_point(y)
     scores: list[float] = []
     for f in range(folds):
+        if cancelled is not None and cancelled():
+            raise ReconstructionCancelled("the cross-validation was cancelled")
         out = list(range(f, len(m), folds))
         keep = [i for i in range(len(m)) if i % folds != f]
         guess = make(plan, [m[i] for i in keep], images[keep]).at([m[i] for i in out])
@@ -67,6 +82,16 @@ class Auto(Reconstruction):
 
     method = "auto"
 
+    def __init__(
+        self,
+        plan: HemispherePlan,
+        measured: Sequence[int],
+        images: Stack,
+        cancelled: Callable[[], bool] | None = None,
+    ) -> None:
+        super().__init__(plan, measured, images)
+        self.cancelled = cancelled  # asked before each fold of the cross-validation
+
     @cached_property
     def candidates(self) -> dict[str, Reconstruction]:
         """The candidates that can reconstruct this plan (`skipped`: the others, and why not)."""
@@ -86,7 +111,8 @@ class Auto(Reconstruction):
         if len(self.candidates) < 2 or len(self.measured) < 2 * MIN_FOLD:
             return {}
         return {
-            name: cross_validate(CANDIDATES[name], self.plan, self.measured, self.images) for name in self.candidates
+            name: cross_validate(CANDIDATES[name], self.plan, self.measured, self.images, self.cancelled)
+            for name in self.candidates
         }
 
     @cached_property
@@ -117,9 +143,18 @@ METHODS: dict[str, Maker] = {"auto": Auto, **CANDIDATES}
 DEFAULT = "auto"
 
 
-def reconstruct(method: str, plan: HemispherePlan, measured: Sequence[int], images: Stack) -> Reconstruction:
-    """The reconstruction of `plan` from its `measured` positions and their `images` by the method named."""
+def reconstruct(
+    method: str,
+    plan: HemispherePlan,
+    measured: Sequence[int],
+    images: Stack,
+    cancelled: Callable[[], bool] | None = None,
+) -> Reconstruction:
+    """The reconstruction of `plan` from its `measured` positions and their `images` by the method named;
+    `cancelled`: asked while auto cross-validates (the other methods' fits take a fold's time)."""
     make = METHODS.get(method)
     if make is None:
         raise ReconstructionError(f"unknown reconstruction method {method!r}; known: {', '.join(METHODS)}")
+    if make is Auto:
+        return Auto(plan, measured, images, cancelled)
     return make(plan, measured, images)

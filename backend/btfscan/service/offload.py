@@ -103,15 +103,17 @@ class Offload:
         slot = self._take(kind)
         try:
             # a submission may start the work process (a second or so): not on the event loop
-            future = asyncio.wrap_future(await asyncio.to_thread(self._submit, slot, fn, args))
+            submitted = await asyncio.to_thread(self._submit, slot, fn, args)
+            future = asyncio.wrap_future(submitted)
             while True:
                 done, _ = await asyncio.wait({future}, timeout=POLL_S)
                 if done:
                     break
                 if gone is not None and await gone():
                     self._flags[slot] = 1
-                    with contextlib.suppress(Cancelled):
-                        await future  # the slot is free once the work has stopped
+                    if not submitted.cancel():  # a call still waiting for the work process is dropped at once
+                        with contextlib.suppress(Cancelled):
+                            await future  # else the slot is free once the work has stopped
                     raise Cancelled("the client left")
             try:
                 return future.result()

@@ -26,7 +26,7 @@ from btfscan.evaluation.sphere import RenderCancelled, render_from, render_spher
 from btfscan.exr import write_exr
 from btfscan.hemisphere import HemispherePlan
 from btfscan.imaging import Image, block_mean, luminance, to_srgb8, white_point
-from btfscan.reconstruction.base import Reconstruction, ReconstructionError
+from btfscan.reconstruction.base import Reconstruction, ReconstructionCancelled, ReconstructionError
 from btfscan.reconstruction.interpolate import BTFInterpolator
 from btfscan.reconstruction.methods import METHODS, reconstruct
 from btfscan.reconstruction.prior import PriorError
@@ -149,7 +149,8 @@ class SphereCache:
     ) -> Image:
         """The sphere lit from `light`, `size` px across, from the samples stored so far, the pairs not measured
         made by the reconstructor `method` (what it builds kept for the other lights and sizes); `cancelled`:
-        asked between images read and pixels rendered, True stops it (`RenderCancelled`)."""
+        asked between images read, folds of auto's cross-validation and pixels rendered, True stops it
+        (`RenderCancelled`)."""
         which = (str(archive.root), scan.id)  # scan ids are an archive's own
         rendered = min(size, self.RENDER_MAX)
         key = (*which, len(scan.samples), *light, rendered, method)
@@ -205,7 +206,7 @@ class SphereCache:
             if method == "interpolation":
                 source = BTFInterpolator([s.directions() for s in samples], [known[s.order] for s in samples])
             else:
-                source = self._reconstruction(plan, samples, known, method)
+                source = self._reconstruction(plan, samples, known, method, cancelled)
             with self.lock:
                 self.images[which] = known
                 self.images.move_to_end(which)
@@ -218,12 +219,18 @@ class SphereCache:
 
     @staticmethod
     def _reconstruction(
-        plan: HemispherePlan, samples: list[Sample], known: dict[int, Image], method: str
+        plan: HemispherePlan,
+        samples: list[Sample],
+        known: dict[int, Image],
+        method: str,
+        cancelled: Callable[[], bool] | None,
     ) -> Reconstruction:
         try:
             positions = [int(plan.t_of(*s.directions())) for s in samples]
-            rec = reconstruct(method, plan, positions, np.stack([known[s.order] for s in samples]))
+            rec = reconstruct(method, plan, positions, np.stack([known[s.order] for s in samples]), cancelled)
             render_from(rec, (0.0, 0.0), 16)  # the fit, and auto's choice, here: errors are the request's
+        except ReconstructionCancelled:
+            raise RenderCancelled("the render was cancelled") from None
         except PriorError as e:
             raise Invalid(f"method: {e}", "method") from None
         except (ValueError, ReconstructionError) as e:
