@@ -274,9 +274,19 @@ await step("an emergency stop pauses the job with its message; after a reset and
   const r = await page.request.post(`${base}/api/jobs`, { data: { rig: "sim", material: "random:8", n: 2000, strategy: "uniform", plan: { kind: "hemisphere", lights: "ubo81", views: "ubo81" } }, headers: auth });
   assert.equal(r.status(), 201, await r.text());
   const job = await r.json();
+  // a sphere of five samples or more takes the server seconds to render: the page leaves while it renders
+  const rendering = page.waitForRequest((q) => q.url().includes("/sphere.png") && Number(new URL(q.url()).searchParams.get("n")) >= 5, { timeout: 60000 });
   await page.goto(`${base}/#/job/${job.id}`);
   await page.getByTestId("job-state").filter({ hasText: "running" }).waitFor();
+  const sphere = await rendering;
+  const ended = new Promise((done) => {
+    page.on("requestfinished", (q) => q === sphere && done("finished"));
+    page.on("requestfailed", (q) => q === sphere && done(q.failure()?.errorText));
+  });
   await page.goto(`${base}/#/`);
+  // the browser would finish a removed image's request, and the server render it for no one (holding one of
+  // its two sphere renders: the next page's preview refused); the page takes the source away, the request ends
+  assert.equal(await ended, "net::ERR_ABORTED", `${sphere.url()}: left running after the page was left`);
   await page.getByTestId("rig-sim").getByTestId("estop").click();
   await page.getByTestId("rig-sim").getByTestId("rig-state").filter({ hasText: "stopped" }).waitFor();
   await page.getByTestId("rig-sim").getByTestId("resume-blocked").filter({ hasText: "reset or home it first" }).waitFor();

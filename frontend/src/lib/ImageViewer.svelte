@@ -4,6 +4,7 @@
   import { fileUrl, type Sample } from "./api";
   import { registrationText } from "./calibration";
   import { exposureQuery, type Exposure } from "./exposure";
+  import { stopOnLeave } from "./leave";
 
   let {
     scanId,
@@ -30,7 +31,7 @@
 
 {#if current}
   <div class="viewer" data-testid={testid}>
-    <img class="preview" src={fileUrl(`/api/scans/${scanId}/samples/${current.order}/thumbnail.png`, { size, ...exposureQuery(exposure, samples.length) })}
+    <img {@attach stopOnLeave} class="preview" src={fileUrl(`/api/scans/${scanId}/samples/${current.order}/thumbnail.png`, { size, ...exposureQuery(exposure, samples.length) })}
       alt={caption(current)} />
     <p data-testid={`${testid}-caption`}>{caption(current)}</p>
     <div class="row">

@@ -3,6 +3,7 @@
   // cylinders next to each other, and, given a dense scan of the material, how well each stands in for it.
   import { api, fileUrl, type Sample, type Scan } from "../lib/api";
   import Plot from "../lib/Plot.svelte";
+  import { stopOnLeave } from "../lib/leave";
 
   const start = new URLSearchParams(location.hash.split("?")[1] ?? "");
   let ids = $state({ a: start.get("a") ?? "", b: start.get("b") ?? "", ref: start.get("ref") ?? "" });
@@ -80,7 +81,7 @@
       {#each [["A", a], ["B", b]] as const as [which, s] (which)}
         <section class="card">
           <h2 class="h3"><a href={`#/scan/${s.scan.id}`}>{label(s, which)}</a>: {s.scan.material}</h2>
-          <img class="preview" alt={`the cylinder of scan ${s.scan.id}`} src={fileUrl(`/api/scans/${s.scan.id}/cylinder.png`, { n: s.samples.length })} />
+          <img {@attach stopOnLeave} class="preview" alt={`the cylinder of scan ${s.scan.id}`} src={fileUrl(`/api/scans/${s.scan.id}/cylinder.png`, { n: s.samples.length })} />
         </section>
       {/each}
     </div>

@@ -7,6 +7,7 @@
   import { exposureQuery, exposureText, type Exposure } from "../lib/exposure";
   import { setDirections, type DirectionSpec } from "../lib/plan";
   import { denied } from "../lib/session.svelte";
+  import { stopOnLeave } from "../lib/leave";
 
   let { scanId, version = 0, embedded = false }: { scanId: number; version?: number; embedded?: boolean } = $props();
   let scan = $state<Scan | null>(null);
@@ -339,7 +340,7 @@
           {@const s = nearest.sample}
           <p data-testid="picked">sample {s.order + 1}: light {s.theta_l}°/{s.phi_l}°, view {s.theta_v}°/{s.phi_v}°
             ({nearest.off.toFixed(1)}° away)</p>
-          <img class="preview" alt="the nearest measured sample" data-testid="picked-image"
+          <img {@attach stopOnLeave} class="preview" alt="the nearest measured sample" data-testid="picked-image"
             src={fileUrl(`/api/scans/${scan.id}/samples/${s.order}/thumbnail.png`, { size: 256 })} />
         {/if}
       </section>
@@ -355,11 +356,11 @@
         <h2 class="h3">Newest sample ({newest.order + 1}: {inPlane
             ? `t = ${newest.t ?? "–"}°`
             : `light ${newest.theta_l}°/${newest.phi_l}°, view ${newest.theta_v}°/${newest.phi_v}°`})</h2>
-        <img class="preview" alt="newest sample" data-testid="newest" src={fileUrl(`/api/scans/${scan.id}/samples/${newest.order}/thumbnail.png`, { size: 512 })} />
+        <img {@attach stopOnLeave} class="preview" alt="newest sample" data-testid="newest" src={fileUrl(`/api/scans/${scan.id}/samples/${newest.order}/thumbnail.png`, { size: 512 })} />
       {/if}
       {#if inPlane && samples.length}
         <h2 class="h3">Cylinder from the samples so far</h2>
-        <img class="preview" alt="cylinder preview" data-testid="cylinder" src={fileUrl(`/api/scans/${scan.id}/cylinder.png`, { n: previewN })} onload={previewDone} onerror={previewDone} />
+        <img {@attach stopOnLeave} class="preview" alt="cylinder preview" data-testid="cylinder" src={fileUrl(`/api/scans/${scan.id}/cylinder.png`, { n: previewN })} onload={previewDone} onerror={previewDone} />
       {/if}
       {#if hemisphere && samples.length}
         <h2 class="h3">Sphere from the samples so far</h2>
@@ -369,7 +370,7 @@
             <option value="45,0">45°</option>
             <option value="70,0">grazing (70°)</option>
           </select></label>
-        <img class="preview" alt="sphere preview" data-testid="sphere" src={fileUrl(`/api/scans/${scan.id}/sphere.png`, { light: sphereLight, n: previewN })} onload={previewDone} onerror={previewDone} />
+        <img {@attach stopOnLeave} class="preview" alt="sphere preview" data-testid="sphere" src={fileUrl(`/api/scans/${scan.id}/sphere.png`, { light: sphereLight, n: previewN })} onload={previewDone} onerror={previewDone} />
       {/if}
     </section>
   </div>
@@ -432,7 +433,7 @@
       {#each samples as s (s.order)}
         <figure>
           <button class="thumb" onclick={() => open(s.order)} aria-label={`open ${caption(s)} in the lightbox`}>
-            <img alt={caption(s)} loading="lazy" src={fileUrl(`/api/scans/${scan.id}/samples/${s.order}/thumbnail.png`, { size: 128, ...exposureQuery(exposure, samples.length) })} />
+            <img {@attach stopOnLeave} alt={caption(s)} loading="lazy" src={fileUrl(`/api/scans/${scan.id}/samples/${s.order}/thumbnail.png`, { size: 128, ...exposureQuery(exposure, samples.length) })} />
           </button>
           <figcaption>
             {caption(s)}

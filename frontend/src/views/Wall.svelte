@@ -8,6 +8,7 @@
   import { Latest } from "../lib/latest";
   import { applySample } from "../lib/live";
   import { duration } from "../lib/plan";
+  import { stopOnLeave } from "../lib/leave";
 
   let { kiosk = false }: { kiosk?: boolean } = $props();
   let rigs = $state<Rig[]>([]);
@@ -67,7 +68,7 @@
           <p class="big" data-testid="wall-progress">{job.done} / {job.n}
             {#if job.state === "running" && live && job.eta_s !== null}· <span class="nowrap">{duration(job.eta_s)}</span> to go (near {clockTime(now + job.eta_s * 1000)}){/if}</p>
           {#if job.scan_id !== null && job.done > 0}
-            <img class="preview" alt={`${rig.name}: the newest image (sample ${job.done})`}
+            <img {@attach stopOnLeave} class="preview" alt={`${rig.name}: the newest image (sample ${job.done})`}
               src={fileUrl(`/api/scans/${job.scan_id}/samples/${job.done - 1}/thumbnail.png`, { size: 384 })} />
           {/if}
           {#if !kiosk}<p><a href={`#/job/${job.id}`}>open</a></p>{/if}
