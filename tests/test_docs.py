@@ -18,6 +18,7 @@ import pytest
 
 from btfscan.api.settings import Settings
 from btfscan.cli import build_parser
+from btfscan.client import Client
 from btfscan.rig.config import KEYS, parse_config
 from btfscan.store.db import upgrade
 from tests.api.test_serve import run, served
@@ -25,6 +26,7 @@ from tests.api.test_serve import run, served
 ROOT = Path(__file__).resolve().parent.parent
 DOCS = ROOT / "docs"
 PAGES = sorted(DOCS.rglob("*.md"))
+SCRIPTS = DOCS / "how-to" / "scripts.md"
 
 
 @pytest.fixture(scope="module")
@@ -168,7 +170,6 @@ def python_blocks(page: Path) -> list[str]:
     return re.findall(r"```python\n(.*?)```", page.read_text(encoding="utf-8"), re.S)
 
 
-@pytest.mark.timeout(600)
 def shell_block_after(page: Path, marker: str) -> str:
     """The first ```sh block after `marker` in `page`."""
     text = page.read_text(encoding="utf-8")
@@ -231,6 +232,7 @@ def test_make_run_serves_on_the_port_the_readme_says_to_give_it() -> None:
     assert serve == [".venv/bin/btfscan serve --host 127.0.0.1 --port 8080"]
 
 
+@pytest.mark.timeout(900)
 def test_the_readme_tour_and_the_tutorial_work_against_a_real_server(tmp_path: Path) -> None:
     db = f"sqlite:///{tmp_path / 'tour.db'}"
     upgrade(db)
@@ -251,4 +253,30 @@ def test_the_readme_tour_and_the_tutorial_work_against_a_real_server(tmp_path: P
             assert r.returncode == 0, r.stderr
             assert "sample 30 of 30" in r.stdout
         assert len(list((tmp_path / "scans").glob("*/manifest.json"))) == 2  # both downloaded
+        # the shell's blocks as written, from the folder make run serves from (.venv/bin/btfscan, .btfscan/)
+        (tmp_path / ".venv").symlink_to(Path(sys.executable).parent.parent)
+        env = {**os.environ, "BTFSCAN_SERVER": server.url}
+        for page, marker in [(ROOT / "README.md", "**3. The same from a shell**"), (SCRIPTS, "## From a shell")]:
+            block = shell_block_after(page, marker).replace("http://127.0.0.1:8000", server.url)
+            r = subprocess.run(["bash", "-e", "-c", block], cwd=tmp_path, capture_output=True, text=True, env=env)
+            assert r.returncode == 0, f"{page.name}: {r.stderr}"
+        assert len(list((tmp_path / "scans").glob("*/manifest.json"))) == 4
+        with Client(server.url, (tmp_path / ".btfscan" / "admin-key").read_text().strip()) as c:
+            copies = c.scans(tag="copy")["items"]
+        assert [(s["samples"], s["plan"]["kind"]) for s in copies] == [(60, "hemisphere")]  # the copy of the 60
     assert "Traceback" not in server.log
+
+
+def test_no_command_in_the_docs_carries_a_bare_number_for_a_job_scan_or_key() -> None:
+    """A number a command printed is carried in a variable, one the reader picks is in capitals (docs/index.md)."""
+    bare = re.compile(
+        r"btfscan (wait|download|keys revoke) +\d|--job +\d|/api/(scans|jobs|keys)/\d|scan0\d{5}(?!\w*\))"
+    )
+    found = []
+    for page in [ROOT / "README.md", *PAGES]:
+        for block in re.findall(r"```(?:sh|bash)\n(.*?)```", page.read_text(encoding="utf-8"), re.S):
+            for line in block.splitlines():
+                command = line.split(" # ")[0]  # what the line runs, not its comment
+                if bare.search(command):
+                    found.append(f"{page.relative_to(ROOT)}: {line.strip()}")
+    assert found == []

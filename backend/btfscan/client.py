@@ -121,7 +121,7 @@ class Client:
     # archive
     def scans(self, **filters: Any) -> dict[str, Any]:
         """The archive, a page at a time (`GET /api/scans`: `q`, `rig`, `material`, `status`, `sort`, `limit`,
-        `offset`, ...): `{"total", "scans"}`."""
+        `offset`, ...): `{"items", "total", "limit", "offset"}`."""
         return cast(dict[str, Any], self._call("GET", "/api/scans", params=filters))
 
     def scan(self, scan_id: int) -> dict[str, Any]:

@@ -198,6 +198,14 @@ def test_the_server_and_the_command_line_client(db_url: str, tmp_path: Path) -> 
         broken = run("import", str(tmp_path / "broken"), env=env)
         assert broken.returncode == 2
         assert "(HTTP 422)" in broken.stderr
+        # -q: the number alone on stdout, for a script (job=$(btfscan submit -q ...)); --wait's words on stderr
+        quiet = run("submit", "--material", "green-resin", "-n", "2", *path, "-q", "--wait", env=env)
+        assert (quiet.returncode, quiet.stdout) == (0, "3\n"), quiet.stderr
+        assert "job 3 completed; scan 6" in quiet.stderr
+        quiet = run("download", "--job", "3", "--out", str(tmp_path / "quiet"), "-q", env=env)
+        assert (quiet.returncode, quiet.stdout) == (0, f"{tmp_path / 'quiet' / 'scan000006'}\n"), quiet.stderr
+        quiet = run("import", str(tmp_path / "scan1.zip"), "-q", env=env)
+        assert (quiet.returncode, quiet.stdout) == (0, "7\n"), quiet.stderr
     assert server.returncode in (0, -signal.SIGTERM), server.log  # uvicorn re-raises the signal once shut down
     assert "Traceback" not in server.log
     assert "WebSocket /api/events?job=1&key=***" in server.log

@@ -9,7 +9,7 @@ import argparse
 import sys
 import zipfile
 from pathlib import Path
-from typing import Any
+from typing import Any, TextIO
 
 from btfscan.client import Client
 from btfscan.hemisphere import DirectionSet
@@ -39,9 +39,10 @@ def cmd_submit(a: argparse.Namespace) -> None:
     with _client(a) as c:
         job = c.submit(**body)
         eta = f"about {job['eta_s']:.0f} s"
-        print(f"job {job['id']} is {job['state']} on rig {job['rig']} ({eta}); it writes scan {job['scan_id']}")
+        said = f"job {job['id']} is {job['state']} on rig {job['rig']} ({eta}); it writes scan {job['scan_id']}"
+        print(job["id"] if a.quiet else said)  # -q: the number alone, for a script's job=$(btfscan submit -q ...)
         if a.wait:
-            _wait(c, job["id"])
+            _wait(c, job["id"], sys.stderr if a.quiet else sys.stdout)
 
 
 def cmd_jobs(a: argparse.Namespace) -> None:
@@ -56,7 +57,7 @@ def cmd_jobs(a: argparse.Namespace) -> None:
             print(f"{j['id']:5d}  {scan:>5}  {j['state']:<9}  {j['rig']:<8}  {done:>7}  {j['material']}{eta}")
 
 
-def _wait(c: Client, job_id: int) -> None:
+def _wait(c: Client, job_id: int, out: TextIO = sys.stdout) -> None:
     from tqdm import tqdm
 
     job = c.job(job_id)
@@ -78,7 +79,7 @@ def _wait(c: Client, job_id: int) -> None:
     state = final.get("state")
     error = f": {final['error']}" if final.get("error") else ""
     scan = job["scan_id"] if job["scan_id"] is not None else c.job(job_id)["scan_id"]  # the last word: its scan
-    print(f"job {job_id} {state}{error}; scan {scan}")
+    print(f"job {job_id} {state}{error}; scan {scan}", file=out)
     if state != "completed":
         raise SystemExit(1)
 
@@ -100,7 +101,8 @@ def cmd_download(a: argparse.Namespace) -> None:
         scan = c.scan(scan_id)
         folder = c.download(scan_id, a.out)
     job = f"job {scan['job_id']}" if scan["job_id"] is not None else "imported"
-    print(f"scan {scan_id} ({job}, {scan['material']}, {scan['status']}) is in {folder} (checksums verified)")
+    said = f"scan {scan_id} ({job}, {scan['material']}, {scan['status']}) is in {folder} (checksums verified)"
+    print(folder if a.quiet else said)
 
 
 def cmd_import(a: argparse.Namespace) -> None:
@@ -110,7 +112,8 @@ def cmd_import(a: argparse.Namespace) -> None:
         raise ValueError(f"import: {a.path} is neither a folder nor a zip")
     with _client(a) as c:
         scan = c.import_scan(a.path, a.material, a.notes, a.tag)
-    print(f"{a.path} is scan {scan['id']} ({scan['material']}, {scan['samples']} samples, {scan['status']})")
+    said = f"{a.path} is scan {scan['id']} ({scan['material']}, {scan['samples']} samples, {scan['status']})"
+    print(scan["id"] if a.quiet else said)
 
 
 def add_commands(sub: Any) -> None:
@@ -151,6 +154,9 @@ def add_commands(sub: Any) -> None:
     s.add_argument("--tag", action="append", default=[], help="a tag for the scan (again for more)")
     s.add_argument("--priority", type=int, default=0, help="higher runs first (default 0; FIFO within a priority)")
     s.add_argument("--wait", action="store_true", help="show progress until the job ends")
+    s.add_argument(
+        "-q", "--quiet", action="store_true", help="print the job's number alone (job=$(btfscan submit -q ...))"
+    )
     s.set_defaults(func=cmd_submit)
 
     j = sub.add_parser("jobs", help="list the server's jobs")
@@ -172,6 +178,7 @@ def add_commands(sub: Any) -> None:
     d.add_argument("scan", type=int, nargs="?", help="the scan's id (what `submit` and `jobs` print as scan)")
     d.add_argument("--job", type=int, help="instead of a scan id: the scan job N wrote")
     d.add_argument("--out", type=Path, default=Path("."), help="the folder to put the scan's folder in (default .)")
+    d.add_argument("-q", "--quiet", action="store_true", help="print the scan's folder alone")
     d.set_defaults(func=cmd_download)
 
     i = sub.add_parser("import", help="add a dataset folder or zip (or a Bonn database) to the server's archive")
@@ -180,4 +187,5 @@ def add_commands(sub: Any) -> None:
     i.add_argument("--material", help="the material's name (default: the manifest's, or the Bonn zip's name)")
     i.add_argument("--notes", default="", help="notes kept with the scan")
     i.add_argument("--tag", action="append", default=[], help="a tag for the scan (again for more)")
+    i.add_argument("-q", "--quiet", action="store_true", help="print the new scan's number alone")
     i.set_defaults(func=cmd_import)
