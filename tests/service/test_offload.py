@@ -4,6 +4,7 @@ bounded (Busy beyond), a call whose client left stops at its next check, and the
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import os
 import signal
 import subprocess
@@ -95,7 +96,8 @@ def test_beyond_a_kinds_limit_is_busy_and_other_kinds_go_on(work: Offload) -> No
     assert (work.busy("a"), work.busy("b")) == (0, 0)
 
 
-def test_a_call_whose_client_left_stops_at_its_next_check(work: Offload) -> None:
+def test_a_call_whose_client_left_stops_at_its_next_check_and_no_longer_counts() -> None:
+    work = Offload({"a": 1}, workers=1)
     asked = []
 
     async def gone() -> bool:
@@ -103,35 +105,67 @@ def test_a_call_whose_client_left_stops_at_its_next_check(work: Offload) -> None
         return len(asked) >= 2
 
     async def main() -> float:
-        started = time.monotonic()
         with pytest.raises(Cancelled):
             await work.run("a", until_cancelled, 30.0, gone=gone)
+        assert work.busy("a") == 0  # given back at once: the next call of its kind is not refused
+        started = time.monotonic()
+        assert await work.run("a", until_cancelled, 0.05) >= 0.05  # its own flag: not stopped by the last one's
         return time.monotonic() - started
 
-    assert asyncio.run(main()) < 5.0  # stopped, not run for its 30 s
-    assert work.busy("a") == 0
-    assert asyncio.run(work.run("a", until_cancelled, 0.05)) >= 0.05  # the slot's flag is cleared for the next
+    try:
+        assert asyncio.run(main()) < 5.0  # in the one work process, behind the first: which stopped, not ran 30 s
+    finally:
+        work.close()
 
 
-def test_a_call_whose_client_left_before_it_started_is_dropped_at_once() -> None:
+def write(path: str) -> None:
+    time.sleep(0.1)
+    Path(path).write_text("ran", encoding="utf-8")
+
+
+def test_a_call_whose_client_left_before_it_started_is_dropped(tmp_path: Path) -> None:
     work = Offload({"a": 4}, workers=1)  # one call runs, its queue holds two: the fourth waits in the server
 
     async def left() -> bool:
         return True
 
-    async def main() -> bool:
-        first = asyncio.ensure_future(work.run("a", time.sleep, 3.0))  # no check: runs its 3 s
-        queued = [asyncio.ensure_future(work.run("a", time.sleep, 0.1)) for _ in range(2)]
+    async def main() -> None:
+        first = asyncio.ensure_future(work.run("a", time.sleep, 2.0))  # no check: runs its 2 s
+        queued = [asyncio.ensure_future(work.run("a", write, str(tmp_path / f"queued{i}"))) for i in range(2)]
         await asyncio.sleep(0.5)
         with pytest.raises(Cancelled):
-            await work.run("a", time.sleep, 0.1, gone=left)
-        dropped_while_the_first_ran = not first.done()
+            await work.run("a", write, str(tmp_path / "dropped"), gone=left)
         await asyncio.gather(first, *queued)
-        return dropped_while_the_first_ran
 
     try:
-        assert asyncio.run(main())
+        asyncio.run(main())
+        assert sorted(f.name for f in tmp_path.iterdir()) == ["queued0", "queued1"]  # the dropped one never ran
         assert work.busy("a") == 0
+    finally:
+        work.close()
+
+
+def test_calls_that_do_not_stop_hold_their_flags_and_beyond_as_many_again_it_is_busy() -> None:
+    work = Offload({"a": 1}, workers=1)  # one call of the kind at once, two flags
+
+    async def left() -> bool:
+        return True
+
+    async def main() -> None:
+        for _ in range(2):  # each given back at once, each still running (time.sleep does not check)
+            with pytest.raises(Cancelled):
+                await work.run("a", time.sleep, 1.5, gone=left)
+        with pytest.raises(Busy, match="still stopping work whose clients left"):
+            await work.run("a", time.sleep, 0.0)
+        for _ in range(100):  # free again once they have ended
+            await asyncio.sleep(0.1)
+            with contextlib.suppress(Busy):
+                await work.run("a", time.sleep, 0.0)
+                return
+        raise AssertionError("the flags were not given back when the calls ended")
+
+    try:
+        asyncio.run(main())
     finally:
         work.close()
 

@@ -4,7 +4,10 @@ of its own, so the server's event loop (and rig workers on its threads, `worker_
 Contract: `Offload.run(kind, fn, *args)` runs `fn(*args)` in the work process and gives back its result or the
 error it raised (one that does not pickle back as a `RuntimeError` naming it); at most `LIMITS[kind]` calls of
 a kind are under way or waiting at once, beyond that `Busy`. While a call runs the caller may say its client
-left: the call's flag is set, and work that checks `cancelled()` stops at its next check (`Cancelled`).
+left: the call's flag is set, the caller gets `Cancelled` at once and the call no longer counts against its
+kind (work that checks `cancelled()` stops at its next check; one not started yet is dropped). Such a call
+keeps its flag until it has stopped, and there are as many flags again as calls allowed: a page that leaves
+and comes back is not refused because of its own earlier preview, which a busy machine may not have stopped yet.
 The work process ends with the server (even a SIGKILLed one) and is started again if it died.
 """
 
@@ -50,7 +53,7 @@ class Offload:
         self.workers = workers or processes()
         self._context = multiprocessing.get_context("forkserver")  # not fork: the server has threads
         self._context.set_forkserver_preload(["btfscan.service.previews", "btfscan.service.jobs"])  # each start
-        self._slots = sum(self.limits.values())
+        self._slots = 2 * sum(self.limits.values())  # the calls allowed, and as many stopping
         self._flags = self._context.Array("b", self._slots, lock=False)  # 1: the call in that slot is cancelled
         self._free = list(range(self._slots))
         self._taken = dict.fromkeys(self.limits, 0)
@@ -69,14 +72,26 @@ class Offload:
         with self._lock:
             if self._taken[kind] >= self.limits[kind]:
                 raise Busy(self._doing(kind))
+            if not self._free:  # every flag is held: by calls under way, and calls whose clients left, stopping
+                raise Busy("the server is still stopping work whose clients left; ask again in a moment")
             self._taken[kind] += 1
             slot = self._free.pop()
             self._flags[slot] = 0
             return slot
 
-    def _give(self, kind: str, slot: int) -> None:
+    def _give(self, kind: str, slot: int, submitted: Future[Any] | None) -> None:
+        """The call no longer counts against its kind; its flag is free once its work has ended (work still
+        under way is told to stop: its client left, or its caller was cancelled)."""
         with self._lock:
             self._taken[kind] -= 1
+        if submitted is None or submitted.done() or submitted.cancel():  # cancel(): it had not started
+            self._release(slot)
+            return
+        self._flags[slot] = 1
+        submitted.add_done_callback(lambda _: self._release(slot))
+
+    def _release(self, slot: int) -> None:
+        with self._lock:
             self._free.append(slot)
 
     def busy(self, kind: str) -> int:
@@ -101,27 +116,25 @@ class Offload:
         """`fn(*args)` in the work process; `gone`: asked every `POLL_S` while it runs, True once the client
         left (the call is then cancelled and `Cancelled` raised when it has stopped)."""
         slot = self._take(kind)
+        submitted: Future[T] | None = None
         try:
             # a submission may start the work process (a second or so): not on the event loop
             submitted = await asyncio.to_thread(self._submit, slot, fn, args)
             future = asyncio.wrap_future(submitted)
+            future.add_done_callback(_retrieved)  # an answer no one waits for any more is not an error
             while True:
                 done, _ = await asyncio.wait({future}, timeout=POLL_S)
                 if done:
                     break
                 if gone is not None and await gone():
-                    self._flags[slot] = 1
-                    if not submitted.cancel():  # a call still waiting for the work process is dropped at once
-                        with contextlib.suppress(Cancelled):
-                            await future  # else the slot is free once the work has stopped
-                    raise Cancelled("the client left")
+                    raise Cancelled("the client left")  # the work is told to stop as the call is given back
             try:
                 return future.result()
             except BrokenProcessPool:  # the work process died (killed, out of memory): started again next time
                 self._restart()
                 raise Busy("the server's work process stopped and is being started again; ask again") from None
         finally:
-            self._give(kind, slot)
+            self._give(kind, slot, submitted)
 
     def _submit(self, slot: int, fn: Callable[..., T], args: tuple[Any, ...]) -> Future[T]:
         try:
@@ -141,6 +154,11 @@ class Offload:
             pool, self._pool = self._pool, None
         if pool is not None:
             pool.shutdown(wait=True, cancel_futures=True)
+
+
+def _retrieved(future: asyncio.Future[Any]) -> None:
+    if not future.cancelled():
+        future.exception()
 
 
 # --- in the work process ---
