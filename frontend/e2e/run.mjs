@@ -44,6 +44,10 @@ async function startServer(work) {
     "[rig.stage]", 'kind = "simulated"', "time_scale = 0",
     "[rig.camera]", 'kind = "virtual"', 'mode = "camera"', 'material = "green-resin"', "size = 64", "",
     // the tutorial's rig for the docs' screenshots: motion at a fifth of real time, so a scan is seen running
+    // a rig at a fiftieth of real motion: a long scan's samples arrive one by one, as a watching page sees them
+    '[[rig]]', 'name = "watch"', "exposures_ms = [0.25, 1, 4]",
+    "[rig.stage]", 'kind = "simulated"', "time_scale = 0.02",
+    "[rig.camera]", 'kind = "virtual"', 'material = "green-resin"', "size = 64", "",
     '[[rig]]', 'name = "tour"', "exposures_ms = [0.25, 1, 4, 16, 64]",
     "[rig.stage]", 'kind = "simulated"', "time_scale = 0.2",
     "[rig.camera]", 'kind = "virtual"', 'material = "green-resin"', "size = 128", "",
@@ -748,6 +752,45 @@ await step("the first load: the entry chunk is small and compressed, plotly come
   console.log(`     entry chunk ${kB(entry.sent)} sent (${kB(entry.size)} unpacked); plotly ${plotly ? `${kB(plotly.sent)} sent, only on a view with a plot` : "not loaded"}`);
   writeFileSync(join(results, "first-load.json"), `${JSON.stringify(numbers, null, 2)}\n`);
   await browser.close();
+});
+
+await step("watching a 272-sample hemisphere scan start to end costs under 2 MB besides its thumbnails, each fetched once (printed: requests and bytes)", async () => {
+  // a newcomer's browser (empty cache) on the scan's page from its first sample to its last
+  const browser = await chromium.launch({ executablePath: process.env.CHROMIUM ?? "/usr/bin/chromium", args: CHROMIUM_FLAGS });
+  const ctx = await browser.newContext({ viewport: { width: 1280, height: 900 } });
+  await ctx.addInitScript((key) => localStorage.setItem("btfscan-key", key), keys.operator);
+  const p = await ctx.newPage();
+  p.on("console", (m) => m.type() === "error" && problems.push(`console (${current}): ${m.text()} ${m.location()?.url ?? ""}`));
+  const got = []; // [what, bytes on the wire, url]
+  p.on("requestfinished", async (q) => {
+    const { responseBodySize, responseHeadersSize } = await q.sizes();
+    const path = new URL(q.url()).pathname;
+    got.push([path.startsWith("/api/") ? path.replace(/\/\d+/g, "/N") : "the page and its code", responseBodySize + responseHeadersSize, q.url()]);
+  });
+  const rings = { theta_step: 30, theta_max: 60 };
+  const r = await p.request.post(`${base}/api/jobs`, { data: { rig: "watch", material: "random:5", n: 272, strategy: "adaptive", plan: { kind: "hemisphere", lights: rings, views: rings } }, headers: { Authorization: `Bearer ${keys.operator}` } });
+  assert.equal(r.status(), 201, await r.text());
+  const job = await r.json();
+  await p.goto(`${base}/#/job/${job.id}`);
+  await p.getByTestId("job-state").filter({ hasText: "completed" }).waitFor({ timeout: 600000 });
+  await p.getByTestId("job-done").filter({ hasText: "272 / 272 samples" }).waitFor();
+  await p.waitForFunction(() => document.querySelector('[data-testid="sphere"]')?.naturalWidth === 256); // the last preview
+  await new Promise((w) => setTimeout(w, 1000)); // what the last answers still bring
+  await browser.close();
+  const sum = (rows) => rows.reduce((n, [, b]) => n + b, 0);
+  const thumbs = got.filter(([what]) => what.endsWith("/thumbnail.png"));
+  const api = got.filter(([what]) => what.startsWith("/api/") && !what.endsWith("/thumbnail.png"));
+  const by = {};
+  for (const [what, bytes] of api) by[what] = [(by[what]?.[0] ?? 0) + 1, (by[what]?.[1] ?? 0) + bytes];
+  const kB = (n) => `${Math.round(n / 1024)} kB`;
+  console.log(`     ${api.length} API requests, ${kB(sum(api))} besides the thumbnails (${kB(sum(got.filter(([w]) => !w.startsWith("/api/"))))} the page and its code); ${thumbs.length} thumbnails, ${kB(sum(thumbs))}`);
+  for (const [what, [n, bytes]] of Object.entries(by).sort((a, b) => b[1][1] - a[1][1]).slice(0, 4)) console.log(`       ${n} x ${what}: ${kB(bytes)}`);
+  assert.ok(sum(api) < 2 * 1024 * 1024, `${kB(sum(api))} of API answers besides the thumbnails`);
+  assert.equal(new Set(thumbs.map(([, , url]) => url)).size, thumbs.length, "a thumbnail fetched twice");
+  assert.equal(by["/api/jobs/N/plan"]?.[0], 1, "the plan asked for more than once");
+  const lists = api.filter(([what]) => what === "/api/scans/N/samples").map(([, , url]) => new URL(url).searchParams.get("after"));
+  assert.equal(lists.filter((after) => after === null).length, 1, "the whole list of samples asked for more than once");
+  writeFileSync(join(results, "watch-scan.json"), `${JSON.stringify({ api_requests: api.length, api_bytes: sum(api), thumbnails: thumbs.length, thumbnail_bytes: sum(thumbs), by }, null, 2)}\n`);
 });
 
 await step("no console errors, and no key in any WebSocket's URL", async () => {

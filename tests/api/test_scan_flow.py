@@ -48,6 +48,19 @@ def test_a_submitted_scan_runs_to_the_archive(api: Api) -> None:
     samples = api.client.get(f"/api/scans/{scan['id']}/samples", headers=viewer).json()
     assert [s["order"] for s in samples] == list(range(6))
     assert len({s["t"] for s in samples}) == 6
+    # a page watching the scan asks for the new ones only; JSON comes compressed, images as they are
+    listed = f"/api/scans/{scan['id']}/samples"
+    assert api.client.get(f"{listed}?after=3", headers=viewer).json() == samples[4:]
+    assert api.client.get(f"{listed}?after=-1", headers=viewer).json() == samples
+    assert api.client.get(f"{listed}?after=5", headers=viewer).json() == []
+    refused = api.client.get(f"{listed}?after=-2", headers=viewer)
+    assert (refused.status_code, refused.json()["field"]) == (422, "after")
+    gzip = {**viewer, "Accept-Encoding": "gzip"}
+    packed = api.client.get(listed, headers=gzip)
+    assert packed.headers["content-encoding"] == "gzip"
+    assert packed.json() == samples  # unpacked by the client
+    png = api.client.get(f"{listed}/0/thumbnail.png", headers=gzip)
+    assert "content-encoding" not in png.headers
     folder = api.settings.archive / f"scans/{scan['id']:06d}"
     for s in samples:
         assert sha256_file(folder / s["image"]) == s["sha256"]

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import math
+from collections.abc import Iterable
 from typing import Annotated, Any
 
 from fastapi import APIRouter, Query
@@ -144,10 +145,23 @@ def patch_scan(scan_id: DbId, body: ScanPatch, _: Operator, state: State, sessio
 
 
 @router.get("/scans/{scan_id:id}/samples", response_model=list[SampleOut])
-def list_samples(scan_id: DbId, _: Viewer, session: Db) -> list[SampleOut]:
+def list_samples(
+    scan_id: DbId,
+    _: Viewer,
+    session: Db,
+    after: Annotated[
+        int | None,
+        Query(ge=-1, le=MAX_ID, description="only the samples after this order (what a page watching has)"),
+    ] = None,
+) -> list[SampleOut]:
+    """The scan's samples in acquisition order (with `after`, the newer ones only)."""
     scan = scan_row(session, scan_id)
     plan = scan_plan(scan)
-    return [build(SampleOut, s, t=position(plan, s)) for s in scan.samples]
+    samples: Iterable[Sample] = scan.samples
+    if after is not None:
+        newer = select(Sample).where(Sample.scan_id == scan.id, Sample.order > after).order_by(Sample.order)
+        samples = session.scalars(newer)
+    return [build(SampleOut, s, t=position(plan, s)) for s in samples]
 
 
 def sample_row(session: Session, scan_id: int, order: int) -> tuple[Scan, Sample]:

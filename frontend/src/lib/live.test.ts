@@ -1,6 +1,6 @@
 import { describe, expect, it } from "vitest";
 import type { Job, Rig } from "./api";
-import { applySample } from "./live";
+import { applySample, lastOrder, withNewer } from "./live";
 
 describe("a stored sample's event", () => {
   it("moves its job's progress, gives it its scan, and places its rig", () => {
@@ -12,5 +12,17 @@ describe("a stored sample's event", () => {
     expect(rigs[0].position).toEqual({ pan: 5 });
     applySample({ id: 10, kind: "sample", job: 99, rig: "other", at: "" }, jobs, rigs); // not shown here: nothing moves
     expect(jobs[0].done).toBe(2);
+  });
+});
+
+describe("a watched scan's samples", () => {
+  it("grow by the newer ones alone, each once, in order", () => {
+    const held = [{ order: 0 }, { order: 1 }];
+    expect(lastOrder(held)).toBe(1);
+    expect(lastOrder([])).toBe(-1);
+    const grown = withNewer(held, [{ order: 1 }, { order: 2 }, { order: 3 }]); // an answer overlapping the last
+    expect(grown.map((s) => s.order)).toEqual([0, 1, 2, 3]);
+    expect(withNewer(grown, [])).toBe(grown); // nothing new: the same list, nothing redrawn
+    expect(withNewer([], [{ order: 0 }]).map((s) => s.order)).toEqual([0]);
   });
 });

@@ -13,3 +13,14 @@ export function applySample(e: ServerEvent, jobs: Job[], rigs: Rig[] = []): void
   const r = rigs.find((x) => x.name === e.rig);
   if (r && e.axes) r.position = e.axes as Record<string, number>; // where the sample was taken
 }
+
+// A scan's samples held by a page, and the newer ones the server gave (`after` the last held): the list with
+// each sample once, in acquisition order. A watching page asks for the new ones only, not the whole list again.
+export function withNewer<T extends { order: number }>(held: T[], newer: T[]): T[] {
+  const last = lastOrder(held);
+  const added = newer.filter((s) => s.order > last);
+  return added.length ? [...held, ...added] : held;
+}
+
+/** The `after` of the next request for a scan's samples: the last order held (-1: none yet). */
+export const lastOrder = (held: { order: number }[]): number => (held.length ? held[held.length - 1].order : -1);

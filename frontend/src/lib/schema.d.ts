@@ -644,7 +644,10 @@ export interface paths {
             path?: never;
             cookie?: never;
         };
-        /** List Samples */
+        /**
+         * List Samples
+         * @description The scan's samples in acquisition order (with `after`, the newer ones only).
+         */
         get: operations["list_samples_api_scans__scan_id__samples_get"];
         put?: never;
         post?: never;
@@ -5418,7 +5421,10 @@ export interface operations {
     };
     list_samples_api_scans__scan_id__samples_get: {
         parameters: {
-            query?: never;
+            query?: {
+                /** @description only the samples after this order (what a page watching has) */
+                after?: number | null;
+            };
             header?: never;
             path: {
                 /** @description an id of the archive (1 .. 2^31 - 1) */

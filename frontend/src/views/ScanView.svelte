@@ -8,6 +8,7 @@
   import { setDirections, type DirectionSpec } from "../lib/plan";
   import { denied } from "../lib/session.svelte";
   import { stopOnLeave } from "../lib/leave";
+  import { lastOrder, withNewer } from "../lib/live";
 
   let { scanId, version = 0, embedded = false }: { scanId: number; version?: number; embedded?: boolean } = $props();
   let scan = $state<Scan | null>(null);
@@ -21,6 +22,7 @@
   // so a fast scan costs the server as many reloads as it can answer, not one per sample
   let loading = false;
   let again = false;
+  let heldOf = -1; // the scan whose samples are in `samples`
   async function load(): Promise<void> {
     if (loading) {
       again = true;
@@ -31,7 +33,10 @@
       do {
         again = false;
         try {
-          [scan, samples] = await Promise.all([api.scan(scanId), api.samples(scanId)]);
+          // the samples the page holds of this scan grow by the newer ones alone (a 272-sample list is 105 kB)
+          const held = heldOf === scanId ? samples : [];
+          const [s, newer] = await Promise.all([api.scan(scanId), api.samples(scanId, held.length ? lastOrder(held) : undefined)]);
+          [scan, samples, heldOf] = [s, withNewer(held, newer), scanId];
           error = null;
         } catch (e) {
           error = (e as Error).message;
@@ -109,8 +114,12 @@
   const hemisphere = $derived(kind === "hemisphere");
   let sphereLight = $state("45,0");
   let jobPlan = $state<JobPlan | null>(null);
+  // asked once: these follow numbers and flags, which do not change with each reload of the scan
+  const jobId = $derived(scan?.job_id ?? null);
+  const evaluated = $derived(!!scan?.evaluated);
+  const reconstructed = $derived(!!scan?.reconstructed);
   $effect(() => {
-    if (hemisphere && scan?.job_id) api.jobPlan(scan.job_id).then((p) => (jobPlan = p), () => (jobPlan = null));
+    if (hemisphere && jobId !== null) api.jobPlan(jobId).then((p) => (jobPlan = p), () => (jobPlan = null));
   });
 
   // a hemisphere scan: its light and view directions on two polar plots (radius theta, angle phi), the samples
@@ -220,7 +229,7 @@
   });
 
   $effect(() => {
-    if (dense && scan?.evaluated) api.evaluation(scanId).then((e) => (evaluation = e), () => (evaluation = null));
+    if (dense && evaluated) api.evaluation(scanId).then((e) => (evaluation = e), () => (evaluation = null));
   });
 
   // the whole BTF of a hemisphere scan, reconstructed on the server: the stored one, or one being made
@@ -229,7 +238,7 @@
   let rebuildMethod = $state<"auto" | "prior" | "interpolation">("auto");
   const ended = $derived(!!scan && !["queued", "running", "paused"].includes(scan.status));
   $effect(() => {
-    if (hemisphere && ended && scan?.reconstructed) api.reconstruction(scanId).then((r) => (rebuilt = r), () => (rebuilt = null));
+    if (hemisphere && ended && reconstructed) api.reconstruction(scanId).then((r) => (rebuilt = r), () => (rebuilt = null));
   });
   async function rebuild(): Promise<void> {
     rebuilding = true;
