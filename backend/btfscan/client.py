@@ -185,22 +185,22 @@ class Client:
 
     # live events
     def events(self, job_id: int | None = None, after: int | None = None) -> Iterator[dict[str, Any]]:
-        """The server's events (for one job: its whole history first), until the job ends."""
-        from websockets.exceptions import InvalidStatus, WebSocketException
+        """The server's events (for one job: its whole history first), until the job ends. The key goes as the
+        socket's first message (`auth=message`), not in its address, which proxies and logs keep."""
+        from websockets.exceptions import ConnectionClosedError, InvalidStatus, WebSocketException
         from websockets.sync.client import connect
 
         parts = urlsplit(self.server)
-        query: dict[str, Any] = {}
+        query: dict[str, Any] = {"auth": "message"}
         if job_id is not None:
             query["job"] = job_id
         if after is not None:
             query["after"] = after
-        if self.key:
-            query["key"] = self.key
         scheme = "wss" if parts.scheme == "https" else "ws"
         url = urlunsplit((scheme, parts.netloc, parts.path + "/api/events", urlencode(query), ""))
         try:
             with connect(url, open_timeout=10) as ws:
+                ws.send(json.dumps({"key": self.key or None}))
                 for raw in ws:
                     event = json.loads(raw)
                     yield event
@@ -208,5 +208,10 @@ class Client:
                         return
         except InvalidStatus as e:
             raise ClientError(e.response.status_code, "the server refused the event stream") from None
+        except ConnectionClosedError as e:
+            refused = e.rcvd is not None and e.rcvd.code in (4401, 4403)  # the key, after its first message
+            if refused and e.rcvd is not None:
+                raise ClientError(e.rcvd.code - 4000, f"the server refused the event stream: {e.rcvd.reason}") from None
+            raise ClientError(0, f"the event stream from {self.server} failed: {e}") from None
         except (OSError, WebSocketException) as e:
             raise ClientError(0, f"the event stream from {self.server} failed: {e}") from None

@@ -105,6 +105,9 @@ page.on("pageerror", (e) => problems.push(`page error: ${e.message}`));
 page.on("dialog", (d) => d.accept());
 const sockets = []; // every WebSocket the pages open: none may carry the key in its URL
 page.on("websocket", (ws) => sockets.push(ws.url())); // "Revoke ...?", "Cancel ...?": the steps mean it
+const addresses = []; // every request's address and every console line: none may carry a key
+page.on("request", (q) => addresses.push(q.url()));
+page.on("console", (m) => addresses.push(`console: ${m.text()}`));
 const shot = (name) => page.screenshot({ path: join(results, `${name}.png`), fullPage: true });
 // the docs' screenshots (the tutorial's, the README's): the window as a user sees it; `make screenshots` copies
 // them into docs/img/screens, and tests/test_docs.py checks that every picture there is one taken here
@@ -761,6 +764,7 @@ await step("watching a 272-sample hemisphere scan start to end costs under 2 MB 
   await ctx.addInitScript((key) => localStorage.setItem("btfscan-key", key), keys.operator);
   const p = await ctx.newPage();
   p.on("console", (m) => m.type() === "error" && problems.push(`console (${current}): ${m.text()} ${m.location()?.url ?? ""}`));
+  p.on("request", (q) => addresses.push(q.url()));
   const got = []; // [what, bytes on the wire, url]
   p.on("requestfinished", async (q) => {
     const { responseBodySize, responseHeadersSize } = await q.sizes();
@@ -793,10 +797,15 @@ await step("watching a 272-sample hemisphere scan start to end costs under 2 MB 
   writeFileSync(join(results, "watch-scan.json"), `${JSON.stringify({ api_requests: api.length, api_bytes: sum(api), thumbnails: thumbs.length, thumbnail_bytes: sum(thumbs), by }, null, 2)}\n`);
 });
 
-await step("no console errors, and no key in any WebSocket's URL", async () => {
+await step("no console errors, and no key in any address (request, download, WebSocket) or console line", async () => {
   assert.deepEqual(problems, []);
   assert.ok(sockets.length > 0);
   assert.deepEqual(sockets.filter((u) => /[?&]key=/.test(u)), []);
+  // images and downloads read with the session's cookie (HttpOnly): the key is in no address, even when the
+  // server was down and the browser logged each failed image
+  const key = /btf_[A-Za-z0-9_-]{20,}|[?&]key=/;
+  assert.ok(addresses.filter((a) => a.includes("/thumbnail.png")).length > 0);
+  assert.deepEqual([...new Set(addresses.filter((a) => key.test(a)))].slice(0, 5), []);
 });
 
 await context.close();

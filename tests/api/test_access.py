@@ -32,6 +32,37 @@ def test_writes_need_a_key_of_a_sufficient_role(idle_api: Api) -> None:
     assert me["can"] == {"read": True, "submit": False, "control": False, "admin": False}
 
 
+def test_a_browser_session_reads_with_its_cookie_and_never_writes_with_it(idle_api: Api) -> None:
+    api = idle_api
+    assert api.client.post("/api/session").status_code == 401  # a session needs a key
+    started = api.client.post("/api/session", headers=api.auth("operator"))
+    assert started.status_code == 200, started.text
+    assert started.json()["role"] == "operator"
+    cookie = started.headers["set-cookie"]
+    assert cookie.startswith(f"btfscan_session={api.keys['operator']};")
+    assert {"HttpOnly", "Path=/api", "SameSite=strict"} <= {part.strip() for part in cookie.split(";")}
+    assert "Secure" not in cookie  # plain HTTP here; over HTTPS it is Secure
+    api.client.cookies.clear()
+    session = {"Cookie": f"btfscan_session={api.keys['operator']}"}
+    assert api.client.get("/api/scans").status_code == 401
+    assert api.client.get("/api/scans", headers=session).status_code == 200  # an image, a download link: reads
+    assert api.client.get("/api/me", headers=session).json()["role"] == "operator"
+    # a write with the cookie alone is anonymous: another site's page could make the browser send it
+    write = api.client.post("/api/jobs", json={"rig": "sim", "material": "x", "plan": PLAN, "n": 4}, headers=session)
+    assert write.status_code == 401
+    # a revoked key's session reads as no key at all (the browser cannot drop the cookie by itself)
+    made = api.client.post("/api/keys", json={"name": "gone", "role": "viewer"}, headers=api.auth("admin")).json()
+    api.client.delete(f"/api/keys/{made['id']}", headers=api.auth("admin"))
+    revoked = api.client.get("/api/scans", headers={"Cookie": f"btfscan_session={made['key']}"})
+    assert revoked.status_code == 401
+    assert "needs an API key with the viewer role" in revoked.json()["detail"]
+    ended = api.client.delete("/api/session")
+    assert ended.status_code == 204
+    assert ended.headers["set-cookie"].startswith('btfscan_session="";')
+    assert "Max-Age=0" in ended.headers["set-cookie"]
+    api.client.cookies.clear()
+
+
 def test_admin_manages_keys_and_a_revoked_key_stops_working(idle_api: Api) -> None:
     api = idle_api
     made = api.client.post("/api/keys", json={"name": "alice", "role": "operator"}, headers=api.auth("admin"))

@@ -524,6 +524,8 @@ def test_reads_are_open_in_the_schema_when_they_are_on_the_server(db_url: str, t
         assert {(m, path) for m, path, op in operations if "x-role" not in op} == {
             ("get", "/api/health"),
             ("get", "/api/me"),
+            ("post", "/api/session"),  # any valid key
+            ("delete", "/api/session"),  # none
         }
         for method, path, op in operations:
             if op.get("x-role") == "viewer":

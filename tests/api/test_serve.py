@@ -20,7 +20,7 @@ import httpx
 import pytest
 
 import btfscan.client
-from btfscan.client import Client
+from btfscan.client import Client, ClientError
 from btfscan.dataset import load_dataset
 from btfscan.store.db import upgrade
 from tests.api.conftest import RIGS
@@ -206,8 +206,17 @@ def test_the_server_and_the_command_line_client(db_url: str, tmp_path: Path) -> 
         assert (quiet.returncode, quiet.stdout) == (0, f"{tmp_path / 'quiet' / 'scan000006'}\n"), quiet.stderr
         quiet = run("import", str(tmp_path / "scan1.zip"), "-q", env=env)
         assert (quiet.returncode, quiet.stdout) == (0, "7\n"), quiet.stderr
+        # the client's key goes in the event socket's first message; a refused one is said as the server says it
+        with Client(server.url, operator) as c:
+            assert [e["state"] for e in c.events(1) if e["kind"] == "job"][-1] == "completed"
+        with Client(server.url, "btf_" + "x" * 43) as c, pytest.raises(ClientError) as refused:
+            next(iter(c.events(1)))
+        assert (refused.value.status, refused.value.detail) == (
+            401,
+            "the server refused the event stream: the API key is not valid (unknown or revoked)",
+        )
     assert server.returncode in (0, -signal.SIGTERM), server.log  # uvicorn re-raises the signal once shut down
     assert "Traceback" not in server.log
-    assert "WebSocket /api/events?job=1&key=***" in server.log
+    assert "WebSocket /api/events?auth=message&job=1" in server.log  # the client's key is its first message
     assert operator not in server.log  # keys never reach the log
     assert viewer not in server.log

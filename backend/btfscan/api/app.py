@@ -20,7 +20,8 @@ from typing import Annotated, Any, Literal
 
 from fastapi import APIRouter, Depends, FastAPI, Request, WebSocket, WebSocketDisconnect
 from fastapi.openapi.utils import get_openapi
-from fastapi.responses import FileResponse, HTMLResponse
+from fastapi.responses import FileResponse, HTMLResponse, Response
+from fastapi.security import HTTPAuthorizationCredentials
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 from sqlalchemy import select
 from sqlalchemy.orm import sessionmaker
@@ -39,6 +40,7 @@ from btfscan.api.deps import (
     ERROR_RESPONSES,
     MAX_ID,
     OPEN_PATHS,
+    SESSION_COOKIE,
     Admin,
     ApiError,
     Db,
@@ -47,7 +49,9 @@ from btfscan.api.deps import (
     ServerState,
     State,
     api_routes,
+    bearer,
     check,
+    header_key,
     identify,
     install_error_handlers,
     principal,
@@ -182,6 +186,17 @@ def served_schema(app: FastAPI, rigs: list[str] | None, open_reading: bool) -> d
     return schema
 
 
+def _me(state: ServerState, who: Principal) -> MeOut:
+    role = who.role
+    can = {
+        "read": role is not None or state.settings.reading_is_open(),
+        "submit": role is not None and allows(role, Role.operator),
+        "control": role is not None and allows(role, Role.operator),
+        "admin": role is not None and allows(role, Role.admin),
+    }
+    return MeOut(role=role, key_name=who.name, anonymous_read=state.settings.reading_is_open(), can=can)
+
+
 def _core_router() -> APIRouter:
     router = APIRouter(prefix="/api")
 
@@ -204,14 +219,33 @@ def _core_router() -> APIRouter:
 
     @router.get("/me", response_model=MeOut, tags=["server"])
     def me(state: State, who: Annotated[Principal, Depends(principal)]) -> MeOut:
-        role = who.role
-        can = {
-            "read": role is not None or state.settings.reading_is_open(),
-            "submit": role is not None and allows(role, Role.operator),
-            "control": role is not None and allows(role, Role.operator),
-            "admin": role is not None and allows(role, Role.admin),
-        }
-        return MeOut(role=role, key_name=who.name, anonymous_read=state.settings.reading_is_open(), can=can)
+        return _me(state, who)
+
+    @router.post("/session", response_model=MeOut, tags=["server"])
+    def start_session(
+        request: Request,
+        response: Response,
+        state: State,
+        who: Annotated[Principal, Depends(principal)],
+        credentials: Annotated[HTTPAuthorizationCredentials | None, Depends(bearer)],
+        key: Annotated[str | None, Depends(header_key)],
+    ) -> MeOut:
+        """A browser's session (any valid key, in a header): the key kept in a cookie that the browser sends with
+        its reads under /api (images, downloads), so that no address carries it. HttpOnly (no script reads it),
+        SameSite=Strict, Secure over HTTPS, ends with the browser; writes still need the key in a header."""
+        presented = credentials.credentials if credentials else key
+        if who.role is None or presented is None:
+            raise ApiError(401, "a session needs a key (send it as `Authorization: Bearer KEY`)")
+        secure = request.url.scheme == "https"  # behind a TLS proxy: uvicorn's --proxy-headers tells it
+        response.set_cookie(SESSION_COOKIE, presented, path="/api", httponly=True, samesite="strict", secure=secure)
+        return _me(state, who)
+
+    @router.delete("/session", status_code=204, response_class=Response, tags=["server"])
+    def end_session() -> Response:
+        """The browser's session ends: its cookie is cleared (no key needed)."""
+        ended = Response(status_code=204)
+        ended.delete_cookie(SESSION_COOKIE, path="/api", httponly=True, samesite="strict")
+        return ended
 
     @router.get("/keys", response_model=list[KeyOut], tags=["keys"])
     def list_keys(_: Admin, session: Db) -> list[KeyOut]:

@@ -75,6 +75,9 @@ DbId = Annotated[int, Path(ge=1, le=MAX_ID, description="an id of the archive (1
 Order = Annotated[int, Path(ge=0, le=MAX_ID, description="a sample's position in its scan, from 0")]
 # the one documented place of a key in a query string (download links and the browser's WebSocket)
 KEY_PARAMETER = "key"
+# a browser's session (POST /api/session): its key in a cookie sent with reads only, so that images and download
+# links carry no key; writes need the key in a header, which another site's page cannot send (no CSRF)
+SESSION_COOKIE = "btfscan_session"
 BEARER_CHALLENGE = {"WWW-Authenticate": 'Bearer realm="btfscan"'}
 
 
@@ -218,9 +221,20 @@ def principal(
     key: Annotated[str | None, Depends(header_key)],
 ) -> Principal:
     presented = credentials.credentials if credentials else key
-    if presented is None and request.method == "GET":  # a download link cannot send headers; reads only
+    if presented is None and request.method in ("GET", "HEAD"):  # an image or a link sends no header; reads only
         presented = query_key(request.scope.get("query_string", b""))
+        if presented is None:
+            return session_principal(server(request), request.cookies.get(SESSION_COOKIE))
     return identify(server(request), presented)
+
+
+def session_principal(state: ServerState, key: str | None) -> Principal:
+    """Who a browser's session cookie names: its key, or no one if that key is no longer valid (the browser
+    cannot drop an HttpOnly cookie; the page learns from its own requests' 401s and ends the session)."""
+    try:
+        return identify(state, key)
+    except ApiError:
+        return Principal(None, None)
 
 
 def check(state: ServerState, who: Principal, needed: Role) -> Principal:

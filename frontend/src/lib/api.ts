@@ -36,6 +36,7 @@ export class ApiError extends Error {
 // Requests wait for the key check (session.svelte.ts) so that a refused key is dropped before any view asks
 // with it; `signal` abandons a request (the form's Cancel).
 let keyChecked: Promise<unknown> = Promise.resolve();
+const KEY_CHECK = ["/api/me", "/api/session"]; // the check itself
 let onRefused: () => void = () => {};
 export function afterKeyCheck(check: Promise<unknown>): void {
   keyChecked = check.catch(() => undefined);
@@ -45,7 +46,8 @@ export function whenKeyRefused(f: () => void): void {
 }
 
 async function call<T>(method: string, path: string, body?: unknown, signal?: AbortSignal): Promise<T> {
-  if (path !== "/api/me") await keyChecked;
+  const checking = KEY_CHECK.includes(path);
+  if (!checking) await keyChecked;
   const headers: Record<string, string> = {};
   const key = apiKey();
   if (key) headers.Authorization = `Bearer ${key}`;
@@ -59,7 +61,7 @@ async function call<T>(method: string, path: string, body?: unknown, signal?: Ab
     throw new ApiError(0, "the server cannot be reached");
   }
   answered();
-  if (r.status === 401 && key && path !== "/api/me") onRefused(); // revoked while in use: check it again
+  if (r.status === 401 && key && !checking) onRefused(); // revoked while in use: check it again
   if (!r.ok) {
     let detail = r.statusText;
     let field: string | null = null;
@@ -72,6 +74,7 @@ async function call<T>(method: string, path: string, body?: unknown, signal?: Ab
     }
     throw new ApiError(r.status, detail, field);
   }
+  if (r.status === 204) return undefined as T;
   return (await r.json()) as T;
 }
 
@@ -83,13 +86,16 @@ function query(params: Record<string, string | number | undefined | null>): stri
 }
 
 /** A link to a file of the API (downloads cannot send headers, so the key rides in the query). */
+// An image's or a download's address: no key in it (the browser's session cookie carries the key to reads,
+// set by POST /api/session when the key is checked), so no link, log or console line shows it.
 export function fileUrl(path: string, params: Record<string, string | number> = {}): string {
-  const key = apiKey();
-  return path + query({ ...params, ...(key ? { key } : {}) });
+  return path + query(params);
 }
 
 export const api = {
   me: () => call<Me>("GET", "/api/me"),
+  startSession: () => call<Me>("POST", "/api/session"), // the key in a header, kept in a cookie for reads
+  endSession: () => call<void>("DELETE", "/api/session"),
   keys: () => call<ApiKeyRow[]>("GET", "/api/keys"),
   createKey: (name: string, role: ApiKeyRow["role"]) => call<NewKey>("POST", "/api/keys", { name, role }),
   revokeKey: (id: number) => call<ApiKeyRow>("DELETE", `/api/keys/${id}`),

@@ -10,16 +10,20 @@ export const session = $state<{ me: Me | null; error: string | null; refused: st
   refused: null,
 });
 
+// With a key, the check starts the browser's session (POST /api/session): the server keeps the key in an
+// HttpOnly cookie for the page's images and downloads, whose addresses carry no key. Without one (none given,
+// or refused), the session ends and the page reads as anonymous where the server allows.
 export function refreshSession(): Promise<void> {
   const check = (async () => {
     try {
-      session.me = await api.me();
+      session.me = apiKey() ? await api.startSession() : await api.me();
       session.error = null;
     } catch (e) {
       if (e instanceof ApiError && e.status === 401 && apiKey()) {
         setApiKey(""); // every request with it would be refused too
         session.refused = `The server refused the key this browser had (${e.message}); it is no longer used.`;
         try {
+          await api.endSession();
           session.me = await api.me();
           session.error = null;
         } catch (again) {
@@ -38,8 +42,10 @@ export function refreshSession(): Promise<void> {
 
 /** A new key was given (Keys view): forget the old refusal and check this one. */
 export function useKey(key: string): Promise<void> {
+  const had = apiKey();
   setApiKey(key);
   session.refused = null;
+  if (had && !key) void api.endSession().catch(() => undefined); // forgotten here: the cookie goes too
   return refreshSession();
 }
 
