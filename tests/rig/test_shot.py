@@ -151,6 +151,19 @@ def test_a_late_reply_still_counts_within_the_timeout(stage: ShotStage, device: 
     assert run(stage.position()) == Axes()
 
 
+def test_a_port_another_program_holds_is_refused_with_the_reason(device: ShotSimulator) -> None:
+    port = device.serve_pty()
+    first = ShotStage(port, timeout=0.5)
+    try:
+        assert run(first.position()) == Axes()
+        with pytest.raises(ConnectionLost, match=f"SHOT-304GS at {port}: cannot open the port .*exclusively lock"):
+            ShotStage(port, timeout=0.5)  # a second server on another database, a terminal left open
+        assert run(first.position()) == Axes()  # the first goes on
+    finally:
+        run(first.close())
+    run(ShotStage(port, timeout=0.5).close())  # free again once the first let go
+
+
 def test_a_closed_connection_is_reported(device: ShotSimulator) -> None:
     with pytest.raises(ConnectionLost, match="cannot open the port"):
         ShotStage("/dev/does-not-exist")

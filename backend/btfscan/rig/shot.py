@@ -120,8 +120,18 @@ class ShotStage:
         self.url, self.timeout, self.retries, self.poll = url, timeout, retries, poll
         self._lock = threading.Lock()
         try:
+            # a serial port held by another program (another server on a second database, a terminal) is
+            # refused, not shared: two writers would garble each other's commands to one stage
+            exclusive = {"exclusive": True} if "://" not in url else {}
             self._port: Any = serial.serial_for_url(
-                url, baudrate=baudrate, bytesize=8, parity=parity, stopbits=1, rtscts=rtscts, timeout=timeout
+                url,
+                baudrate=baudrate,
+                bytesize=8,
+                parity=parity,
+                stopbits=1,
+                rtscts=rtscts,
+                timeout=timeout,
+                **exclusive,
             )
         except (serial.SerialException, OSError, ValueError) as e:
             raise ConnectionLost(f"SHOT-304GS at {url}: cannot open the port ({e})") from e
