@@ -35,6 +35,7 @@ extra_css:
 markdown_extensions:
   - admonition
   - attr_list
+  - def_list
   - tables
   - toc:
       permalink: true
@@ -71,6 +72,8 @@ nav:
       - Several rigs and workers: how-to/several-rigs.md
       - Back up and move an archive: how-to/archive-backup.md
       - Replay strategies on a dense scan: how-to/replay-strategies.md
+      - When things go wrong: how-to/troubleshooting.md
+      - Secure a deployment: how-to/security.md
   - Explanations:
       - The method: explanation/method.md
       - Geometry conventions: explanation/geometry.md
@@ -94,4 +97,6 @@ nav:
       - REST API: reference/rest-api.md
       - Python API: reference/python.md
       - Dataset folders and the Bonn format: reference/dataset-format.md
+      - Glossary: reference/glossary.md
+  - Changelog: changelog.md
   - Development: development.md

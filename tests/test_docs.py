@@ -280,3 +280,25 @@ def test_no_command_in_the_docs_carries_a_bare_number_for_a_job_scan_or_key() ->
                 if bare.search(command):
                     found.append(f"{page.relative_to(ROOT)}: {line.strip()}")
     assert found == []
+
+
+def test_the_glossary_defines_every_word_the_pages_lean_on() -> None:
+    text = (DOCS / "reference" / "glossary.md").read_text(encoding="utf-8")
+    defined = {m.lower() for m in re.findall(r"^\*\*(.+?)\*\*", text, re.M)}
+    words = ["in-plane path", "t", "light offset", "cylinder", "ubo81", "bonn layout", "ssim", "flip", "dense scan"]
+    assert [w for w in [*words, "reconstruction"] if w not in defined] == []
+    for term in re.findall(r"^\*\*.+?\*\*\n:   (.+)", text, re.M):
+        assert len(term) > 40, term  # a definition, not a stub
+
+
+def test_the_troubleshooting_and_security_pages_cover_what_a_lab_meets() -> None:
+    trouble = (DOCS / "how-to" / "troubleshooting.md").read_text(encoding="utf-8").lower()
+    headings = re.findall(r"^## (.+)$", trouble, re.M)
+    for case in ["unplugged", "port is busy", "reset and home", "failed or is damaged", "key is lost", "restore"]:
+        assert any(case in h for h in headings), f"no section on {case!r} in {headings}"
+    security = (DOCS / "how-to" / "security.md").read_text(encoding="utf-8")
+    for topic in ["## TLS through a reverse proxy", "## Where keys travel", "## What anonymous reading exposes"]:
+        assert topic in security
+    assert "X-Forwarded-Proto" in security and "FORWARDED_ALLOW_IPS" in security
+    changelog = (DOCS / "changelog.md").read_text(encoding="utf-8")
+    assert changelog.startswith("# Changelog\n") and "## Unreleased" in changelog
