@@ -299,6 +299,8 @@ def test_the_troubleshooting_and_security_pages_cover_what_a_lab_meets() -> None
     security = (DOCS / "how-to" / "security.md").read_text(encoding="utf-8")
     for topic in ["## TLS through a reverse proxy", "## Where keys travel", "## What anonymous reading exposes"]:
         assert topic in security
-    assert "X-Forwarded-Proto" in security and "FORWARDED_ALLOW_IPS" in security
+    assert "X-Forwarded-Proto" in security
+    assert "FORWARDED_ALLOW_IPS" in security
     changelog = (DOCS / "changelog.md").read_text(encoding="utf-8")
-    assert changelog.startswith("# Changelog\n") and "## Unreleased" in changelog
+    assert changelog.startswith("# Changelog\n")
+    assert "## Unreleased" in changelog
