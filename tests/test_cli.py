@@ -172,3 +172,32 @@ def test_every_argument_of_every_command_says_what_it_is(capsys: pytest.CaptureF
     with pytest.raises(SystemExit):
         main(["jobs", "--help"])
     assert "{queued,running,paused,completed,failed,cancelled}" in capsys.readouterr().out
+
+
+def test_a_long_command_away_from_a_terminal_says_how_far_it_is(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from btfscan.cli import args
+
+    assert (
+        args.progress_line("evaluate", 42, 168, 310) == "evaluate: 42 of 168 (25 %), 5 min 10 s, about 15 min 30 s left"
+    )
+    assert args.progress_line("evaluate", 168, 168, 4000) == "evaluate: 168 of 168 (100 %), 1 h 6 min"
+    assert list(args.bar("fast")(range(5))) == [0, 1, 2, 3, 4]  # quicker than a line's interval: only the end
+    assert capsys.readouterr().err.splitlines() == ["fast: 5 of 5 (100 %), 0 s"]
+    monkeypatch.setattr(args, "PLAIN_EVERY_S", 0.0)
+    assert list(args.bar("each")(iter("abc"))) == ["a", "b", "c"]  # not sized: listed first, for the total
+    assert [line.split(" (")[0] for line in capsys.readouterr().err.splitlines()] == [
+        "each: 1 of 3",
+        "each: 2 of 3",
+        "each: 3 of 3",
+    ]
+    # a whole command, its stderr a pipe (as under nohup or in a script's log)
+    done = subprocess.run(
+        [sys.executable, "-m", "btfscan.cli", "simulate", "green-resin", str(tmp_path / "d"), "--size", "8"],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert done.returncode == 0, done.stderr
+    assert "simulate green-resin: 159 of 159 (100 %)" in done.stderr

@@ -1,12 +1,13 @@
 """What the verbs share: their argument types (sample counts, seeds, materials, strategies, the path) and
-the progress bar; each type raises `argparse.ArgumentTypeError` naming the flag and what it expects.
+the progress shown on stderr; each type raises `argparse.ArgumentTypeError` naming the flag and what it expects.
 """
 
 from __future__ import annotations
 
 import argparse
 import sys
-from collections.abc import Callable, Iterable, Sized
+import time
+from collections.abc import Callable, Iterable, Iterator, Sized
 from typing import TypeVar
 
 from tqdm import tqdm
@@ -21,19 +22,52 @@ from btfscan.sampling import STRATEGIES
 T = TypeVar("T")
 
 
+PLAIN_EVERY_S = 30.0  # away from a terminal: a progress line at most this often
+
+
 def bar(desc: str) -> Callable[[Iterable[T]], Iterable[T]]:
-    """A progress bar on stderr (shown on a terminal only) over a finite iterable.
+    """Progress on stderr over a finite iterable: a bar on a terminal; elsewhere (a script's log, `nohup`, a
+    pipe) a line at most every `PLAIN_EVERY_S` and one at the end (`evaluate: 42 of 168 (25 %), 5 min 10 s,
+    about 15 min left`), so that a long command is never silent.
 
     Items with a length are iterated as they come (the benchmarks' results arrive one material at a time);
-    anything else is listed first, so that tqdm knows the total.
+    anything else is listed first, so that the total is known.
     """
 
     def wrap(items: Iterable[T]) -> Iterable[T]:
         sized = items if isinstance(items, Sized) else list(items)
-        bar: Iterable[T] = tqdm(sized, desc=desc, leave=False, file=sys.stderr, mininterval=0.5, disable=None)
-        return bar
+        if sys.stderr.isatty():
+            shown: Iterable[T] = tqdm(sized, desc=desc, leave=False, file=sys.stderr, mininterval=0.5)
+            return shown
+        return _lines(desc, sized, len(sized))
 
     return wrap
+
+
+def _lines(desc: str, items: Iterable[T], total: int) -> Iterator[T]:
+    started = said = time.monotonic()
+    for done, item in enumerate(items, 1):
+        yield item
+        now = time.monotonic()
+        if now - said >= PLAIN_EVERY_S or done == total:
+            print(progress_line(desc, done, total, now - started), file=sys.stderr, flush=True)
+            said = now
+
+
+def progress_line(desc: str, done: int, total: int, elapsed_s: float) -> str:
+    """`evaluate: 42 of 168 (25 %), 5 min 10 s, about 15 min left` (the rate so far)."""
+    line = f"{desc}: {done} of {total} ({100 * done // max(total, 1)} %), {_duration(elapsed_s)}"
+    if 0 < done < total:
+        line += f", about {_duration(elapsed_s * (total - done) / done)} left"
+    return line
+
+
+def _duration(s: float) -> str:
+    if s < 60:
+        return f"{s:.0f} s"
+    if s < 3600:
+        return f"{int(s // 60)} min {int(s % 60)} s"
+    return f"{int(s // 3600)} h {int(s % 3600 // 60)} min"
 
 
 def whole_numbers(text: str) -> list[int]:
