@@ -89,7 +89,8 @@ def test_a_ubo2003_zip_is_a_dense_ubo81_dataset_that_strategies_replay_on(tmp_pa
 
 def test_export_then_import_gives_the_same_angles_and_images(dense: Path, tmp_path: Path) -> None:
     original = load_dataset(dense)
-    for images, suffix in (("exr", "exr"), ("jpeg", "jpg")):
+    sizes = {}
+    for images, suffix in (("exr", "exr"), ("half", "exr"), ("jpeg", "jpg")):
         out = tmp_path / f"{images}.zip"
         with open(out, "wb") as fh:
             assert export_ubo(original, fh, images, folder="m") == 289
@@ -104,9 +105,14 @@ def test_export_then_import_gives_the_same_angles_and_images(dense: Path, tmp_pa
             a, b = original.image(i), back.image(index[angles(s)])
             if images == "exr":
                 assert np.array_equal(a, b)
+            elif images == "half":  # 11 bits of mantissa: within half a unit in the last place, 2^-11
+                assert np.allclose(a, b, rtol=2.0**-11, atol=2.0**-24)
             else:  # 8 bits of sRGB after the export's scale, and JPEG's own loss
                 worst = max(worst, int(np.abs(linear_to_srgb(a / scale).astype(int) - linear_to_srgb(b / scale)).max()))
-        assert worst <= 12  # of 255: JPEG at quality 95, 4:4:4, on an 8 x 8 px random texture (11 measured)
+        sizes[images] = out.stat().st_size
+        if images == "jpeg":
+            assert worst <= 12  # of 255: JPEG at quality 95, 4:4:4, on an 8 x 8 px random texture (11 measured)
+    assert sizes["half"] < 0.7 * sizes["exr"]  # the reason to offer it: a 328-sample Bonn export was 914 MB
 
 
 def angles(s: Sample) -> tuple[float, ...]:

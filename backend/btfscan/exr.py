@@ -18,11 +18,17 @@ class ExrError(ValueError):
     """An EXR file that is missing, unreadable or not linear RGB."""
 
 
-def write_exr(path: Path, image: Image) -> None:
-    """Write (h, w, 3) float32 radiance to `path`, replacing it only once the new file is complete."""
+HALF_MAX = 65504.0  # the largest finite half float
+
+
+def write_exr(path: Path, image: Image, half: bool = False) -> None:
+    """Write (h, w, 3) radiance to `path` as 32-bit floats (or `half`: 16-bit, half the size, 11 bits of
+    mantissa, values beyond HALF_MAX clipped to it), replacing it only once the new file is complete."""
     if image.ndim != 3 or image.shape[2] != 3:
         raise ValueError(f"an image must be (h, w, 3), got shape {image.shape}")
-    data = np.asarray(image, dtype=np.float32)
+    data: np.ndarray = np.asarray(image, dtype=np.float32)
+    if half:
+        data = np.clip(data, -HALF_MAX, HALF_MAX).astype(np.float16)
     channels = {name: np.ascontiguousarray(data[..., i]) for i, name in enumerate("RGB")}
     header = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage}
     path.parent.mkdir(parents=True, exist_ok=True)

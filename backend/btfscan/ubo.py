@@ -41,6 +41,7 @@ from btfscan.imaging import Image, luminance
 NAME = re.compile(r"(?:^|.*?[ _])?tl(\d{3})[ _]pl(\d{3})[ _]tv(\d{3})[ _]pv(\d{3})\.(jpe?g|exr)$", re.IGNORECASE)
 IMAGE_SUFFIXES = (".jpg", ".jpeg", ".exr", ".png", ".bmp", ".tif", ".tiff")
 SIDECAR = "ubo2003.json"
+IMAGE_KINDS = ("exr", "half", "jpeg")  # a Bonn export's images: linear EXR, 32- or 16-bit floats, or sRGB JPEG
 JPEG_QUALITY = 95
 JPEG_MODES = ("RGB", "L")  # 8 bits a channel: what sRGB JPEGs are (grey taken as grey)
 T = TypeVar("T")
@@ -274,11 +275,12 @@ def folder_entries(root: Path) -> list[tuple[str, Callable[[], bytes]]]:
 
 def export_ubo(dataset: Dataset, out: IO[bytes], images: str = "exr", folder: str = "") -> int:
     """Write `dataset`'s samples to `out` as a Bonn zip (each image named by its angles in whole degrees;
-    `images`: "exr", linear, or "jpeg", 8-bit sRGB scaled so the P99.9 luminance is white, the scale in
-    `ubo2003.json`). Two samples whose angles round to the same name are a `UboError`. Returns the count."""
-    if images not in ("exr", "jpeg"):
-        raise UboError(f"images must be 'exr' or 'jpeg', got {images!r}")
-    suffix = "exr" if images == "exr" else "jpg"
+    `images`: "exr", linear 32-bit floats, "half", linear 16-bit floats (half the size), or "jpeg", 8-bit sRGB
+    scaled so the P99.9 luminance is white, the scale in `ubo2003.json`). Two samples whose angles round to the
+    same name are a `UboError`. Returns the count."""
+    if images not in IMAGE_KINDS:
+        raise UboError(f"images must be one of {', '.join(IMAGE_KINDS)}, got {images!r}")
+    suffix = "jpg" if images == "jpeg" else "exr"
     names: dict[str, int] = {}
     for i, s in enumerate(dataset.samples):
         name = entry_name(s.light, s.view, suffix)
@@ -297,9 +299,9 @@ def export_ubo(dataset: Dataset, out: IO[bytes], images: str = "exr", folder: st
     with zipfile.ZipFile(out, "w", zipfile.ZIP_STORED) as z:  # EXR and JPEG are compressed already
         for name, i in names.items():
             image = dataset.image(i)
-            if images == "exr":
+            if images != "jpeg":
                 with tempfile.NamedTemporaryFile(suffix=".exr") as tmp:
-                    write_exr(Path(tmp.name), image)
+                    write_exr(Path(tmp.name), image, half=images == "half")
                     z.write(tmp.name, prefix + name)
             else:
                 buffer = io.BytesIO()

@@ -2,7 +2,7 @@
 // playwright-core. Run by `make test` (npm run e2e). Screenshots of every view go to test-results/.
 import assert from "node:assert/strict";
 import { execFileSync, spawn } from "node:child_process";
-import { mkdirSync, mkdtempSync, readFileSync, rmSync, writeFileSync } from "node:fs";
+import { mkdirSync, mkdtempSync, readFileSync, rmSync, statSync, writeFileSync } from "node:fs";
 import { createServer } from "node:net";
 import { tmpdir } from "node:os";
 import { dirname, join } from "node:path";
@@ -399,6 +399,11 @@ await step("submit a hemisphere scan through the form and watch both polar plots
   const [download] = await Promise.all([page.waitForEvent("download"), page.getByTestId("download-ubo").click()]);
   const bonn = join(work, "exported-ubo.zip");
   await download.saveAs(bonn);
+  // the same in half floats, offered beside it: a third of the size (a 328-sample export was 914 MB)
+  const [half] = await Promise.all([page.waitForEvent("download"), page.getByTestId("download-ubo-half").click()]);
+  const halfZip = join(work, "exported-ubo-half.zip");
+  await half.saveAs(halfZip);
+  assert.ok(statSync(halfZip).size < 0.7 * statSync(bonn).size, `half ${statSync(halfZip).size} B, full ${statSync(bonn).size} B`);
   const back = await page.request.post(`${base}/api/scans/import`, {
     multipart: { file: { name: "exported-ubo.zip", mimeType: "application/zip", buffer: readFileSync(bonn) } },
     headers: { Authorization: `Bearer ${keys.operator}` },

@@ -49,7 +49,12 @@ def export_reconstruction(
     layout: Annotated[
         Literal["dataset", "ubo2003"], Query(alias="format", description="our dataset format or the Bonn layout")
     ] = "dataset",
-    images: Annotated[Literal["exr", "jpeg"], Query(description="ubo2003: linear EXR or 8-bit sRGB JPEG")] = "exr",
+    images: Annotated[
+        Literal["exr", "half", "jpeg"],
+        Query(
+            description="ubo2003: linear EXR (32-bit floats), half (16-bit floats: half the size) or 8-bit sRGB JPEG"
+        ),
+    ] = "exr",
 ) -> FileResponse:
     """The reconstructed BTF (every plan pair; the manifest says which were measured and by what the others were
     made) as a zip in the dataset format or the Bonn layout."""

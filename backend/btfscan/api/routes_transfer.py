@@ -38,7 +38,12 @@ def export(
     layout: Annotated[
         Literal["ubo2003", "dataset"], Query(alias="format", description="the Bonn database layout or ours")
     ],
-    images: Annotated[Literal["exr", "jpeg"], Query(description="ubo2003: linear EXR or 8-bit sRGB JPEG")] = "exr",
+    images: Annotated[
+        Literal["exr", "half", "jpeg"],
+        Query(
+            description="ubo2003: linear EXR (32-bit floats), half (16-bit floats: half the size) or 8-bit sRGB JPEG"
+        ),
+    ] = "exr",
 ) -> FileResponse:
     """The scan as a zip: `format=ubo2003` names each image by its four angles in whole degrees as the Bonn BTF
     database does (two samples that round to one name: 409); `format=dataset` is `export.zip`."""

@@ -15,7 +15,7 @@ from btfscan.hemisphere import HemispherePlan
 from btfscan.materials import material_names
 from btfscan.rig.kinematics import Kinematics
 from btfscan.simulation import simulate_scan
-from btfscan.ubo import UboError, export_ubo, import_ubo, zip_entries
+from btfscan.ubo import IMAGE_KINDS, UboError, export_ubo, import_ubo, zip_entries
 
 
 def cmd_simulate(a: argparse.Namespace) -> None:
@@ -122,5 +122,10 @@ def add_export(sub: Any) -> None:
         default="ubo2003",
         help="ubo2003: the Bonn layout (default); dataset: the folder as it is",
     )
-    s.add_argument("--images", choices=["exr", "jpeg"], default="exr", help="ubo2003: linear EXR or 8-bit sRGB JPEG")
+    s.add_argument(
+        "--images",
+        choices=IMAGE_KINDS,
+        default="exr",
+        help="ubo2003: linear EXR (32-bit floats), half (16-bit floats: half the size) or 8-bit sRGB JPEG",
+    )
     s.set_defaults(func=cmd_export)

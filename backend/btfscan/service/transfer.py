@@ -89,7 +89,7 @@ def export_folder(archive: Archive, folder: Path, root: str) -> Path:
 
 
 def export_bonn(
-    archive: Archive, scan: Scan, images: Literal["exr", "jpeg"], folder: Path | None = None, root: str = ""
+    archive: Archive, scan: Scan, images: Literal["exr", "half", "jpeg"], folder: Path | None = None, root: str = ""
 ) -> Path:
     """The scan (or the dataset folder `folder`, a reconstruction of it) as a zip in the Bonn BTF database
     layout; `NotPossible` if two samples round to one name."""

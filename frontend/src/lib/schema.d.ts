@@ -4866,8 +4866,8 @@ export interface operations {
             query: {
                 /** @description the Bonn database layout or ours */
                 format: "ubo2003" | "dataset";
-                /** @description ubo2003: linear EXR or 8-bit sRGB JPEG */
-                images?: "exr" | "jpeg";
+                /** @description ubo2003: linear EXR (32-bit floats), half (16-bit floats: half the size) or 8-bit sRGB JPEG */
+                images?: "exr" | "half" | "jpeg";
             };
             header?: never;
             path: {
@@ -5350,8 +5350,8 @@ export interface operations {
             query?: {
                 /** @description our dataset format or the Bonn layout */
                 format?: "dataset" | "ubo2003";
-                /** @description ubo2003: linear EXR or 8-bit sRGB JPEG */
-                images?: "exr" | "jpeg";
+                /** @description ubo2003: linear EXR (32-bit floats), half (16-bit floats: half the size) or 8-bit sRGB JPEG */
+                images?: "exr" | "half" | "jpeg";
             };
             header?: never;
             path: {

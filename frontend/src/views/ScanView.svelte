@@ -322,6 +322,8 @@
       {:else}
         <a href={fileUrl(`/api/scans/${scan.id}/export.zip`)} download data-testid="download-zip">dataset (zip)</a>
         <a href={fileUrl(`/api/scans/${scan.id}/export`, { format: "ubo2003" })} download data-testid="download-ubo">Bonn layout (EXR)</a>
+        <a href={fileUrl(`/api/scans/${scan.id}/export`, { format: "ubo2003", images: "half" })} download data-testid="download-ubo-half"
+          title="16-bit floats: a third of the size, 3 significant digits">Bonn layout (half-float EXR)</a>
         <a href={fileUrl(`/api/scans/${scan.id}/export`, { format: "ubo2003", images: "jpeg" })} download>Bonn layout (JPEG)</a>
       {/if}
       {#if inPlane && samples.length}
@@ -404,6 +406,8 @@
           {:else}{rebuilt.pairs} pairs from {rebuilt.samples} samples, made by {rebuilt.made_by} ({rebuilt.method}):
             <a href={fileUrl(`/api/scans/${scan.id}/reconstruction/export`)} download data-testid="download-reconstruction">dataset (zip)</a>
             <a href={fileUrl(`/api/scans/${scan.id}/reconstruction/export`, { format: "ubo2003" })} download data-testid="download-reconstruction-ubo">Bonn layout (EXR)</a>
+            <a href={fileUrl(`/api/scans/${scan.id}/reconstruction/export`, { format: "ubo2003", images: "half" })} download
+              title="16-bit floats: a third of the size">Bonn layout (half-float EXR)</a>
           {/if}
         </p>
       {/if}
