@@ -771,9 +771,11 @@ await step("watching a 272-sample hemisphere scan start to end costs under 2 MB 
   p.on("console", (m) => m.type() === "error" && problems.push(`console (${current}): ${m.text()} ${m.location()?.url ?? ""}`));
   p.on("request", (q) => addresses.push(q.url()));
   const got = []; // [what, bytes on the wire, url]
+  const received = []; // the order of every sample the page was sent
   p.on("requestfinished", async (q) => {
     const { responseBodySize, responseHeadersSize } = await q.sizes();
     const path = new URL(q.url()).pathname;
+    if (/^\/api\/scans\/\d+\/samples$/.test(path)) received.push(...(await (await q.response()).json()).map((s) => s.order));
     got.push([path.startsWith("/api/") ? path.replace(/\/\d+/g, "/N") : "the page and its code", responseBodySize + responseHeadersSize, q.url()]);
   });
   const rings = { theta_step: 30, theta_max: 60 };
@@ -797,8 +799,9 @@ await step("watching a 272-sample hemisphere scan start to end costs under 2 MB 
   assert.ok(sum(api) < 2 * 1024 * 1024, `${kB(sum(api))} of API answers besides the thumbnails`);
   assert.equal(new Set(thumbs.map(([, , url]) => url)).size, thumbs.length, "a thumbnail fetched twice");
   assert.equal(by["/api/jobs/N/plan"]?.[0], 1, "the plan asked for more than once");
-  const lists = api.filter(([what]) => what === "/api/scans/N/samples").map(([, , url]) => new URL(url).searchParams.get("after"));
-  assert.equal(lists.filter((after) => after === null).length, 1, "the whole list of samples asked for more than once");
+  // each sample sent once: the page asks for those after the last it holds, not the whole list again
+  assert.equal(received.length, new Set(received).size, `${received.length - new Set(received).size} samples sent again`);
+  assert.equal(new Set(received).size, 272);
   writeFileSync(join(results, "watch-scan.json"), `${JSON.stringify({ api_requests: api.length, api_bytes: sum(api), thumbnails: thumbs.length, thumbnail_bytes: sum(thumbs), by }, null, 2)}\n`);
 });
 

@@ -123,6 +123,38 @@ def write(path: str) -> None:
     Path(path).write_text("ran", encoding="utf-8")
 
 
+def test_a_client_that_leaves_while_its_call_is_handed_over_does_not_hold_its_place(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    work = Offload({"a": 1}, workers=1)
+    handed = work._submit  # what _hand calls
+
+    def slowly(*args: object) -> object:  # the first call starts the work process: seconds on a loaded machine
+        time.sleep(1.5)
+        return handed(*args)  # type: ignore[arg-type]
+
+    monkeypatch.setattr(work, "_submit", slowly)
+
+    async def left() -> bool:
+        return True
+
+    async def main() -> float:
+        started = time.monotonic()
+        with pytest.raises(Cancelled):
+            await work.run("a", until_cancelled, 30.0, gone=left)
+        return time.monotonic() - started
+
+    try:
+        assert asyncio.run(main()) < 1.0  # said at once, not after the 1.5 s hand-over
+        assert work.busy("a") == 0  # and not counted: the next call of the kind is taken
+        monkeypatch.setattr(work, "_submit", handed)
+        started = time.monotonic()
+        assert asyncio.run(work.run("a", until_cancelled, 0.05)) >= 0.05
+        assert time.monotonic() - started < 10.0  # the first, handed over late, was told to stop: not its 30 s
+    finally:
+        work.close()
+
+
 def test_a_call_whose_client_left_before_it_started_is_dropped(tmp_path: Path) -> None:
     work = Offload({"a": 4}, workers=1)  # one call runs, its queue holds two: the fourth waits in the server
 

@@ -79,16 +79,38 @@ class Offload:
             self._flags[slot] = 0
             return slot
 
-    def _give(self, kind: str, slot: int, submitted: Future[Any] | None) -> None:
+    def _give(self, kind: str, slot: int, submitted: Future[Any] | None, handover: Handover) -> None:
         """The call no longer counts against its kind; its flag is free once its work has ended (work still
-        under way is told to stop: its client left, or its caller was cancelled)."""
+        under way is told to stop: its client left, or its caller was cancelled). A submission still under way
+        settles the flag itself once it has handed the work over (`_hand`)."""
         with self._lock:
             self._taken[kind] -= 1
+        self._flags[slot] = 1
+        with handover.lock:
+            handover.abandoned = True
+            if not handover.ended:
+                return
+            submitted = submitted or handover.submitted
+        self._settle(slot, submitted)
+
+    def _hand(self, handover: Handover, slot: int, fn: Callable[..., T], args: tuple[Any, ...]) -> Future[T]:
+        """On a thread: the submission, and the flag's settling if the caller gave the call up meanwhile."""
+        submitted: Future[T] | None = None
+        try:
+            submitted = self._submit(slot, fn, args)
+            return submitted
+        finally:
+            with handover.lock:
+                handover.ended, handover.submitted = True, submitted
+                abandoned = handover.abandoned
+            if abandoned:
+                self._settle(slot, submitted)
+
+    def _settle(self, slot: int, submitted: Future[Any] | None) -> None:
         if submitted is None or submitted.done() or submitted.cancel():  # cancel(): it had not started
             self._release(slot)
-            return
-        self._flags[slot] = 1
-        submitted.add_done_callback(lambda _: self._release(slot))
+        else:
+            submitted.add_done_callback(lambda _: self._release(slot))
 
     def _release(self, slot: int) -> None:
         with self._lock:
@@ -113,13 +135,20 @@ class Offload:
     async def run(
         self, kind: str, fn: Callable[..., T], *args: Any, gone: Callable[[], Awaitable[bool]] | None = None
     ) -> T:
-        """`fn(*args)` in the work process; `gone`: asked every `POLL_S` while it runs, True once the client
-        left (the call is then cancelled and `Cancelled` raised when it has stopped)."""
+        """`fn(*args)` in the work process; `gone`: asked every `POLL_S` while it is handed over and while it
+        runs, True once the client left (`Cancelled` at once; the work is told to stop)."""
         slot = self._take(kind)
         submitted: Future[T] | None = None
+        # a submission may start the work process (seconds on a loaded machine): on a thread, and watched, so
+        # that a client who leaves meanwhile does not hold the call's place until the process is there
+        handover = Handover()
+        handing = asyncio.ensure_future(asyncio.to_thread(self._hand, handover, slot, fn, args))
+        handing.add_done_callback(_retrieved)  # a hand-over given up and then failed is not an error
         try:
-            # a submission may start the work process (a second or so): not on the event loop
-            submitted = await asyncio.to_thread(self._submit, slot, fn, args)
+            while not (await asyncio.wait({handing}, timeout=POLL_S))[0]:
+                if gone is not None and await gone():
+                    raise Cancelled("the client left")
+            submitted = handing.result()
             future = asyncio.wrap_future(submitted)
             future.add_done_callback(_retrieved)  # an answer no one waits for any more is not an error
             while True:
@@ -134,7 +163,7 @@ class Offload:
                 self._restart()
                 raise Busy("the server's work process stopped and is being started again; ask again") from None
         finally:
-            self._give(kind, slot, submitted)
+            self._give(kind, slot, submitted, handover)
 
     def _submit(self, slot: int, fn: Callable[..., T], args: tuple[Any, ...]) -> Future[T]:
         try:
@@ -154,6 +183,16 @@ class Offload:
             pool, self._pool = self._pool, None
         if pool is not None:
             pool.shutdown(wait=True, cancel_futures=True)
+
+
+class Handover:
+    """A call being handed to the work process, and whether its caller gave it up meanwhile (whichever of the
+    two ends last settles the call's flag)."""
+
+    def __init__(self) -> None:
+        self.lock = threading.Lock()
+        self.ended = self.abandoned = False
+        self.submitted: Future[Any] | None = None
 
 
 def _retrieved(future: asyncio.Future[Any]) -> None:
