@@ -57,7 +57,8 @@ def test_a_browser_session_reads_with_its_cookie_and_never_writes_with_it(idle_a
     assert revoked.status_code == 401
     assert "needs an API key with the viewer role" in revoked.json()["detail"]
     ended = api.client.delete("/api/session")
-    assert ended.status_code == 204
+    assert ended.status_code == 200
+    assert ended.json()["role"] is None  # what the browser may do without its key
     assert ended.headers["set-cookie"].startswith('btfscan_session="";')
     assert "Max-Age=0" in ended.headers["set-cookie"]
     api.client.cookies.clear()

@@ -240,12 +240,12 @@ def _core_router() -> APIRouter:
         response.set_cookie(SESSION_COOKIE, presented, path="/api", httponly=True, samesite="strict", secure=secure)
         return _me(state, who)
 
-    @router.delete("/session", status_code=204, response_class=Response, tags=["server"])
-    def end_session() -> Response:
-        """The browser's session ends: its cookie is cleared (no key needed)."""
-        ended = Response(status_code=204)
-        ended.delete_cookie(SESSION_COOKIE, path="/api", httponly=True, samesite="strict")
-        return ended
+    @router.delete("/session", response_model=MeOut, tags=["server"])
+    def end_session(response: Response, state: State) -> MeOut:
+        """The browser's session ends: its cookie is cleared (no key needed); the answer is what the browser
+        may do without it."""
+        response.delete_cookie(SESSION_COOKIE, path="/api", httponly=True, samesite="strict")
+        return _me(state, Principal(None, None))
 
     @router.get("/keys", response_model=list[KeyOut], tags=["keys"])
     def list_keys(_: Admin, session: Db) -> list[KeyOut]:

@@ -74,7 +74,6 @@ async function call<T>(method: string, path: string, body?: unknown, signal?: Ab
     }
     throw new ApiError(r.status, detail, field);
   }
-  if (r.status === 204) return undefined as T;
   return (await r.json()) as T;
 }
 
@@ -95,7 +94,7 @@ export function fileUrl(path: string, params: Record<string, string | number> = 
 export const api = {
   me: () => call<Me>("GET", "/api/me"),
   startSession: () => call<Me>("POST", "/api/session"), // the key in a header, kept in a cookie for reads
-  endSession: () => call<void>("DELETE", "/api/session"),
+  endSession: () => call<Me>("DELETE", "/api/session"), // what this browser may do without a key
   keys: () => call<ApiKeyRow[]>("GET", "/api/keys"),
   createKey: (name: string, role: ApiKeyRow["role"]) => call<NewKey>("POST", "/api/keys", { name, role }),
   revokeKey: (id: number) => call<ApiKeyRow>("DELETE", `/api/keys/${id}`),

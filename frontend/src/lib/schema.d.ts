@@ -774,7 +774,8 @@ export interface paths {
         post: operations["start_session_api_session_post"];
         /**
          * End Session
-         * @description The browser's session ends: its cookie is cleared (no key needed).
+         * @description The browser's session ends: its cookie is cleared (no key needed); the answer is what the browser
+         *     may do without it.
          */
         delete: operations["end_session_api_session_delete"];
         options?: never;
@@ -6147,11 +6148,13 @@ export interface operations {
         requestBody?: never;
         responses: {
             /** @description Successful Response */
-            204: {
+            200: {
                 headers: {
                     [name: string]: unknown;
                 };
-                content?: never;
+                content: {
+                    "application/json": components["schemas"]["MeOut"];
+                };
             };
             /** @description bad request */
             400: {
