@@ -7,7 +7,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from btfscan.geometry import Axis, Direction, DirectionList, Grid, InPlanePath
+from btfscan.geometry import Axis, Direction, DirectionList, Grid, InPlanePath, PlanFieldError
 from btfscan.plans import plan_from_json
 
 
@@ -66,8 +66,12 @@ def test_axis_and_path_reject_inconsistent_ranges() -> None:
         Axis(5, 5, 1)
     with pytest.raises(ValueError, match="positive"):
         Axis(0, 5, 0)
-    with pytest.raises(ValueError, match="below the horizon"):
+    with pytest.raises(PlanFieldError, match="light below the horizon at the path's start") as refused:
         InPlanePath(-85, 85, 1, -10)
+    assert refused.value.field == "light_offset"
+    with pytest.raises(PlanFieldError, match="view below the horizon") as refused:
+        InPlanePath(-30, 95, 1, -10)
+    assert refused.value.field == "stop"
 
 
 def test_grid_contains_only_integer_points_in_range() -> None:

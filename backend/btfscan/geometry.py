@@ -124,6 +124,14 @@ class Grid:
             raise ValueError(f"point {point} is not on the grid {self}")
 
 
+class PlanFieldError(ValueError):
+    """A plan refused for one of its fields (`field`: "light_offset", "start"...), so a form shows it there."""
+
+    def __init__(self, field: str, message: str) -> None:
+        super().__init__(message)
+        self.field = field
+
+
 @dataclass(frozen=True)
 class InPlanePath:
     """The paper's scan: view at signed t, light at t + light_offset, both in the plane phi = 0/180."""
@@ -137,9 +145,13 @@ class InPlanePath:
         axis = self.axis  # validates range and resolution
         for k in (0, axis.steps):
             t = axis.value(k)
-            if abs(t) > 90 or abs(t + self.light_offset) > 90:
-                raise ValueError(
-                    f"in-plane path end t={t} puts the view or light (t{self.light_offset:+g}) below the horizon"
+            if abs(t) > 90:
+                raise PlanFieldError("start" if k == 0 else "stop", f"t = {t:g} puts the view below the horizon")
+            if abs(t + self.light_offset) > 90:
+                raise PlanFieldError(
+                    "light_offset",
+                    f"{self.light_offset:+g} puts the light below the horizon at the path's "
+                    f"{'start' if k == 0 else 'end'} (t = {t:g}: light at {t + self.light_offset:g})",
                 )
 
     @property

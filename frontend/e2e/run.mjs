@@ -242,13 +242,13 @@ await step("open it in the archive and download the cylinder PNG", async () => {
   await page.getByTestId("total").filter({ hasText: "1 scan(s)" }).waitFor();
   await shot("archive");
   await page.getByTestId("scans").locator("tbody tr").first().locator("td").nth(1).click(); // the row, not its link
-  await page.getByTestId("scan-status").filter({ hasText: "completed" }).waitFor();
+  await page.getByTestId("job-state").filter({ hasText: "completed" }).waitFor();
   await page.getByTestId("edit").click();
   await page.getByTestId("edit-notes").fill("lit from the left; batch 7");
   await page.getByTestId("edit-tags").fill("batch-7, resin");
   await page.getByTestId("save-edit").click();
   await page.getByTestId("scan-notes").filter({ hasText: "lit from the left; batch 7" }).waitFor();
-  await page.getByTestId("scan-status-line").filter({ hasText: "tags batch-7, resin" }).waitFor();
+  await page.getByTestId("scan-status-line").filter({ hasText: "Tags batch-7, resin" }).waitFor();
   const [download] = await Promise.all([page.waitForEvent("download"), page.getByTestId("download-cylinder-png").click()]);
   const file = join(work, "cylinder.png");
   await download.saveAs(file);
@@ -306,9 +306,11 @@ await step("an emergency stop pauses the job with its message; after a reset and
   await page.getByRole("button", { name: "Reset" }).click();
   await page.getByTestId("rig-sim").getByTestId("rig-state").filter({ hasText: "paused" }).waitFor();
   await page.goto(`${base}/#/job/${job.id}`);
+  await page.getByTestId("notice").filter({ hasText: "emergency stop" }).waitFor(); // the stop's notice ...
   await page.getByRole("button", { name: "Resume" }).click();
   await page.getByTestId("job-state").filter({ hasText: "running" }).waitFor();
   assert.equal(await page.getByTestId("job-error").count(), 0); // the stop's message is history now
+  await page.getByTestId("notice").filter({ hasText: "emergency stop" }).waitFor({ state: "detached" }); // ... too
   await page.getByRole("button", { name: "Cancel" }).click(); // asks first (accepted here)
   await page.getByTestId("job-state").filter({ hasText: "cancelled" }).waitFor({ timeout: 60000 });
   assert.equal(await page.getByTestId("job-error").count(), 0);
@@ -380,9 +382,14 @@ await step("submit a hemisphere scan through the form and watch both polar plots
   await page.getByTestId("job-done").filter({ hasText: "20 / 20 samples (100 %)" }).waitFor();
   for (const plot of ["polar-lights", "polar-views"]) {
     await page.waitForFunction((id) => document.querySelectorAll(`[data-testid="${id}"] .scatterlayer .trace:nth-of-type(3) .points path`).length === 20, plot);
-    // the pairs the rig cannot reach are drawn (grey x), one per left-out pair
-    await page.waitForFunction((id) => document.querySelectorAll(`[data-testid="${id}"] .scatterlayer .trace:nth-of-type(2) .points path`).length === 17, plot);
+    // 17 pairs the rig cannot reach, each light's light = view pair: no direction is unreachable (none is
+    // marked x, where ubo81 x ubo81 marked all 81), and each says on hover that one of its 17 pairs is left out
+    await page.waitForFunction((id) => document.querySelector(`[data-testid="${id}"]`).data?.[0].text.some((t) => t.includes("pairs out of")), plot);
+    const traces = await page.evaluate((id) => document.querySelector(`[data-testid="${id}"]`).data.map((t) => ({ name: t.name, x: t.x.length, text: t.text })), plot);
+    assert.deepEqual(traces.map((t) => [t.name, t.x]), [["planned", 17], ["unreachable", 0], ["samples", 20]]);
+    assert.ok(traces[0].text.every((t) => t.endsWith("(1 of its 17 pairs out of the rig's reach)")), traces[0].text.join("; "));
   }
+  await page.getByRole("heading", { name: /17 pairs out of the rig's reach, on hover/ }).waitFor();
   await page.waitForFunction(() => document.querySelector('[data-testid="sphere"]')?.naturalWidth === 256);
   // the direction picker: a typed direction finds the nearest measured sample and shows it
   // through the browser's context, not node's fetch: a pooled keep-alive socket left here would be reused by
@@ -435,7 +442,7 @@ await step("a hemisphere scan with a quality target stops at the batch whose est
   await page.getByTestId("submit").click();
   await page.waitForURL(/#\/job\/\d+/);
   await page.getByTestId("job-state").filter({ hasText: "completed" }).waitFor({ timeout: 60000 });
-  await page.getByTestId("quality").filter({ hasText: /stops at an estimated sphere score of 0\.05: [01]\.\d{3} after 31 samples \((interpolation|prior)\), reached/ }).waitFor();
+  await page.getByTestId("quality").filter({ hasText: /Stops at an estimated sphere score of 0\.05: [01]\.\d{3} after 31 samples \((interpolation|prior)\), reached/ }).waitFor();
   const scan = await (await page.request.get(`${base}/api/scans/${await scanIdOf(page)}`, { headers: { Authorization: `Bearer ${keys.operator}` } })).json();
   assert.equal(scan.samples, 32); // the batch in flight is finished, nothing more is measured
   assert.equal(scan.until, 0.05);
@@ -457,11 +464,52 @@ await step("a hemisphere scan is paused and resumed from its page", async () => 
   const job = await r.json();
   await page.goto(`${base}/#/job/${job.id}`);
   await page.waitForFunction(() => /^\d+ % sim - btfscan$/.test(document.title)); // the tab shows the progress
+  // one count and one state on the page, whenever it is looked at: the progress, the viewer's "i / n", the
+  // thumbnails and the newest sample's number are the same number (they were 26, 25 and 24 at once)
+  const counts = () => page.evaluate(() => {
+    const main = document.querySelector("main");
+    const viewer = main.querySelector('[data-testid="viewer"] .row .muted')?.textContent ?? "";
+    return {
+      progress: Number(main.querySelector('[data-testid="job-done"]').textContent.match(/^(\d+) \/ 272 samples/)?.[1]),
+      bar: Number(main.querySelector('[data-testid="job-progress"]').value),
+      viewer: viewer ? Number(viewer.split(" / ")[1]) : 0,
+      thumbs: main.querySelectorAll(".thumbs figure").length,
+      newest: Number([...main.querySelectorAll("h2.h3")].map((h) => h.textContent.match(/^Newest sample \((\d+):/)?.[1]).find(Boolean) ?? 0),
+      states: [...main.querySelectorAll(".state")].map((e) => e.textContent),
+      said: (main.textContent.match(/\d+ (of|\/) (n = )?\d+ samples/g) ?? []).length,
+    };
+  });
+  await page.getByTestId("viewer").waitFor();
+  for (let i = 0; i < 8; i++) {
+    const c = await counts();
+    assert.ok(c.progress > 0, JSON.stringify(c));
+    assert.deepEqual([c.bar, c.viewer, c.thumbs, c.newest], [c.progress, c.progress, c.progress, c.progress], JSON.stringify(c));
+    assert.deepEqual(c.states, ["running"], JSON.stringify(c)); // the state once, in the heading
+    assert.equal(c.said, 1, JSON.stringify(c)); // the count once
+    await new Promise((w) => setTimeout(w, 150));
+  }
+  const scanId = await scanIdOf(page);
   await page.getByRole("button", { name: "Pause" }).click();
-  await page.getByTestId("job-state").filter({ hasText: "paused" }).waitFor({ timeout: 30000 });
-  const paused = await (await page.request.get(`${base}/api/jobs/${job.id}`, { headers: { Authorization: `Bearer ${keys.operator}` } })).json();
+  await page.getByRole("button", { name: "Resume" }).waitFor({ timeout: 30000 }); // the pause answered
+  // from its answer on, the truth everywhere: the job paused with as many samples as its scan, the scan paused
+  const auth = { headers: { Authorization: `Bearer ${keys.operator}` } };
+  const paused = await (await page.request.get(`${base}/api/jobs/${job.id}`, auth)).json();
+  const scan = await (await page.request.get(`${base}/api/scans/${scanId}`, auth)).json();
   assert.ok(paused.done < 272, `paused after ${paused.done} of 272`);
+  assert.deepEqual([paused.state, paused.pausing, scan.status, scan.samples], ["paused", false, "paused", paused.done]);
+  await page.getByTestId("job-state").filter({ hasText: "paused" }).waitFor();
+  await page.getByTestId("job-done").filter({ hasText: `${paused.done} / 272 samples` }).waitFor();
   await shot("hemisphere-scan-paused");
+  await page.goto(`${base}/#/archive`);
+  const row = page.getByTestId("scans").locator("tbody tr", { hasText: `${scanId} (job ${job.id})` });
+  await row.waitFor();
+  assert.equal(await row.locator("td.state").textContent(), "paused"); // said at once, not "running" for seconds
+  // the rigs view and the wall name the job alike: by its scan, then its job
+  await page.goto(`${base}/#/`);
+  await page.getByTestId("rig-sim").getByTestId("rig-job").filter({ hasText: `Scan ${scanId} (job ${job.id}): velvet paused` }).waitFor();
+  await page.goto(`${base}/#/wall`);
+  await page.getByTestId("wall-sim").getByTestId("wall-job").filter({ hasText: `scan ${scanId} (job ${job.id}) · velvet paused` }).waitFor();
+  await page.goto(`${base}/#/job/${job.id}`);
   await page.getByRole("button", { name: "Resume" }).click();
   await page.getByTestId("job-state").filter({ hasText: "completed" }).waitFor({ timeout: 180000 });
   await page.getByTestId("job-done").filter({ hasText: "272 / 272 samples (100 %)" }).waitFor();
@@ -633,6 +681,30 @@ await step("a refused key is said once, and the page reads without it where the 
   assert.equal(await page.getByTestId("who").textContent(), "key refused");
   assert.equal(await page.evaluate(() => localStorage.getItem("btfscan-key")), null);
   await shot("key-refused");
+  expected = null;
+});
+
+await step("a key revoked while its page is open turns the form off at once (printed: how soon), the refusal said once", async () => {
+  expected = /status of 401/; // the revoked key's last requests
+  const admin = { Authorization: `Bearer ${keys.admin}` };
+  const made = await (await page.request.post(`${base}/api/keys`, { data: { name: "bench-pc", role: "operator" }, headers: admin })).json();
+  await useKey(made.key);
+  await page.getByTestId("role").filter({ hasText: "role operator" }).waitFor();
+  await fillScan(6);
+  await page.getByTestId("estimate").waitFor();
+  assert.equal(await page.getByTestId("submit").isDisabled(), false);
+  await page.getByTestId("connection").filter({ hasText: "connected" }).waitFor();
+  const revoked = Date.now();
+  assert.equal((await page.request.delete(`${base}/api/keys/${made.id}`, { headers: admin })).status(), 200);
+  await page.waitForFunction(() => document.querySelector('[data-testid="submit"]').disabled, null, { timeout: 10000 });
+  console.log(`     the form turned off ${Date.now() - revoked} ms after the key was revoked, nothing clicked`);
+  await page.getByTestId("key-refused").waitFor();
+  await page.getByTestId("submit-denied").waitFor();
+  assert.equal(await page.getByText("The server refused the key").count(), 1); // once: in the banner
+  assert.equal(await page.getByTestId("api-error").count(), 0); // not again under the form
+  await page.getByTestId("connection").filter({ hasText: "connected" }).waitFor(); // live again, reading anonymously
+  await useKey(keys.operator);
+  await page.getByTestId("role").filter({ hasText: "role operator" }).waitFor();
   expected = null;
 });
 

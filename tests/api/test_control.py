@@ -95,6 +95,40 @@ def test_pause_holds_the_rig_resume_continues_cancel_keeps_the_samples(slow_api:
     assert api.wait(second, "completed")["done"] == 3  # the rig went on to the next job
 
 
+def test_a_pause_answers_with_the_sample_in_flight_stored_and_says_pausing_until_then(
+    slow_api: Api, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The answer to Pause is the truth from then on: the job paused with as many samples as its scan has, the
+    scan "paused". An answer that cannot wait says `pausing` while the scan says "pausing"."""
+    api = slow_api
+    viewer, operator = api.auth("viewer"), api.auth("operator")
+    job = api.submit(n=20).json()["id"]
+    wait_for("a sample", lambda: api.client.get(f"/api/jobs/{job}", headers=viewer).json()["done"] >= 1)
+    paused = api.client.post(f"/api/jobs/{job}/pause", headers=operator).json()
+    scan = api.client.get(f"/api/scans/{paused['scan_id']}", headers=viewer).json()
+    assert (paused["state"], paused["pausing"]) == ("paused", False)
+    assert (scan["status"], scan["samples"]) == ("paused", paused["done"])
+    time.sleep(0.5)
+    assert api.client.get(f"/api/scans/{scan['id']}", headers=viewer).json()["samples"] == paused["done"]
+    history = api.client.get(f"/api/jobs/{job}/events", headers=viewer).json()
+    assert f"job {job} paused with {paused['done']} samples stored" in [e["text"] for e in history]
+
+    from btfscan.api import routes_jobs
+
+    monkeypatch.setattr(routes_jobs, "SETTLE_S", 0.0)  # an answer that does not wait for the sample in flight
+    api.client.post(f"/api/jobs/{job}/resume", headers=operator)
+    wait_for("more samples", lambda: api.client.get(f"/api/jobs/{job}", headers=viewer).json()["done"] > paused["done"])
+    answer = api.client.post(f"/api/jobs/{job}/pause", headers=operator).json()
+    if answer["pausing"]:  # (unless it was answered just at a sample boundary)
+        assert api.client.get(f"/api/scans/{scan['id']}", headers=viewer).json()["status"] in ("pausing", "paused")
+    status = lambda: api.client.get(f"/api/scans/{scan['id']}", headers=viewer).json()["status"]  # noqa: E731
+    wait_for("the pause", lambda: status() == "paused")
+    final = api.client.get(f"/api/jobs/{job}", headers=viewer).json()
+    assert final["pausing"] is False
+    assert final["done"] == api.client.get(f"/api/scans/{scan['id']}", headers=viewer).json()["samples"]
+    assert final["done"] >= answer["done"]
+
+
 def test_move_and_the_emergency_stop(slow_api: Api) -> None:
     api = slow_api
     viewer, operator = api.auth("viewer"), api.auth("operator")

@@ -217,8 +217,17 @@ def test_a_plan_of_explicit_directions(api: Api) -> None:
     }
     r = api.submit(plan=same, n=2)
     assert r.status_code == 422
-    assert r.json()["field"] == "plan"
-    assert "unreachable on rig sim" in r.json()["detail"]
+    assert r.json()["field"] == "plan.directions"  # named as the list gives it, not as a path's t
+    view = plan["directions"][1]["view"]
+    where = f"pair 2 (light theta 20, phi 270; view theta {view['theta']:g}, phi {view['phi']:g}) is unreachable on rig"
+    assert where in r.json()["detail"]
+    assert "t = " not in r.json()["detail"]
+    # an in-plane path whose light offset takes the light below the horizon: refused for its light offset
+    r = api.submit(plan={"kind": "in-plane", "start": -79, "stop": 79, "resolution": 1, "light_offset": -20})
+    assert (r.status_code, r.json()["field"]) == (422, "plan.light_offset")
+    assert "-20 puts the light below the horizon at the path's start (t = -79: light at -99)" in r.json()["detail"]
+    r = api.submit(plan={"kind": "in-plane", "start": -95, "stop": 79, "resolution": 1, "light_offset": 10})
+    assert (r.status_code, r.json()["field"]) == (422, "plan.start")
     low = {"kind": "directions", "directions": [{"light": {"theta": 95, "phi": 0}, "view": {"theta": 0, "phi": 0}}] * 2}
     r = api.submit(plan=low, n=2)
     assert (r.status_code, r.json()["field"]) == (422, "plan.directions.0.light.theta")

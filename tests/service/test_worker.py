@@ -22,7 +22,7 @@ from btfscan.rig.errors import StageTimeout
 from btfscan.rig.kinematics import Kinematics
 from btfscan.rig.rig import Rig
 from btfscan.rig.stage import SimulatedStage
-from btfscan.service.jobs import JobInvalid, JobRequest, claim, submit, transition
+from btfscan.service.jobs import JobInvalid, JobRequest, act, claim, submit, transition
 from btfscan.service.rigs import RigTaken, take_rig
 from btfscan.service.run import run_job
 from btfscan.service.worker import RigWorker
@@ -194,6 +194,56 @@ def test_pause_and_cancel_act_at_the_next_sample_boundary(env: Any) -> None:
         transition(job, JobState.cancelled)
         s.commit()
         assert claim(s, "sim") is None
+
+
+def test_an_operators_pause_says_pausing_until_the_sample_in_flight_is_stored(env: Any) -> None:
+    """Pause in the middle of a sample: the job is paused at once and its scan "pausing" (the worker is still
+    taking that sample), then "paused" with the sample stored, and the history says how many."""
+    sessions, archive = env
+    job_id = new_job(sessions)
+    with sessions() as s:
+        claim(s, "sim")
+    seen: list[tuple[str, str, int]] = []
+
+    def pause() -> None:
+        with sessions() as s:
+            job = act(s, job_id, JobState.paused, "operator-key", archive)
+            assert job.scan is not None
+            seen.append((job.state.value, job.scan.status, len(job.scan.samples)))
+
+    assert asyncio.run(run_job(sessions, make_rig(during={3: pause}), archive, job_id)) is JobState.paused
+    # asked while the fourth is measured (the third may still be being written): neither is counted yet
+    assert [(state, status) for state, status, _ in seen] == [("paused", "pausing")]
+    assert seen[0][2] < 4
+    with sessions() as s:
+        job = s.get(Job, job_id)
+        assert job is not None
+        assert job.scan is not None
+        assert (job.scan.status, len(job.scan.samples)) == ("paused", 4)
+        settled = [e.payload for e in s.scalars(select(Event).where(Event.job_id == job_id)) if "settled" in e.payload]
+        assert settled == [{"state": "paused", "settled": 4}]
+
+
+def test_a_pause_whose_worker_is_gone_is_settled_by_the_next_worker(env: Any) -> None:
+    """Paused while running but with no worker to reach the sample boundary (it was killed): the rig's next
+    worker says "paused" between jobs; nothing is measured."""
+    sessions, archive = env
+    job_id = new_job(sessions)
+    with sessions() as s:
+        job = claim(s, "sim")
+        assert job is not None
+        assert job.scan is not None
+        job.scan.status = "running"  # as its run begins; then the worker is killed
+        s.commit()
+        job = act(s, job_id, JobState.paused, "operator-key", archive)
+        assert job.scan is not None
+        assert job.scan.status == "pausing"
+    asyncio.run(RigWorker(sessions, make_rig(), archive, poll_s=0.01).run(once=True))
+    with sessions() as s:
+        job = s.get(Job, job_id)
+        assert job is not None
+        assert job.scan is not None
+        assert (job.state, job.scan.status, len(job.scan.samples)) == (JobState.paused, "paused", 0)
 
 
 def test_a_job_cancelled_before_its_worker_took_it_up_again_has_its_scan_closed(env: Any) -> None:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import time
 from typing import Annotated, Any
 
 from fastapi import APIRouter, Query, Request
@@ -267,6 +268,7 @@ def job_outs(state: State, session: Session, jobs: list[Job]) -> list[JobOut]:
                 plan=plan.summary,
                 scan_id=scan.id if scan is not None else None,
                 done=stored,
+                pausing=scan is not None and scan.status == "pausing",
                 eta_s=eta,
                 queue_position=position,
             )
@@ -419,25 +421,50 @@ def patch_job(job_id: DbId, body: JobPatch, _: Operator, state: State, session: 
     return job_outs(state, session, [job])[0]
 
 
+# how long a pause or cancel of a running job waits for the worker to store the sample in flight before it
+# answers (a sample is a move and an exposure bracket: seconds); past it the answer says the job is still pausing
+SETTLE_S = 15.0
+
+
 def _act(state: State, session: Session, job_id: int, wanted: JobState, who: Principal) -> JobOut:
     job = _job(session, job_id)
     if wanted is JobState.running:
         row = session.get(RigRow, job.rig)
         if row is not None and row.state in HELD:
             raise ApiError(409, f"rig {job.rig} is {row.state} ({row.message}); reset it before resuming job {job_id}")
+    was = job.state
     job = act(session, job_id, wanted, who.who, state.archive)
+    if was is JobState.running and wanted is not JobState.running:
+        _settle(session, job)
     return job_outs(state, session, [job])[0]
+
+
+def _settle(session: Session, job: Job) -> None:
+    """Wait (up to SETTLE_S) until the worker has stored the sample in flight of `job`, just paused or cancelled,
+    so the answer counts it: its scan leaves "running"/"pausing" at the sample boundary. No wait for a rig that is
+    offline (no worker takes a sample)."""
+    deadline = time.monotonic() + SETTLE_S
+    while time.monotonic() < deadline:
+        session.rollback()  # end the read transaction: the worker's commits become visible
+        scan, row = job.scan, session.get(RigRow, job.rig)
+        if scan is None or scan.status not in ("running", "pausing") or job.state is JobState.running:
+            return
+        if row is None or rig_state(session, row)[0] == "offline":
+            return
+        time.sleep(0.05)
 
 
 @router.post("/jobs/{job_id:id}/cancel", response_model=JobOut, tags=["jobs"])
 def cancel_job(job_id: DbId, who: Operator, state: State, session: Db) -> JobOut:
-    """Cancel: a queued or paused job at once, a running one at the next sample boundary (samples kept)."""
+    """Cancel: a queued or paused job at once, a running one at the next sample boundary (samples kept); the
+    answer comes once the sample in flight is stored, or after 15 s."""
     return _act(state, session, job_id, JobState.cancelled, who)
 
 
 @router.post("/jobs/{job_id:id}/pause", response_model=JobOut, tags=["jobs"])
 def pause_job(job_id: DbId, who: Operator, state: State, session: Db) -> JobOut:
-    """Pause at the next sample boundary; the job keeps its rig until resumed or cancelled."""
+    """Pause at the next sample boundary; the job keeps its rig until resumed or cancelled. The answer comes once
+    the sample in flight is stored (its scan "paused"), or after 15 s with `pausing` true (its scan "pausing")."""
     return _act(state, session, job_id, JobState.paused, who)
 
 

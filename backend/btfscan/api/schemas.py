@@ -251,6 +251,11 @@ class JobOut(BaseModel):
     finished_at: datetime | None
     scan_id: int | None
     done: int = Field(description="samples stored so far")
+    pausing: bool = Field(
+        False,
+        description="paused, but the sample in flight is still being taken (`done` grows by one; its scan says "
+        '"pausing" until then)',
+    )
     eta_s: float | None = Field(description="seconds to go, for a queued, running or paused job")
     queue_position: int | None = Field(description="0 = next to run on its rig, for a queued job")
 

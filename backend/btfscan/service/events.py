@@ -48,6 +48,8 @@ def as_message(event: Event) -> dict[str, Any]:
 def describe(message: dict[str, Any]) -> str:
     """An event (as `as_message` gives it) in words: "paused by alice: emergency stop ...", "retry 2 of 3: ..."."""
     kind = message["kind"]
+    if kind == "job" and "settled" in message:  # the sample in flight when it was paused, stored
+        return f"job {message['job']} paused with {message['settled']} samples stored"
     if kind == "job":
         text = f"job {message['job']} {message['state']}"
         if message.get("by"):

@@ -16,7 +16,7 @@ from typing import Any, cast
 from sqlalchemy import CursorResult, select, update
 from sqlalchemy.orm import Session, selectinload
 
-from btfscan.geometry import DirectionList, InPlanePath
+from btfscan.geometry import DirectionList, InPlanePath, PlanFieldError
 from btfscan.hemisphere import HemispherePlan
 from btfscan.materials.family import PREFIX, family_seed
 from btfscan.plans import Plan, bind, plan_from_json
@@ -75,6 +75,8 @@ def validate(request: JobRequest, kinematics: Kinematics) -> Plan:
         raise JobInvalid("strategy", request.strategy, f"one of {', '.join(sorted(STRATEGIES))}")
     try:
         path = plan_from_json(request.plan)
+    except PlanFieldError as e:  # one field's fault (the light offset, an end): said there
+        raise JobInvalid(f"plan.{e.field}", request.plan.get(e.field), str(e)) from None
     except ValueError as e:
         raise JobInvalid("plan", request.plan, str(e)) from None
     if isinstance(path, InPlanePath):
@@ -103,9 +105,16 @@ def validate(request: JobRequest, kinematics: Kinematics) -> Plan:
             ts = [path.axis.value(k) for k in range(path.axis.steps + 1)]
             pairs = [path.directions(t) for t in ts]
         _, errors = kinematics.inverse_many(pairs)  # vectorised
-        for t, problem in zip(ts, errors, strict=True):
-            if problem is not None:
-                raise JobInvalid("plan", request.plan, f"t = {t:g} is unreachable on rig {request.rig}: {problem}")
+        for t, problem, (light, view) in zip(ts, errors, pairs, strict=True):
+            if problem is None:
+                continue
+            if isinstance(path, DirectionList):  # named as the list gives it: its place and its angles
+                where = (
+                    f"pair {int(t) + 1} (light theta {light.theta:g}, phi {light.phi:g}; "
+                    f"view theta {view.theta:g}, phi {view.phi:g})"
+                )
+                raise JobInvalid("plan.directions", [], f"{where} is unreachable on rig {request.rig}: {problem}")
+            raise JobInvalid("plan", request.plan, f"t = {t:g} is unreachable on rig {request.rig}: {problem}")
     if request.until is not None:
         if not isinstance(path, HemispherePlan):
             raise JobInvalid(
@@ -232,6 +241,8 @@ def act(session: Session, job_id: int, wanted: JobState, by: str, archive: Archi
             continue
         if wanted is JobState.cancelled and was in (JobState.paused, JobState.queued) and job.scan is not None:
             finish_scan(session, job.scan, "cancelled", archive)
+        if wanted is JobState.paused and job.scan is not None and job.scan.status == "running":
+            job.scan.status = "pausing"  # the sample in flight is still taken: "paused" once the worker stored it
         session.commit()
         return job
     assert moved is not None
@@ -291,6 +302,24 @@ def close_cancelled(session: Session, rig: str, archive: Archive) -> list[int]:
         finish_scan(session, scan, "cancelled", archive)
         closed.append(scan.id)
     return closed
+
+
+def settle_pauses(session: Session, rig: str) -> list[int]:
+    """Say "paused" of the scans of `rig`'s paused jobs still "pausing": their worker ended before it reached the
+    sample boundary (killed, the rig dropped out). Called by the rig's worker between jobs, when no sample is in
+    flight. Returns their ids."""
+    query = (
+        select(Scan)
+        .join(Job, Scan.job_id == Job.id)
+        .where(Job.rig == rig, Job.state == JobState.paused, Scan.status == "pausing")
+    )
+    settled = []
+    for scan in session.scalars(query).all():
+        scan.status = "paused"
+        settled.append(scan.id)
+    if settled:
+        session.commit()
+    return settled
 
 
 def queue(session: Session, rig: str) -> list[Job]:

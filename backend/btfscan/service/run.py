@@ -200,9 +200,12 @@ class _Run:
         session.refresh(job, ["state"])  # not the plan: the per-sample path is independent of its length
         if job.state is not JobState.running:
             await landed(self.pending)
+            session.refresh(scan, ["status"])  # "pausing", if an operator paused it
             if job.state is JobState.cancelled:
                 finish_scan(session, scan, "cancelled", self.archive)
             elif scan.status != "paused":
+                if scan.status == "pausing":  # an operator's pause: the sample in flight is stored now
+                    publish(session, "job", {"state": "paused", "settled": self.order}, job.id, job.rig)
                 scan.status = "paused"
                 session.commit()
             return job.state

@@ -28,7 +28,7 @@ from btfscan.rig.errors import ConnectionLost, RigError
 from btfscan.rig.kinematics import Axes, Unreachable
 from btfscan.rig.rig import Rig
 from btfscan.service.events import publish
-from btfscan.service.jobs import JobMoved, claim, close_cancelled, set_state
+from btfscan.service.jobs import JobMoved, claim, close_cancelled, set_state, settle_pauses
 from btfscan.service.rigs import HELD, beat, hold, take_rig
 from btfscan.service.run import RigDropped, run_job
 from btfscan.store.archive import Archive
@@ -207,6 +207,7 @@ class RigWorker:
             if not self.halting and not self._held() and not self._manual_busy():
                 with self.sessions() as s:
                     close_cancelled(s, self.name, self.archive)  # cancelled before this worker took it up
+                    settle_pauses(s, self.name)  # paused while a worker that is gone took a sample
                     job = claim(s, self.name)
             if job is None:
                 if once:
@@ -361,6 +362,9 @@ class RigWorker:
             with self.sessions() as s:
                 if job_id is not None:
                     job = s.get(Job, job_id)
+                    scan = job.scan if job is not None and job.state is JobState.paused else None
+                    if scan is not None and scan.status == "pausing":  # paused by an operator: no sample in flight now
+                        scan.status = "paused"
                     if job is not None and job.state is JobState.running:
                         try:
                             set_state(s, job, JobState.paused, f"{note}; reset the rig, then resume the job")

@@ -18,8 +18,9 @@ TRANSITIONS: dict[JobState, frozenset[JobState]] = {
 }
 FINAL = frozenset(s for s, nexts in TRANSITIONS.items() if not nexts)
 # a scan whose job has not ended: reserved at submission ("queued"), then being taken; its folder is not a
-# finished dataset yet (no evaluation, reconstruction or export of it; its manifest is written when it ends)
-SCAN_OPEN = ("queued", "running", "paused")
+# finished dataset yet (no evaluation, reconstruction or export of it; its manifest is written when it ends).
+# "pausing": its job is paused and the sample in flight is still being taken (it becomes "paused" when stored)
+SCAN_OPEN = ("queued", "running", "pausing", "paused")
 
 
 class IllegalTransition(ValueError):

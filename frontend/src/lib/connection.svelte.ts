@@ -28,8 +28,17 @@ function set(state: ConnectionState, reason: string | null = null): void {
   if (back) for (const f of reconnected) f();
 }
 
+// told when the server refuses the stream's key (revoked while the page was open): the session checks it again
+const refusals = new Set<() => void>();
+export function onStreamRefused(f: () => void): void {
+  refusals.add(f);
+}
+
 function status(s: StreamStatus): void {
-  if (s.state === "refused") set("refused", s.reason);
+  if (s.state === "refused") {
+    set("refused", s.reason);
+    for (const f of refusals) f();
+  }
   else if (s.state === "connected") set("connected");
   else if (connection.state !== "offline") set("reconnecting");
 }

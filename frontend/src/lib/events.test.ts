@@ -1,5 +1,6 @@
 import { afterEach, beforeEach, describe, expect, it, vi } from "vitest";
 import { EventStream, type ServerEvent, type Socket, type StreamStatus } from "./events";
+import { setApiKey } from "./key";
 
 class FakeSocket implements Socket {
   onmessage: ((e: { data: string }) => void) | null = null;
@@ -22,11 +23,16 @@ class FakeSocket implements Socket {
 
 describe("EventStream", () => {
   let sockets: FakeSocket[];
+  const made: EventStream[] = [];
   beforeEach(() => {
     vi.useFakeTimers();
     sockets = [];
   });
-  afterEach(() => vi.useRealTimers());
+  afterEach(() => {
+    for (const s of made.splice(0)) s.close(); // a refused one waits for a key change: not into the next test
+    setApiKey("");
+    vi.useRealTimers();
+  });
 
   function stream(jobs: number[] = []): { seen: ServerEvent[]; s: EventStream; statuses: StreamStatus[] } {
     const seen: ServerEvent[] = [];
@@ -36,6 +42,7 @@ describe("EventStream", () => {
       sockets.push(f);
       return f;
     }, "ws://x", (st) => statuses.push(st));
+    made.push(s);
     return { seen, s, statuses };
   }
 
@@ -100,5 +107,22 @@ describe("EventStream", () => {
     sockets[1].onopen?.();
     sockets[1].deliver({ kind: "hello", id: 1 });
     expect(statuses.at(-1)).toEqual({ state: "connected" });
+  });
+
+  it("connects again by itself once the refused key is dropped or another given, with that", () => {
+    setApiKey("btf_revoked");
+    const { statuses } = stream();
+    sockets[0].onopen?.();
+    expect(JSON.parse(sockets[0].sent[0])).toEqual({ key: "btf_revoked" });
+    sockets[0].onclose?.({ code: 4401, reason: "the API key is not valid (unknown or revoked)" });
+    expect(sockets).toHaveLength(1);
+    setApiKey(""); // what the session does when it finds the key refused
+    expect(sockets).toHaveLength(2);
+    sockets[1].onopen?.();
+    expect(JSON.parse(sockets[1].sent[0])).toEqual({ key: null });
+    sockets[1].deliver({ kind: "hello", id: 1 });
+    expect(statuses.at(-1)).toEqual({ state: "connected" });
+    setApiKey("btf_other"); // a change while connected does not reconnect by itself (the Keys view does)
+    expect(sockets).toHaveLength(2);
   });
 });

@@ -1,6 +1,6 @@
 // Live events from /api/events: reconnects by itself (1 s, doubling to 15 s) after the server goes away,
 // and asks for what it missed (`after` = the last event id it saw), so a restart loses nothing.
-import { apiKey } from "./key";
+import { apiKey, onceKeyChanges } from "./key";
 
 export interface ServerEvent {
   id: number;
@@ -27,7 +27,7 @@ export type Socket = Pick<WebSocket, "close"> & {
   onopen: (() => void) | null;
 };
 
-/** connected; reconnecting (the server went away: trying again); refused (the key: not retried by itself). */
+/** connected; reconnecting (the server went away: trying again); refused (the key: tried again when it changes). */
 export type StreamStatus = { state: "connected" } | { state: "reconnecting" } | { state: "refused"; reason: string };
 
 export class EventStream {
@@ -83,8 +83,11 @@ export class EventStream {
       this.connected = false;
       if (this.stopped) return;
       if (opened && (e?.code === 4401 || e?.code === 4403)) {
+        // the same key would be refused again: once it changes (another given, or this one dropped when the
+        // session finds it revoked), connect with that
+        onceKeyChanges(() => this.retry());
         this.onStatus({ state: "refused", reason: e.reason || "the server refused the key" });
-        return; // the same key would be refused again: `retry` after it changes
+        return;
       }
       this.onStatus({ state: "reconnecting" });
       this.timer = setTimeout(() => this.connect(), this.delay);

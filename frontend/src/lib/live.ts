@@ -24,3 +24,14 @@ export function withNewer<T extends { order: number }>(held: T[], newer: T[]): T
 
 /** The `after` of the next request for a scan's samples: the last order held (-1: none yet). */
 export const lastOrder = (held: { order: number }[]): number => (held.length ? held[held.length - 1].order : -1);
+
+// One name and one state for a job, the same in every view: by its scan's number once it has one (the archive's,
+// the wall's and the notices' name for it; the job's number comes after), "pausing" while a pause waits for
+// the sample in flight.
+export function jobName(job: Pick<Job, "id" | "scan_id">): string {
+  return job.scan_id !== null ? `scan ${job.scan_id}` : `job ${job.id}`;
+}
+
+export function jobState(job: Pick<Job, "state" | "pausing">): string {
+  return job.pausing ? "pausing" : job.state;
+}

@@ -1,5 +1,5 @@
 import { describe, expect, it } from "vitest";
-import { checkN, duration, moved, PAPER, parseDirections, planPoints, setDirections } from "./plan";
+import { checkN, duration, moved, PAPER, parseDirections, placePair, planPoints, setDirections } from "./plan";
 
 describe("plan limits (as the API checks them)", () => {
   it("counts the paper's 159 points", () => {
@@ -9,7 +9,9 @@ describe("plan limits (as the API checks them)", () => {
   it("names the field at fault", () => {
     expect(planPoints({ ...PAPER, resolution: 7 })).toMatchObject({ field: "plan.resolution" });
     expect(planPoints({ ...PAPER, stop: -80 })).toMatchObject({ field: "plan.stop" });
-    expect(planPoints({ ...PAPER, light_offset: -20 })).toMatchObject({ field: "plan", message: expect.stringContaining("below the horizon") });
+    expect(planPoints({ ...PAPER, light_offset: -20 })).toEqual({
+      field: "plan.light_offset", message: "-20 puts the light below the horizon at the path's start (t = -79: light at -99)" });
+    expect(planPoints({ ...PAPER, start: -95 })).toEqual({ field: "plan.start", message: "t = -95 puts the view below the horizon" });
     expect(planPoints({ ...PAPER, resolution: 0.5 })).toEqual({ points: 317 });
     // a resolution that would take the server long to refuse is refused here, at once
     expect(planPoints({ ...PAPER, resolution: 0.001 })).toMatchObject({ field: "plan.resolution", message: expect.stringContaining("158,001 points") });
@@ -60,10 +62,20 @@ describe("explicit directions, pasted or uploaded", () => {
         { light: { theta: 30, phi: 0 }, view: { theta: 10, phi: 0 } },
         { light: { theta: 45, phi: 90 }, view: { theta: 20, phi: 270 } },
       ],
+      where: ["line 2", "line 4"],
     });
+    // a comment (and a blank line) before the header, as a file from a script often starts
+    const commented = "# measured 2026-12-01, rig 2\n\ntheta_l,phi_l,theta_v,phi_v\n30,0,10,0\n45,90,20,270";
+    expect(parseDirections(commented)).toMatchObject({ directions: (parseDirections(csv) as { directions: unknown }).directions, where: ["line 4", "line 5"] });
+    // the server's refusal of a pair, named by the line it is on
+    expect(placePair("Pair 2 (light theta 45, phi 90; view theta 20, phi 270) is unreachable on rig sim: tilt", ["line 4", "line 5"]))
+      .toBe("line 5: pair 2 (light theta 45, phi 90; view theta 20, phi 270) is unreachable on rig sim: tilt");
+    expect(placePair("Pair 9 (...) is unreachable", ["line 4"])).toBe("Pair 9 (...) is unreachable");
+    // a header is the first line with cells only: a word further down is an error on its line
+    expect(parseDirections("30,0,10,0\ntheta_l,phi_l,theta_v,phi_v\n45,90,20,270")).toEqual({ message: "line 2: four numbers are needed" });
     const list = [{ light: { theta: 30, phi: 0 }, view: { theta: 10, phi: 0 } }, { light: { theta: 40, phi: 0 }, view: { theta: 5, phi: 0 } }];
-    expect(parseDirections(JSON.stringify(list))).toEqual({ directions: list });
-    expect(parseDirections(JSON.stringify({ kind: "directions", directions: list }))).toEqual({ directions: list });
+    expect(parseDirections(JSON.stringify(list))).toEqual({ directions: list, where: ["item 1", "item 2"] });
+    expect(parseDirections(JSON.stringify({ kind: "directions", directions: list }))).toMatchObject({ directions: list });
   });
   it("names the line at fault", () => {
     expect(parseDirections("30,0,10,0\n95,0,10,0")).toEqual({ message: "line 2: theta must be in [0, 90] degrees" });

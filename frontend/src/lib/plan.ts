@@ -22,9 +22,13 @@ export function planPoints(plan: Plan): { points: number } | { field: string; me
   if (span % step !== 0) {
     return { field: "plan.resolution", message: `${start}° to ${stop}° is not a whole number of ${resolution}° steps` };
   }
-  for (const t of [start, stop]) {
-    if (Math.abs(t) > 90 || Math.abs(t + light_offset) > 90) {
-      return { field: "plan", message: `the path end t=${t} puts the view or light (t${light_offset >= 0 ? "+" : ""}${light_offset}) below the horizon` };
+  // each refusal where its cause is: the end that takes the view below the horizon, else the light offset
+  for (const [name, t] of [["start", start], ["stop", stop]] as const) {
+    if (Math.abs(t) > 90) return { field: `plan.${name}`, message: `t = ${t} puts the view below the horizon` };
+  }
+  for (const [end, t] of [["start", start], ["end", stop]] as const) {
+    if (Math.abs(t + light_offset) > 90) {
+      return { field: "plan.light_offset", message: `${light_offset >= 0 ? "+" : ""}${light_offset} puts the light below the horizon at the path's ${end} (t = ${t}: light at ${t + light_offset})` };
     }
   }
   const points = span / step + 1;
@@ -93,8 +97,9 @@ type Pair = { light: { theta: number; phi: number }; view: { theta: number; phi:
 
 /** Explicit (light, view) pairs from pasted or uploaded text: CSV lines "theta_l, phi_l, theta_v, phi_v" (a
  * header line and # comments are skipped; ; or tabs work too), or JSON (the API's directions list, or a whole
- * plan with one). An error names the line or item. */
-export function parseDirections(text: string): { directions: Pair[] } | { message: string } {
+ * plan with one). An error names the line or item; `where[i]` says where pair i is ("line 7", "item 3"), for
+ * the server's refusal of a pair to name it as the user wrote it. */
+export function parseDirections(text: string): { directions: Pair[]; where: string[] } | { message: string } {
   const trimmed = text.trim();
   if (!trimmed) return { message: "paste or upload the list of directions" };
   if (trimmed.startsWith("[") || trimmed.startsWith("{")) {
@@ -114,21 +119,26 @@ export function parseDirections(text: string): { directions: Pair[] } | { messag
       if (bad) return { message: `item ${i + 1}: ${bad}` };
       out.push({ light: { theta: nums[0] as number, phi: nums[1] as number }, view: { theta: nums[2] as number, phi: nums[3] as number } });
     }
-    return enough(out);
+    return enough(out, out.map((_, i) => `item ${i + 1}`));
   }
   const out: Pair[] = [];
+  const where: string[] = [];
+  let first = true; // the first line with cells (after any comments and blank lines) may be a header
   for (const [i, raw] of trimmed.split(/\r?\n/).entries()) {
     const line = raw.replace(/#.*/, "").trim();
     if (!line) continue;
     const cells = line.split(/[,;\t ]+/).filter(Boolean);
-    if (i === 0 && cells.some((c) => Number.isNaN(Number(c)))) continue; // a header
+    const header = first && cells.some((c) => Number.isNaN(Number(c)));
+    first = false;
+    if (header) continue;
     const nums = cells.map(Number);
     if (nums.length !== 4) return { message: `line ${i + 1}: 4 numbers (theta_l, phi_l, theta_v, phi_v), got ${cells.length}` };
     const bad = checkAngles(nums);
     if (bad) return { message: `line ${i + 1}: ${bad}` };
     out.push({ light: { theta: nums[0], phi: nums[1] }, view: { theta: nums[2], phi: nums[3] } });
+    where.push(`line ${i + 1}`);
   }
-  return enough(out);
+  return enough(out, where);
 }
 
 function checkAngles(nums: unknown[]): string | null {
@@ -139,8 +149,14 @@ function checkAngles(nums: unknown[]): string | null {
   return null;
 }
 
-function enough(out: Pair[]): { directions: Pair[] } | { message: string } {
+function enough(out: Pair[], where: string[]): { directions: Pair[]; where: string[] } | { message: string } {
   if (out.length < 2) return { message: `a list needs at least 2 (light, view) pairs, got ${out.length}` };
   if (out.length > 10000) return { message: `${out.length} pairs; at most 10,000 are allowed` };
-  return { directions: out };
+  return { directions: out, where };
+}
+
+/** The server's refusal of pair N of a list ("pair 4 (light ...) is unreachable ...") with the line or item
+ * the user wrote it on first: "line 9: pair 4 (...) ...". */
+export function placePair(message: string, where: string[]): string {
+  return message.replace(/^pair (\d+) /i, (all, n: string) => (where[Number(n) - 1] ? `${where[Number(n) - 1]}: pair ${n} ` : all));
 }

@@ -94,7 +94,8 @@ export interface paths {
         put?: never;
         /**
          * Cancel Job
-         * @description Cancel: a queued or paused job at once, a running one at the next sample boundary (samples kept).
+         * @description Cancel: a queued or paused job at once, a running one at the next sample boundary (samples kept); the
+         *     answer comes once the sample in flight is stored, or after 15 s.
          */
         post: operations["cancel_job_api_jobs__job_id__cancel_post"];
         delete?: never;
@@ -135,7 +136,8 @@ export interface paths {
         put?: never;
         /**
          * Pause Job
-         * @description Pause at the next sample boundary; the job keeps its rig until resumed or cancelled.
+         * @description Pause at the next sample boundary; the job keeps its rig until resumed or cancelled. The answer comes once
+         *     the sample in flight is stored (its scan "paused"), or after 15 s with `pausing` true (its scan "pausing").
          */
         post: operations["pause_job_api_jobs__job_id__pause_post"];
         delete?: never;
@@ -1156,6 +1158,12 @@ export interface components {
             notes: string;
             /** Operator */
             operator: string;
+            /**
+             * Pausing
+             * @description paused, but the sample in flight is still being taken (`done` grows by one; its scan says "pausing" until then)
+             * @default false
+             */
+            pausing: boolean;
             /**
              * Plan
              * @description the plan as submitted; an explicit list as {kind, count} (the list: GET /api/jobs/{id}/plan)

@@ -2,6 +2,7 @@
 // refuses is said so once and dropped from use: the dashboard then reads without a key where the server
 // lets anyone read.
 import { afterKeyCheck, api, ApiError, whenKeyRefused, type Me } from "./api";
+import { onStreamRefused } from "./connection.svelte";
 import { apiKey, setApiKey } from "./key";
 
 export const session = $state<{ me: Me | null; error: string | null; refused: string | null }>({
@@ -50,6 +51,9 @@ export function useKey(key: string): Promise<void> {
 }
 
 whenKeyRefused(() => void refreshSession());
+// a key revoked while the page is open: the server closes its live stream at once, and the session finds out
+// then (not at the next Submit): the forms turn off and the refusal is said once, in the banner
+onStreamRefused(() => void refreshSession());
 
 /** Why an action is not allowed (null when it is): shown as the disabled button's tooltip and in text. */
 export function denied(action: "submit" | "control" | "admin" | "read"): string | null {

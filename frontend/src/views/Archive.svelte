@@ -114,7 +114,7 @@
   function pick(id: number): void {
     picked = picked.includes(id) ? picked.filter((x) => x !== id) : [...picked, id].slice(-2);
   }
-  const STATUSES = ["queued", "running", "paused", "completed", "failed", "cancelled", "imported", "damaged"];
+  const STATUSES = ["queued", "running", "pausing", "paused", "completed", "failed", "cancelled", "imported", "damaged"];
 </script>
 
 <h1>Archive</h1>

@@ -2,7 +2,7 @@
   import { onMount } from "svelte";
   import { api, ApiError, type JobIn, type Rig, type Scan } from "../lib/api";
   import { fieldLabel, humanise, type FieldError } from "../lib/form";
-  import { checkN, duration, PAPER, parseDirections, planPoints, setDirections, type DirectionSpec } from "../lib/plan";
+  import { checkN, duration, PAPER, parseDirections, placePair, planPoints, setDirections, type DirectionSpec } from "../lib/plan";
   import { denied } from "../lib/session.svelte";
 
   let rigs = $state<Rig[]>([]);
@@ -177,8 +177,12 @@
 
   function refused(e: unknown): void {
     if (e instanceof ApiError && e.status === -1) return; // abandoned by the user
+    // a key refused (revoked meanwhile): the banner says so, once, and Submit turns off with the key dropped
+    if (e instanceof ApiError && e.status === 401) return void (server = null);
     const field = e instanceof ApiError ? e.field : null;
-    server = { field, message: humanise((e as Error).message, field), value: valueOf(field ?? "") };
+    let message = humanise((e as Error).message, field);
+    if (field === "plan.directions" && parsed && "where" in parsed) message = placePair(message, parsed.where); // its line
+    server = { field, message, value: valueOf(field ?? "") };
   }
 
   let timer: ReturnType<typeof setTimeout> | undefined;

@@ -5,7 +5,7 @@
   import { EventStream } from "../lib/events";
   import { calibrationText } from "../lib/calibration";
   import { Latest } from "../lib/latest";
-  import { applySample } from "../lib/live";
+  import { applySample, jobName, jobState } from "../lib/live";
   import { duration, moved } from "../lib/plan";
   import { denied } from "../lib/session.svelte";
 
@@ -66,7 +66,7 @@
   }
 
   function cancel(job: Job): Promise<void> {
-    if (!confirm(`Cancel job ${job.id} (${job.material})?${job.done ? " The samples taken so far are kept." : ""}`)) return Promise.resolve();
+    if (!confirm(`Cancel ${jobName(job)} (${job.material})?${job.done ? " The samples taken so far are kept." : ""}`)) return Promise.resolve();
     return act(`job-${job.id}`, "cancelling…", () => api.act(job.id, "cancel"));
   }
 
@@ -75,6 +75,7 @@
     return act(`job-${id}`, "moving…", () => api.reorder(rig, order));
   }
   const when = (iso: string) => clockTime(new Date(iso).getTime());
+  const upper = (s: string) => s.charAt(0).toUpperCase() + s.slice(1);
 </script>
 
 <h1>Rigs and queue</h1>
@@ -110,8 +111,9 @@
       </div>
       {#if denied("control")}<p class="muted">{denied("control")}</p>{/if}
       {#if job}
-        <h3>Job <a href={`#/job/${job.id}`}>{job.id}</a>: {job.material} <span class={`state ${job.state}`}>{job.state}</span></h3>
-        <progress max={job.n} value={job.done} aria-label={`job ${job.id}: samples taken`}></progress>
+        <h3 data-testid="rig-job"><a href={`#/job/${job.id}`}>{upper(jobName(job))}</a>{job.scan_id !== null ? ` (job ${job.id})` : ""}: {job.material}
+          <span class={`state ${jobState(job)}`}>{jobState(job)}</span></h3>
+        <progress max={job.n} value={job.done} aria-label={`${jobName(job)}: samples taken`}></progress>
         <p data-testid="progress">{job.done} / {job.n} samples{#if job.state === "running" && live && job.eta_s !== null}, <span class="nowrap">{duration(job.eta_s)}</span> to go
           (done near {clockTime(Date.now() + job.eta_s * 1000)}){/if}</p>
         {#if job.error}<p class="muted">{job.error}</p>{/if}
@@ -135,12 +137,12 @@
           {#each waiting(rig.name) as q, i (q.id)}
             {@const last = i === waiting(rig.name).length - 1}
             <tr data-testid="queued">
-              <td><a href={`#/job/${q.id}`}>{q.id}</a></td>
+              <td><a href={`#/job/${q.id}`}>{jobName(q)}</a></td>
               <td>{q.material}, n = {q.n}{q.priority ? `, priority ${q.priority}` : ""}</td>
               <td class="nowrap">{duration(q.eta_s)}</td>
               <td class="nowrap">
-                <button disabled={!!denied("control") || i === 0} aria-label={`run job ${q.id} earlier`} onclick={() => reorder(rig.name, q.id, -1)}>↑</button>
-                <button disabled={!!denied("control") || last} aria-label={`run job ${q.id} later`} onclick={() => reorder(rig.name, q.id, 1)}>↓</button>
+                <button disabled={!!denied("control") || i === 0} aria-label={`run ${jobName(q)} earlier`} onclick={() => reorder(rig.name, q.id, -1)}>↑</button>
+                <button disabled={!!denied("control") || last} aria-label={`run ${jobName(q)} later`} onclick={() => reorder(rig.name, q.id, 1)}>↓</button>
                 <button disabled={!!denied("control")} onclick={() => cancel(q)}>Cancel</button>
               </td>
             </tr>

@@ -6,6 +6,7 @@
   import { clockTime, connection, onReconnect } from "../lib/connection.svelte";
   import { EventStream } from "../lib/events";
   import { Latest } from "../lib/latest";
+  import { jobState } from "../lib/live";
   import { duration } from "../lib/plan";
   import { denied } from "../lib/session.svelte";
   import NotFound from "./NotFound.svelte";
@@ -20,6 +21,9 @@
   let error = $state<string | null>(null);
   let acting = $state<string | null>(null);
   let version = $state(0); // bumps with every stored sample: the scan view reloads
+  // what the scan view holds: the one sample count and archive status this page shows
+  let held = $state(0);
+  let status = $state<string | null>(null);
   let now = $state(Date.now());
   let stream: EventStream | null = null;
   const latest = new Latest(); // loads and actions answered out of order: the older answer is dropped
@@ -104,7 +108,14 @@
   const live = $derived(connection.state === "connected");
   const running = $derived(job?.state === "running");
   const stopped = $derived(rig !== null && (rig.state === "stopped" || rig.state === "error"));
-  const shown = $derived(job?.state ?? scan?.status ?? "");
+  // one state for the page: the job's (pausing while its pause waits for the sample in flight), unless the
+  // archive knows worse of the scan (damaged: an image lost after its row was written)
+  const archived = $derived(status ?? scan?.status ?? null);
+  const shown = $derived(
+    archived === "damaged" ? "damaged" : job ? (archived === "pausing" && job.state === "paused" ? "pausing" : jobState(job)) : (archived ?? ""),
+  );
+  // one sample count for the page: what its scan view holds (the images it shows), else the job's
+  const count = $derived(scan ? held : (job?.done ?? 0));
   const when = (d: Date | null) => (d ? `${d.toLocaleDateString()} ${clockTime(d.getTime())}` : "–");
 </script>
 
@@ -121,7 +132,8 @@
     <p class="muted">
       {#if scan && job}from <a href={`#/job/${job.id}`}>job {job.id}</a> on rig {job.rig} · {/if}
       {#if !scan && job}queued on rig {job.rig}; it gets a scan number when it starts ·{/if}
-      {#if job}{job.strategy}, n = {job.n}, by {job.operator || "–"}{:else if scan}{scan.strategy || "imported"}, {scan.operator || "–"}{/if}
+      {#if job}{job.strategy}, n = {job.n}, by {job.operator || "–"}{:else if scan}{scan.strategy || "imported"}, {scan.operator || "–"} ·
+        <span data-testid="scan-count">{count} samples</span>{/if}
     </p>
     {#if scan?.processing}
       <p class="muted" data-testid="processing">Camera mode: images rectified to {scan.processing.texels} × {scan.processing.texels}
@@ -130,8 +142,8 @@
     {/if}
     {#if job}
       <section class="card" aria-label="progress">
-        <progress max={job.n} value={job.done} data-testid="job-progress" aria-label="samples taken"></progress>
-        <p data-testid="job-done">{job.done} / {job.n} samples ({Math.round((100 * job.done) / job.n)} %)
+        <progress max={job.n} value={count} data-testid="job-progress" aria-label="samples taken"></progress>
+        <p data-testid="job-done">{count} / {job.n} samples ({Math.round((100 * count) / job.n)} %)
           {#if running && live && job.eta_s !== null}· about <span data-testid="eta" class="nowrap">{duration(job.eta_s)}</span> to go,
             done near {clockTime(now + job.eta_s * 1000)}{/if}
           {#if job.state === "queued" && job.queue_position !== null}· number {job.queue_position + 1} in the queue{/if}</p>
@@ -160,7 +172,7 @@
       </section>
     {/if}
     {#if scan}
-      <ScanView scanId={scan.id} {version} embedded />
+      <ScanView scanId={scan.id} {version} bind:held bind:status />
     {:else if job && job.state === "queued"}
       <p class="muted">Waiting for the rig.</p>
     {/if}

@@ -10,7 +10,14 @@
   import { stopOnLeave } from "../lib/leave";
   import { lastOrder, withNewer } from "../lib/live";
 
-  let { scanId, version = 0, embedded = false }: { scanId: number; version?: number; embedded?: boolean } = $props();
+  // `held` and `status`: what the page shows of the scan (its sample count and archive status), for the page
+  // around it to say once: one count and one state per page
+  let {
+    scanId,
+    version = 0,
+    held = $bindable(0),
+    status = $bindable(null),
+  }: { scanId: number; version?: number; held?: number; status?: string | null } = $props();
   let scan = $state<Scan | null>(null);
   let samples = $state<Sample[]>([]);
   let evaluation = $state<Evaluation | null>(null);
@@ -34,9 +41,10 @@
         again = false;
         try {
           // the samples the page holds of this scan grow by the newer ones alone (a 272-sample list is 105 kB)
-          const held = heldOf === scanId ? samples : [];
-          const [s, newer] = await Promise.all([api.scan(scanId), api.samples(scanId, held.length ? lastOrder(held) : undefined)]);
-          [scan, samples, heldOf] = [s, withNewer(held, newer), scanId];
+          const kept = heldOf === scanId ? samples : [];
+          const [s, newer] = await Promise.all([api.scan(scanId), api.samples(scanId, kept.length ? lastOrder(kept) : undefined)]);
+          [scan, samples, heldOf] = [s, withNewer(kept, newer), scanId];
+          [held, status] = [samples.length, s.status];
           error = null;
         } catch (e) {
           error = (e as Error).message;
@@ -129,13 +137,26 @@
     const planned = spec ? setDirections(spec) : [];
     const dirs = Array.isArray(planned) ? planned.map(([theta, phi]) => ({ theta, phi })) : [];
     const light = which === "lights";
-    const excluded = (jobPlan?.excluded ?? []).map((e) => (light ? e.light : e.view));
+    // a direction is unreachable only if every pair it is in is (ubo81 x ubo81: each light's light = view pair
+    // alone, so no light is); one with some pairs left out says how many on hover
+    const other = (scan?.plan as Record<string, unknown> | undefined)?.[light ? "views" : "lights"] as DirectionSpec | undefined;
+    const others = other ? setDirections(other) : [];
+    const partners = Array.isArray(others) ? others.length : 0;
+    const out = new Map<string, { theta: number; phi: number; reasons: string[] }>();
+    for (const e of jobPlan?.excluded ?? []) {
+      const d = light ? e.light : e.view;
+      const k = spot(d.theta, d.phi);
+      out.set(k, { ...d, reasons: [...(out.get(k)?.reasons ?? []), e.reason] });
+    }
+    const lost = [...out.values()].filter((d) => partners > 0 && d.reasons.length >= partners);
     const taken = samples.map((s) => (light ? { theta: s.theta_l, phi: s.phi_l } : { theta: s.theta_v, phi: s.phi_v }));
+    const left = (d: { theta: number; phi: number }) => out.get(spot(d.theta, d.phi))?.reasons.length ?? 0;
     return [
       { type: "scatter", mode: "markers", name: "planned", ...xy(dirs), marker: { size: 5, color: "#bbb" },
-        text: dirs.map((d) => `planned: theta ${d.theta}°, phi ${d.phi}°`), hoverinfo: "text" },
-      { type: "scatter", mode: "markers", name: "unreachable", ...xy(excluded), marker: { size: 7, color: "#999", symbol: "x" },
-        text: (jobPlan?.excluded ?? []).map((e) => e.reason), hoverinfo: "text" },
+        text: dirs.map((d) => `planned: theta ${d.theta}°, phi ${d.phi}°${left(d) ? ` (${left(d)} of its ${partners} pairs out of the rig's reach)` : ""}`),
+        hoverinfo: "text" },
+      { type: "scatter", mode: "markers", name: "unreachable", ...xy(lost), marker: { size: 7, color: "#999", symbol: "x" },
+        text: lost.map((d) => `no pair reachable: ${d.reasons[0]}`), hoverinfo: "text" },
       { type: "scatter", mode: "markers", name: "samples", ...xy(taken),
         customdata: samples.map((s) => s.order + 1),
         text: taken.map((d) => `theta ${d.theta}°, phi ${d.phi}°`),
@@ -143,6 +164,7 @@
         hovertemplate: "%{text}<br>sample %{customdata}<extra></extra>" },
     ];
   }
+  const spot = (theta: number, phi: number) => `${theta.toFixed(3)},${phi.toFixed(3)}`;
   // acquisition order as a colour scale with its legend, fixed to 1 .. n
   const orderScale = () => ({
     colorscale: "Viridis", cmin: 1, cmax: Math.max(2, scan?.n ?? samples.length),
@@ -236,7 +258,7 @@
   let rebuilt = $state<Reconstruction | null>(null);
   let rebuilding = $state(false);
   let rebuildMethod = $state<"auto" | "prior" | "interpolation">("auto");
-  const ended = $derived(!!scan && !["queued", "running", "paused"].includes(scan.status));
+  const ended = $derived(!!scan && !["queued", "running", "pausing", "paused"].includes(scan.status));
   $effect(() => {
     if (hemisphere && ended && reconstructed) api.reconstruction(scanId).then((r) => (rebuilt = r), () => (rebuilt = null));
   });
@@ -295,13 +317,11 @@
 {#if error}<p class="error">{error}</p>{/if}
 {#if scan}
   <section class="card">
-    {#if !embedded}<h2>Scan {scan.id}: {scan.material} <span class={`state ${scan.status}`} data-testid="scan-status">{scan.status}</span></h2>{/if}
-    <p class="muted" data-testid="scan-status-line">archive status <span class={`state ${scan.status}`} data-testid={embedded ? "scan-status" : undefined}>{scan.status}</span>
-      · {scan.samples} of n = {scan.n} samples{scan.rig ? ` · rig ${scan.rig}` : ""}
+    {#if scan.until != null || scan.tags.length}<p class="muted" data-testid="scan-status-line">
       {#if scan.until != null}
-        <span data-testid="quality"> · stops at an estimated sphere score of {scan.until}{#if latest}: {latest.sphere.toFixed(3)} after {latest.samples} samples ({latest.method}){#if latest.sphere >= scan.until}{#if latest.views_measured === false}, not stopping before every view of its layout has a sample{:else}, reached{/if}{/if}{:else}: no estimate yet (one after each batch of 16, from 20 samples){/if}</span>
+        <span data-testid="quality">Stops at an estimated sphere score of {scan.until}{#if latest}: {latest.sphere.toFixed(3)} after {latest.samples} samples ({latest.method}){#if latest.sphere >= scan.until}{#if latest.views_measured === false}, not stopping before every view of its layout has a sample{:else}, reached{/if}{/if}{:else}: no estimate yet (one after each batch of 16, from 20 samples){/if}</span>
       {/if}
-      {#if scan.tags.length}· tags {scan.tags.join(", ")}{/if}</p>
+      {#if scan.tags.length}{scan.until != null ? " · " : ""}Tags {scan.tags.join(", ")}{/if}</p>{/if}
     {#if editing}
       <form class="edit" onsubmit={(e) => { e.preventDefault(); saveEdit(); }}>
         <label>Notes <textarea rows="3" bind:value={editNotes} data-testid="edit-notes"></textarea></label>
@@ -336,7 +356,7 @@
   <div class="grid">
     {#if hemisphere}
       <section class="card">
-        <h2 class="h3">Lights (radius theta, angle phi; colour: acquisition order{jobPlan?.excluded.length ? `; x: ${jobPlan.excluded.length} pairs the rig cannot reach` : ""})</h2>
+        <h2 class="h3">Lights (radius theta, angle phi; colour: acquisition order{jobPlan?.excluded.length ? `; ${jobPlan.excluded.length} pairs out of the rig's reach, on hover; x: a direction none of whose pairs it reaches` : ""})</h2>
         <Plot testid="polar-lights" data={polar("lights")} layout={polarView} onpoint={picked("l")} />
         <h2 class="h3">Views</h2>
         <Plot testid="polar-views" data={polar("views")} layout={polarView} onpoint={picked("v")} />
@@ -388,7 +408,7 @@
   {#if hemisphere && ended}
     <section class="card" aria-label="the whole BTF">
       <h2 class="h3">The whole BTF</h2>
-      <p class="muted">Every pair of the plan from this scan's {scan.samples} samples, made on the server; the manifest says which pairs were measured.</p>
+      <p class="muted">Every pair of the plan from this scan's {samples.length} samples, made on the server; the manifest says which pairs were measured.</p>
       <div class="row">
         <label>Reconstructor
           <select data-testid="reconstruct-method" bind:value={rebuildMethod}>

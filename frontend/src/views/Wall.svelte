@@ -6,7 +6,7 @@
   import { clockTime, connection, onReconnect } from "../lib/connection.svelte";
   import { EventStream } from "../lib/events";
   import { Latest } from "../lib/latest";
-  import { applySample } from "../lib/live";
+  import { applySample, jobName, jobState } from "../lib/live";
   import { duration } from "../lib/plan";
   import { stopOnLeave } from "../lib/leave";
 
@@ -62,8 +62,8 @@
         {#if rig.message}<p class="warn">{rig.message}</p>{/if}
         {#if job}
           {@const active = job.state === "running" || job.state === "paused"}
-          <p>{active ? "" : "last: "}{job.scan_id !== null ? `scan ${job.scan_id}` : `job ${job.id}`} · {job.material}
-            <span class={`state ${job.state}`}>{job.state}</span></p>
+          <p data-testid="wall-job">{active ? "" : "last: "}{jobName(job)}{job.scan_id !== null ? ` (job ${job.id})` : ""} · {job.material}
+            <span class={`state ${jobState(job)}`}>{jobState(job)}</span></p>
           <progress max={job.n} value={job.done} aria-label={`${rig.name}: samples taken`}></progress>
           <p class="big" data-testid="wall-progress">{job.done} / {job.n}
             {#if job.state === "running" && live && job.eta_s !== null}· <span class="nowrap">{duration(job.eta_s)}</span> to go (near {clockTime(now + job.eta_s * 1000)}){/if}</p>
