@@ -240,6 +240,12 @@ await step("open it in the archive and download the cylinder PNG", async () => {
   await page.waitForFunction(() => document.querySelector('th[aria-sort="descending"] [data-testid="sort-material"]'));
   await page.getByTestId("filter-material").fill("green");
   await page.getByTestId("total").filter({ hasText: "1 scan(s)" }).waitFor();
+  await page.getByTestId("filter-rig").fill("SI"); // part of the rig's name, any case
+  await page.getByTestId("total").filter({ hasText: "1 scan(s)" }).waitFor();
+  await page.getByTestId("filter-rig").fill("tour");
+  await page.getByTestId("empty").waitFor();
+  await page.getByTestId("filter-rig").fill("");
+  await page.getByTestId("total").filter({ hasText: "1 scan(s)" }).waitFor();
   await shot("archive");
   await page.getByTestId("scans").locator("tbody tr").first().locator("td").nth(1).click(); // the row, not its link
   await page.getByTestId("job-state").filter({ hasText: "completed" }).waitFor();
@@ -349,9 +355,14 @@ await step("two scans of one material compared: placements overlaid, cylinders s
   for (const id of scans) await page.getByTestId(`pick-${id}`).check();
   await page.getByTestId("compare-link").click();
   await page.waitForURL(new RegExp(`#/compare\\?a=${scans[0]}&b=${scans[1]}`));
-  await page.getByTestId("compare-ref").fill(String(ref));
+  const scored = [];
+  const count = (q) => q.url().includes("/score?") && scored.push(q.url());
+  page.on("request", count);
+  await page.getByTestId("compare-ref").pressSequentially(String(ref)); // typed, a key at a time
   await page.keyboard.press("Enter");
   await page.getByTestId("compare-scores").waitFor({ timeout: 60000 });
+  page.off("request", count);
+  assert.equal(scored.length, 2, scored.join("\n")); // one comparison: one score of each scan (they were 6)
   compareUrl = page.url();
   for (const id of ["score-a", "score-b"]) {
     const v = Number(await page.getByTestId(id).textContent());
@@ -381,7 +392,7 @@ await step("submit a hemisphere scan through the form and watch both polar plots
   await page.getByTestId("job-state").filter({ hasText: "completed" }).waitFor({ timeout: 60000 });
   await page.getByTestId("job-done").filter({ hasText: "20 / 20 samples (100 %)" }).waitFor();
   for (const plot of ["polar-lights", "polar-views"]) {
-    await page.waitForFunction((id) => document.querySelectorAll(`[data-testid="${id}"] .scatterlayer .trace:nth-of-type(3) .points path`).length === 20, plot);
+    await page.waitForFunction((id) => document.querySelectorAll(`[data-testid="${id}"] .scatterlayer .trace:last-of-type .points path`).length === 20, plot);
     // 17 pairs the rig cannot reach, each light's light = view pair: no direction is unreachable (none is
     // marked x, where ubo81 x ubo81 marked all 81), and each says on hover that one of its 17 pairs is left out
     await page.waitForFunction((id) => document.querySelector(`[data-testid="${id}"]`).data?.[0].text.some((t) => t.includes("pairs out of")), plot);
@@ -391,6 +402,13 @@ await step("submit a hemisphere scan through the form and watch both polar plots
   }
   await page.getByRole("heading", { name: /17 pairs out of the rig's reach, on hover/ }).waitFor();
   await page.waitForFunction(() => document.querySelector('[data-testid="sphere"]')?.naturalWidth === 256);
+  // the sphere as a file, for the light chosen
+  await page.getByTestId("sphere-light").selectOption("70,0");
+  const [sphere] = await Promise.all([page.waitForEvent("download"), page.getByTestId("download-sphere-png").click()]);
+  assert.match(sphere.suggestedFilename(), /^scan\d{6}-sphere-70-0\.png$/);
+  await sphere.saveAs(join(work, "sphere.png"));
+  assert.deepEqual(pngSize(readFileSync(join(work, "sphere.png"))), { width: 512, height: 512 });
+  await page.getByTestId("sphere-light").selectOption("45,0");
   // the direction picker: a typed direction finds the nearest measured sample and shows it
   // through the browser's context, not node's fetch: a pooled keep-alive socket left here would be reused by
   // the next step's upload seconds later, just as the server closes it
@@ -708,17 +726,51 @@ await step("a key revoked while its page is open turns the form off at once (pri
   expected = null;
 });
 
-await step("no view scrolls sideways at 360 px", async () => {
+await step("no view scrolls sideways at 360 px, the keys and a busy rig's queue too; axis positions apart", async () => {
+  // an admin sees the list of keys; a rig with a scan running (its positions) and two waiting
+  await useKey(keys.admin);
+  await page.getByTestId("role").filter({ hasText: "role admin" }).waitFor();
+  const auth = { Authorization: `Bearer ${keys.admin}` };
+  const busy = [];
+  for (const material of ["green-resin", "stainless-steel-brushed-sample-7", "black-velvet"]) {
+    const r = await page.request.post(`${base}/api/jobs`, { data: { rig: "watch", material, n: 159, strategy: "uniform", plan: { start: -79, stop: 79, resolution: 1 } }, headers: auth });
+    busy.push((await r.json()).id);
+  }
   await page.setViewportSize({ width: 360, height: 800 });
-  const content = { "#/": "rig-sim", "#/wall": "wall-sim", "#/new": "material-mode", "#/archive": "scans", "#/keys": "key", [new URL(jobUrl).hash]: "viewer" };
+  await page.goto(`${base}/#/`);
+  await page.getByTestId("rig-watch").getByTestId("rig-job").waitFor();
+  assert.equal(await page.getByTestId("rig-watch").getByTestId("queued").count(), 2);
+  const axes = await page.getByTestId("rig-watch").getByTestId("position").textContent();
+  assert.match(axes.trim(), /^(\w+ -?\d+\.\d\d° )*\w+ -?\d+\.\d\d°$/, `axis positions run together: ${axes}`);
+  const content = { "#/": "rig-watch", "#/keys": "key-list", "#/wall": "wall-sim", "#/new": "material-mode", "#/archive": "scans", [new URL(jobUrl).hash]: "viewer" };
   for (const [hash, testid] of Object.entries(content)) {
     await page.goto(`${base}/${hash}`);
     await page.getByTestId(testid).first().waitFor(); // the view's content is in, not only its frame
     await page.waitForLoadState("networkidle");
     const [scroll, width] = await page.evaluate(() => [document.documentElement.scrollWidth, window.innerWidth]);
     assert.ok(scroll <= width, `${hash}: the page is ${scroll} px wide in a ${width} px window`);
+    if (hash === "#/keys" || hash === "#/") {
+      // nothing scrolls inside either: the list of keys and the queue fit the window
+      const inner = await page.evaluate(() => [...document.querySelectorAll(".table-wrap, table")].map((e) => [e.scrollWidth, e.clientWidth]));
+      for (const [w, c] of inner) assert.ok(w <= c + 1, `${hash}: a table ${w} px wide in ${c} px`);
+    }
   }
+  for (const id of busy) await page.request.post(`${base}/api/jobs/${id}/cancel`, { headers: auth });
+  await useKey(keys.operator);
+  await page.getByTestId("role").filter({ hasText: "role operator" }).waitFor();
+  await page.setViewportSize({ width: 360, height: 800 });
+  await page.goto(`${base}/${new URL(jobUrl).hash}`);
+  await page.getByTestId("viewer").waitFor();
   await shot("narrow-scan");
+  // the other end: the wall takes a 1920 px screen whole (it stopped at 1280 px), the other views keep a column
+  await page.setViewportSize({ width: 1920, height: 1080 });
+  await page.goto(`${base}/#/wall`);
+  await page.getByTestId("wall-sim").waitFor();
+  const wall = await page.getByTestId("wall").evaluate((e) => e.getBoundingClientRect().width);
+  assert.ok(wall >= 1880, `the wall is ${wall} px wide on a 1920 px screen`);
+  await page.goto(`${base}/#/archive`);
+  await page.getByTestId("scans").waitFor();
+  assert.equal(await page.locator("main").evaluate((e) => getComputedStyle(e).maxWidth), "1280px"); // a page's column
   await page.setViewportSize({ width: 1280, height: 900 });
 });
 
@@ -739,6 +791,25 @@ await step("axe finds no serious or critical violation in any view, light or dar
       });
       for (const v of result) found.push({ scheme, hash, ...v });
     }
+    // a hovered archive row (its tint under the status: completed was 4.42:1), one row of each status
+    await page.goto(`${base}/#/archive`);
+    await page.getByTestId("scans").waitFor();
+    await page.addScriptTag({ path: axe });
+    const rows = page.getByTestId("scans").locator("tbody tr");
+    const seen = new Set();
+    for (let i = 0; i < (await rows.count()); i++) {
+      const status = await rows.nth(i).locator("td.state").textContent();
+      if (seen.has(status)) continue;
+      seen.add(status);
+      await rows.nth(i).hover();
+      const result = await page.evaluate(async (n) => {
+        const row = document.querySelectorAll('[data-testid="scans"] tbody tr')[n];
+        const r = await globalThis.axe.run(row, { runOnly: ["color-contrast"] });
+        return r.violations.map((v) => ({ id: v.id, impact: v.impact, nodes: v.nodes.length, target: v.nodes[0]?.target?.join(" ") }));
+      }, i);
+      for (const v of result) found.push({ scheme, hash: `#/archive, a hovered ${status} row`, ...v });
+    }
+    assert.ok(seen.size >= 3, [...seen].join(", "));
   }
   await page.emulateMedia({ colorScheme: "light" });
   const bad = found.filter((v) => v.impact === "serious" || v.impact === "critical");
@@ -802,7 +873,9 @@ await step("the first load: the entry chunk is small and compressed, plotly come
     const measured = await p.evaluate(() => ({
       paint: performance.getEntriesByName("first-contentful-paint")[0].startTime,
       scripts: performance.getEntriesByType("resource").filter((r) => r.name.endsWith(".js"))
-        .map((r) => ({ name: r.name.split("/").pop(), sent: r.encodedBodySize, size: r.decodedBodySize })),
+        .map((r) => ({ name: r.name.split("/").pop(), sent: r.encodedBodySize, size: r.decodedBodySize, start: r.startTime })),
+      api: performance.getEntriesByType("resource").filter((r) => new URL(r.name).pathname.startsWith("/api/"))
+        .map((r) => ({ path: new URL(r.name).pathname, start: r.startTime, end: r.responseEnd })),
     }));
     await ctx.close();
     return measured;
@@ -819,6 +892,12 @@ await step("the first load: the entry chunk is small and compressed, plotly come
   const withPlot = await load(`/${new URL(jobUrl).hash}`, null, "placement"); // the first scan's page and its plot
   const plotly = withPlot.scripts.find((r) => r.name.startsWith("plotly"));
   assert.ok(plotly && plotly.sent < plotly.size, "the plot's view did not load plotly, or loaded it uncompressed");
+  // on a slow link the scan page asks for plotly at once, beside its first requests, not after a chain of them
+  const slowPlot = await load(`/${new URL(jobUrl).hash}`, fiveMbit, "placement");
+  const asked = slowPlot.scripts.find((r) => r.name.startsWith("plotly")).start;
+  const before = slowPlot.api.filter((r) => r.end <= asked).map((r) => r.path);
+  console.log(`     the scan page asks for plotly ${Math.round(asked)} ms after navigation (5 Mbit/s, 100 ms RTT), after ${before.length} API answers`);
+  assert.ok(before.filter((path) => !["/api/me", "/api/session"].includes(path)).length === 0, `plotly waited for ${before.join(", ")}`);
   const kB = (n) => `${(n / 1024).toFixed(1)} kB`;
   const numbers = {
     first_paint_loopback_ms: Math.round(median(loopback.map((l) => l.paint))),

@@ -96,7 +96,7 @@
   </span>
 </nav>
 {/if}
-<main id="main" tabindex="-1" class:stale>
+<main id="main" tabindex="-1" class:stale class:full={route?.view === "wall"}>
   {#if session.refused}
     <p class="banner error" data-testid="key-refused">{session.refused}
       {session.me?.can.read ? "You are reading without a key; " : "This server needs a key even to read; "}

@@ -156,6 +156,9 @@ def test_the_archive_lists_filters_searches_and_pages(api: Api) -> None:
     assert listed("tag=b") == [ids[2], ids[1]]
     assert listed("q=GLOSS") == [ids[2]]
     assert listed("rig=sim&status=completed&limit=1&offset=1") == [ids[1]]
+    assert listed("rig=SI") == ids[::-1]  # part of the rig's name, any case, as the material
+    assert listed("rig=%25") == []
+    assert listed("rig=other") == []
     page = api.client.get("/api/scans?limit=2", headers=viewer).json()
     assert (page["total"], page["limit"], len(page["items"])) == (3, 2, 2)
     assert listed("since=2999-01-01T00:00:00Z") == []

@@ -138,3 +138,19 @@ def test_a_busy_driver_is_asked_again_and_named_when_it_stays_busy(loop: Any) ->
     finally:
         loop.run_until_complete(stage.close())
         sim.close()
+
+
+def test_a_port_another_program_holds_is_refused_with_the_reason(loop: Any) -> None:
+    """RTU on a serial line: pymodbus opens it exclusively; a second opener is told why it cannot have it."""
+    sim = AzSimulator(time_scale=0.0)
+    port = sim.serve_pty()
+    first, second = (AzStage(port, timeout=0.5, retries=0, parity="N") for _ in range(2))  # a pty: no even parity
+    try:
+        assert loop.run_until_complete(first.position()) == Axes()
+        with pytest.raises(ConnectionLost, match=f"AZ drivers at {port}: cannot open the port .*exclusively lock"):
+            loop.run_until_complete(second.position())
+        assert loop.run_until_complete(first.position()) == Axes()  # the first goes on
+    finally:
+        loop.run_until_complete(first.close())
+        loop.run_until_complete(second.close())
+        sim.close()

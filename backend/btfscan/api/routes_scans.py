@@ -80,7 +80,7 @@ def list_scans(
     session: Db,
     material: Annotated[str | None, Query(description="part of the material's name (any case)", max_length=200)] = None,
     tag: str | None = None,
-    rig: str | None = None,
+    rig: Annotated[str | None, Query(description="part of the rig's name (any case)", max_length=200)] = None,
     status: str | None = None,
     since: Annotated[IsoTime | None, Query(description="created at or after (ISO 8601)")] = None,
     until: Annotated[IsoTime | None, Query(description="created before (ISO 8601)")] = None,
@@ -99,7 +99,7 @@ def list_scans(
     if tag:
         where.append(cast(Scan.tags, String).like(_like(json.dumps(tag)), escape="\\"))
     if rig:
-        where.append(Scan.rig == rig)
+        where.append(func.lower(Scan.rig).like(_like(rig.lower()), escape="\\"))
     if status:
         where.append(Scan.status == status)
     if since:

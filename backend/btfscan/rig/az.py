@@ -17,6 +17,7 @@ from functools import partial
 from typing import Any
 from urllib.parse import urlparse
 
+import serial
 from pymodbus import FramerType
 from pymodbus.client import AsyncModbusSerialClient, AsyncModbusTcpClient
 from pymodbus.exceptions import ModbusException
@@ -154,8 +155,19 @@ class AzStage:
                 self._client.close()
             self._client, self._loop = self._open(), loop
         if not self._client.connected and not await self._client.connect():
-            raise ConnectionLost(f"AZ drivers at {self.url}: cannot connect")
+            raise ConnectionLost(f"AZ drivers at {self.url}: {self._why_not()}")
         return self._client
+
+    def _why_not(self) -> str:
+        """Why the client could not connect, in words: pymodbus only logs it. A serial port is opened as pymodbus
+        does (exclusively) to hear the reason: held by another program, missing, not permitted."""
+        if urlparse(self.url).scheme in FRAMINGS:
+            return "cannot connect"
+        try:
+            serial.serial_for_url(self.url, exclusive=True).close()
+        except (serial.SerialException, OSError, ValueError) as e:
+            return f"cannot open the port ({e})"
+        return "cannot connect"
 
     # -- the Stage protocol ------------------------------------------------------------------------------
     async def home(self) -> None:

@@ -4,6 +4,11 @@
   let loading: Promise<typeof import("plotly.js-basic-dist-min").default> | null = null;
   export type Clicked = { x?: number; y?: number; customdata?: unknown };
   const plotly = () => (loading ??= import("plotly.js-basic-dist-min").then((m) => m.default));
+  /** Start fetching plotly now: a view that will draw a plot once its data is in (the scan page: a job, its scan,
+   *  its samples, one after the other) does not wait for them to ask for it. */
+  export function preloadPlotly(): void {
+    void plotly();
+  }
 </script>
 
 <script lang="ts">

@@ -123,7 +123,7 @@
     <label>Search <input data-testid="search" value={f.q} oninput={(e) => filter("q", e.currentTarget.value)} placeholder="in material, notes, tags" /></label>
     <label>Material <input data-testid="filter-material" value={f.material} oninput={(e) => filter("material", e.currentTarget.value)} placeholder="part of the name" /></label>
     <label>Tag <input value={f.tag} oninput={(e) => filter("tag", e.currentTarget.value)} /></label>
-    <label>Rig <input value={f.rig} size="8" oninput={(e) => filter("rig", e.currentTarget.value)} /></label>
+    <label>Rig <input value={f.rig} size="8" oninput={(e) => filter("rig", e.currentTarget.value)} placeholder="part of it" data-testid="filter-rig" /></label>
     <label>Status
       <select value={f.status} onchange={(e) => filter("status", e.currentTarget.value)} data-testid="filter-status">
         <option value="">any</option>

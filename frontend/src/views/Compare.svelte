@@ -1,7 +1,9 @@
 <script lang="ts">
   // Two scans side by side (e.g. adaptive and uniform of one material): their placements on one plot, their
   // cylinders next to each other, and, given a dense scan of the material, how well each stands in for it.
+  import { onMount } from "svelte";
   import { api, fileUrl, type Sample, type Scan } from "../lib/api";
+  import { Latest } from "../lib/latest";
   import Plot from "../lib/Plot.svelte";
   import { stopOnLeave } from "../lib/leave";
 
@@ -20,32 +22,38 @@
     return { scan, samples };
   }
 
+  // one comparison per Compare (or per address it was opened with), not one per keystroke in the fields: a
+  // score is a render of both cylinders on the server; an answer to an older Compare is dropped
+  const latest = new Latest();
   async function load(): Promise<void> {
-    const q = new URLSearchParams(Object.entries(ids).filter(([, v]) => v));
+    const ticket = latest.ticket();
+    const wanted = { ...ids };
+    const q = new URLSearchParams(Object.entries(wanted).filter(([, v]) => v));
     history.replaceState(null, "", `#/compare${q.size ? `?${q}` : ""}`);
     error = null;
     scores = null;
+    let sides: [Side, Side];
     try {
-      [a, b] = await Promise.all([side(ids.a), side(ids.b)]);
+      sides = await Promise.all([side(wanted.a), side(wanted.b)]);
     } catch (e) {
-      error = (e as Error).message;
+      if (latest.fresh(ticket)) error = (e as Error).message;
       return;
     }
-    if (a && b && /^\d+$/.test(ids.ref)) {
+    if (!latest.fresh(ticket)) return;
+    [a, b] = sides;
+    if (a && b && /^\d+$/.test(wanted.ref)) {
       scoring = true;
       try {
-        const [sa, sb] = await Promise.all([api.score(a.scan.id, Number(ids.ref)), api.score(b.scan.id, Number(ids.ref))]);
-        scores = { a: sa.ssim, b: sb.ssim, flipA: sa.flip ?? null, flipB: sb.flip ?? null };
+        const [sa, sb] = await Promise.all([api.score(a.scan.id, Number(wanted.ref)), api.score(b.scan.id, Number(wanted.ref))]);
+        if (latest.fresh(ticket)) scores = { a: sa.ssim, b: sb.ssim, flipA: sa.flip ?? null, flipB: sb.flip ?? null };
       } catch (e) {
-        error = `scores: ${(e as Error).message}`;
+        if (latest.fresh(ticket)) error = `scores: ${(e as Error).message}`;
       } finally {
-        scoring = false;
+        if (latest.fresh(ticket)) scoring = false;
       }
     }
   }
-  $effect(() => {
-    load();
-  });
+  onMount(() => void load());
 
   const inPlane = (s: Side) => (s?.scan.plan as { kind?: string } | undefined)?.kind === "in-plane";
   const trace = (s: Side, name: string, symbol: string) => {

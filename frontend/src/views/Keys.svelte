@@ -53,8 +53,10 @@
       error = (e as Error).message;
     }
   }
-  const when = (iso: string | null) => (iso ? `${new Date(iso).toLocaleDateString()} ${clockTime(new Date(iso).getTime())}` : "–");
 </script>
+
+<!-- a time as date and clock, each whole, wrapping between them on a narrow screen (the table fits 360 px) -->
+{#snippet at(iso: string)}<span class="nowrap">{new Date(iso).toLocaleDateString()}</span> <span class="nowrap">{clockTime(new Date(iso).getTime())}</span>{/snippet}
 
 <h1>Keys</h1>
 <section class="card">
@@ -105,11 +107,12 @@
     {/if}
     <div class="table-wrap">
       <table data-testid="key-list">
-        <thead><tr><th scope="col">Name</th><th scope="col">Role</th><th scope="col">Made</th><th scope="col">Revoked</th><th scope="col"><span class="visually-hidden">actions</span></th></tr></thead>
+        <thead><tr><th scope="col">Name</th><th scope="col">Role</th><th scope="col">Made (revoked)</th><th scope="col"><span class="visually-hidden">actions</span></th></tr></thead>
         <tbody>
           {#each rows as r (r.id)}
             <tr class:muted={!!r.revoked_at}>
-              <td>{r.name}</td><td>{r.role}</td><td class="nowrap">{when(r.created_at)}</td><td class="nowrap">{when(r.revoked_at)}</td>
+              <td class="name">{r.name}</td><td>{r.role}</td>
+              <td>{@render at(r.created_at)}{#if r.revoked_at}<br />revoked {@render at(r.revoked_at)}{/if}</td>
               <td>{#if !r.revoked_at}<button class="small" onclick={() => revoke(r)} aria-label={`revoke ${r.name}`}>Revoke</button>{/if}</td>
             </tr>
           {/each}

@@ -93,8 +93,8 @@
           {calibrationText(rig.name, rig.camera, rig.calibration)}</p>
       {/if}
       {#if rig.position}
-        <p data-testid="position">
-          {#each Object.entries(rig.position) as [axis, deg] (axis)}<span class="nowrap">{axis} {deg.toFixed(2)}°</span> {/each}
+        <p data-testid="position" class="axes" aria-label="axis positions">
+          {#each Object.entries(rig.position) as [axis, deg] (axis)}<span class="nowrap">{axis} {deg.toFixed(2)}°</span>{" "}{/each}
         </p>
       {/if}
       <div class="row">

@@ -9,6 +9,7 @@
   import { jobState } from "../lib/live";
   import { duration } from "../lib/plan";
   import { denied } from "../lib/session.svelte";
+  import { preloadPlotly } from "../lib/Plot.svelte";
   import NotFound from "./NotFound.svelte";
   import ScanView from "./ScanView.svelte";
 
@@ -71,6 +72,7 @@
   }
 
   onMount(() => {
+    preloadPlotly(); // every scan page draws a plot: fetched beside the job and scan, not after them
     load();
     const timer = setInterval(() => (now = Date.now()), 1000);
     const off = onReconnect(() => {

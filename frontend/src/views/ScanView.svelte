@@ -402,6 +402,12 @@
             <option value="70,0">grazing (70°)</option>
           </select></label>
         <img {@attach stopOnLeave} class="preview" alt="sphere preview" data-testid="sphere" src={fileUrl(`/api/scans/${scan.id}/sphere.png`, { light: sphereLight, n: previewN })} onload={previewDone} onerror={previewDone} />
+        <p class="row">
+          <a href={fileUrl(`/api/scans/${scan.id}/sphere.png`, { light: sphereLight, size: 512 })} download={`scan${String(scan.id).padStart(6, "0")}-sphere-${sphereLight.replace(",", "-")}.png`}
+            data-testid="download-sphere-png">sphere, this light (PNG, 512 px)</a>
+          <a href={fileUrl(`/api/scans/${scan.id}/sphere.exr`, { light: sphereLight, size: 512 })} download
+            data-testid="download-sphere-exr">sphere (EXR, linear)</a>
+        </p>
       {/if}
     </section>
   </div>
