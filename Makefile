@@ -124,6 +124,7 @@ bench: setup postgres
 	$(BIN)/python bench/reconstruction.py
 	$(BIN)/python bench/camera.py --json bench/results/camera.json
 	$(BIN)/python bench/server.py
+	$(BIN)/python bench/durations.py
 	$(BIN)/python bench/soak.py
 	$(BIN)/python bench/soak.py --postgres $(POSTGRES_ADMIN)
 

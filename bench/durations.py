@@ -5,7 +5,7 @@ export of a 328-sample hemisphere scan (full floats, half floats, JPEG), and a s
 Prints numbers (bench/results/durations.txt); nothing asserted. Each is run as a lab runs it: the commands
 as processes of their own, the export through the library the server calls.
 
-.venv/bin/python bench/durations.py [--size 512] [--sphere-size 64] [--material black-velvet]
+.venv/bin/python bench/durations.py [--size 512] [--hemisphere-sizes 64,256] [--sphere-sizes 64,256]
 """
 
 from __future__ import annotations
@@ -55,7 +55,7 @@ def main() -> None:
     p.add_argument("--material", default="black-velvet")
     p.add_argument("--size", type=int, default=512, help="the dense in-plane scan's images (simulate's default)")
     p.add_argument("--hemisphere-sizes", default="64,256", help="the 328-sample scan's image sizes to export")
-    p.add_argument("--sphere-size", type=int, default=64, help="the hemisphere scan previewed")
+    p.add_argument("--sphere-sizes", default="64,256", help="the hemisphere scans previewed, their image sizes")
     a = p.parse_args()
     with recorded("durations"), tempfile.TemporaryDirectory() as tmp:
         work = Path(tmp)
@@ -81,27 +81,30 @@ def main() -> None:
                 sizes.append(f"{kind} {out.tell() / 2**20:.1f} MB in {time.perf_counter() - start:.1f} s")
             print(f"Bonn export of 328 samples at {size} px: " + ", ".join(sizes))
 
-        scan = work / f"hemisphere{a.sphere_size}"
-        if not scan.exists():
-            m = Material("random:1000", a.sphere_size)
-            write_dataset(scan, "random:1000", [(*plan.pairs[k], m.render(*plan.pairs[k])) for k in chosen], plan)
-        # the scan's page on a real server: the first sphere (its work process started, the reconstructor chosen
-        # by cross-validation), the same again (from the cache), then another light (the same samples)
-        with bench_server("sqlite", 0) as (base, key):
-            env = {"BTFSCAN_SERVER": base, "BTFSCAN_KEY": key}
-            scan_id = subprocess.run(
-                [str(BTFSCAN), "import", str(scan), "-q"], check=True, capture_output=True, text=True, env=env
-            ).stdout.strip()
-            for what, light in (("first", "45,0"), ("the same again", "45,0"), ("another light", "70,0")):
-                start = time.perf_counter()
-                auth = {"Authorization": f"Bearer {key}"}
-                url = f"{base}/api/scans/{scan_id}/sphere.png"
-                r = httpx.get(url, params={"light": light}, headers=auth, timeout=600)
-                r.raise_for_status()
-                print(
-                    f"sphere preview of a 328-sample scan at {a.sphere_size} px on the server, {what} ({light}): "
-                    f"{time.perf_counter() - start:.1f} s"
-                )
+        # the scan's page on a real server: the first sphere (its work process started, the samples read, the
+        # reconstructor chosen by cross-validation), the same again (from the cache), then another light
+        for size in (int(s) for s in a.sphere_sizes.split(",")):
+            scan = work / f"hemisphere{size}"
+            if not scan.exists():
+                m = Material("random:1000", size)
+                write_dataset(scan, "random:1000", [(*plan.pairs[k], m.render(*plan.pairs[k])) for k in chosen], plan)
+            previews(scan, size)
+
+
+def previews(scan: Path, size: int) -> None:
+    """The sphere previews of the dataset `scan`, imported into a fresh server: their times, printed."""
+    with bench_server("sqlite", 0) as (base, key):
+        env = {"BTFSCAN_SERVER": base, "BTFSCAN_KEY": key}
+        scan_id = subprocess.run(
+            [str(BTFSCAN), "import", str(scan), "-q"], check=True, capture_output=True, text=True, env=env
+        ).stdout.strip()
+        for what, light in (("first", "45,0"), ("the same again", "45,0"), ("another light", "70,0")):
+            start = time.perf_counter()
+            auth = {"Authorization": f"Bearer {key}"}
+            url = f"{base}/api/scans/{scan_id}/sphere.png"
+            httpx.get(url, params={"light": light}, headers=auth, timeout=600).raise_for_status()
+            took = time.perf_counter() - start
+            print(f"sphere preview, 328 samples of {size} px, on the server: {what} ({light}) {took:.1f} s")
 
 
 if __name__ == "__main__":

@@ -21,7 +21,6 @@ from typing import Annotated, Any, Literal
 from fastapi import APIRouter, Depends, FastAPI, Request, WebSocket, WebSocketDisconnect
 from fastapi.openapi.utils import get_openapi
 from fastapi.responses import FileResponse, HTMLResponse, Response
-from fastapi.security import HTTPAuthorizationCredentials
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 from sqlalchemy import select
 from sqlalchemy.orm import sessionmaker
@@ -49,11 +48,10 @@ from btfscan.api.deps import (
     ServerState,
     State,
     api_routes,
-    bearer,
     check,
-    header_key,
     identify,
     install_error_handlers,
+    presented_key,
     principal,
     query_key,
     roles,
@@ -227,13 +225,11 @@ def _core_router() -> APIRouter:
         response: Response,
         state: State,
         who: Annotated[Principal, Depends(principal)],
-        credentials: Annotated[HTTPAuthorizationCredentials | None, Depends(bearer)],
-        key: Annotated[str | None, Depends(header_key)],
+        presented: Annotated[str | None, Depends(presented_key)],
     ) -> MeOut:
         """A browser's session (any valid key, in a header): the key kept in a cookie that the browser sends with
         its reads under /api (images, downloads), so that no address carries it. HttpOnly (no script reads it),
         SameSite=Strict, Secure over HTTPS, ends with the browser; writes still need the key in a header."""
-        presented = credentials.credentials if credentials else key
         if who.role is None or presented is None:
             raise ApiError(401, "a session needs a key (send it as `Authorization: Bearer KEY`)")
         secure = request.url.scheme == "https"  # behind a TLS proxy: uvicorn's --proxy-headers tells it

@@ -215,12 +215,15 @@ def query_key(query_string: bytes) -> str | None:
     return None
 
 
-def principal(
-    request: Request,
+def presented_key(
     credentials: Annotated[HTTPAuthorizationCredentials | None, Depends(bearer)],
     key: Annotated[str | None, Depends(header_key)],
-) -> Principal:
-    presented = credentials.credentials if credentials else key
+) -> str | None:
+    """The key a request carries in a header (`Authorization: Bearer KEY` or `X-API-Key`), if any."""
+    return credentials.credentials if credentials else key
+
+
+def principal(request: Request, presented: Annotated[str | None, Depends(presented_key)]) -> Principal:
     if presented is None and request.method in ("GET", "HEAD"):  # an image or a link sends no header; reads only
         presented = query_key(request.scope.get("query_string", b""))
         if presented is None:

@@ -85,7 +85,8 @@ class Offload:
         settles the flag itself once it has handed the work over (`_hand`)."""
         with self._lock:
             self._taken[kind] -= 1
-        self._flags[slot] = 1
+        if submitted is None or not submitted.done():  # work that ended has nothing to stop
+            self._flags[slot] = 1
         with handover.lock:
             handover.abandoned = True
             if not handover.ended:

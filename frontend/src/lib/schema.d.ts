@@ -4091,6 +4091,7 @@ export interface operations {
                 /** @description part of the material's name (any case) */
                 material?: string | null;
                 tag?: string | null;
+                /** @description part of the rig's name (any case) */
                 rig?: string | null;
                 status?: string | null;
                 /** @description created at or after (ISO 8601) */
