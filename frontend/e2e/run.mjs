@@ -576,13 +576,29 @@ await step("the form says what is wrong next to the field, in words, and the ser
   assert.equal(await page.getByTestId("error-n").count(), 0);
   expected = /status of 422/; // the browser logs the refused estimate
   await page.getByTestId("offset").fill("-3"); // only the server's kinematics know this one
-  await page.getByTestId("error-plan").filter({ hasText: "must stay 5 deg from the camera" }).waitFor();
-  const text = await page.getByTestId("error-plan").textContent();
+  // at the light offset, whose fault it is (it was said under Plan)
+  await page.getByTestId("error-plan.light_offset").filter({ hasText: "must stay 5 deg from the camera" }).waitFor();
+  assert.equal(await page.getByTestId("error-plan").count(), 0);
+  const text = await page.getByTestId("error-plan.light_offset").textContent();
   assert.ok(!/plan[.:]|\{'/.test(text), `the reason shows an API path or a Python literal: ${text}`);
   await shot("invalid-scan");
   await page.getByTestId("offset").fill("-10");
   await page.getByTestId("estimate").waitFor();
-  assert.equal(await page.getByTestId("error-plan").count(), 0);
+  assert.equal(await page.getByTestId("error-plan.light_offset").count(), 0);
+  await page.getByTestId("offset").fill("-70"); // the light below the horizon (at t = -30: -100): the form's own check, there too
+  await page.getByTestId("error-plan.light_offset").filter({ hasText: "puts the light below the horizon at the path's start" }).waitFor();
+  await page.getByTestId("offset").fill("-10");
+  // pasted pairs: comments before the header are fine; an unreachable pair is named by the line it is on
+  await page.getByTestId("plan-kind").selectOption("directions");
+  const pairs = "# from the rig PC, 2026-12-18\n\ntheta_l,phi_l,theta_v,phi_v\n30,0,10,0\n40,0,20,0\n";
+  await page.getByTestId("directions").fill(pairs);
+  await page.getByTestId("n").fill("2");
+  await page.getByTestId("estimate").waitFor();
+  assert.equal(await page.getByTestId("error-plan.directions").count(), 0);
+  await page.getByTestId("directions").fill(`${pairs}30,0,30,0\n`); // light = view: the light arm would hide the camera
+  await page.getByTestId("error-plan.directions").filter({ hasText: "line 6: pair 3 (light theta 30, phi 0; view theta 30, phi 0) is unreachable on rig sim" }).waitFor();
+  assert.ok(!/t = /.test(await page.getByTestId("error-plan.directions").textContent()), "named as a path's t");
+  await page.getByTestId("plan-kind").selectOption("in-plane");
   expected = null;
 });
 

@@ -105,7 +105,7 @@ def test_a_number_json_cannot_hold_is_refused(idle_api: Api) -> None:
         ({"n": 40}, "n", "n: 40 is not allowed; between 1 and 31 (the points of this plan)"),
         ({"n": 0}, "n", "n: Input should be greater than or equal to 1 (got 0)"),
         ({"rig": "other"}, "rig", "rig: 'other' is not allowed; the name of a configured rig: sim"),
-        ({"plan": {**PLAN, "light_offset": -3}}, "plan", "must stay 5 deg from the camera"),
+        ({"plan": {**PLAN, "light_offset": -3}}, "plan.light_offset", "must stay 5 deg from the camera"),
         (
             {"plan": {**PLAN, "kind": "sphere"}},
             "plan",

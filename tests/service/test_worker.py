@@ -79,7 +79,7 @@ def new_job(sessions: sessionmaker[Session], n: int = 8, priority: int = 0, stra
         ({"n": 0}, "n", "between 1 and 31"),
         ({"n": 32}, "n", "between 1 and 31"),
         ({"plan": {"kind": "in-plane", "start": -30, "stop": 30, "resolution": 7}}, "plan", "whole number"),
-        ({"plan": InPlanePath(-30, 30, 2, -3).to_json()}, "plan", "must stay 5 deg from the camera"),
+        ({"plan": InPlanePath(-30, 30, 2, -3).to_json()}, "plan.light_offset", "must stay 5 deg from the camera"),
         ({"rig": "other"}, "rig", "the name of a configured rig"),
         *(
             ({"material": name}, "material", "SEED of random:SEED must be a whole number 0..4294967295")
