@@ -19,13 +19,12 @@ import time
 from pathlib import Path
 
 import httpx
-import numpy as np
 
 from btfscan.dataset import load_dataset, write_dataset
 from btfscan.hemisphere import HemispherePlan
 from btfscan.materials import Material
-from btfscan.sampling import sampler_for
 from btfscan.ubo import IMAGE_KINDS, export_ubo
+from reconstruction import uniform  # bench/reconstruction.py: the same 328 pairs it reconstructs
 from record import recorded  # bench/record.py: the script's own folder is on sys.path
 from server import bench_server  # bench/server.py: a real server on a scratch database
 
@@ -37,17 +36,6 @@ def run(*args: str) -> tuple[float, str]:
     start = time.perf_counter()
     done = subprocess.run([str(BTFSCAN), *args], check=True, capture_output=True, text=True)
     return time.perf_counter() - start, done.stderr
-
-
-def uniform(plan: HemispherePlan, n: int) -> list[int]:
-    """The uniform strategy's n positions (it places by geometry alone)."""
-    sampler = sampler_for("uniform", plan, n)
-    blank = np.zeros((4, 4, 3), np.float32)
-    out = []
-    while (point := sampler.ask()) is not None:
-        sampler.tell(point, blank)
-        out.append(point[0])
-    return out
 
 
 def main() -> None:
