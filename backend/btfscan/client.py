@@ -105,7 +105,8 @@ class Client:
         return cast(dict[str, Any], self._call("GET", f"/api/jobs/{job_id}"))
 
     def act(self, job_id: int, action: str) -> dict[str, Any]:
-        """`action` the job: "cancel", "pause" or "resume"; the job after it."""
+        """`action` the job: "cancel", "pause" or "resume"; the job after it (a running job's pause or cancel
+        answers once its sample in flight is stored, up to 15 s; `pausing` true if it is not yet)."""
         return cast(dict[str, Any], self._call("POST", f"/api/jobs/{job_id}/{action}"))
 
     # rigs
