@@ -31,10 +31,11 @@ CAMERA = np.array([1.0, 0.0, 0.0])
 class Unreachable(ValueError):
     """A pair of directions the rig cannot produce; says which limit and by how much."""
 
-    def __init__(self, axis: str, message: str, excess_deg: float) -> None:
+    def __init__(self, axis: str, message: str, excess_deg: float, near_camera: bool = False) -> None:
         super().__init__(message)
         self.axis = axis
         self.excess_deg = excess_deg
+        self.near_camera = near_camera  # the light arm too close to the camera (not an axis limit)
 
 
 @dataclass(frozen=True)
@@ -121,6 +122,7 @@ class Kinematics:
                 f"the light arm would be {gap:.3f} deg from the camera; it must stay {self.min_light_to_camera:g} deg "
                 f"away (short by {self.min_light_to_camera - gap:.3f} deg)",
                 self.min_light_to_camera - gap,
+                near_camera=True,
             )
         return None
 
@@ -148,6 +150,7 @@ class Kinematics:
                 f"light and view are {gap:.3f} deg apart; the light arm must stay {self.min_light_to_camera:g} deg "
                 f"from the camera (short by {self.min_light_to_camera - gap:.3f} deg)",
                 self.min_light_to_camera - gap,
+                near_camera=True,
             )
         candidates: list[Axes] = []
         failures: list[Unreachable] = []

@@ -114,7 +114,7 @@ def validate(request: JobRequest, kinematics: Kinematics) -> Plan:
                     f"view theta {view.theta:g}, phi {view.phi:g})"
                 )
                 raise JobInvalid("plan.directions", [], f"{where} is unreachable on rig {request.rig}: {problem}")
-            if isinstance(path, InPlanePath) and "from the camera" in str(problem):  # light and view: the offset apart
+            if isinstance(path, InPlanePath) and problem.near_camera:  # light and view are the offset apart
                 raise JobInvalid("plan.light_offset", path.light_offset, f"on rig {request.rig}, {problem}")
             raise JobInvalid("plan", request.plan, f"t = {t:g} is unreachable on rig {request.rig}: {problem}")
     if request.until is not None:
