@@ -116,16 +116,33 @@ const docShot = (name) => page.screenshot({ path: join(results, "docs", `${name}
 let failed = false;
 let current = ""; // the step running, for the console errors it causes
 
-async function step(name, fn) {
+// a step that has not ended after `limit` ms fails (what it still waits for is left to fail on its own): a wait
+// that can never end, behind a step that failed, does not hold up the run until CI gives up on it
+async function step(name, fn, limit = 240000) {
   const started = performance.now();
   current = name;
+  let timer;
   try {
-    await fn();
+    const running = fn();
+    running.catch(() => {}); // after the limit, its own failure is no one's
+    const late = new Promise((_, fail) => (timer = setTimeout(() => fail(new Error(`not done after ${limit / 1000} s`)), limit)));
+    await Promise.race([running, late]);
     console.log(`ok   ${name} (${((performance.now() - started) / 1000).toFixed(1)} s)`);
   } catch (e) {
     failed = true;
     console.log(`FAIL ${name}\n${e.stack ?? e}`);
     await shot(`failed-${name.replace(/\W+/g, "-")}`).catch(() => {});
+  } finally {
+    clearTimeout(timer);
+  }
+}
+
+/** Ask `read()` every `every` ms until `done(answer)`; the last answer, or a failure naming `what` after `ms`. */
+async function until(read, done, what, ms = 60000, every = 200) {
+  for (const end = performance.now() + ms; ; await new Promise((w) => setTimeout(w, every))) {
+    const answer = await read();
+    if (done(answer)) return answer;
+    assert.ok(performance.now() < end, `${what}: not so after ${ms / 1000} s (${JSON.stringify(answer).slice(0, 300)})`);
   }
 }
 
@@ -282,53 +299,59 @@ await step("a dense scan imported into the archive shows the strategy comparison
 });
 
 await step("an emergency stop pauses the job with its message; after a reset and Resume the message is gone", async () => {
-  // 2,000 samples of ubo81 x ubo81: long enough at time scale 0 to be stopped while it runs; cancelled after
+  // 2,000 samples of ubo81 x ubo81 on the rig at a fiftieth of real motion: minutes, however long the sphere
+  // below takes to render (at time scale 0 the job could end first on a loaded machine); cancelled after
   const auth = { Authorization: `Bearer ${keys.operator}` };
-  const r = await page.request.post(`${base}/api/jobs`, { data: { rig: "sim", material: "random:8", n: 2000, strategy: "uniform", plan: { kind: "hemisphere", lights: "ubo81", views: "ubo81" } }, headers: auth });
+  const r = await page.request.post(`${base}/api/jobs`, { data: { rig: "watch", material: "random:8", n: 2000, strategy: "uniform", plan: { kind: "hemisphere", lights: "ubo81", views: "ubo81" } }, headers: auth });
   assert.equal(r.status(), 201, await r.text());
   const job = await r.json();
-  // a sphere of five samples or more takes the server seconds to render: the page leaves while it renders
-  const rendering = page.waitForRequest((q) => q.url().includes("/sphere.png") && Number(new URL(q.url()).searchParams.get("n")) >= 5, { timeout: 60000 });
-  await page.goto(`${base}/#/job/${job.id}`);
-  await page.getByTestId("job-state").filter({ hasText: "running" }).waitFor();
-  const sphere = await rendering;
-  const ended = new Promise((done) => {
-    page.on("requestfinished", (q) => q === sphere && done("finished"));
-    page.on("requestfailed", (q) => q === sphere && done(q.failure()?.errorText));
-  });
-  await page.goto(`${base}/#/`);
-  // the browser would finish a removed image's request, and the server render it for no one (holding one of
-  // its two sphere renders: the next page's preview refused); the page takes the source away, the request ends
-  assert.equal(await ended, "net::ERR_ABORTED", `${sphere.url()}: left running after the page was left`);
-  await page.getByTestId("rig-sim").getByTestId("estop").click();
-  await page.getByTestId("rig-sim").getByTestId("rig-state").filter({ hasText: "stopped" }).waitFor();
-  await page.getByTestId("rig-sim").getByTestId("resume-blocked").filter({ hasText: "reset or home it first" }).waitFor();
-  await page.goto(`${base}/#/job/${job.id}`);
-  await page.getByTestId("job-error").filter({ hasText: "emergency stop by operator-key; reset the rig, then resume the job" }).waitFor();
-  await page.getByTestId("resume-blocked").waitFor();
-  assert.equal(await page.getByRole("button", { name: "Resume" }).isDisabled(), true); // and the reason is in text
-  await shot("emergency-stop");
-  await page.goto(`${base}/#/`);
-  await page.getByRole("button", { name: "Reset" }).click();
-  await page.getByTestId("rig-sim").getByTestId("rig-state").filter({ hasText: "paused" }).waitFor();
-  await page.goto(`${base}/#/job/${job.id}`);
-  await page.getByTestId("notice").filter({ hasText: "emergency stop" }).waitFor(); // the stop's notice ...
-  await page.getByRole("button", { name: "Resume" }).click();
-  await page.getByTestId("job-state").filter({ hasText: "running" }).waitFor();
-  assert.equal(await page.getByTestId("job-error").count(), 0); // the stop's message is history now
-  await page.getByTestId("notice").filter({ hasText: "emergency stop" }).waitFor({ state: "detached" }); // ... too
-  await page.getByRole("button", { name: "Cancel" }).click(); // asks first (accepted here)
-  await page.getByTestId("job-state").filter({ hasText: "cancelled" }).waitFor({ timeout: 60000 });
-  assert.equal(await page.getByTestId("job-error").count(), 0);
-  const scanId = (await (await page.request.get(`${base}/api/jobs/${job.id}`, { headers: auth })).json()).scan_id;
-  // the scan closes too, whether its worker was at a sample boundary or had not taken the job up again yet
-  for (let status = "", waited = 0; status !== "cancelled"; waited += 100, await new Promise((w) => setTimeout(w, 100))) {
-    status = (await (await page.request.get(`${base}/api/scans/${scanId}`, { headers: auth })).json()).status;
-    assert.ok(waited < 30000, `scan ${scanId} is still ${status} 30 s after its job was cancelled`);
+  try {
+    // a sphere of five samples or more takes the server seconds to render: the page leaves while it renders
+    const rendering = page.waitForRequest((q) => q.url().includes("/sphere.png") && Number(new URL(q.url()).searchParams.get("n")) >= 5, { timeout: 60000 });
+    await page.goto(`${base}/#/job/${job.id}`);
+    await page.getByTestId("job-state").filter({ hasText: "running" }).waitFor();
+    const sphere = await rendering;
+    const ended = new Promise((done) => {
+      page.on("requestfinished", (q) => q === sphere && done("finished"));
+      page.on("requestfailed", (q) => q === sphere && done(q.failure()?.errorText));
+    });
+    await page.goto(`${base}/#/`);
+    // the browser would finish a removed image's request, and the server render it for no one (holding one of
+    // its two sphere renders: the next page's preview refused); the page takes the source away, the request ends
+    assert.equal(await ended, "net::ERR_ABORTED", `${sphere.url()}: left running after the page was left`);
+    const before = await (await page.request.get(`${base}/api/jobs/${job.id}`, { headers: auth })).json();
+    assert.equal(before.state, "running", `job ${job.id} before the emergency stop: ${JSON.stringify(before)}`);
+    await page.getByTestId("rig-watch").getByTestId("estop").click();
+    await page.getByTestId("rig-watch").getByTestId("rig-state").filter({ hasText: "stopped" }).waitFor();
+    await page.getByTestId("rig-watch").getByTestId("resume-blocked").filter({ hasText: "reset or home it first" }).waitFor();
+    await page.goto(`${base}/#/job/${job.id}`);
+    await page.getByTestId("job-error").filter({ hasText: "emergency stop by operator-key; reset the rig, then resume the job" }).waitFor();
+    await page.getByTestId("resume-blocked").waitFor();
+    assert.equal(await page.getByRole("button", { name: "Resume" }).isDisabled(), true); // and the reason is in text
+    await shot("emergency-stop");
+    await page.goto(`${base}/#/`);
+    await page.getByRole("button", { name: "Reset" }).click();
+    await page.getByTestId("rig-watch").getByTestId("rig-state").filter({ hasText: "paused" }).waitFor();
+    await page.goto(`${base}/#/job/${job.id}`);
+    await page.getByTestId("notice").filter({ hasText: "emergency stop" }).waitFor(); // the stop's notice ...
+    await page.getByRole("button", { name: "Resume" }).click();
+    await page.getByTestId("job-state").filter({ hasText: "running" }).waitFor();
+    assert.equal(await page.getByTestId("job-error").count(), 0); // the stop's message is history now
+    await page.getByTestId("notice").filter({ hasText: "emergency stop" }).waitFor({ state: "detached" }); // ... too
+    await page.getByRole("button", { name: "Cancel" }).click(); // asks first (accepted here)
+    await page.getByTestId("job-state").filter({ hasText: "cancelled" }).waitFor({ timeout: 60000 });
+    assert.equal(await page.getByTestId("job-error").count(), 0);
+    const scanId = (await (await page.request.get(`${base}/api/jobs/${job.id}`, { headers: auth })).json()).scan_id;
+    // the scan closes too, whether its worker was at a sample boundary or had not taken the job up again yet
+    const scanOf = async () => (await page.request.get(`${base}/api/scans/${scanId}`, { headers: auth })).json();
+    await until(scanOf, (scan) => scan.status === "cancelled", `scan ${scanId} cancelled after its job`, 30000, 100);
+    await page.getByTestId("job-log").locator("summary").click();
+    await page.getByTestId("job-log").filter({ hasText: "paused: emergency stop by operator-key" }).waitFor();
+    await page.getByTestId("job-log").filter({ hasText: `job ${job.id} running by operator-key` }).waitFor();
+  } finally { // failed or not, the rig is left free for the steps after this one
+    await page.request.post(`${base}/api/jobs/${job.id}/cancel`, { headers: auth });
+    await page.request.post(`${base}/api/rigs/watch/reset`, { headers: auth });
   }
-  await page.getByTestId("job-log").locator("summary").click();
-  await page.getByTestId("job-log").filter({ hasText: "paused: emergency stop by operator-key" }).waitFor();
-  await page.getByTestId("job-log").filter({ hasText: `job ${job.id} running by operator-key` }).waitFor();
 });
 
 await step("two scans of one material compared: placements overlaid, cylinders side by side, scores against a dense scan", async () => {
@@ -346,10 +369,8 @@ await step("two scans of one material compared: placements overlaid, cylinders s
   for (const strategy of ["uniform", "adaptive"]) {
     const r = await page.request.post(`${base}/api/jobs`, { data: { rig: "sim", material: "black-velvet", n: 6, strategy, plan: { start: -30, stop: 30, resolution: 2 } }, headers: auth });
     const id = (await r.json()).id;
-    for (let job = null; job?.state !== "completed"; await new Promise((w) => setTimeout(w, 200))) {
-      job = await (await page.request.get(`${base}/api/jobs/${id}`, { headers: auth })).json();
-      if (job.state === "completed") scans.push(job.scan_id);
-    }
+    const read = async () => (await page.request.get(`${base}/api/jobs/${id}`, { headers: auth })).json();
+    scans.push((await until(read, (job) => job.state === "completed", `job ${id} completed`)).scan_id);
   }
   await page.goto(`${base}/#/archive?material=black-velvet`);
   for (const id of scans) await page.getByTestId(`pick-${id}`).check();
