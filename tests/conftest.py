@@ -1,9 +1,18 @@
-"""Shared fixtures: `db_url` gives each test its own database, a temporary SQLite file or a fresh PostgreSQL one."""
+"""Shared fixtures: `db_url` gives each test its own database, a temporary SQLite file or a fresh PostgreSQL one;
+`s3` a bucket of its own on a real S3 server over HTTP (moto's server, started once, as a process of its own,
+with credentials checked), the standard AWS variables set for the test and the processes it starts."""
 
 from __future__ import annotations
 
+import json
 import os
+import socket
+import subprocess
+import sys
+import time
+import uuid
 from collections.abc import Iterator
+from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
@@ -20,3 +29,80 @@ def db_url(request: pytest.FixtureRequest, tmp_path: Path) -> Iterator[str]:
         return
     with scratch_postgres(PG_ADMIN, "btfscan_test") as url:
         yield url
+
+
+@dataclass(frozen=True)
+class S3Server:
+    endpoint: str
+    key_id: str
+    secret: str
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+@pytest.fixture(scope="session")
+def s3_server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[S3Server]:
+    """moto's S3 server on a port of its own; after the three unsigned requests that make a user with a key,
+    every request must be signed with that key (a wrong secret is refused, as AWS and MinIO refuse it)."""
+    import boto3
+
+    port = _free_port()
+    log = tmp_path_factory.mktemp("s3") / "moto.log"
+    env = {**os.environ, "INITIAL_NO_AUTH_ACTION_COUNT": "3"}
+    moto = Path(sys.executable).with_name("moto_server")
+    with open(log, "wb") as out:
+        server = subprocess.Popen([str(moto), "-H", "127.0.0.1", "-p", str(port)], stdout=out, stderr=out, env=env)
+    endpoint = f"http://127.0.0.1:{port}"
+    try:
+        for _ in range(200):
+            try:
+                socket.create_connection(("127.0.0.1", port), timeout=0.2).close()
+                break
+            except OSError:
+                assert server.poll() is None, log.read_text()
+                time.sleep(0.05)
+        iam = boto3.client(
+            "iam", endpoint_url=endpoint, region_name="us-east-1", aws_access_key_id="x", aws_secret_access_key="x"
+        )
+        iam.create_user(UserName="lab")
+        policy = {"Version": "2012-10-17", "Statement": [{"Effect": "Allow", "Action": "s3:*", "Resource": "*"}]}
+        iam.put_user_policy(UserName="lab", PolicyName="archive", PolicyDocument=json.dumps(policy))
+        key = iam.create_access_key(UserName="lab")["AccessKey"]
+        yield S3Server(endpoint, key["AccessKeyId"], key["SecretAccessKey"])
+    finally:
+        server.terminate()
+        server.wait(10)
+
+
+@dataclass(frozen=True)
+class Bucket:
+    server: S3Server
+    name: str
+
+    @property
+    def url(self) -> str:
+        return f"s3://{self.name}/lab"
+
+
+@pytest.fixture
+def s3(s3_server: S3Server, monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> Bucket:
+    """A new bucket, and the environment every client of it (this test's, its servers' and workers') reads."""
+    import boto3
+
+    for name, value in {
+        "AWS_ENDPOINT_URL": s3_server.endpoint,
+        "AWS_ACCESS_KEY_ID": s3_server.key_id,
+        "AWS_SECRET_ACCESS_KEY": s3_server.secret,
+        "AWS_REGION": "us-east-1",
+        "BTFSCAN_ARCHIVE_CACHE": str(tmp_path / "archive-cache"),
+    }.items():
+        monkeypatch.setenv(name, value)
+    for name in ("AWS_PROFILE", "AWS_DEFAULT_PROFILE", "AWS_SESSION_TOKEN"):
+        monkeypatch.delenv(name, raising=False)
+    bucket = f"btfscan-{uuid.uuid4().hex[:12]}"
+    boto3.client("s3").create_bucket(Bucket=bucket)
+    return Bucket(s3_server, bucket)

@@ -78,7 +78,7 @@ def make_api(
         config.write_text(settings.pop("rigs", RIGS).format(time_scale=time_scale), encoding="utf-8")
     s = Settings(
         database_url=db_url,
-        archive=tmp_path / "archive",
+        archive=settings.pop("archive", tmp_path / "archive"),
         config=config,
         workers=workers,
         # on a thread: tests reach into the worker (monkeypatching its modules); test_serve.py and

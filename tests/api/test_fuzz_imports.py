@@ -114,5 +114,5 @@ def test_a_mutated_dataset_zip_is_imported_or_refused_by_name_never_a_500(
         stored += r.status_code == 201
         total = api.client.get("/api/scans", headers=api.auth("viewer")).json()["total"]
         assert total == stored, (example, r.text)  # a refusal stored nothing
-        scratch = [p for kind in ("incoming", "exports") for p in (api.settings.archive / kind).glob("*")]
+        scratch = [p for kind in ("incoming", "exports") for p in (Path(api.settings.archive) / kind).glob("*")]
         assert scratch == [], scratch  # and left nothing behind

@@ -260,7 +260,7 @@ def test_a_zip_bomb_is_refused_before_it_is_unpacked(api: Api, tmp_path: Path) -
     assert r.status_code == 422, r.text
     assert "padding.bin" in r.json()["detail"]
     assert "more than 100 times" in r.json()["detail"]
-    incoming = api.settings.archive / "incoming"
+    incoming = Path(api.settings.archive) / "incoming"
     assert sum(f.stat().st_size for f in incoming.rglob("*") if f.is_file()) == 0
 
 
@@ -282,7 +282,7 @@ def test_an_import_keeps_only_what_the_format_defines(api: Api, tmp_path: Path) 
     assert scan["reconstructed"] is False
     assert api.client.get(f"/api/scans/{scan['id']}/evaluation", headers=api.auth("viewer")).status_code == 404
     assert api.client.get(f"/api/scans/{scan['id']}/reconstruction", headers=api.auth("viewer")).status_code == 404
-    folder = api.settings.archive / "scans" / f"{scan['id']:06d}"
+    folder = Path(api.settings.archive) / "scans" / f"{scan['id']:06d}"
     assert sorted(p.name for p in folder.iterdir()) == ["images", "manifest.json"]
 
 
@@ -305,7 +305,7 @@ def test_an_import_naming_an_archive_temporary_file_is_refused(api: Api, tmp_pat
 
 def test_reconciliation_quarantines_an_unfinished_write_and_deletes_nothing(api: Api, tmp_path: Path) -> None:
     scan = _upload(api, _dataset_zip(tmp_path)).json()
-    folder = api.settings.archive / "scans" / f"{scan['id']:06d}"
+    folder = Path(api.settings.archive) / "scans" / f"{scan['id']:06d}"
     (folder / "images" / ".00009.exr.tmp").write_bytes(b"half an image")
     from sqlalchemy.orm import Session
 

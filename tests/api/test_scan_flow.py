@@ -61,7 +61,7 @@ def test_a_submitted_scan_runs_to_the_archive(api: Api) -> None:
     assert packed.json() == samples  # unpacked by the client
     png = api.client.get(f"{listed}/0/thumbnail.png", headers=gzip)
     assert "content-encoding" not in png.headers
-    folder = api.settings.archive / f"scans/{scan['id']:06d}"
+    folder = Path(api.settings.archive) / f"scans/{scan['id']:06d}"
     for s in samples:
         assert sha256_file(folder / s["image"]) == s["sha256"]
         exr = api.client.get(f"/api/scans/{scan['id']}/samples/{s['order']}/image.exr", headers=viewer)
@@ -103,7 +103,7 @@ def test_a_submitted_scan_runs_to_the_archive(api: Api) -> None:
 
     exr = api.client.get(f"/api/scans/{scan['id']}/cylinder.exr?width=64", headers=viewer)
     assert exr.status_code == 200
-    path = api.settings.archive / "c.exr"
+    path = Path(api.settings.archive) / "c.exr"
     path.write_bytes(exr.content)
     assert read_exr(path).shape == (32, 64, 3)
 
@@ -192,7 +192,11 @@ def test_bad_dataset_zips_are_refused_and_nothing_is_stored(api: Api) -> None:
     assert code == 422
     assert "samples" in detail
     assert api.client.get("/api/scans", headers=api.auth("viewer")).json()["total"] == 0
-    assert not any((api.settings.archive / "scans").glob("*")) if (api.settings.archive / "scans").exists() else True
+    assert (
+        not any((Path(api.settings.archive) / "scans").glob("*"))
+        if (Path(api.settings.archive) / "scans").exists()
+        else True
+    )
 
 
 def test_a_plan_of_explicit_directions(api: Api) -> None:
@@ -370,7 +374,7 @@ def test_a_bonn_database_zip_is_imported_and_exported_in_its_layout(api: Api, tm
     assert sorted({s["n"] for s in ev["scores"]}) == [6, 14, 29]  # 2, 5 and 10 % of the 289 pairs
     assert all(0 < s["ssim"] <= 1 and 0 <= s["unsampled"] <= 1 and len(s["per_light"]) == 3 for s in ev["scores"])
 
-    image = next((api.settings.archive / f"scans/{second:06d}" / "images").glob("*.exr"))
+    image = next((Path(api.settings.archive) / f"scans/{second:06d}" / "images").glob("*.exr"))
     image.write_bytes(b"not an EXR any more")  # found only when the images are read, on the evaluation's thread
     started = api.client.post(f"/api/scans/{second}/evaluation", json={}, headers=op)
     assert started.status_code == 202, started.text
@@ -459,7 +463,7 @@ def test_a_scan_on_the_embedded_default_rig(db_url: str, tmp_path: Path) -> None
         done = api.wait(job["id"], "completed", timeout=120)
         scan = api.client.get(f"/api/scans/{done['scan_id']}", headers=api.auth("viewer")).json()
         assert scan["samples"] == 3
-        image = read_exr(api.settings.archive / f"scans/{scan['id']:06d}/images/00000.exr")
+        image = read_exr(Path(api.settings.archive) / f"scans/{scan['id']:06d}/images/00000.exr")
         assert image.shape == (512, 512, 3)
     finally:
         server.close()
@@ -610,7 +614,7 @@ def test_a_jobs_scan_is_reserved_when_it_is_queued(db_url: str, tmp_path: Path) 
         closed = api.client.get(f"/api/scans/{second['scan_id']}", headers=viewer).json()
         assert closed["status"] == "cancelled"
         assert closed["finished_at"] is not None
-        assert (api.settings.archive / f"scans/{second['scan_id']:06d}/manifest.json").is_file()
+        assert (Path(api.settings.archive) / f"scans/{second['scan_id']:06d}/manifest.json").is_file()
     for api in make_api(db_url, tmp_path):  # the same database, now with its worker
         done = api.wait(first["id"], "completed")
         assert done["scan_id"] == first["scan_id"]

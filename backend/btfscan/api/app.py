@@ -94,7 +94,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         engine = make_engine(settings.database_url)
         check_schema(engine)
         sessions = sessionmaker(engine, expire_on_commit=False)
-        archive = Archive(settings.archive)
+        archive = Archive(settings.archive, settings.archive_cache)
+        archive.check()  # the bucket and its credentials, before anything is taken
         specs = {spec.name: spec for spec in load_config(settings.config)}
         for spec in specs.values():
             register_rig(sessions, spec)
@@ -112,7 +113,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
                 workers.append(EmbeddedWorker(RigWorker(sessions, opened, archive, name=spec.name)))
             else:
                 config = settings.config.resolve() if settings.config is not None else None
-                workers.append(WorkerProcess(spec.name, settings.database_url, archive.root, config))
+                workers.append(WorkerProcess(spec.name, settings.database_url, archive, config))
             workers[-1].start()
         state = ServerState(settings, engine, sessions, archive, specs, hub, [w.name for w in workers])
         app.state.btfscan = state

@@ -354,7 +354,7 @@ def scrub(detail: str, roots: Sequence[str] = ()) -> str:
 def roots_of(request: Request | WebSocket) -> tuple[str, ...]:
     """The folders of this server that no message should name: its archive's."""
     state = getattr(request.app.state, "btfscan", None)
-    return (str(state.archive.root),) if state is not None else ()
+    return (state.archive.url,) if state is not None else ()
 
 
 def error_body(

@@ -73,7 +73,7 @@ async def _sphere(
     where = _light(light)
     state.offload.refuse_if_full("sphere")  # the 503 costs no database read: a client may ask again at once
     scan = await run_in_threadpool(_with_samples, state, scan_id)
-    key = (str(state.archive.root), scan.id, len(scan.samples), *where, size, method, kind)
+    key = (state.archive.url, scan.id, len(scan.samples), *where, size, method, kind)
     made = state.previews.sphere_files.get(key)
     if made is None:
         try:

@@ -175,9 +175,10 @@ def sample_row(session: Session, scan_id: int, order: int) -> tuple[Scan, Sample
 @router.get("/scans/{scan_id:id}/samples/{order:id}/image.exr", response_class=Response, responses=EXR)
 def sample_exr(scan_id: DbId, order: Order, _: Viewer, state: State, session: Db) -> FileResponse:
     scan, sample = sample_row(session, scan_id, order)
-    file = state.archive.resolve(f"{scan.folder}/{sample.image}")
-    if not file.is_file():
-        raise ApiError(404, f"the image of sample {order} of scan {scan_id} is missing from the archive")
+    try:
+        file = state.archive.local(f"{scan.folder}/{sample.image}")  # fetched once from object storage
+    except FileNotFoundError:
+        raise ApiError(404, f"the image of sample {order} of scan {scan_id} is missing from the archive") from None
     return FileResponse(file, media_type="image/x-exr", filename=f"scan{scan_id:06d}-{order:05d}.exr")
 
 

@@ -9,7 +9,7 @@ from __future__ import annotations
 import ipaddress
 from pathlib import Path
 
-from pydantic import Field
+from pydantic import Field, field_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
 
@@ -17,7 +17,12 @@ class Settings(BaseSettings):
     model_config = SettingsConfigDict(env_prefix="BTFSCAN_", extra="ignore")
 
     database_url: str = Field("sqlite:///btfscan.db", description="the archive's database (SQLAlchemy URL)")
-    archive: Path = Field(Path("archive"), description="the archive folder: one dataset folder per scan")
+    archive: str = Field(
+        "archive", description="the archive: a folder (one dataset folder per scan) or s3://bucket/prefix"
+    )
+    archive_cache: Path | None = Field(
+        None, description="an archive in object storage: its working copy on this machine (default under ~/.cache)"
+    )
     config: Path | None = Field(None, description="the rig configuration (TOML); unset: the embedded simulated rig")
     host: str = Field("127.0.0.1", description="the address to serve on")
     port: int = Field(8000, ge=1, le=65535, description="the port to serve on")
@@ -35,6 +40,11 @@ class Settings(BaseSettings):
     command_wait_s: float = Field(30.0, gt=0, description="seconds the API waits for a rig command's outcome")
     max_upload_mb: int = Field(2048, gt=0, description="the largest import upload, in MB (other bodies: 16 MB)")
     reconcile: bool = Field(True, description="check the archive against the database on start")
+
+    @field_validator("archive", mode="before")
+    @classmethod
+    def _archive_text(cls, value: object) -> object:
+        return str(value) if isinstance(value, Path) else value  # a folder given as a path
 
     def reading_is_open(self) -> bool:
         if self.anonymous_read is not None:

@@ -16,6 +16,7 @@ from btfscan.rig.calibrate import CalibrationError
 from btfscan.rig.errors import RigError
 from btfscan.rig.rectify import CalibrationMismatch, RegistrationFailed
 from btfscan.store.db import PlaceholderSecret, SchemaOutdated
+from btfscan.store.storage import StorageUnavailable
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -63,6 +64,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except RigError as e:
         print(f"btfscan: rig error: {e}", file=sys.stderr)
         return 3
+    except StorageUnavailable as e:  # the archive's bucket does not answer
+        print(f"btfscan: error: {e}", file=sys.stderr)
+        return 2
     return 0
 
 

@@ -16,6 +16,7 @@ from sqlalchemy.orm import Session
 
 from btfscan.cli.db import database_url
 from btfscan.service.events import KEY_REVOKED, publish
+from btfscan.store.archive import Archive
 from btfscan.store.db import check_schema, check_secrets, make_engine
 from btfscan.store.keys import authenticate, create_key, revoke
 from btfscan.store.models import ApiKey, Role
@@ -29,7 +30,7 @@ def cmd_serve(a: argparse.Namespace) -> None:
     from btfscan.api.settings import Settings
 
     overrides: dict[str, Any] = {"host": a.host, "port": a.port}
-    for name in ("url", "archive", "config"):
+    for name in ("url", "archive", "archive_cache", "config"):
         if getattr(a, name) is not None:
             overrides["database_url" if name == "url" else name] = getattr(a, name)
     if a.no_workers:
@@ -43,6 +44,7 @@ def cmd_serve(a: argparse.Namespace) -> None:
         check_schema(engine)  # refuse an outdated schema before binding the port
     finally:
         engine.dispose()
+    Archive(settings.archive, settings.archive_cache).check()  # a folder it can make, or a bucket it may use
     reading = "open to anyone" if settings.reading_is_open() else "for keys only"
     print(f"btfscan server on http://{settings.host}:{settings.port} (reading {reading}; docs at /docs)", flush=True)
     uvicorn.run(
@@ -132,7 +134,12 @@ def add_commands(sub: Any) -> None:
         help="the port (default: $BTFSCAN_PORT, else 8000)",
     )
     s.add_argument("--url", help="database URL (default: $BTFSCAN_DATABASE_URL, else sqlite:///btfscan.db)")
-    s.add_argument("--archive", type=Path, help="archive folder (default: $BTFSCAN_ARCHIVE, else ./archive)")
+    s.add_argument(
+        "--archive", help="the archive: a folder or s3://bucket/prefix (default: $BTFSCAN_ARCHIVE, else ./archive)"
+    )
+    s.add_argument(
+        "--archive-cache", type=Path, help="an s3:// archive's working copy here (default: $BTFSCAN_ARCHIVE_CACHE)"
+    )
     s.add_argument("--config", type=Path, help="rig configuration (TOML); default: the embedded simulated rig")
     s.add_argument("--no-workers", action="store_true", help="API only; run `btfscan worker` next to each rig")
     s.add_argument(

@@ -36,7 +36,8 @@ def cmd_worker(a: argparse.Namespace) -> None:
         _health(engine, a.rig, a.health)
         return
     sessions = sessionmaker(engine, expire_on_commit=False)
-    archive = Archive(a.archive)
+    archive = Archive(a.archive, a.archive_cache)
+    archive.check()  # the bucket and its credentials: a clear error now, not at the first sample
     register_rig(sessions, spec)
     if a.end_with is not None:
         watch_parent(a.end_with)
@@ -81,9 +82,14 @@ def add_commands(sub: Any) -> None:
     w.add_argument("--url", help="database URL (default: $BTFSCAN_DATABASE_URL, else sqlite:///btfscan.db)")
     w.add_argument(
         "--archive",
+        default=os.environ.get("BTFSCAN_ARCHIVE", "archive"),
+        help="the archive: a folder or s3://bucket/prefix (default: $BTFSCAN_ARCHIVE, else ./archive)",
+    )
+    w.add_argument(
+        "--archive-cache",
         type=Path,
-        default=Path(os.environ.get("BTFSCAN_ARCHIVE", "archive")),
-        help="archive folder (default: $BTFSCAN_ARCHIVE, else ./archive)",
+        default=os.environ.get("BTFSCAN_ARCHIVE_CACHE") or None,
+        help="an s3:// archive's working copy on this machine (default: $BTFSCAN_ARCHIVE_CACHE, else ~/.cache)",
     )
     w.add_argument("--once", action="store_true", help="exit when no job is waiting")
     w.add_argument("--poll", type=float, default=1.0, help="seconds between looks at an empty queue")

@@ -57,6 +57,8 @@ def processing(rec: Record, relative: str, texels: int) -> dict[str, Any]:
 
 
 async def calibration_for(sessions: sessionmaker[Session], rig: Rig, archive: Archive) -> dict[str, Any]:
+    if archive.remote:  # the rig's calibrations, wherever they were made, on this machine
+        await asyncio.to_thread(archive.fetch_tree, f"calibration/{rig.name}")
     folder = latest(archive.root, rig.name)
     if folder is None:
         present = getattr(rig.camera, "present", None)
@@ -72,6 +74,7 @@ async def calibration_for(sessions: sessionmaker[Session], rig: Rig, archive: Ar
             s.commit()
         made = await calibrate(rig, STEPS, present)
         folder = await asyncio.to_thread(save, made, archive.root)
+        await asyncio.to_thread(archive.publish_tree, _rel(folder, archive))  # for every machine of the archive
         record(sessions, made, folder, archive.root, "worker (first use)")
     rectifier = rig.processor
     if not isinstance(rectifier, Rectifier) or rectifier.folder != folder:

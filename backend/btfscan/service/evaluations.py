@@ -64,8 +64,13 @@ class EvaluationOut(BaseModel):
 
 
 def evaluation_file(archive: Archive, scan: Scan) -> Path:
-    """Where a scan's finished evaluation is kept."""
-    return archive.resolve(f"{scan.folder}/evaluation.json")
+    """Where a scan's finished evaluation is kept (on this machine: fetched from object storage if it is only
+    there)."""
+    key = f"{scan.folder}/evaluation.json"
+    path = archive.resolve(key)
+    if archive.remote and not path.is_file() and archive.has(key):
+        archive.local(key)
+    return path
 
 
 class Evaluations:
@@ -91,7 +96,7 @@ class Evaluations:
         for st in strategies:
             if st not in STRATEGIES:
                 raise Invalid(f"strategies: {st!r} is not one of {', '.join(sorted(STRATEGIES))}", "strategies")
-        dataset = archive.dataset(scan)  # from the rows (the images are read in the background)
+        dataset = archive.dataset(scan, images=archive.remote)  # from the rows (images read in the background)
         plan = dataset.path
         if not isinstance(plan, HemispherePlan):
             try:
@@ -141,7 +146,17 @@ class Evaluations:
         )
         threading.Thread(
             target=self._run,
-            args=(scan.id, dataset, evaluation_file(archive, scan), strategies, counts, with_flip, kind, method),
+            args=(
+                archive,
+                scan.id,
+                dataset,
+                evaluation_file(archive, scan),
+                strategies,
+                counts,
+                with_flip,
+                kind,
+                method,
+            ),
             daemon=True,
         ).start()
         return started
@@ -152,6 +167,7 @@ class Evaluations:
 
     def _run(
         self,
+        archive: Archive,
         scan_id: int,
         dataset: Dataset,
         file: Path,
@@ -182,6 +198,7 @@ class Evaluations:
                 ]
             out = self.tasks.ended(scan_id, state="done", done=len(scores), scores=scores)
             self.tasks.finish(scan_id, out, file)
+            archive.publish(file.relative_to(archive.root).as_posix())  # kept in object storage too
         except Exception as e:  # reported on the evaluation, not lost on a thread: GET shows it
             log.exception("evaluation of scan %s failed", scan_id)
             self.tasks.fail(scan_id, e, dataset.root, file)

@@ -25,6 +25,7 @@ from btfscan.service.rigs import RigTaken
 
 if TYPE_CHECKING:  # the work process (service/offload.py) ends with the server too, and needs no worker
     from btfscan.service.worker import RigWorker
+    from btfscan.store.archive import Archive
 
 log = logging.getLogger("btfscan.api")
 
@@ -60,11 +61,13 @@ class WorkerProcess:
     """A rig's worker as `btfscan worker --rig NAME` beside the server, over the server's database, archive
     and rig configuration; a supervising thread starts it again after `RESTART_S` if it fails."""
 
-    def __init__(self, rig: str, database_url: str, archive: os.PathLike[str], config: os.PathLike[str] | None):
+    def __init__(self, rig: str, database_url: str, archive: Archive, config: os.PathLike[str] | None):
         self.rig = rig
         self.name = f"worker-{rig}"
         self.command = [sys.executable, "-m", "btfscan.cli", "worker", "--rig", rig]
-        self.command += ["--archive", os.fspath(archive), "--end-with", str(os.getpid())]
+        self.command += ["--archive", archive.url, "--end-with", str(os.getpid())]
+        if archive.remote:  # the server's working copy: its cached images serve both
+            self.command += ["--archive-cache", str(archive.root)]
         env = {**os.environ, "BTFSCAN_DATABASE_URL": database_url}  # not on the command line: `ps` shows that
         if config is not None:
             self.command += ["--config", os.fspath(config)]

@@ -64,7 +64,7 @@ class WhiteCache:
         self.size, self.lock = size, Lock()
 
     def of(self, archive: Archive, scan: Scan, sample: Sample, image: Image | None = None) -> float:
-        key = (str(archive.root), scan.id, sample.order, sample.sha256)
+        key = (archive.url, scan.id, sample.order, sample.sha256)
         with self.lock:
             if key in self.items:
                 return self.items[key]
@@ -90,7 +90,7 @@ class CylinderCache:
         self.size, self.lock = size, Lock()
 
     def get(self, archive: Archive, scan: Scan, width: int) -> Image:
-        key = (str(archive.root), scan.id, len(scan.samples), width)
+        key = (archive.url, scan.id, len(scan.samples), width)
         with self.lock:
             if key in self.items:
                 self.items.move_to_end(key)
@@ -151,7 +151,7 @@ class SphereCache:
         made by the reconstructor `method` (what it builds kept for the other lights and sizes); `cancelled`:
         asked between images read, folds of auto's cross-validation and pixels rendered, True stops it
         (`RenderCancelled`)."""
-        which = (str(archive.root), scan.id)  # scan ids are an archive's own
+        which = (archive.url, scan.id)  # scan ids are an archive's own
         rendered = min(size, self.RENDER_MAX)
         key = (*which, len(scan.samples), *light, rendered, method)
         with self.lock:

@@ -55,8 +55,13 @@ def reconstruction_folder(archive: Archive, scan: Scan) -> Path:
     return archive.resolve(f"{scan.folder}/{FOLDER}")
 
 
-def reconstruction_record(archive: Archive, scan: Scan) -> Path:
-    return archive.resolve(f"{scan.folder}/{FOLDER}.json")
+def reconstruction_record(archive: Archive, scan: Scan, fetch: bool = False) -> Path:
+    """The finished reconstruction's record; with `fetch`, taken from object storage if it is only there."""
+    key = f"{scan.folder}/{FOLDER}.json"
+    path = archive.resolve(key)
+    if fetch and archive.remote and not path.is_file() and archive.has(key):
+        archive.local(key)
+    return path
 
 
 class Reconstructions:
@@ -73,7 +78,7 @@ class Reconstructions:
             raise NotPossible(f"scan {scan.id} is {scan.status}; reconstruct it once it has ended")
         if method not in METHODS:
             raise Invalid(f"method: {method!r} is not one of {', '.join(METHODS)}", "method")
-        dataset = archive.dataset(scan)
+        dataset = archive.dataset(scan, images=archive.remote)  # what the reconstruction reads, on this machine
         plan = dataset.path
         if not isinstance(plan, HemispherePlan):
             raise NotPossible(f"scan {scan.id} is not a hemisphere scan: there is nothing to reconstruct")
@@ -99,14 +104,21 @@ class Reconstructions:
         root = archive.resolve(scan.folder)
         threading.Thread(
             target=self._run,
-            args=(scan.id, root, reconstruction_folder(archive, scan), reconstruction_record(archive, scan), method),
+            args=(
+                archive,
+                scan,
+                root,
+                reconstruction_folder(archive, scan),
+                reconstruction_record(archive, scan),
+                method,
+            ),
             daemon=True,
         ).start()
         return started
 
     def get(self, archive: Archive, scan: Scan) -> ReconstructionOut | None:
         """The scan's reconstruction: running (with its progress), failed (with the error), done, or None."""
-        return self.tasks.get(scan.id, reconstruction_record(archive, scan), "POST to remake it")
+        return self.tasks.get(scan.id, reconstruction_record(archive, scan, fetch=True), "POST to remake it")
 
     def done(self, archive: Archive, scan: Scan) -> Path:
         """The finished reconstruction's dataset folder; `NotPossible` (saying why) if there is none."""
@@ -115,10 +127,13 @@ class Reconstructions:
             raise NotPossible(f"scan {scan.id} has not been reconstructed (POST .../reconstruction to make it)")
         if found.state != "done":
             raise NotPossible(f"the reconstruction of scan {scan.id} is {found.state}" + _reason(found))
+        archive.fetch_tree(f"{scan.folder}/{FOLDER}")  # from object storage, if it is not on this machine
         return reconstruction_folder(archive, scan)
 
-    def _run(self, scan_id: int, root: Path, folder: Path, record: Path, method: str) -> None:
-        """The work, on its own thread: progress in `current`, the folder moved into place whole when done."""
+    def _run(self, archive: Archive, scan: Scan, root: Path, folder: Path, record: Path, method: str) -> None:
+        """The work, on its own thread: progress in `current`, the folder moved into place whole when done (and
+        stored, where the archive is object storage, before its record)."""
+        scan_id = scan.id
 
         def counted(pairs: Iterable[int]) -> Iterator[int]:
             for k, pair in enumerate(pairs):
@@ -137,7 +152,9 @@ class Reconstructions:
             if folder.exists():
                 folder.rename(old)
             hidden.rename(folder)
+            archive.publish_tree(f"{scan.folder}/{FOLDER}")
             self.tasks.finish(scan_id, out, record)
+            archive.publish(f"{scan.folder}/{FOLDER}.json")
             shutil.rmtree(old, ignore_errors=True)
         except Exception as e:  # reported on the reconstruction, not lost on a thread: GET shows it
             log.exception("reconstruction of scan %s failed", scan_id)

@@ -74,7 +74,7 @@ def export_dataset(archive: Archive, scan: Scan) -> Path:
     with _zip_to(archive) as file, zipfile.ZipFile(file, "w", zipfile.ZIP_STORED) as z:  # EXRs are compressed
         z.writestr(f"{root}/{MANIFEST}", json.dumps(manifest(archive.dataset(scan)), indent=1) + "\n")
         for s in scan.samples:
-            z.write(archive.resolve(f"{scan.folder}/{s.image}"), f"{root}/{s.image}")
+            z.write(archive.local(f"{scan.folder}/{s.image}"), f"{root}/{s.image}")
     return file
 
 
@@ -97,7 +97,7 @@ def export_bonn(
     with _zip_to(archive) as file:
         try:
             with open(file, "wb") as out:
-                dataset = load_dataset(folder) if folder is not None else archive.dataset(scan)
+                dataset = load_dataset(folder) if folder is not None else archive.dataset(scan, images=True)
                 export_ubo(dataset, out, images, folder=root or f"scan{scan.id:06d}")
         except UboError as e:
             raise NotPossible(f"scan {scan.id} cannot be named in the Bonn layout: {e}") from None
@@ -183,7 +183,8 @@ def import_zip(
                     sha256=sha256_file(clean / s.image),
                 )
             )
-        shutil.move(clean, target)  # the folder is in place before its rows commit
+        shutil.move(clean, target)  # the folder is in place (and stored) before its rows commit
+        archive.publish_tree(scan.folder)
         try:
             session.commit()
         except Exception:

@@ -32,6 +32,7 @@ from btfscan.hemisphere import HemispherePlan
 from btfscan.imaging import Image
 from btfscan.plans import plan_from_json
 from btfscan.store.models import RigRow, Scan
+from btfscan.store.storage import S3Storage, open_storage
 
 
 class ArchiveError(ValueError):
@@ -49,6 +50,15 @@ def sha256_file(path: Path) -> str:
 SCRATCH_KINDS = ("incoming", "exports")  # imports being unpacked, exports being sent: under the archive root
 SCRATCH_KEPT_S = 86_400.0  # another machine's scratch files are removed after a day (its process cannot be asked)
 STRAY_AGE_S = 60.0  # a scan folder with no row younger than this may be an import between its move and commit
+
+
+def default_cache(url: str) -> Path:
+    """The working copy of an archive in object storage on this machine: $BTFSCAN_ARCHIVE_CACHE, else under
+    $XDG_CACHE_HOME (~/.cache) by the bucket and prefix."""
+    if os.environ.get("BTFSCAN_ARCHIVE_CACHE"):
+        return Path(os.environ["BTFSCAN_ARCHIVE_CACHE"])
+    base = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache")
+    return base / "btfscan" / "s3" / url.removeprefix("s3://").strip("/")
 
 
 def _started(pid: int) -> str:
@@ -115,18 +125,80 @@ def _some(paths: list[str], shown: int = 10) -> str:
 
 
 class Archive:
-    def __init__(self, root: Path) -> None:
-        self.root = root.resolve()
+    """An archive: its storage (`btfscan.store.storage`: the folder itself, or a bucket) and `root`, the folder on
+    this machine where its files are worked on: the archive folder, or for object storage a working copy (a
+    cache of what was read, and what is written before it is stored)."""
+
+    def __init__(self, where: Path | str, cache: Path | None = None) -> None:
+        self.storage = open_storage(where)
+        self.remote = isinstance(self.storage, S3Storage)
+        self.url = self.storage.url
+        if self.remote:
+            self.root = (cache or default_cache(self.url)).resolve()
+        else:
+            self.root = Path(where).resolve()
         self.root.mkdir(parents=True, exist_ok=True)
 
+    def check(self) -> None:
+        """The storage can be used (`StorageError` naming what is wrong, `StorageUnavailable` if unreachable)."""
+        self.storage.check()
+
     def resolve(self, relative: str) -> Path:
-        """The absolute path of a file inside the archive; anything that points outside is refused."""
+        """The absolute path of a file inside the archive's folder on this machine (the archive folder, or the
+        working copy of a bucket); anything that points outside is refused."""
         if not relative or Path(relative).is_absolute():
             raise ArchiveError(f"{relative!r} is not a path inside the archive")
         target = (self.root / relative).resolve()
         if not target.is_relative_to(self.root):
             raise ArchiveError(f"{relative!r} points outside the archive")
         return target
+
+    def local(self, key: str) -> Path:
+        """A file of the archive on this machine (fetched into the working copy first, if the archive is object
+        storage and it is not there yet: images are never changed once stored); `FileNotFoundError` if the
+        archive has no such file."""
+        path = self.resolve(key)
+        if self.remote and not path.is_file():
+            self.storage.get_file(key, path)
+        elif not path.is_file():
+            raise FileNotFoundError(f"{key} is not in the archive")
+        return path
+
+    def fresh(self, key: str) -> Path:
+        """A file that may change (a manifest, an evaluation's results), read from the storage again."""
+        path = self.resolve(key)
+        if self.remote:
+            path.unlink(missing_ok=True)
+            self.storage.get_file(key, path)
+        elif not path.is_file():
+            raise FileNotFoundError(f"{key} is not in the archive")
+        return path
+
+    def has(self, key: str) -> bool:
+        return self.storage.exists(key) if self.remote else self.resolve(key).is_file()
+
+    def publish(self, key: str) -> None:
+        """Store the file `key` written in this machine's folder (a no-op where that folder is the archive)."""
+        if self.remote:
+            self.storage.put_file(key, self.resolve(key))
+
+    def publish_tree(self, folder: str) -> None:
+        """Store every file under `folder` written in this machine's folder (not temporary ones)."""
+        if not self.remote:
+            return
+        top = self.resolve(folder)
+        for path in sorted(top.rglob("*")):
+            if path.is_file() and not path.name.startswith(".") and not path.name.endswith(".tmp"):
+                self.storage.put_file(path.relative_to(self.root).as_posix(), path)
+
+    def fetch_tree(self, folder: str) -> Path:
+        """Every file under `folder` on this machine (fetched if the archive is object storage); the folder."""
+        if self.remote:
+            for entry in self.storage.entries(f"{folder.rstrip('/')}/"):
+                path = self.resolve(entry.key)
+                if not path.is_file() or path.stat().st_size != entry.size:
+                    self.storage.get_file(entry.key, path)
+        return self.resolve(folder)
 
     RESERVED = ("manifest.json", "evaluation.json", "orphans")  # a scan folder's own top-level names
 
@@ -150,11 +222,12 @@ class Archive:
         name = f"images/{order:05d}.exr"
         target = self.resolve(f"{folder}/{name}")
         write_exr(target, image)
+        self.publish(f"{folder}/{name}")  # stored before its row is committed
         return name, sha256_file(target)
 
     def read_image(self, folder: str, name: str) -> Image:
         """The image `name` (relative to the scan folder `folder`), as `write_image` stored it."""
-        return read_exr(self.resolve(f"{folder}/{name}"))
+        return read_exr(self.local(f"{folder}/{name}"))
 
     def write_manifest(self, scan: Scan) -> None:
         """The scan folder's manifest.json from its rows, so an archived scan is a dataset folder (a scan
@@ -162,10 +235,15 @@ class Archive:
         dataset = self.dataset(scan)
         dataset.root.mkdir(parents=True, exist_ok=True)
         save_manifest(dataset)
+        self.publish(f"{scan.folder}/manifest.json")
 
-    def dataset(self, scan: Scan) -> Dataset:
-        """The scan as a dataset (its manifest made from the rows)."""
+    def dataset(self, scan: Scan, images: bool = False) -> Dataset:
+        """The scan as a dataset (its manifest made from the rows); with `images`, each of them on this machine
+        (fetched from object storage), for code that reads them from the dataset's folder."""
         folder = self.resolve(scan.folder)
+        if images:
+            for s in scan.samples:
+                self.local(f"{scan.folder}/{s.image}")
         samples = [
             DatasetSample(
                 *s.directions(),
@@ -225,30 +303,65 @@ class Archive:
         """Move whatever lies at a new scan's `folder` (a crashed import's, never a row's) to `orphans/`, so the
         new scan is not written beside it; where it went, or None if nothing was there."""
         target = self.resolve(folder)
-        if not target.exists():
+        stored = list(self.storage.entries(f"{folder}/")) if self.remote else []
+        if not target.exists() and not stored:
             return None
         stamp = time.strftime("%Y%m%dT%H%M%S", time.gmtime())
-        aside = self.root / "orphans" / f"{PurePosixPath(folder).name}-{stamp}-{os.getpid()}"
-        aside.parent.mkdir(exist_ok=True)
-        target.replace(aside)
-        return str(aside.relative_to(self.root))
+        aside = f"orphans/{PurePosixPath(folder).name}-{stamp}-{os.getpid()}"
+        for entry in stored:
+            self.storage.move(entry.key, f"{aside}/{entry.key[len(folder) + 1 :]}")
+        if target.exists():
+            (self.root / "orphans").mkdir(exist_ok=True)
+            target.replace(self.root / aside)
+        return aside
+
+    def _folders(self) -> dict[str, float]:
+        """The scan folders the archive has, each with the time of its newest file."""
+        if not self.remote:
+            scans = self.root / "scans"
+            return (
+                {f"scans/{e.name}": e.stat().st_mtime for e in sorted(scans.iterdir()) if e.is_dir()}
+                if scans.is_dir()
+                else {}
+            )
+        folders: dict[str, float] = {}
+        for entry in self.storage.entries("scans/"):
+            parts = entry.key.split("/")
+            if len(parts) > 2:
+                name = "/".join(parts[:2])
+                folders[name] = max(folders.get(name, 0.0), entry.modified)
+        return folders
 
     def _strays(self, session: Session) -> list[str]:
         """Move the scan folders that no row has (older than STRAY_AGE_S) to `orphans/`; where each went."""
-        scans = self.root / "scans"
-        if not scans.is_dir():
-            return []
         owned = set(session.scalars(select(Scan.folder)))
         moved = []
         now = time.time()
-        for entry in sorted(scans.iterdir()):
-            folder = f"scans/{entry.name}"
-            if folder in owned or not entry.is_dir() or now - entry.stat().st_mtime < STRAY_AGE_S:
+        for folder, modified in sorted(self._folders().items()):
+            if folder in owned or now - modified < STRAY_AGE_S:
                 continue
             aside = self.make_room(folder)
             if aside is not None:
                 moved.append(f"{folder} -> {aside}")
         return moved
+
+    def _files(self, folder: str) -> set[str]:
+        """The names (relative to the scan folder) of every file in a scan folder."""
+        if self.remote:
+            return {e.key[len(folder) + 1 :] for e in self.storage.entries(f"{folder}/")}
+        top = self.resolve(folder)
+        return {p.relative_to(top).as_posix() for p in top.rglob("*") if p.is_file()} if top.is_dir() else set()
+
+    def _quarantine(self, folder: str, name: str) -> None:
+        """Move the image `name` of the scan folder `folder` to its orphans/ (in the storage and on this machine)."""
+        aside = f"{folder}/orphans/{PurePosixPath(name).name}"
+        if self.remote:
+            self.storage.move(f"{folder}/{name}", aside)
+        path = self.resolve(f"{folder}/{name}")
+        if path.is_file():
+            target = self.resolve(aside)
+            target.parent.mkdir(exist_ok=True)
+            path.replace(target)
 
     def reconcile(self, session: Session, rig: str | None = None, unowned: bool = False) -> Reconciliation:
         """Check every scan (or only `rig`'s, or with `unowned` only those of no registered rig). A scan that a
@@ -264,18 +377,16 @@ class Archive:
             report.scope = "the scans of no configured rig (each rig's worker checks its own)"
         for scan in session.scalars(query):
             report.scans += 1
-            folder = self.resolve(scan.folder)
             known = {s.image for s in scan.samples}
-            images = folder / "images"
-            if images.is_dir():
-                # images with no row, then writes that never finished (no row has them either)
-                strays = [p for p in sorted(images.glob("*.exr")) if f"images/{p.name}" not in known]
-                for path in strays + sorted(images.glob(".*.tmp")):
-                    quarantine = folder / "orphans" / path.name
-                    quarantine.parent.mkdir(exist_ok=True)
-                    path.replace(quarantine)
-                    report.orphans.append(f"{scan.folder}/images/{path.name}")
-            lost = [s for s in scan.samples if not (folder / s.image).is_file()]
+            present = self._files(scan.folder)
+            # images with no row, then writes that never finished (no row has them either)
+            names = sorted(n for n in present - known if n.startswith("images/") and n.count("/") == 1)
+            strays = [n for n in names if n.endswith(".exr")]
+            unfinished = [n for n in names if n.startswith("images/.") and n.endswith(".tmp")]
+            for name in strays + unfinished:
+                self._quarantine(scan.folder, name)
+                report.orphans.append(f"{scan.folder}/{name}")
+            lost = [s for s in scan.samples if s.image not in present]
             if lost:
                 report.missing += [f"{scan.folder}/{s.image}" for s in lost]
                 note = f"missing images: {', '.join(s.image for s in lost)}"

@@ -1,0 +1,107 @@
+"""An archive in S3-compatible object storage (moto's server over HTTP, credentials checked), on both databases:
+a scan's images land in the bucket before their rows, a server with an empty working copy serves them, the
+export zip and its import go through the bucket, a restart reconciles (an object with no row quarantined, a
+row with no object marks its scan damaged, nothing deleted), and wrong credentials stop the server at start."""
+
+from __future__ import annotations
+
+import contextlib
+import hashlib
+import io
+import time
+import zipfile
+from collections.abc import Iterator
+from pathlib import Path
+
+import boto3
+import pytest
+
+from btfscan.cli import main
+from btfscan.store.db import upgrade
+from tests.api.conftest import Api, make_api
+from tests.conftest import Bucket
+
+
+def objects(s3: Bucket, prefix: str = "") -> dict[str, bytes]:
+    client = boto3.client("s3")
+    listed = client.list_objects_v2(Bucket=s3.name, Prefix=f"lab/{prefix}").get("Contents", [])
+    return {o["Key"][4:]: client.get_object(Bucket=s3.name, Key=o["Key"])["Body"].read() for o in listed}
+
+
+@contextlib.contextmanager
+def server(db_url: str, tmp_path: Path, s3: Bucket, cache: str, **settings: object) -> Iterator[Api]:
+    """A server on the bucket, with a working copy of its own (another machine's, as it were)."""
+    (tmp_path / cache).mkdir(exist_ok=True)
+    yield from make_api(db_url, tmp_path / cache, archive=s3.url, archive_cache=tmp_path / cache / "copy", **settings)
+
+
+def test_a_scan_is_stored_in_the_bucket_and_served_from_it(db_url: str, tmp_path: Path, s3: Bucket) -> None:
+    with server(db_url, tmp_path, s3, "rig-computer") as api:
+        scan_id = api.wait(api.submit(n=5).json()["id"], "completed")["scan_id"]
+        viewer = api.auth("viewer")
+        samples = api.client.get(f"/api/scans/{scan_id}/samples", headers=viewer).json()
+        exported = api.client.get(f"/api/scans/{scan_id}/export.zip", headers=viewer)
+        assert exported.status_code == 200, exported.text
+    folder = f"scans/{scan_id:06d}"
+    stored = objects(s3, f"{folder}/")
+    assert sorted(stored) == sorted([f"{folder}/{s['image']}" for s in samples] + [f"{folder}/manifest.json"])
+    for s in samples:  # the bucket's bytes are the ones whose checksum the row has
+        assert hashlib.sha256(stored[f"{folder}/{s['image']}"]).hexdigest() == s["sha256"]
+
+    # another machine: the same database and bucket, nothing in its working copy
+    with server(db_url, tmp_path, s3, "archive-server", workers=False) as api:
+        image = api.client.get(f"/api/scans/{scan_id}/samples/2/image.exr", headers=viewer)
+        assert image.status_code == 200
+        assert hashlib.sha256(image.content).hexdigest() == samples[2]["sha256"]
+        thumb = api.client.get(f"/api/scans/{scan_id}/samples/0/thumbnail.png", headers=viewer)
+        assert (thumb.status_code, thumb.content[:4]) == (200, b"\x89PNG")
+        assert api.client.get(f"/api/scans/{scan_id}/cylinder.png", headers=viewer).status_code == 200
+        again = api.client.get(f"/api/scans/{scan_id}/export.zip", headers=viewer)
+        assert zip_files(again.content) == zip_files(exported.content)
+        files = {"file": ("scan.zip", exported.content, "application/zip")}
+        imported = api.client.post("/api/scans/import", files=files, headers=api.auth("operator"))
+        assert imported.status_code == 201, imported.text
+        copy = imported.json()["id"]
+    assert len(objects(s3, f"scans/{copy:06d}/images/")) == 5
+    assert f"scans/{copy:06d}/manifest.json" in objects(s3, f"scans/{copy:06d}/")
+
+
+def zip_files(data: bytes) -> dict[str, bytes]:
+    with zipfile.ZipFile(io.BytesIO(data)) as z:
+        return {n: z.read(n) for n in z.namelist()}
+
+
+def test_a_restart_reconciles_the_bucket_and_deletes_nothing(db_url: str, tmp_path: Path, s3: Bucket) -> None:
+    with server(db_url, tmp_path, s3, "before") as api:
+        scan_id = api.wait(api.submit(n=4).json()["id"], "completed")["scan_id"]
+    client, folder = boto3.client("s3"), f"lab/scans/{scan_id:06d}"
+    client.put_object(Bucket=s3.name, Key=f"{folder}/images/00099.exr", Body=b"a crashed worker's image")
+    client.delete_object(Bucket=s3.name, Key=f"{folder}/images/00001.exr")
+    with server(db_url, tmp_path, s3, "after") as api:
+        deadline = time.monotonic() + 30
+        while (scan := api.client.get(f"/api/scans/{scan_id}", headers=api.auth("viewer")).json())[
+            "status"
+        ] != "damaged":
+            assert time.monotonic() < deadline, f"the rig's worker did not check its scans at start: {scan}"
+            time.sleep(0.05)  # its worker checks the rig's scans as it starts
+    assert "missing images: images/00001.exr" in scan["notes"]
+    stored = objects(s3, f"scans/{scan_id:06d}/")
+    assert stored[f"scans/{scan_id:06d}/orphans/00099.exr"] == b"a crashed worker's image"
+    assert f"scans/{scan_id:06d}/images/00099.exr" not in stored
+    assert len([k for k in stored if "/images/" in k]) == 3
+
+
+def test_wrong_credentials_stop_the_server_and_a_worker_at_start(
+    tmp_path: Path, s3: Bucket, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    url = f"sqlite:///{tmp_path / 'lab.db'}"
+    upgrade(url)
+    monkeypatch.setenv("AWS_SECRET_ACCESS_KEY", "not-the-secret")
+    assert main(["serve", "--url", url, "--archive", s3.url, "--port", "9"]) == 2
+    assert "the credentials were refused (403)" in capsys.readouterr().err
+    assert main(["worker", "--rig", "sim", "--url", url, "--archive", s3.url, "--once"]) == 2
+    assert "the credentials were refused (403)" in capsys.readouterr().err
+    monkeypatch.setenv("AWS_SECRET_ACCESS_KEY", s3.server.secret)
+    assert main(["serve", "--url", url, "--archive", f"s3://{s3.name[:-1]}x/lab", "--port", "9"]) == 2
+    assert "there is no bucket" in capsys.readouterr().err
+    assert not (Path.cwd() / "s3:").exists()  # no folder named after the address
