@@ -19,11 +19,11 @@ import pytest
 from btfscan.cli import main
 from btfscan.store.db import upgrade
 from tests.api.conftest import Api, make_api
-from tests.conftest import Bucket
+from tests.conftest import Bucket, Proxy
 
 
 def objects(s3: Bucket, prefix: str = "") -> dict[str, bytes]:
-    client = boto3.client("s3")
+    client = boto3.client("s3", endpoint_url=s3.server.endpoint)  # straight to the server, past any proxy
     listed = client.list_objects_v2(Bucket=s3.name, Prefix=f"lab/{prefix}").get("Contents", [])
     return {o["Key"][4:]: client.get_object(Bucket=s3.name, Key=o["Key"])["Body"].read() for o in listed}
 
@@ -105,3 +105,45 @@ def test_wrong_credentials_stop_the_server_and_a_worker_at_start(
     assert main(["serve", "--url", url, "--archive", f"s3://{s3.name[:-1]}x/lab", "--port", "9"]) == 2
     assert "there is no bucket" in capsys.readouterr().err
     assert not (Path.cwd() / "s3:").exists()  # no folder named after the address
+
+
+def test_a_bucket_that_stops_answering_pauses_the_scan_and_loses_nothing(
+    db_url: str, tmp_path: Path, s3: Bucket, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    host, port = s3.server.endpoint.removeprefix("http://").split(":")
+    proxy = Proxy((host, int(port)))
+    monkeypatch.setenv("AWS_ENDPOINT_URL", proxy.endpoint)  # the server and its worker reach the bucket through it
+    try:
+        with server(db_url, tmp_path, s3, "rig-computer", time_scale=0.02) as api:
+            job = api.submit(n=24, strategy="uniform").json()
+            deadline = time.monotonic() + 60
+            while api.client.get(f"/api/jobs/{job['id']}", headers=api.auth("viewer")).json()["done"] < 3:
+                assert time.monotonic() < deadline
+                time.sleep(0.02)
+            proxy.cut()
+            paused = api.wait(job["id"], "paused", timeout=60)
+            assert paused["error"].startswith("archive: ")
+            assert "resume the job once the archive answers again" in paused["error"]
+            assert f"s3://{s3.name}/lab" in paused["error"]
+            viewer = api.auth("viewer")
+            scan = api.client.get(f"/api/scans/{paused['scan_id']}", headers=viewer).json()
+            assert scan["status"] == "paused"
+            rows = api.client.get(f"/api/scans/{scan['id']}/samples", headers=viewer).json()
+            folder = f"scans/{scan['id']:06d}"
+            stored = objects(s3, f"{folder}/images/")
+            for r in rows:  # every row has its image in the bucket, with its checksum
+                assert hashlib.sha256(stored[f"{folder}/{r['image']}"]).hexdigest() == r["sha256"]
+            proxy.mend()
+            resumed = api.client.post(f"/api/jobs/{job['id']}/resume", headers=api.auth("operator"))
+            assert resumed.status_code == 200, resumed.text
+            done = api.wait(job["id"], "completed", timeout=120)
+            rows = api.client.get(f"/api/scans/{scan['id']}/samples", headers=viewer).json()
+        assert done["done"] == 24
+        assert [r["order"] for r in rows] == list(range(24))  # none lost, none twice
+        assert len({(r["theta_l"], r["theta_v"]) for r in rows}) == 24
+        stored = objects(s3, f"{folder}/images/")
+        assert sorted(stored) == sorted(f"{folder}/{r['image']}" for r in rows)
+        for r in rows:
+            assert hashlib.sha256(stored[f"{folder}/{r['image']}"]).hexdigest() == r["sha256"]
+    finally:
+        proxy.close()

@@ -52,6 +52,7 @@ from btfscan.store.archive import Archive, ArchiveError
 from btfscan.store.keys import allows, authenticate
 from btfscan.store.models import Job, Role
 from btfscan.store.states import IllegalTransition
+from btfscan.store.storage import StorageError, StorageUnavailable
 
 
 class IdConvertor(Convertor[int]):
@@ -298,6 +299,8 @@ ERRORS: dict[type[Exception], int] = {
     Invalid: 422,
     NotPossible: 409,
     Busy: 503,
+    StorageUnavailable: 503,  # the archive's bucket does not answer: ask again
+    StorageError: 502,  # it refused the request (credentials or policy changed since the start)
 }
 
 

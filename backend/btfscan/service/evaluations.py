@@ -10,6 +10,7 @@ The records are the API's bodies too (`EvaluationOut`, `ScoreOut`): what is stor
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import logging
 import threading
@@ -33,6 +34,7 @@ from btfscan.service.errors import Invalid, NotPossible
 from btfscan.store.archive import Archive
 from btfscan.store.models import Scan, utcnow
 from btfscan.store.states import SCAN_OPEN
+from btfscan.store.storage import StorageUnavailable
 
 log = logging.getLogger(__name__)
 
@@ -68,8 +70,9 @@ def evaluation_file(archive: Archive, scan: Scan) -> Path:
     there)."""
     key = f"{scan.folder}/evaluation.json"
     path = archive.resolve(key)
-    if archive.remote and not path.is_file() and archive.has(key):
-        archive.local(key)
+    if archive.remote and not path.is_file():
+        with contextlib.suppress(FileNotFoundError, StorageUnavailable):  # none (or not now: the bucket is away)
+            archive.local(key)
     return path
 
 

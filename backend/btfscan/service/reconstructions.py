@@ -12,6 +12,7 @@ own samples, rows and manifest are never touched.
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import shutil
 import threading
@@ -32,6 +33,7 @@ from btfscan.service.errors import Invalid, NotPossible
 from btfscan.store.archive import Archive
 from btfscan.store.models import Scan, utcnow
 from btfscan.store.states import SCAN_OPEN
+from btfscan.store.storage import StorageUnavailable
 
 log = logging.getLogger(__name__)
 
@@ -59,8 +61,9 @@ def reconstruction_record(archive: Archive, scan: Scan, fetch: bool = False) -> 
     """The finished reconstruction's record; with `fetch`, taken from object storage if it is only there."""
     key = f"{scan.folder}/{FOLDER}.json"
     path = archive.resolve(key)
-    if fetch and archive.remote and not path.is_file() and archive.has(key):
-        archive.local(key)
+    if fetch and archive.remote and not path.is_file():
+        with contextlib.suppress(FileNotFoundError, StorageUnavailable):  # none (or not now: the bucket is away)
+            archive.local(key)
     return path
 
 

@@ -5,7 +5,8 @@ its state. Each image is on disk before its row is committed, its event is commi
 fresh sampler is told the stored samples first, so a worker killed at any moment resumes with no sample lost
 and none repeated. A retryable rig fault is retried (`samples.measure`) before the job fails; a rig fault holds
 the rig in error until an operator resets it. A lost connection (the rig unplugged or powered off) pauses the
-job with the reason and raises `RigDropped`, for the worker to take the rig again when it is back.
+job with the reason and raises `RigDropped`, for the worker to take the rig again when it is back. Object
+storage that does not answer pauses the job with the reason too (`StorageUnavailable`): nothing stored is lost.
 """
 
 from __future__ import annotations
@@ -36,6 +37,7 @@ from btfscan.service.visits import Visits, resumed
 from btfscan.store.archive import Archive, ArchiveError
 from btfscan.store.models import Job, JobState, RigRow, Scan, utcnow
 from btfscan.store.states import FINAL
+from btfscan.store.storage import StorageUnavailable
 
 log = logging.getLogger(__name__)
 
@@ -175,6 +177,9 @@ class _Run:
             self.fail_job(f"rig {self.rig.name}: {e}")
             finish_scan(session, scan, "failed", self.archive)
             return job.state
+        except StorageUnavailable as e:  # the bucket does not answer: what is stored stays, the rest waits
+            session.rollback()
+            return self._archive_gone(str(e))
         except (OSError, ArchiveError) as e:  # the archive cannot take the image (disk full, permissions)
             session.rollback()
             self.fail_job(f"archive: storing sample {self.order} failed: {e}")  # not if it failed already
@@ -270,6 +275,19 @@ class _Run:
             self.scan.status = "paused"
         self.session.commit()
         return reason
+
+    def _archive_gone(self, reason: str) -> JobState:
+        """The job and its scan paused (unless an operator ended or paused it meanwhile): the archive's storage
+        did not take an image. Every committed row has its image; the sample whose image was not stored has
+        no row, and is measured again when the job is resumed."""
+        message = f"archive: {reason}; resume the job once the archive answers again"
+        self._move_job(JobState.paused, message, lambda state: state is not JobState.running)
+        if self.job.state is JobState.cancelled:
+            finish_scan(self.session, self.scan, "cancelled", self.archive)
+        elif self.scan.status != "paused":
+            self.scan.status = "paused"
+        self.session.commit()
+        return self.job.state
 
     def _judged(self, estimate: Estimate | None) -> None:
         """Record a batch's estimate on the scan (and say so); the target reached, once every view of the layout
