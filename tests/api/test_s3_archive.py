@@ -147,3 +147,43 @@ def test_a_bucket_that_stops_answering_pauses_the_scan_and_loses_nothing(
             assert hashlib.sha256(stored[f"{folder}/{r['image']}"]).hexdigest() == r["sha256"]
     finally:
         proxy.close()
+
+
+def test_an_archive_migrates_from_a_folder_to_a_bucket_and_back_with_checksums(
+    tmp_path: Path, s3: Bucket, capsys: pytest.CaptureFixture[str]
+) -> None:
+    url, folder = f"sqlite:///{tmp_path / 'lab.db'}", tmp_path / "archive"
+    with contextlib.contextmanager(make_api)(url, tmp_path) as api:  # a lab's archive folder, as it is today
+        scan_id = api.wait(api.submit(n=4).json()["id"], "completed")["scan_id"]
+        samples = api.client.get(f"/api/scans/{scan_id}/samples", headers=api.auth("viewer")).json()
+    (folder / "exports").mkdir(exist_ok=True)
+    (folder / "exports" / "half-sent.zip").write_bytes(b"scratch")  # one machine's scratch: not copied
+    files = sorted(
+        p.relative_to(folder).as_posix() for p in folder.rglob("*") if p.is_file() and "exports" not in p.parts
+    )
+    assert main(["archive", "migrate", str(folder), s3.url]) == 0
+    out = capsys.readouterr().out
+    assert f"{len(files)} file(s) copied" in out
+    assert "every copy read back with its SHA-256 matching" in out
+    assert sorted(objects(s3)) == files
+    assert main(["archive", "migrate", str(folder), s3.url]) == 0  # again: nothing copied twice
+    assert f"0 file(s) copied (0.0 MB), {len(files)} already there" in capsys.readouterr().out
+
+    # the same database on the bucket: every image where its row says, with its checksum
+    with server(url, tmp_path, s3, "after-migration", workers=False) as api:
+        for s in samples:
+            image = api.client.get(f"/api/scans/{scan_id}/samples/{s['order']}/image.exr", headers=api.auth("viewer"))
+            assert hashlib.sha256(image.content).hexdigest() == s["sha256"]
+
+    changed = f"lab/scans/{scan_id:06d}/images/00002.exr"
+    boto3.client("s3", endpoint_url=s3.server.endpoint).put_object(Bucket=s3.name, Key=changed, Body=b"other bytes")
+    assert main(["archive", "migrate", str(folder), s3.url]) == 2  # named, and not overwritten
+    said = capsys.readouterr()
+    assert f"1 file(s) differ at the destination and were not overwritten: scans/{scan_id:06d}/images/00002.exr" in (
+        said.out
+    )
+    assert "holds 1 file(s) unlike the source's" in said.err
+    assert objects(s3)[changed[4:]] == b"other bytes"
+    back = tmp_path / "back"
+    assert main(["archive", "migrate", s3.url, str(back)]) == 0
+    assert sorted(p.relative_to(back).as_posix() for p in back.rglob("*") if p.is_file()) == files

@@ -1,8 +1,9 @@
 """Kill the worker process with SIGKILL in the middle of a scan, start it again: the scan completes with every
-sample once (SQLite and PostgreSQL)."""
+sample once (SQLite and PostgreSQL; an archive folder, and a bucket on an S3 server over HTTP)."""
 
 from __future__ import annotations
 
+import hashlib
 import os
 import signal
 import subprocess
@@ -10,6 +11,7 @@ import sys
 import time
 from pathlib import Path
 
+import boto3
 import pytest
 from sqlalchemy import func, select
 from sqlalchemy.orm import Session
@@ -19,6 +21,7 @@ from btfscan.rig.kinematics import Kinematics
 from btfscan.service.jobs import JobRequest, submit
 from btfscan.store.db import make_engine, upgrade
 from btfscan.store.models import Job, JobState, RigRow, Sample
+from tests.conftest import Bucket
 
 EXE = str(Path(sys.executable).parent / "btfscan")
 CONFIG = """
@@ -42,9 +45,13 @@ PLANS = {
 }
 
 
-@pytest.mark.parametrize("kind", PLANS)
-def test_sigkill_mid_scan_then_restart(db_url: str, tmp_path: Path, kind: str) -> None:
+@pytest.mark.parametrize(("kind", "where"), [("in-plane", "folder"), ("hemisphere", "folder"), ("in-plane", "s3")])
+def test_sigkill_mid_scan_then_restart(
+    request: pytest.FixtureRequest, db_url: str, tmp_path: Path, kind: str, where: str
+) -> None:
     plan, n = PLANS[kind]
+    bucket: Bucket | None = request.getfixturevalue("s3") if where == "s3" else None  # its variables set for the worker
+    archive = bucket.url if bucket is not None else str(tmp_path / "archive")
     upgrade(db_url)
     engine = make_engine(db_url)
     (tmp_path / "rig.toml").write_text(CONFIG)
@@ -62,7 +69,7 @@ def test_sigkill_mid_scan_then_restart(db_url: str, tmp_path: Path, kind: str) -
         "--url",
         db_url,
         "--archive",
-        str(tmp_path / "archive"),
+        archive,
         "--once",
     ]
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
@@ -90,6 +97,14 @@ def test_sigkill_mid_scan_then_restart(db_url: str, tmp_path: Path, kind: str) -
         samples = s.scalars(select(Sample).order_by(Sample.order)).all()
         assert [x.order for x in samples] == list(range(n))
         assert len({(x.theta_l, x.phi_l, x.theta_v, x.phi_v) for x in samples}) == n
-        folder = tmp_path / "archive" / job.scan.folder  # type: ignore[union-attr]
-        assert all((folder / x.image).is_file() for x in samples)
+        folder = job.scan.folder  # type: ignore[union-attr]
+        if bucket is None:
+            assert all((tmp_path / "archive" / folder / x.image).is_file() for x in samples)
+        else:  # each row's image in the bucket, with its checksum, and no image there without a row
+            client = boto3.client("s3", endpoint_url=bucket.server.endpoint)
+            listed = client.list_objects_v2(Bucket=bucket.name, Prefix=f"lab/{folder}/images/")["Contents"]
+            assert sorted(o["Key"] for o in listed) == [f"lab/{folder}/{x.image}" for x in samples]
+            for x in samples:
+                body = client.get_object(Bucket=bucket.name, Key=f"lab/{folder}/{x.image}")["Body"].read()
+                assert hashlib.sha256(body).hexdigest() == x.sha256
     engine.dispose()

@@ -9,7 +9,7 @@ import argparse
 import sys
 from collections.abc import Sequence
 
-from btfscan.cli import datasets, db, evaluation, reconstruction, remote, rig, server, worker
+from btfscan.cli import archive, datasets, db, evaluation, reconstruction, remote, rig, server, worker
 from btfscan.client import ClientError
 from btfscan.dataset import DatasetError
 from btfscan.rig.calibrate import CalibrationError
@@ -35,6 +35,7 @@ def build_parser() -> argparse.ArgumentParser:
         evaluation.add_experiment,
         rig.add_commands,
         db.add_commands,
+        archive.add_commands,
         worker.add_commands,
         server.add_commands,
         remote.add_commands,

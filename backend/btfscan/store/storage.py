@@ -288,3 +288,63 @@ def open_storage(where: str | Path) -> Storage:
     if scheme:
         raise StorageError(f"{text!r}: archives are a folder or s3://bucket/prefix; {scheme}:// is not supported")
     return LocalStorage(Path(text))
+
+
+SKIPPED_TOP = ("incoming", "exports")  # scratch: imports being unpacked, exports being sent (one machine's)
+
+
+@dataclass
+class Migration:
+    copied: int = 0
+    present: int = 0  # already at the destination with the same checksum
+    bytes: int = 0
+    conflicts: list[str] | None = None  # at the destination with other contents: left as they are
+
+    def __str__(self) -> str:
+        text = (
+            f"{self.copied} file(s) copied ({self.bytes / 1e6:.1f} MB), {self.present} already there; "
+            "every copy read back with its SHA-256 matching"
+        )
+        if self.conflicts:
+            shown = ", ".join(self.conflicts[:10]) + (" ..." if len(self.conflicts) > 10 else "")
+            text += f"; {len(self.conflicts)} file(s) differ at the destination and were not overwritten: {shown}"
+        return text
+
+
+def _sha256(data: bytes) -> str:
+    import hashlib
+
+    return hashlib.sha256(data).hexdigest()
+
+
+def migrate(source: Storage, target: Storage, say: Any = None) -> Migration:
+    """Copy every file of the archive `source` to `target` (a folder or a bucket, either way), each read back
+    from `target` and its SHA-256 compared with the source's before the next; a file already there with the
+    same checksum is left (a migration stopped half-way is run again), one with other contents is not
+    overwritten but named. Scratch folders and temporary files are not copied. `StorageError` on a mismatch."""
+    source.check()
+    target.check()
+    done = Migration(conflicts=[])
+    assert done.conflicts is not None
+    entries = [
+        e
+        for e in source.entries("")
+        if e.key.split("/", 1)[0] not in SKIPPED_TOP and not PurePosixPath(e.key).name.startswith(".")
+    ]
+    for i, entry in enumerate(entries):
+        data = source.get_bytes(entry.key)
+        digest = _sha256(data)
+        if target.exists(entry.key):
+            if _sha256(target.get_bytes(entry.key)) == digest:
+                done.present += 1
+            else:
+                done.conflicts.append(entry.key)
+            continue
+        target.put_bytes(entry.key, data)
+        if _sha256(target.get_bytes(entry.key)) != digest:
+            raise StorageError(f"{target.url}: {entry.key} read back with another checksum than the source's")
+        done.copied += 1
+        done.bytes += len(data)
+        if say is not None and (i + 1) % 100 == 0:
+            say(f"{i + 1} of {len(entries)} files")
+    return done
