@@ -3,12 +3,20 @@
 #   cp .env.example .env && $EDITOR .env      # set POSTGRES_PASSWORD
 #   docker compose up -d
 #   docker compose run --rm api btfscan keys create --role admin
+# The archive in object storage instead (MinIO here; any S3-compatible storage by AWS_ENDPOINT_URL): in .env
+#   COMPOSE_PROFILES=s3  BTFSCAN_ARCHIVE=s3://btfscan/archive  MINIO_ROOT_USER=...  MINIO_ROOT_PASSWORD=...
+# (the server and workers wait, restarting, until the bucket answers; docs/how-to/several-rigs.md)
 x-btfscan: &btfscan
   build: .
   image: btfscan:latest
   environment:
     BTFSCAN_DATABASE_URL: postgresql+psycopg://btfscan:${POSTGRES_PASSWORD:?set POSTGRES_PASSWORD in .env}@db:5432/btfscan
-    BTFSCAN_ARCHIVE: /archive
+    BTFSCAN_ARCHIVE: ${BTFSCAN_ARCHIVE:-/archive}
+    BTFSCAN_ARCHIVE_CACHE: /archive/.s3-working-copy
+    AWS_ENDPOINT_URL: ${AWS_ENDPOINT_URL:-http://minio:9000}
+    AWS_ACCESS_KEY_ID: ${MINIO_ROOT_USER:-btfscan}
+    AWS_SECRET_ACCESS_KEY: ${MINIO_ROOT_PASSWORD:-}
+    AWS_REGION: ${AWS_REGION:-us-east-1}
     BTFSCAN_CONFIG: /config/rigs.toml
     BTFSCAN_REQUIRE_SECRETS: "1"
   volumes:
@@ -56,7 +64,7 @@ services:
 
   worker-sim:
     <<: *btfscan
-    command: ["btfscan", "worker", "--rig", "sim", "--config", "/config/rigs.toml", "--archive", "/archive"]
+    command: ["btfscan", "worker", "--rig", "sim", "--config", "/config/rigs.toml"]
     depends_on:
       migrate:
         condition: service_completed_successfully
@@ -66,6 +74,35 @@ services:
       timeout: 10s
       retries: 3
 
+  minio:  # the archive's bucket (profile s3)
+    image: minio/minio:latest
+    profiles: [s3]
+    command: ["server", "/data", "--console-address", ":9001"]
+    environment:
+      MINIO_ROOT_USER: ${MINIO_ROOT_USER:-btfscan}
+      MINIO_ROOT_PASSWORD: ${MINIO_ROOT_PASSWORD:-}  # MinIO refuses to start on one under 8 characters
+    volumes:
+      - objects:/data
+    healthcheck:
+      test: ["CMD", "mc", "ready", "local"]
+      interval: 5s
+      timeout: 3s
+      retries: 20
+    restart: unless-stopped
+
+  bucket:  # makes the bucket once (profile s3)
+    image: minio/mc:latest
+    profiles: [s3]
+    entrypoint: ["sh", "-c", "mc alias set lab http://minio:9000 \"$$MINIO_ROOT_USER\" \"$$MINIO_ROOT_PASSWORD\" && mc mb --ignore-existing lab/btfscan"]
+    environment:
+      MINIO_ROOT_USER: ${MINIO_ROOT_USER:-btfscan}
+      MINIO_ROOT_PASSWORD: ${MINIO_ROOT_PASSWORD:-}
+    depends_on:
+      minio:
+        condition: service_healthy
+    restart: "no"
+
 volumes:
   pgdata:
   archive:
+  objects:

@@ -27,7 +27,7 @@ def test_compose_runs_postgres_the_api_and_a_worker_per_configured_rig() -> None
     assert sorted(name.removeprefix("worker-") for name in services if name.startswith("worker-")) == sorted(rigs)
     for name in ("db", "api", *(f"worker-{r}" for r in rigs)):
         assert services[name]["healthcheck"]["test"], name
-    assert set(compose["volumes"]) == {"pgdata", "archive"}
+    assert set(compose["volumes"]) == {"pgdata", "archive", "objects"}
     api = services["api"]
     assert "--no-workers" in api["command"]
     assert api["depends_on"]["migrate"]["condition"] == "service_completed_successfully"
@@ -35,7 +35,16 @@ def test_compose_runs_postgres_the_api_and_a_worker_per_configured_rig() -> None
     assert "${POSTGRES_PASSWORD:?" in env["BTFSCAN_DATABASE_URL"]  # no default: compose refuses to start without
     assert env["BTFSCAN_REQUIRE_SECRETS"] == "1"
     known = {f"BTFSCAN_{name.upper()}" for name in Settings.model_fields} | {"BTFSCAN_REQUIRE_SECRETS"}
-    assert set(env) <= known
+    aws = {"AWS_ENDPOINT_URL", "AWS_ACCESS_KEY_ID", "AWS_SECRET_ACCESS_KEY", "AWS_REGION"}  # an s3:// archive's
+    assert set(env) <= known | aws
+    assert aws <= set(env)
+    # the archive in MinIO on the s3 profile, its bucket made once; the folder volume stays the default
+    assert env["BTFSCAN_ARCHIVE"] == "${BTFSCAN_ARCHIVE:-/archive}"
+    for name in ("minio", "bucket"):
+        assert services[name]["profiles"] == ["s3"]
+    assert "mc mb --ignore-existing lab/btfscan" in services["bucket"]["entrypoint"][-1]
+    assert services["bucket"]["depends_on"]["minio"]["condition"] == "service_healthy"
+    assert env["AWS_ENDPOINT_URL"] == "${AWS_ENDPOINT_URL:-http://minio:9000}"
     for r in rigs:
         command = services[f"worker-{r}"]["command"]
         assert command[:4] == ["btfscan", "worker", "--rig", r]
