@@ -6,6 +6,9 @@
 # The archive in object storage instead (MinIO here; any S3-compatible storage by AWS_ENDPOINT_URL): in .env
 #   COMPOSE_PROFILES=s3  BTFSCAN_ARCHIVE=s3://btfscan/archive  MINIO_ROOT_USER=...  MINIO_ROOT_PASSWORD=...
 # (the server and workers wait, restarting, until the bucket answers; docs/how-to/several-rigs.md)
+# The lab reaches it by HTTPS at BTFSCAN_HOST through `proxy` (Caddy: the lab's certificate or its internal CA,
+# deploy/Caddyfile); the API's own port is open on this host's loopback only, so keys never cross the network
+# in clear.
 x-btfscan: &btfscan
   build: .
   image: btfscan:latest
@@ -19,6 +22,7 @@ x-btfscan: &btfscan
     AWS_REGION: ${AWS_REGION:-us-east-1}
     BTFSCAN_CONFIG: /config/rigs.toml
     BTFSCAN_REQUIRE_SECRETS: "1"
+    BTFSCAN_FORWARDED_ALLOW_IPS: 172.28.0.10  # the proxy's address: no one else's forwarded headers count
   volumes:
     - archive:/archive
     - ./deploy/rigs.toml:/config/rigs.toml:ro
@@ -52,7 +56,7 @@ services:
     <<: *btfscan
     command: ["btfscan", "serve", "--host", "0.0.0.0", "--port", "8000", "--no-workers"]
     ports:
-      - "${BTFSCAN_PORT:-8000}:8000"
+      - "127.0.0.1:${BTFSCAN_PORT:-8000}:8000"  # this host only: the lab comes through the proxy
     depends_on:
       migrate:
         condition: service_completed_successfully
@@ -73,6 +77,26 @@ services:
       interval: 15s
       timeout: 10s
       retries: 3
+
+  proxy:  # TLS in front of the API
+    image: caddy:2
+    environment:
+      BTFSCAN_HOST: ${BTFSCAN_HOST:-btfscan.lab.internal}
+      BTFSCAN_TLS: ${BTFSCAN_TLS:-internal}
+    ports:
+      - "443:443"
+      - "80:80"  # only to redirect to https
+    volumes:
+      - ./deploy/Caddyfile:/etc/caddy/Caddyfile:ro
+      - ./deploy/certs:/certs:ro
+      - caddy:/data
+    networks:
+      default:
+        ipv4_address: 172.28.0.10
+    depends_on:
+      api:
+        condition: service_healthy
+    restart: unless-stopped
 
   minio:  # the archive's bucket (profile s3)
     image: minio/minio:latest
@@ -106,3 +130,10 @@ volumes:
   pgdata:
   archive:
   objects:
+  caddy:
+
+networks:
+  default:
+    ipam:
+      config:
+        - subnet: 172.28.0.0/24

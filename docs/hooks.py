@@ -41,6 +41,11 @@ OTHER_VARIABLES = {
     "BTFSCAN_TEST_POSTGRES": "tests: the PostgreSQL admin URL (default postgresql+psycopg://postgres@127.0.0.1:5432/test)",
     "BTFSCAN_FUZZ_EXAMPLES": "tests: schemathesis cases per operation (`make test` 10, `make fuzz` 200)",
     "BTFSCAN_EXE": "browser tests: the btfscan executable to start (default .venv/bin/btfscan)",
+    "BTFSCAN_HOST": "compose: the name the lab reaches the server by, through the TLS proxy (deploy/Caddyfile)",
+    "BTFSCAN_TLS": "compose: the proxy's certificate: `internal` (Caddy's CA) or `/certs/lab.crt /certs/lab.key`",
+    "AWS_ENDPOINT_URL, AWS_ACCESS_KEY_ID, AWS_SECRET_ACCESS_KEY, AWS_REGION, AWS_PROFILE": (
+        "an `s3://` archive's endpoint (unset: AWS itself) and credentials, as boto3 reads them"
+    ),
 }
 
 

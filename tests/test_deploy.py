@@ -3,6 +3,7 @@ services, health checks, volumes and secrets it must have, and the refusal of pl
 
 from __future__ import annotations
 
+import ipaddress
 import os
 import subprocess
 import sys
@@ -27,7 +28,7 @@ def test_compose_runs_postgres_the_api_and_a_worker_per_configured_rig() -> None
     assert sorted(name.removeprefix("worker-") for name in services if name.startswith("worker-")) == sorted(rigs)
     for name in ("db", "api", *(f"worker-{r}" for r in rigs)):
         assert services[name]["healthcheck"]["test"], name
-    assert set(compose["volumes"]) == {"pgdata", "archive", "objects"}
+    assert set(compose["volumes"]) == {"pgdata", "archive", "objects", "caddy"}
     api = services["api"]
     assert "--no-workers" in api["command"]
     assert api["depends_on"]["migrate"]["condition"] == "service_completed_successfully"
@@ -45,9 +46,34 @@ def test_compose_runs_postgres_the_api_and_a_worker_per_configured_rig() -> None
     assert "mc mb --ignore-existing lab/btfscan" in services["bucket"]["entrypoint"][-1]
     assert services["bucket"]["depends_on"]["minio"]["condition"] == "service_healthy"
     assert env["AWS_ENDPOINT_URL"] == "${AWS_ENDPOINT_URL:-http://minio:9000}"
+
     for r in rigs:
         command = services[f"worker-{r}"]["command"]
         assert command[:4] == ["btfscan", "worker", "--rig", r]
+
+
+def test_the_lab_reaches_the_server_by_https_through_the_proxy_only() -> None:
+    compose = yaml.safe_load((ROOT / "docker-compose.yml").read_text(encoding="utf-8"))
+    services = compose["services"]
+    proxy, api = services["proxy"], services["api"]
+    assert proxy["image"].startswith("caddy:")
+    assert "443:443" in proxy["ports"]
+    assert "./deploy/Caddyfile:/etc/caddy/Caddyfile:ro" in proxy["volumes"]
+    assert all(p.startswith("127.0.0.1:") for p in api["ports"])  # the API's port: this host's loopback only
+    # the server believes forwarded headers from the proxy's fixed address alone
+    address = proxy["networks"]["default"]["ipv4_address"]
+    assert api["environment"]["BTFSCAN_FORWARDED_ALLOW_IPS"] == address
+    subnet = compose["networks"]["default"]["ipam"]["config"][0]["subnet"]
+    assert ipaddress.ip_address(address) in ipaddress.ip_network(subnet)
+    Settings(forwarded_allow_ips=address)  # what the server accepts
+    caddyfile = (ROOT / "deploy" / "Caddyfile").read_text(encoding="utf-8")
+    site = caddyfile[caddyfile.index("{$BTFSCAN_HOST") :]
+    for line in (
+        "tls {$BTFSCAN_TLS:internal}",
+        'header Strict-Transport-Security "max-age=31536000',
+        "reverse_proxy api:8000",
+    ):
+        assert line in site, line
 
 
 @pytest.mark.parametrize("password", ["change-me", "postgres", ""])

@@ -40,6 +40,24 @@ class Settings(BaseSettings):
     command_wait_s: float = Field(30.0, gt=0, description="seconds the API waits for a rig command's outcome")
     max_upload_mb: int = Field(2048, gt=0, description="the largest import upload, in MB (other bodies: 16 MB)")
     reconcile: bool = Field(True, description="check the archive against the database on start")
+    forwarded_allow_ips: str = Field(
+        "127.0.0.1",
+        description="the reverse proxies (addresses or networks, comma-separated) whose X-Forwarded-For and "
+        "X-Forwarded-Proto the server believes; anyone else's are ignored",
+    )
+
+    @field_validator("forwarded_allow_ips")
+    @classmethod
+    def _proxies(cls, value: str) -> str:
+        items = [v.strip() for v in value.split(",") if v.strip()]
+        for item in items:
+            if item == "*":
+                raise ValueError("'*' would believe any client's forwarded headers; name the proxy's address")
+            try:
+                ipaddress.ip_network(item, strict=False)
+            except ValueError:
+                raise ValueError(f"{item!r} is not an IP address or network") from None
+        return ",".join(items)
 
     @field_validator("archive", mode="before")
     @classmethod

@@ -30,7 +30,7 @@ def cmd_serve(a: argparse.Namespace) -> None:
     from btfscan.api.settings import Settings
 
     overrides: dict[str, Any] = {"host": a.host, "port": a.port}
-    for name in ("url", "archive", "archive_cache", "config"):
+    for name in ("url", "archive", "archive_cache", "config", "forwarded_allow_ips"):
         if getattr(a, name) is not None:
             overrides["database_url" if name == "url" else name] = getattr(a, name)
     if a.no_workers:
@@ -54,6 +54,8 @@ def cmd_serve(a: argparse.Namespace) -> None:
         log_level=a.log_level,
         log_config=log_config(),  # API keys never reach the log
         timeout_graceful_shutdown=5,  # watchers' WebSockets would otherwise hold the shutdown
+        proxy_headers=True,  # behind a TLS proxy: the client's address and https, from that proxy only
+        forwarded_allow_ips=settings.forwarded_allow_ips,
     )
 
 
@@ -136,6 +138,11 @@ def add_commands(sub: Any) -> None:
     s.add_argument("--url", help="database URL (default: $BTFSCAN_DATABASE_URL, else sqlite:///btfscan.db)")
     s.add_argument(
         "--archive", help="the archive: a folder or s3://bucket/prefix (default: $BTFSCAN_ARCHIVE, else ./archive)"
+    )
+    s.add_argument(
+        "--forwarded-allow-ips",
+        metavar="IPS",
+        help="the TLS proxy's addresses or networks whose forwarded headers are believed (default: 127.0.0.1)",
     )
     s.add_argument(
         "--archive-cache", type=Path, help="an s3:// archive's working copy here (default: $BTFSCAN_ARCHIVE_CACHE)"
