@@ -234,7 +234,7 @@ def soak(
                     break
                 time.sleep(0.2)
             figures.seconds = time.monotonic() - began
-            _judge(figures, [jobs[i] for i in ids], engine, settings.archive)
+            _judge(figures, [jobs[i] for i in ids], engine, Path(settings.archive))
     finally:
         workers.stop()
         for name, device in devices.items():

@@ -112,7 +112,8 @@ def s3(s3_server: S3Server, monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> 
 
 class Proxy:
     """A TCP proxy to `upstream` on a port of its own: `cut()` breaks every connection and refuses new ones (a
-    bucket gone from the network, as a client sees it), `mend()` lets them through again."""
+    bucket gone from the network, as a client sees it), `mend()` lets them through again; `delay` seconds are
+    waited before each piece is passed on (a slow link)."""
 
     def __init__(self, upstream: tuple[str, int]) -> None:
         self.upstream = upstream
@@ -121,6 +122,7 @@ class Proxy:
         self.open: set[socket.socket] = set()
         self.lock = threading.Lock()
         self.broken = False
+        self.delay = 0.0
         threading.Thread(target=self._accept, daemon=True).start()
 
     @property
@@ -146,6 +148,8 @@ class Proxy:
     def _pump(self, source: socket.socket, target: socket.socket) -> None:
         try:
             while data := source.recv(65536):
+                if self.delay:
+                    time.sleep(self.delay)
                 target.sendall(data)
         except OSError:
             pass

@@ -187,3 +187,22 @@ def test_an_archive_migrates_from_a_folder_to_a_bucket_and_back_with_checksums(
     back = tmp_path / "back"
     assert main(["archive", "migrate", s3.url, str(back)]) == 0
     assert sorted(p.relative_to(back).as_posix() for p in back.rglob("*") if p.is_file()) == files
+
+
+def test_a_slow_bucket_slows_the_scan_and_loses_nothing(
+    db_url: str, tmp_path: Path, s3: Bucket, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    host, port = s3.server.endpoint.removeprefix("http://").split(":")
+    proxy = Proxy((host, int(port)))
+    proxy.delay = 0.1  # each piece of each request and answer: a link of a tenth of a second's latency
+    monkeypatch.setenv("AWS_ENDPOINT_URL", proxy.endpoint)
+    try:
+        with server(db_url, tmp_path, s3, "far-away") as api:
+            done = api.wait(api.submit(n=4).json()["id"], "completed", timeout=120)
+            rows = api.client.get(f"/api/scans/{done['scan_id']}/samples", headers=api.auth("viewer")).json()
+        folder = f"scans/{done['scan_id']:06d}"
+        stored = objects(s3, f"{folder}/images/")
+        assert sorted(stored) == sorted(f"{folder}/{r['image']}" for r in rows)
+        assert [r["order"] for r in rows] == list(range(4))
+    finally:
+        proxy.close()

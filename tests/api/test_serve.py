@@ -109,6 +109,9 @@ def test_serve_refuses_an_outdated_schema(tmp_path: Path) -> None:
     assert "run `btfscan db upgrade`" in r.stderr
 
 
+# the client's tour on the lab's shared database only (a minute per database): the embedded SQLite one is what
+# the README's tour runs (tests/test_docs.py), and every route is tested on both by the API tests
+@pytest.mark.parametrize("db_url", ["postgresql"], indirect=True)
 def test_the_server_and_the_command_line_client(db_url: str, tmp_path: Path) -> None:
     upgrade(db_url)
     keyfile = tmp_path / "admin.key"
