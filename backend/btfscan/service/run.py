@@ -265,22 +265,18 @@ class _Run:
         return None
 
     def _dropped(self, reason: str) -> str:
-        """The job paused (unless it ended or was paused meanwhile) and its scan too, both saying why; the
-        reason, for the worker to show on the rig."""
-        message = f"rig {self.rig.name} dropped out: {reason}; resume the job once the rig is back"
-        self._move_job(JobState.paused, message, lambda state: state is not JobState.running)
-        if self.job.state is JobState.cancelled:
-            finish_scan(self.session, self.scan, "cancelled", self.archive)
-        elif self.scan.status != "paused":
-            self.scan.status = "paused"
-        self.session.commit()
+        """The job and its scan paused, saying why (the rig's connection is lost); the reason, for the worker to
+        show on the rig."""
+        self._pause(f"rig {self.rig.name} dropped out: {reason}; resume the job once the rig is back")
         return reason
 
     def _archive_gone(self, reason: str) -> JobState:
-        """The job and its scan paused (unless an operator ended or paused it meanwhile): the archive's storage
-        did not take an image. Every committed row has its image; the sample whose image was not stored has
-        no row, and is measured again when the job is resumed."""
-        message = f"archive: {reason}; resume the job once the archive answers again"
+        """The job and its scan paused, saying why: the archive's storage did not take an image. Every committed
+        row has its image; the sample whose image was not stored has no row, and is measured again on Resume."""
+        return self._pause(f"archive: {reason}; resume the job once the archive answers again")
+
+    def _pause(self, message: str) -> JobState:
+        """The job paused with `message` (unless an operator ended or paused it meanwhile), and its scan too."""
         self._move_job(JobState.paused, message, lambda state: state is not JobState.running)
         if self.job.state is JobState.cancelled:
             finish_scan(self.session, self.scan, "cancelled", self.archive)
