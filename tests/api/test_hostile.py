@@ -364,6 +364,15 @@ def test_a_family_name_that_is_none_of_the_family_is_refused(idle_api: Api, mate
     assert idle_api.client.get("/api/jobs", headers=idle_api.auth("viewer")).json() == []
 
 
+@pytest.mark.parametrize("body", [b'"\xc9', b"\xff\xfe\x00", b'{"rig": "\xe9"}'])
+def test_a_body_that_is_no_text_is_refused_alike_by_submit_and_estimate(idle_api: Api, body: bytes) -> None:
+    headers = {**idle_api.auth("viewer"), "Content-Type": "application/json"}  # the fuzzer found the first
+    for path in ("/api/jobs/estimate", "/api/jobs"):
+        r = idle_api.client.post(path, content=body, headers={**headers, **idle_api.auth("operator")})
+        assert r.status_code == 400, (path, r.text)  # both answer as FastAPI does (never a 500)
+        assert r.json()["detail"] == "There was an error parsing the body"
+
+
 def test_a_refused_value_is_never_echoed_back_in_bulk(idle_api: Api) -> None:
     tags = [str(k) for k in range(200_000)]  # about 1.3 MB of request
     body = {"rig": "sim", "material": "m", "n": 10, "plan": PLAN, "tags": tags}

@@ -56,7 +56,7 @@ from btfscan.api.deps import (
     query_key,
     roles,
 )
-from btfscan.api.guard import Guard
+from btfscan.api.guard import HSTS, Guard, StrictTransport
 from btfscan.api.schemas import HealthOut, KeyIn, KeyOut, MeOut, NewKeyOut, build
 from btfscan.api.settings import Settings
 from btfscan.rig.config import build_rig, load_config
@@ -70,7 +70,6 @@ from btfscan.store.keys import allows, create_key, revoke
 from btfscan.store.models import ApiKey, Role
 
 log = logging.getLogger("btfscan.api")
-HSTS = "max-age=31536000; includeSubDomains"  # a year: the lab's host is reached by HTTPS only
 FRONTEND = Path(__file__).resolve().parents[3] / "frontend" / "dist"
 
 
@@ -134,19 +133,11 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         responses=ERROR_RESPONSES,
     )
     install_error_handlers(app)
-
-    @app.middleware("http")
-    async def strict_transport(request: Request, call_next: Any) -> Any:
-        """Over HTTPS (a trusted proxy's X-Forwarded-Proto), the browser is told to come back by HTTPS only."""
-        response = await call_next(request)
-        if request.url.scheme == "https":
-            response.headers.setdefault("Strict-Transport-Security", HSTS)
-        return response
-
     app.add_middleware(Guard, limits={"/api/scans/import": settings.max_upload_mb << 20})
     # JSON and pages compressed when the client takes it (a 272-sample scan's samples: 105 kB, 11 kB gzipped);
     # not what is compressed already (images, archives) or a stream (events would wait for a buffer)
     app.add_middleware(GZipMiddleware, minimum_size=1024, compresslevel=6, exclude_content_types=PACKED)
+    app.add_middleware(StrictTransport, value=HSTS)  # outermost: the guard's own refusals carry it too
     routers = [
         routes_jobs.router,
         routes_scans.router,

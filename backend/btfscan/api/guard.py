@@ -86,3 +86,30 @@ def _content_length(scope: Scope) -> int | None:
             except ValueError:
                 return None
     return None
+
+
+HSTS = "max-age=31536000; includeSubDomains"  # a year: the lab's host is reached by HTTPS only
+
+
+class StrictTransport:
+    """An answer to a request that came by HTTPS (a trusted proxy's X-Forwarded-Proto, as uvicorn sets the scope's
+    scheme) tells the browser to use HTTPS only for this host (Strict-Transport-Security); plain HTTP answers
+    say nothing of it. Pure ASGI: bodies stream through untouched."""
+
+    def __init__(self, app: ASGIApp, value: str = HSTS) -> None:
+        self.app, self.header = app, (b"strict-transport-security", value.encode("latin-1"))
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] != "http" or scope.get("scheme") != "https":
+            await self.app(scope, receive, send)
+            return
+
+        async def with_header(message: Message) -> None:
+            if message["type"] == "http.response.start":
+                headers = list(message.get("headers", []))
+                if not any(name.lower() == self.header[0] for name, _ in headers):
+                    headers.append(self.header)
+                message = {**message, "headers": headers}
+            await send(message)
+
+        await self.app(scope, receive, with_header)

@@ -351,6 +351,8 @@ def estimate_of(raw: bytes, rigs: dict[str, RigNow]) -> EstimateOut:
         body = JobIn.model_validate(json.loads(raw))
     except json.JSONDecodeError as e:
         raise Invalid(*validation_problem([{"loc": ("body", e.pos), "msg": "JSON decode error"}])) from None
+    except UnicodeDecodeError:  # bytes that are no UTF-8 (or -16, -32) text: FastAPI's own answer to them
+        raise ApiError(400, "There was an error parsing the body") from None
     except ValidationError as e:
         errors = [{**err, "loc": ("body", *err["loc"])} for err in e.errors(include_url=False)]
         raise Invalid(*validation_problem(errors)) from None
