@@ -104,6 +104,10 @@ def test_wrong_credentials_stop_the_server_and_a_worker_at_start(
     monkeypatch.setenv("AWS_SECRET_ACCESS_KEY", s3.server.secret)
     assert main(["serve", "--url", url, "--archive", f"s3://{s3.name[:-1]}x/lab", "--port", "9"]) == 2
     assert "there is no bucket" in capsys.readouterr().err
+    for command in (["rig", "--archive", s3.url, "status"], ["calibrate", "dark", "--archive", s3.url]):
+        with pytest.raises(SystemExit):  # argparse's refusal: exit 2, before any rig is opened
+            main(command)
+        assert "is not a folder: `btfscan rig` and `btfscan calibrate` keep calibrations" in capsys.readouterr().err
     assert not (Path.cwd() / "s3:").exists()  # no folder named after the address
 
 

@@ -228,14 +228,26 @@ def cmd_simulate_controller(a: argparse.Namespace) -> None:
         device.close()
 
 
-ARCHIVE = Path(os.environ.get("BTFSCAN_ARCHIVE", "archive"))
+ARCHIVE = os.environ.get("BTFSCAN_ARCHIVE", "archive")
+
+
+def archive_folder(text: str) -> Path:
+    """An archive folder for calibrations; object storage is refused by name (never made a folder `s3:`)."""
+    if "://" in text:
+        raise argparse.ArgumentTypeError(
+            f"{text} is not a folder: `btfscan rig` and `btfscan calibrate` keep calibrations in an archive folder "
+            "(give --archive FOLDER, then `btfscan archive migrate FOLDER ...` it into the bucket)"
+        )
+    return Path(text)
 
 
 def add_commands(sub: Any) -> None:
     r = sub.add_parser("rig", help="commission a rig by hand: status, home, move, capture")
     r.add_argument("--config", type=Path, help="rig configuration (TOML); default: the embedded simulated rig")
     r.add_argument("--rig", help="which rig of the configuration (default: the first)")
-    r.add_argument("--archive", type=Path, default=ARCHIVE, help="archive folder, where calibrations are kept")
+    r.add_argument(
+        "--archive", type=archive_folder, default=ARCHIVE, help="archive folder, where calibrations are kept"
+    )
     verbs = r.add_subparsers(dest="rig_command", required=True)
     verbs.add_parser("status", help="position, pose, busy, limit sensors and alarms")
     verbs.add_parser("home", help="send every axis home and wait")
@@ -260,7 +272,10 @@ def add_commands(sub: Any) -> None:
     )
     k.add_argument("--rig", help="which rig of the configuration (default: the first)")
     k.add_argument(
-        "--archive", type=Path, default=ARCHIVE, help="archive folder (default: $BTFSCAN_ARCHIVE, else ./archive)"
+        "--archive",
+        type=archive_folder,
+        default=ARCHIVE,
+        help="archive folder (default: $BTFSCAN_ARCHIVE, else ./archive)",
     )
     k.add_argument(
         "--url", help="database URL to record it in (default: $BTFSCAN_DATABASE_URL, else sqlite:///btfscan.db)"
