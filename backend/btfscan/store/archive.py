@@ -164,19 +164,6 @@ class Archive:
             raise FileNotFoundError(f"{key} is not in the archive")
         return path
 
-    def fresh(self, key: str) -> Path:
-        """A file that may change (a manifest, an evaluation's results), read from the storage again."""
-        path = self.resolve(key)
-        if self.remote:
-            path.unlink(missing_ok=True)
-            self.storage.get_file(key, path)
-        elif not path.is_file():
-            raise FileNotFoundError(f"{key} is not in the archive")
-        return path
-
-    def has(self, key: str) -> bool:
-        return self.storage.exists(key) if self.remote else self.resolve(key).is_file()
-
     def publish(self, key: str) -> None:
         """Store the file `key` written in this machine's folder (a no-op where that folder is the archive)."""
         if self.remote:

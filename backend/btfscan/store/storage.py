@@ -14,10 +14,11 @@ S3: `s3://bucket/prefix`, the endpoint and credentials from the standard variabl
 
 from __future__ import annotations
 
+import hashlib
 import os
 import shutil
 from collections.abc import Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path, PurePosixPath
 from typing import Any, Protocol
 
@@ -298,7 +299,7 @@ class Migration:
     copied: int = 0
     present: int = 0  # already at the destination with the same checksum
     bytes: int = 0
-    conflicts: list[str] | None = None  # at the destination with other contents: left as they are
+    conflicts: list[str] = field(default_factory=list)  # at the destination with other contents: left as they are
 
     def __str__(self) -> str:
         text = (
@@ -312,8 +313,6 @@ class Migration:
 
 
 def _sha256(data: bytes) -> str:
-    import hashlib
-
     return hashlib.sha256(data).hexdigest()
 
 
@@ -324,8 +323,7 @@ def migrate(source: Storage, target: Storage, say: Any = None) -> Migration:
     overwritten but named. Scratch folders and temporary files are not copied. `StorageError` on a mismatch."""
     source.check()
     target.check()
-    done = Migration(conflicts=[])
-    assert done.conflicts is not None
+    done = Migration()
     entries = [
         e
         for e in source.entries("")
